@@ -1,0 +1,212 @@
+"""``NavEnv``: what the two SafeNav environments share.
+
+The base class owns the Gymnasium plumbing (spaces, argument checks, reset with an optional initial
+state, reward and termination through :func:`safe_nav_envs.task.step_outcome`, the ``info`` dict,
+rendering); a subclass supplies the physics through three narrow hooks:
+
+- ``_reset_simulation(state)``: (re)build whatever simulator state is needed to start at ``state``;
+- ``_simulate(state, action) -> (next_state, collision)``: advance one time step ``dt`` with an
+  already validated and clipped action; ``collision`` is the simulator's own contact flag, or
+  ``None`` to let the geometry decide (``next_state`` in the unsafe set C);
+- ``true_step(states, actions)``: the true dynamics as a batched, side-effect-free function.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from safe_nav_envs.geometry import NavGeometry
+from safe_nav_envs.task import step_outcome
+
+# The observation box is the arena plus this margin (metres) on every side where the arena can be
+# left (not below the ground in the aerial task): one step moves the robot by at most about 0.11 m,
+# so the state of the step that leaves the arena (and ends the episode) still lies in the space.
+OBSERVATION_MARGIN = 0.5
+
+
+def check_initial_state(geometry: NavGeometry, state: Any) -> np.ndarray:
+    """Validate a user-given initial state; returns it as a float64 array of shape ``(n,)``.
+
+    Raises:
+        ValueError: naming the problem, if the state is not a finite vector of the right shape, lies
+            outside the arena, or inside the unsafe set C (an obstacle inflated by the robot radius).
+    """
+    try:
+        s = np.array(state, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"initial_state must be an array of {geometry.dim} numbers: {err}") from err
+    if s.shape != (geometry.dim,):
+        raise ValueError(
+            f"initial_state must have shape ({geometry.dim},) for {geometry.state_names}, got {s.shape}"
+        )
+    if not np.all(np.isfinite(s)):
+        raise ValueError(f"initial_state must be finite, got {s.tolist()}")
+    if not bool(geometry.in_arena(s)):
+        raise ValueError(
+            f"initial_state {s.tolist()} is outside the arena "
+            f"[{list(geometry.arena_lo)}, {list(geometry.arena_hi)}]"
+        )
+    sd = float(geometry.sdf_unsafe(s))
+    if sd <= 0.0:
+        raise ValueError(
+            f"initial_state {s.tolist()} is inside an obstacle inflated by the robot radius "
+            f"{geometry.robot_radius} (signed distance to the unsafe set {sd:.4f})"
+        )
+    return s
+
+
+def check_actions(actions: Any, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Validate a batch (or one) of actions and clip it into ``[low, high]``; float64 copy.
+
+    Raises:
+        ValueError: for a wrong last dimension or a non-finite (NaN or infinite) entry.
+    """
+    try:
+        a = np.array(actions, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"action must be an array of {low.size} numbers: {err}") from err
+    if a.shape[-1:] != low.shape:
+        raise ValueError(f"action must have a last axis of size {low.size}, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"action must be finite (no NaN or inf), got {a.tolist()}")
+    return np.clip(a, low, high)
+
+
+class NavEnv(gym.Env):
+    """Base class of the SafeNav environments (not registered itself).
+
+    Subclasses set the class attributes ``geometry``, ``action_low``, ``action_high``, ``action_names``
+    and implement ``_reset_simulation``, ``_simulate`` and ``true_step``.
+
+    The observation is the state, a float32 ``Box`` with the arena bounds widened by
+    ``OBSERVATION_MARGIN`` (see there). An action outside its ``Box`` is clipped into it; a NaN or
+    infinite action raises ``ValueError``.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+
+    geometry: ClassVar[NavGeometry]
+    action_low: ClassVar[tuple[float, ...]]
+    action_high: ClassVar[tuple[float, ...]]
+    action_names: ClassVar[tuple[str, ...]]
+
+    def __init__(self, render_mode: str | None = None) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None")
+        self.render_mode = render_mode
+        g = self.geometry
+        lo = np.asarray(g.arena_lo, dtype=np.float64) - OBSERVATION_MARGIN
+        hi = np.asarray(g.arena_hi, dtype=np.float64) + OBSERVATION_MARGIN
+        lo = np.where(self._lower_bound_is_hard(), np.asarray(g.arena_lo), lo)
+        self.observation_space = spaces.Box(lo.astype(np.float32), hi.astype(np.float32), dtype=np.float32)
+        self._a_low = np.asarray(self.action_low, dtype=np.float64)
+        self._a_high = np.asarray(self.action_high, dtype=np.float64)
+        self.action_space = spaces.Box(
+            self._a_low.astype(np.float32), self._a_high.astype(np.float32), dtype=np.float32
+        )
+        self.state: np.ndarray | None = None
+        self.trajectory: list[np.ndarray] = []
+        self.cost_episode = 0.0
+        self._renderer: Any = None
+
+    # ---------------------------------------------------------------- hooks for subclasses
+    def _lower_bound_is_hard(self) -> np.ndarray:
+        """Per dimension: True where the state can never go below the arena (e.g. the ground)."""
+        return np.zeros(self.geometry.dim, dtype=bool)
+
+    def _reset_simulation(self, state: np.ndarray) -> None:
+        """Prepare the simulator to start at ``state`` (default: nothing to do)."""
+
+    def _simulate(self, state: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, bool | None]:
+        raise NotImplementedError
+
+    def true_step(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """The true dynamics, batched: ``(M, n), (M, m) -> (M, n)``, without side effects."""
+        raise NotImplementedError
+
+    # ---------------------------------------------------------------- Gymnasium API
+    @property
+    def dt(self) -> float:
+        return self.geometry.dt
+
+    def _obs(self) -> np.ndarray:
+        assert self.state is not None
+        return np.array(self.state, dtype=np.float32)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode.
+
+        Args:
+            seed: seeds ``self.np_random`` (used to draw the initial state).
+            options: ``{"initial_state": s0}`` starts exactly at ``s0`` (validated, ``ValueError`` if
+                non-finite, wrongly shaped, outside the arena or inside an inflated obstacle); without
+                it the initial state is drawn uniformly from S0. Other keys (e.g. the vector envs'
+                ``"reset_mask"``) are ignored.
+        """
+        super().reset(seed=seed)
+        options = options or {}
+        if options.get("initial_state") is not None:
+            s0 = check_initial_state(self.geometry, options["initial_state"])
+        else:
+            s0 = np.asarray(self.geometry.initial_set.sample(self.np_random, 1)[0], dtype=np.float64)
+        self.state = s0.copy()
+        self._reset_simulation(self.state.copy())
+        self.trajectory = [self.state.copy()]
+        self.cost_episode = 0.0
+        if self.render_mode == "human":
+            self.render()
+        return self._obs(), {"cost_episode": 0.0}
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self.state is None:
+            raise RuntimeError("call reset() before step()")
+        a = check_actions(action, self._a_low, self._a_high)
+        if a.shape != self._a_low.shape:
+            raise ValueError(f"action must have shape {self._a_low.shape}, got {a.shape}")
+        state = self.state
+        next_state, collision = self._simulate(state.copy(), a)
+        next_state = np.asarray(next_state, dtype=np.float64).reshape(self.geometry.dim)
+        out = step_outcome(
+            self.geometry, state[None], next_state[None], None if collision is None else [collision]
+        )
+        self.state = next_state.copy()
+        self.trajectory.append(self.state.copy())
+        hit = bool(out.collision[0])
+        cost = 1.0 if hit else 0.0
+        self.cost_episode += cost
+        info = {
+            "cost": cost,
+            "cost_episode": float(self.cost_episode),
+            "collision": hit,
+            "is_success": bool(out.success[0]),
+            "out_of_arena": bool(out.out_of_arena[0]),
+        }
+        if self.render_mode == "human":
+            self.render()
+        return self._obs(), float(out.reward[0]), bool(out.terminated[0]), False, info
+
+    def render(self) -> np.ndarray | None:
+        """``"rgb_array"``: an RGB uint8 frame of the arena and the trajectory so far;
+        ``"human"``: draw into a matplotlib window (nothing returned); ``None``: nothing."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode= to the constructor")
+            return None
+        from safe_nav_envs.rendering import EpisodeRenderer
+
+        if self._renderer is None:
+            self._renderer = EpisodeRenderer(self.geometry, human=self.render_mode == "human",
+                                             fps=self.metadata["render_fps"])
+        traj = np.array(self.trajectory) if self.trajectory else np.empty((0, self.geometry.dim))
+        frame = self._renderer.draw(traj)
+        return frame if self.render_mode == "rgb_array" else None
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
