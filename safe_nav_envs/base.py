@@ -200,8 +200,9 @@ class NavEnv(gym.Env):
         from safe_nav_envs.rendering import EpisodeRenderer
 
         if self._renderer is None:
-            self._renderer = EpisodeRenderer(self.geometry, human=self.render_mode == "human",
-                                             fps=self.metadata["render_fps"])
+            self._renderer = EpisodeRenderer(
+                self.geometry, human=self.render_mode == "human", fps=self.metadata["render_fps"]
+            )
         traj = np.array(self.trajectory) if self.trajectory else np.empty((0, self.geometry.dim))
         frame = self._renderer.draw(traj)
         return frame if self.render_mode == "rgb_array" else None

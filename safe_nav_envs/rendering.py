@@ -79,21 +79,48 @@ def draw_geometry(
         raise ValueError(f"{geometry.name} is {geometry.dim}-D; use draw_geometry_3d")
     lo, hi = np.asarray(geometry.arena_lo), np.asarray(geometry.arena_hi)
     artists: list[Any] = [
-        draw_shape(ax, Box(tuple((lo + hi) / 2), tuple((hi - lo) / 2)), fill=False,
-                   edgecolor=COLORS["arena"], linewidth=1.5, label="arena" if labels else None),
-        draw_shape(ax, geometry.initial_set, facecolor=COLORS["initial"], alpha=0.3,
-                   edgecolor=COLORS["initial"], label="S0" if labels else None),
-        draw_shape(ax, geometry.goal, facecolor=COLORS["goal"], alpha=0.3,
-                   edgecolor=COLORS["goal"], label="goal" if labels else None),
+        draw_shape(
+            ax,
+            Box(tuple((lo + hi) / 2), tuple((hi - lo) / 2)),
+            fill=False,
+            edgecolor=COLORS["arena"],
+            linewidth=1.5,
+            label="arena" if labels else None,
+        ),
+        draw_shape(
+            ax,
+            geometry.initial_set,
+            facecolor=COLORS["initial"],
+            alpha=0.3,
+            edgecolor=COLORS["initial"],
+            label="S0" if labels else None,
+        ),
+        draw_shape(
+            ax,
+            geometry.goal,
+            facecolor=COLORS["goal"],
+            alpha=0.3,
+            edgecolor=COLORS["goal"],
+            label="goal" if labels else None,
+        ),
     ]
     for i, ob in enumerate(geometry.obstacles):
         first = labels and i == 0
-        artists.append(draw_shape(ax, ob, facecolor=COLORS["obstacle"], edgecolor="k",
-                                  label="obstacle" if first else None))
+        artists.append(
+            draw_shape(
+                ax, ob, facecolor=COLORS["obstacle"], edgecolor="k", label="obstacle" if first else None
+            )
+        )
         if inflated and isinstance(ob, Box):
             xy = inflated_box_outline(ob, geometry.robot_radius)
-            (line,) = ax.plot(xy[:, 0], xy[:, 1], "--", color=COLORS["inflated"], linewidth=1.0,
-                              label="unsafe set C" if first else None)
+            (line,) = ax.plot(
+                xy[:, 0],
+                xy[:, 1],
+                "--",
+                color=COLORS["inflated"],
+                linewidth=1.0,
+                label="unsafe set C" if first else None,
+            )
             artists.append(line)
     pad = 0.05 * (hi - lo)
     ax.set_xlim(lo[0] - pad[0], hi[0] + pad[0])
@@ -116,15 +143,24 @@ def _box_edges(box: Box) -> list[np.ndarray]:
     return edges
 
 
-def draw_shape_3d(ax: Any, shape: Ball | Box | Cylinder, *, color: str, alpha: float = 0.3,
-                  wireframe: bool = False, inflate: float = 0.0, label: str | None = None) -> list[Any]:
+def draw_shape_3d(
+    ax: Any,
+    shape: Ball | Box | Cylinder,
+    *,
+    color: str,
+    alpha: float = 0.3,
+    wireframe: bool = False,
+    inflate: float = 0.0,
+    label: str | None = None,
+) -> list[Any]:
     """Add a 3-D box (edges), ball or vertical cylinder (surface, or ``wireframe`` outlines) to an
     ``Axes3D``; ``inflate`` grows a cylinder by that radius (its side and caps)."""
     artists: list[Any] = []
     if isinstance(shape, Box):
         for i, e in enumerate(_box_edges(shape)):
-            artists += ax.plot(e[:, 0], e[:, 1], e[:, 2], color=color, linewidth=1.2,
-                               label=label if i == 0 else None)
+            artists += ax.plot(
+                e[:, 0], e[:, 1], e[:, 2], color=color, linewidth=1.2, label=label if i == 0 else None
+            )
     elif isinstance(shape, Cylinder):
         cx, cy, z0 = shape.base_center
         r = shape.radius + inflate
@@ -132,24 +168,50 @@ def draw_shape_3d(ax: Any, shape: Ball | Box | Cylinder, *, color: str, alpha: f
         zs = np.array([max(z0 - inflate, 0.0), z0 + shape.height + inflate])
         if wireframe:
             for j, z in enumerate(zs):
-                artists += ax.plot(cx + r * np.cos(t), cy + r * np.sin(t), np.full_like(t, z), "--",
-                                   color=color, linewidth=0.8, label=label if j == 0 else None)
+                artists += ax.plot(
+                    cx + r * np.cos(t),
+                    cy + r * np.sin(t),
+                    np.full_like(t, z),
+                    "--",
+                    color=color,
+                    linewidth=0.8,
+                    label=label if j == 0 else None,
+                )
         else:
             tt, zz = np.meshgrid(t, zs)
-            artists.append(ax.plot_surface(cx + r * np.cos(tt), cy + r * np.sin(tt), zz, color=color,
-                                           alpha=alpha, linewidth=0, label=label))
+            artists.append(
+                ax.plot_surface(
+                    cx + r * np.cos(tt),
+                    cy + r * np.sin(tt),
+                    zz,
+                    color=color,
+                    alpha=alpha,
+                    linewidth=0,
+                    label=label,
+                )
+            )
     elif isinstance(shape, Ball):
         u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 12))
         c, r = np.asarray(shape.center), shape.radius
-        artists.append(ax.plot_surface(c[0] + r * np.cos(u) * np.sin(v), c[1] + r * np.sin(u) * np.sin(v),
-                                       c[2] + r * np.cos(v), color=color, alpha=alpha, linewidth=0,
-                                       label=label))
+        artists.append(
+            ax.plot_surface(
+                c[0] + r * np.cos(u) * np.sin(v),
+                c[1] + r * np.sin(u) * np.sin(v),
+                c[2] + r * np.cos(v),
+                color=color,
+                alpha=alpha,
+                linewidth=0,
+                label=label,
+            )
+        )
     else:
         raise TypeError(f"cannot draw {type(shape).__name__} in 3-D")
     return artists
 
 
-def draw_geometry_3d(ax: Any, geometry: NavGeometry, *, inflated: bool = True, labels: bool = True) -> list[Any]:
+def draw_geometry_3d(
+    ax: Any, geometry: NavGeometry, *, inflated: bool = True, labels: bool = True
+) -> list[Any]:
     """Draw a 3-D task on an ``Axes3D``: S0 and the goal (box edges), the obstacles (surfaces) and
     (``inflated``) the outline of the unsafe set C; sets the arena limits and a true-scale box aspect.
 
@@ -161,11 +223,18 @@ def draw_geometry_3d(ax: Any, geometry: NavGeometry, *, inflated: bool = True, l
     artists += draw_shape_3d(ax, geometry.goal, color=COLORS["goal"], label="goal" if labels else None)
     for i, ob in enumerate(geometry.obstacles):
         first = labels and i == 0
-        artists += draw_shape_3d(ax, ob, color=COLORS["obstacle"], alpha=0.35,
-                                 label="obstacle" if first else None)
+        artists += draw_shape_3d(
+            ax, ob, color=COLORS["obstacle"], alpha=0.35, label="obstacle" if first else None
+        )
         if inflated:
-            artists += draw_shape_3d(ax, ob, color=COLORS["inflated"], wireframe=True,
-                                     inflate=geometry.robot_radius, label="unsafe set C" if first else None)
+            artists += draw_shape_3d(
+                ax,
+                ob,
+                color=COLORS["inflated"],
+                wireframe=True,
+                inflate=geometry.robot_radius,
+                label="unsafe set C" if first else None,
+            )
     lo, hi = np.asarray(geometry.arena_lo), np.asarray(geometry.arena_hi)
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
