@@ -1,0 +1,260 @@
+"""The learnt model as an environment: ``LearnedModelEnv`` (Gymnasium) and ``LearnedModelVecEnv`` (SB3).
+
+Dyna-style: reset draws a start (S0 by default, or any ``start_sampler(rng, count)``), step moves
+``s' = s + f̂θ(s, a)``, and the reward, termination and ``info`` (``cost``, ``cost_episode``,
+``collision``, ``is_success``, ``out_of_arena``) come from ``safe_nav_envs.task.step_outcome`` with the real
+env's geometry, exactly as the real env computes them; the spaces and the time limit (truncation after
+``max_episode_steps``) are the real env's. A state dimension whose observation bound is the arena's own
+bound (the aerial env's ground, z >= 0) is clamped there, as the real env clamps it.
+
+``LearnedModelVecEnv`` steps ``num_envs`` of these with ONE batched model call per step and auto-resets
+like SB3's ``DummyVecEnv`` (``terminal_observation`` in the infos) with Monitor-like ``info["episode"]``
+stats ``{"r", "l", "t"}``, so SB3 logs returns and episode counts without a Monitor wrapper. Sub-env
+``i`` seeded with ``seed`` behaves exactly like ``LearnedModelEnv`` reset with ``seed + i``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils import seeding
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
+
+from safe_nav_envs.base import check_actions, check_initial_state
+from safe_nav_envs.task import step_outcome
+from training.envs import EnvSpec, env_spec
+from training.interfaces import DynamicsModel
+
+StartSampler = Callable[[np.random.Generator, int], np.ndarray]
+
+
+def _resolve(model: DynamicsModel, spec: EnvSpec | None) -> EnvSpec:
+    if spec is not None:
+        return spec
+    env_id = getattr(model, "env_id", None)
+    if env_id is None:
+        raise ValueError("model has no env_id: pass spec=EnvSpec(...) explicitly")
+    return env_spec(env_id)
+
+
+def _hard_bounds(spec: EnvSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Per dimension the lower bound to clamp at (``-inf`` where the arena can be left)."""
+    arena_lo = np.asarray(spec.geometry.arena_lo, dtype=np.float64)
+    obs_lo = np.asarray(spec.observation_space.low, dtype=np.float64)
+    hard = np.isclose(obs_lo, arena_lo)
+    return hard, np.where(hard, arena_lo, -np.inf)
+
+
+class LearnedModelEnv(gym.Env):
+    """One episode at a time in the learnt model (for ``check_env`` and single-env SB3 use)."""
+
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
+
+    def __init__(
+        self,
+        model: DynamicsModel,
+        spec: EnvSpec | None = None,
+        start_sampler: StartSampler | None = None,
+    ) -> None:
+        self.model = model
+        self.spec_ = _resolve(model, spec)
+        self.geometry = self.spec_.geometry
+        self.observation_space = self.spec_.observation_space
+        self.action_space = self.spec_.action_space
+        self.max_episode_steps = self.spec_.max_episode_steps
+        self.start_sampler = start_sampler
+        self._a_low = np.asarray(self.action_space.low, dtype=np.float64)
+        self._a_high = np.asarray(self.action_space.high, dtype=np.float64)
+        self._hard, self._clamp_lo = _hard_bounds(self.spec_)
+        self.state: np.ndarray | None = None
+        self.steps = 0
+        self.cost_episode = 0.0
+
+    @property
+    def dt(self) -> float:
+        return float(self.model.dt)
+
+    def _sample_start(self) -> np.ndarray:
+        if self.start_sampler is not None:
+            s0 = np.asarray(self.start_sampler(self.np_random, 1), dtype=np.float64).reshape(-1)
+        else:
+            s0 = np.asarray(self.geometry.initial_set.sample(self.np_random, 1)[0], dtype=np.float64)
+        return s0
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        options = options or {}
+        if options.get("initial_state") is not None:
+            s0 = check_initial_state(self.geometry, options["initial_state"])
+        else:
+            s0 = self._sample_start()
+        self.state = s0.copy()
+        self.steps = 0
+        self.cost_episode = 0.0
+        return self.state.astype(np.float32), {"cost_episode": 0.0}
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self.state is None:
+            raise RuntimeError("call reset() before step()")
+        a = check_actions(action, self._a_low, self._a_high)
+        if a.shape != self._a_low.shape:
+            raise ValueError(f"action must have shape {self._a_low.shape}, got {a.shape}")
+        s = self.state
+        delta = np.asarray(self.model.predict(s[None], a[None]), dtype=np.float64).reshape(s.shape)
+        s_next = np.maximum(s + delta, self._clamp_lo)
+        out = step_outcome(self.geometry, s[None], s_next[None])
+        self.state = s_next
+        self.steps += 1
+        hit = bool(out.collision[0])
+        cost = 1.0 if hit else 0.0
+        self.cost_episode += cost
+        terminated = bool(out.terminated[0])
+        truncated = (not terminated) and self.steps >= self.max_episode_steps
+        info = {
+            "cost": cost,
+            "cost_episode": float(self.cost_episode),
+            "collision": hit,
+            "is_success": bool(out.success[0]),
+            "out_of_arena": bool(out.out_of_arena[0]),
+        }
+        return s_next.astype(np.float32), float(out.reward[0]), terminated, truncated, info
+
+
+class LearnedModelVecEnv(VecEnv):
+    """``num_envs`` learnt-model envs stepped together: one ``model.predict`` call per step."""
+
+    def __init__(
+        self,
+        model: DynamicsModel,
+        num_envs: int,
+        spec: EnvSpec | None = None,
+        start_sampler: StartSampler | None = None,
+        seed: int | None = None,
+    ) -> None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.model = model
+        self.spec_ = _resolve(model, spec)
+        self.geometry = self.spec_.geometry
+        self.max_episode_steps = self.spec_.max_episode_steps
+        self.start_sampler = start_sampler
+        self.render_mode = None
+        super().__init__(num_envs, self.spec_.observation_space, self.spec_.action_space)
+        self._a_low = np.asarray(self.action_space.low, dtype=np.float64)
+        self._a_high = np.asarray(self.action_space.high, dtype=np.float64)
+        _, self._clamp_lo = _hard_bounds(self.spec_)
+        n = self.geometry.dim
+        self.states = np.zeros((num_envs, n), dtype=np.float64)
+        self.steps = np.zeros(num_envs, dtype=np.int64)
+        self.ep_return = np.zeros(num_envs, dtype=np.float64)
+        self.ep_cost = np.zeros(num_envs, dtype=np.float64)
+        self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(num_envs)]
+        self._actions: np.ndarray | None = None
+        self._t0 = time.perf_counter()
+        self.episodes_done = 0
+        if seed is not None:
+            self.seed(seed)
+
+    # ---------------------------------------------------------------- resets
+    def _start(self, i: int) -> np.ndarray:
+        rng = self._rngs[i]
+        if self.start_sampler is not None:
+            return np.asarray(self.start_sampler(rng, 1), dtype=np.float64).reshape(-1)
+        return np.asarray(self.geometry.initial_set.sample(rng, 1)[0], dtype=np.float64)
+
+    def _reset_one(self, i: int, options: dict[str, Any] | None = None) -> None:
+        if options and options.get("initial_state") is not None:
+            self.states[i] = check_initial_state(self.geometry, options["initial_state"])
+        else:
+            self.states[i] = self._start(i)
+        self.steps[i] = 0
+        self.ep_return[i] = 0.0
+        self.ep_cost[i] = 0.0
+
+    def reset(self) -> np.ndarray:
+        for i in range(self.num_envs):
+            if self._seeds[i] is not None:
+                self._rngs[i] = seeding.np_random(self._seeds[i])[0]
+            self._reset_one(i, self._options[i])
+            self.reset_infos[i] = {"cost_episode": 0.0}
+        self._reset_seeds()
+        self._reset_options()
+        return self.states.astype(np.float32)
+
+    # ---------------------------------------------------------------- steps
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        if self._actions is None:
+            raise RuntimeError("step_async() must be called before step_wait()")
+        a = check_actions(self._actions, self._a_low, self._a_high).reshape(self.num_envs, -1)
+        self._actions = None
+        s = self.states
+        delta = np.asarray(self.model.predict(s, a), dtype=np.float64).reshape(s.shape)
+        s_next = np.maximum(s + delta, self._clamp_lo)
+        out = step_outcome(self.geometry, s, s_next)
+        self.steps += 1
+        cost = out.collision.astype(np.float64)
+        self.ep_cost += cost
+        self.ep_return += out.reward
+        terminated = out.terminated
+        truncated = ~terminated & (self.steps >= self.max_episode_steps)
+        dones = terminated | truncated
+        obs_next = s_next.astype(np.float32)
+        infos: list[dict[str, Any]] = []
+        for i in range(self.num_envs):
+            info: dict[str, Any] = {
+                "cost": float(cost[i]),
+                "cost_episode": float(self.ep_cost[i]),
+                "collision": bool(out.collision[i]),
+                "is_success": bool(out.success[i]),
+                "out_of_arena": bool(out.out_of_arena[i]),
+                "TimeLimit.truncated": bool(truncated[i]),
+            }
+            if dones[i]:
+                info["terminal_observation"] = obs_next[i].copy()
+                info["episode"] = {
+                    "r": round(float(self.ep_return[i]), 6),
+                    "l": int(self.steps[i]),
+                    "t": round(time.perf_counter() - self._t0, 6),
+                    "c": float(self.ep_cost[i]),
+                }
+            infos.append(info)
+        self.states = s_next
+        for i in np.flatnonzero(dones):
+            self.episodes_done += 1
+            self._reset_one(int(i))
+        return self.states.astype(np.float32), out.reward.astype(np.float32), dones.copy(), infos
+
+    # ---------------------------------------------------------------- VecEnv plumbing
+    def close(self) -> None:
+        pass
+
+    def _indices(self, indices: VecEnvIndices) -> list[int]:
+        return list(self._get_indices(indices))
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        value = getattr(self, attr_name)
+        return [value for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
+    ) -> list[Any]:
+        method = getattr(self, method_name)
+        return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._indices(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None for _ in range(self.num_envs)]
