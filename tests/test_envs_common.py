@@ -84,7 +84,8 @@ def test_registration_and_spaces(env_id):
 def test_registration_is_guarded():
     with warnings.catch_warnings(record=True) as records:
         warnings.simplefilter("always")
-        importlib.reload(safe_nav_envs)
+        safe_nav_envs._register_envs()  # what a second import would do
+        importlib.import_module("safe_nav_envs")
     assert not [r for r in records if "Overriding" in str(r.message)]
     assert set(ENV_IDS) <= set(gym.registry)
 
