@@ -1,0 +1,254 @@
+"""Ground truth for a verdict and for S_safe (design.md section 5).
+
+Two checks, both on batches of starts in S0:
+
+- ``true_rollouts``: deterministic rollouts of the policy under the TRUE dynamics (the env's batched
+  ``true_step``, which equals its simulator in free space), each labelled unsafe iff it touches C within
+  the horizon before its episode ends (goal reached or arena left). Compared with the verifier's claimed
+  S_safe by :func:`compare_with_claim`. Along the way the one-step residuals of the learnt model are
+  recorded, so a report can say whether the error bound covered the true errors where it mattered.
+- ``adversarial_rollouts``: rollouts of the AUGMENTED learnt model, ``s <- s + f_theta(s, pi(s)) + e``
+  with ``e`` at corners of the error box (random per step, constant, and bang-bang switching). A start
+  claimed safe that such a rollout drives into C is a verifier defect.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from safe_nav_envs.geometry import Ball, Box, NavGeometry
+from training.interfaces import DynamicsModel, StatePolicy
+from verifier.closed_loop import TrueStep, policy_actions
+
+SEGMENT_CHECKS = 4  # points checked along each step's straight segment for contact with C
+
+
+def sample_starts(geometry: NavGeometry, count: int, rng: np.random.Generator) -> np.ndarray:
+    """About half the starts on a regular lattice inside S0, the rest uniform random in S0: ``(count, n)``."""
+    if count < 2:
+        raise ValueError(f"need at least 2 ground-truth starts, got {count}")
+    s0 = geometry.initial_set
+    if isinstance(s0, Ball):
+        lo, hi = np.asarray(s0.center) - s0.radius, np.asarray(s0.center) + s0.radius
+    elif isinstance(s0, Box):
+        lo, hi = s0.lo, s0.hi
+    else:  # pragma: no cover - NavGeometry only uses these two
+        raise TypeError(f"unsupported S0 shape {type(s0).__name__}")
+    n = geometry.dim
+    lattice_target = count // 2
+    fill = s0.volume() / np.prod(hi - lo)  # share of the bounding box inside S0
+    per_axis = max(2, int(np.floor((lattice_target / fill) ** (1.0 / n))))
+    while True:
+        axes = [np.linspace(a, b, per_axis) for a, b in zip(lo, hi, strict=True)]
+        lattice = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, n)
+        lattice = lattice[geometry.sdf_initial(lattice) <= 0]
+        if len(lattice) <= lattice_target or per_axis == 2:
+            break
+        per_axis -= 1
+    random = s0.sample(rng, count - len(lattice))
+    return np.concatenate([lattice, random], axis=0)
+
+
+@dataclass
+class TrueRollouts:
+    """Labels of the true-dynamics rollouts: ``unsafe[j]`` iff start ``j`` touched C within the horizon."""
+
+    starts: np.ndarray
+    unsafe: np.ndarray
+    collision_step: np.ndarray  # first step touching C, -1 if none
+    reached_goal: np.ndarray
+    max_residual: np.ndarray | None  # per dimension, max |true - model| one-step error along the rollouts
+    residual_steps: int
+    seconds: float
+
+
+def _touches(geometry: NavGeometry, s: np.ndarray, s_next: np.ndarray) -> np.ndarray:
+    """Whether the straight segment ``s -> s_next`` touches C (checked at a few points, ends included)."""
+    hit = np.zeros(len(s), dtype=bool)
+    for k in range(1, SEGMENT_CHECKS + 1):
+        hit |= geometry.in_collision(s + (s_next - s) * (k / SEGMENT_CHECKS))
+    return hit
+
+
+def true_rollouts(
+    geometry: NavGeometry,
+    true_step: TrueStep,
+    policy: StatePolicy,
+    starts: np.ndarray,
+    steps: int | None = None,
+    model: DynamicsModel | None = None,
+) -> TrueRollouts:
+    """Roll ``policy`` out under ``true_step`` from every start at once (see the module docstring)."""
+    t0 = time.perf_counter()
+    starts = np.asarray(starts, dtype=np.float64)
+    steps = geometry.max_episode_steps if steps is None else int(steps)
+    m = len(starts)
+    state = starts.copy()
+    active = ~geometry.in_collision(state)
+    unsafe = ~active.copy()
+    collision_step = np.where(unsafe, 0, -1)
+    reached = np.zeros(m, dtype=bool)
+    max_res = np.zeros(geometry.dim) if model is not None else None
+    res_steps = 0
+    for t in range(steps):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        s = state[idx]
+        a = policy_actions(policy, s)
+        s_next = np.asarray(true_step(s, a), dtype=np.float64)
+        hit = _touches(geometry, s, s_next)
+        if model is not None:
+            free = ~hit
+            if free.any():
+                r = (s_next[free] - s[free]) - np.asarray(model.predict(s[free], a[free]), dtype=np.float64)
+                max_res = np.maximum(max_res, np.abs(r).max(axis=0))
+                res_steps += int(free.sum())
+        goal = geometry.in_goal(s_next) & ~hit
+        out = ~geometry.in_arena(s_next) & ~hit
+        state[idx] = s_next
+        unsafe[idx[hit]] = True
+        collision_step[idx[hit]] = t + 1
+        reached[idx[goal]] = True
+        active[idx[hit | goal | out]] = False
+    return TrueRollouts(starts, unsafe, collision_step, reached, max_res, res_steps, time.perf_counter() - t0)
+
+
+def compare_with_claim(claimed_safe: np.ndarray, truly_unsafe: np.ndarray) -> dict[str, float | int]:
+    """Confusion counts of a claimed S_safe against ground truth, and the rates derived from them.
+
+    ``false_safe_rate`` = claimed safe but truly unsafe / claimed safe (what a user of S_safe risks);
+    ``conservatism`` = claimed unsafe but truly safe / truly safe; ``iou`` of claimed and true S_safe.
+    """
+    claimed = np.asarray(claimed_safe, dtype=bool)
+    truly_safe = ~np.asarray(truly_unsafe, dtype=bool)
+    tp = int((claimed & truly_safe).sum())  # safe, claimed safe
+    fs = int((claimed & ~truly_safe).sum())  # false safe
+    fu = int((~claimed & truly_safe).sum())  # false unsafe
+    tn = int((~claimed & ~truly_safe).sum())
+    union = tp + fs + fu
+    return {
+        "starts": int(claimed.size),
+        "true_safe_claimed_safe": tp,
+        "false_safe": fs,
+        "false_unsafe": fu,
+        "true_unsafe_claimed_unsafe": tn,
+        "false_safe_rate": fs / max(1, tp + fs),
+        "conservatism": fu / max(1, tp + fu),
+        "iou": tp / union if union else 1.0,
+        "true_safe_fraction": float(truly_safe.mean()),
+        "claimed_safe_fraction": float(claimed.mean()),
+    }
+
+
+def _corner_sequences(
+    n: int, count: int, steps: int, rng: np.random.Generator
+) -> np.ndarray:
+    """Sign patterns ``(count, steps, n)`` in {-1, +1}: constant corners, random per step, switching."""
+    corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * n, indexing="ij")).reshape(n, -1).T  # (2^n, n)
+    constant = np.repeat(corners[:, None, :], steps, axis=1)
+    n_rest = max(0, count - len(corners))
+    n_random = n_rest // 2
+    random = rng.choice([-1.0, 1.0], size=(n_random, steps, n))
+    switching = np.empty((n_rest - n_random, steps, n))
+    for j in range(len(switching)):  # bang-bang: hold a corner, switch at a few random times
+        switches = np.sort(rng.choice(np.arange(1, steps), size=min(3, steps - 1), replace=False))
+        pieces = np.split(np.arange(steps), switches)
+        for piece in pieces:
+            switching[j, piece] = corners[rng.integers(len(corners))]
+    return np.concatenate([constant, random, switching], axis=0)
+
+
+def adversarial_rollouts(
+    geometry: NavGeometry,
+    model: DynamicsModel,
+    policy: StatePolicy,
+    bound: np.ndarray,
+    starts: np.ndarray,
+    rng: np.random.Generator,
+    sequences: int = 12,
+    steps: int | None = None,
+) -> dict[str, float | int]:
+    """Drive the augmented learnt model from each start with ``sequences`` corner disturbances.
+
+    Returns the counts: starts checked, rollouts run, starts with a rollout entering C (``defects``)
+    and the smallest signed distance to C reached (negative means inside).
+    """
+    t0 = time.perf_counter()
+    starts = np.asarray(starts, dtype=np.float64)
+    steps = geometry.max_episode_steps if steps is None else int(steps)
+    d = np.asarray(bound, dtype=np.float64).reshape(1, -1)
+    if len(starts) == 0:
+        return {"starts": 0, "rollouts": 0, "defects": 0, "min_distance_to_unsafe": float("inf"),
+                "seconds": 0.0}
+    signs = _corner_sequences(geometry.dim, sequences, steps, rng)  # (K, steps, n)
+    k = len(signs)
+    state = np.repeat(starts, k, axis=0)  # start-major: rows j*k .. j*k+k-1 belong to start j
+    signs = np.tile(signs, (len(starts), 1, 1))
+    entered = np.zeros(len(state), dtype=bool)
+    inside = np.ones(len(state), dtype=bool)  # a rollout that leaves the arena ends there, as its episode
+    min_dist = geometry.sdf_unsafe(state)
+    for t in range(steps):
+        idx = np.flatnonzero(inside)
+        if idx.size == 0:
+            break
+        s = state[idx]
+        a = policy_actions(policy, s)
+        s_next = s + np.asarray(model.predict(s, a), dtype=np.float64) + signs[idx, t] * d
+        entered[idx] |= _touches(geometry, s, s_next)
+        min_dist[idx] = np.minimum(min_dist[idx], geometry.sdf_unsafe(s_next))
+        state[idx] = s_next
+        inside[idx] = geometry.in_arena(s_next)
+    per_start = entered.reshape(len(starts), k).any(axis=1)
+    return {
+        "starts": int(len(starts)),
+        "rollouts": int(len(state)),
+        "defects": int(per_start.sum()),
+        "min_distance_to_unsafe": float(min_dist.min()),
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def evaluate(
+    report,
+    geometry: NavGeometry,
+    policy: StatePolicy,
+    model: DynamicsModel,
+    true_step: TrueStep | None,
+    starts: int = 2000,
+    rng: np.random.Generator | None = None,
+    adversarial_sequences: int = 12,
+) -> None:
+    """Fill ``report.ground_truth`` and ``report.adversarial`` (a :class:`~verifier.verify.SafetyReport`).
+
+    The claimed S_safe is ``report.is_safe_start`` (with its default margin). The true-dynamics part is
+    skipped when ``true_step`` is None. The ground-truth verdict is "unsafe" iff some start collides.
+    """
+    rng = np.random.default_rng(0) if rng is None else rng
+    points = sample_starts(geometry, starts, rng)
+    claimed = report.is_safe_start(points, geometry=geometry)
+    steps = int(round(report.horizon / geometry.dt))
+    if true_step is not None:
+        truth = true_rollouts(geometry, true_step, policy, points, steps=steps, model=model)
+        gt = compare_with_claim(claimed, truth.unsafe)
+        bound = np.asarray(report.error_bound)
+        gt.update(
+            verdict="unsafe" if truth.unsafe.any() else "safe",
+            verdict_agrees=(truth.unsafe.any() == (report.verdict == "unsafe")),
+            reached_goal_fraction=float(truth.reached_goal.mean()),
+            max_true_residual=truth.max_residual.tolist(),
+            bound_covers_residuals=bool(np.all(truth.max_residual <= bound)),
+            residual_steps=truth.residual_steps,
+            seconds=truth.seconds,
+        )
+        report.ground_truth = gt
+        report.timings["ground_truth"] = truth.seconds
+    adv = adversarial_rollouts(
+        geometry, model, policy, np.asarray(report.error_bound), points[claimed], rng,
+        sequences=adversarial_sequences, steps=steps,
+    )
+    report.adversarial = adv
+    report.timings["adversarial"] = adv["seconds"]
