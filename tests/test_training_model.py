@@ -1,0 +1,107 @@
+"""The learnt dynamics model: fit to a known system, bounded output, determinism, files and errors."""
+
+import numpy as np
+import pytest
+import torch
+
+from training.data import TransitionData
+from training.interfaces import DynamicsModel
+from training.model import DynamicsMLP, LearnedModel, ModelConfig, train_model
+
+ENV = "SafeLandNav-v0"
+
+
+def analytic_data(n: int, seed: int) -> TransitionData:
+    """Δs = 0.1 v [cos ψ, sin ψ] (0.8 + 0.2 sin x) + small drift: smooth and known."""
+    rng = np.random.default_rng(seed)
+    s = rng.uniform([-1.5, -1.5], [7.5, 6.5], size=(n, 2))
+    a = np.column_stack([rng.uniform(0, 1, n), rng.uniform(-np.pi, np.pi, n)])
+    speed = 0.1 * a[:, 0] * (0.8 + 0.2 * np.sin(s[:, 0]))
+    d = speed[:, None] * np.column_stack([np.cos(a[:, 1]), np.sin(a[:, 1])])
+    d += 0.004 * np.column_stack([np.sin(0.7 * s[:, 1]), np.cos(0.6 * s[:, 0])])
+    return TransitionData(s, a, d, ENV, seed)
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    return train_model(analytic_data(500, 0), ModelConfig(hidden=(32, 32), epochs=25), seed=0)
+
+
+def test_fits_a_known_system_to_low_error(fitted):
+    model, report = fitted
+    assert isinstance(model, DynamicsModel) and model.dt == pytest.approx(0.1)
+    assert report.n_train == 400 and report.n_val == 100
+    assert max(report.val_std) < 3e-3  # deltas are up to 0.1: a few percent
+    fresh = analytic_data(500, 99)
+    err = model.predict(fresh.states, fresh.actions) - fresh.deltas
+    assert np.sqrt(np.mean(err**2)) < 4e-3
+    assert report.val_residuals.shape == (100, 2)
+    assert report.val_mse == pytest.approx(np.mean(np.sum(report.val_residuals**2, axis=1)))
+
+
+def test_output_is_bounded_and_angles_wrap(fitted):
+    model, _ = fitted
+    c = model.net.out_scale.numpy()
+    far = np.random.default_rng(0).uniform(-1e3, 1e3, size=(200, 2))
+    out = model.predict(far, np.tile([1.0, 0.3], (200, 1)))
+    assert np.all(np.abs(out) <= c + 1e-7)
+    s = np.array([[1.0, 2.0]])
+    np.testing.assert_allclose(model.predict(s, [[0.5, np.pi]]), model.predict(s, [[0.5, -np.pi]]), atol=1e-6)
+    t = model.predict_torch(torch.tensor(s), torch.tensor([[0.5, 1.0]]))
+    np.testing.assert_allclose(t.detach().numpy(), model.predict(s, [[0.5, 1.0]]), rtol=1e-6)
+    with pytest.raises(ValueError, match="shape"):
+        model.predict(np.zeros((3, 3)), np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="actions"):
+        model.predict(np.zeros((3, 2)), np.zeros((2, 2)))
+
+
+def test_same_seed_same_weights_adam_and_lbfgs():
+    data = analytic_data(200, 1)
+    for cfg in (ModelConfig(hidden=(16,), epochs=4), ModelConfig(hidden=(16,), optimizer="adam", epochs=20)):
+        a, _ = train_model(data, cfg, seed=5)
+        b, _ = train_model(data, cfg, seed=5)
+        c, _ = train_model(data, cfg, seed=6)
+        for k, v in a.net.state_dict().items():
+            assert torch.equal(v, b.net.state_dict()[k])
+        assert not torch.equal(a.net.net[0].weight, c.net.net[0].weight)
+
+
+def test_save_load_round_trip(fitted, tmp_path):
+    model, _ = fitted
+    path = model.save(tmp_path / "model.pt")
+    assert [p.name for p in tmp_path.iterdir()] == ["model.pt"]  # no temporary file left
+    back = LearnedModel.load(path, env_id=ENV)
+    s, a = np.random.default_rng(1).normal(size=(10, 2)), np.random.default_rng(2).uniform(0, 1, (10, 2))
+    np.testing.assert_array_equal(back.predict(s, a), model.predict(s, a))
+    assert back.env_id == ENV and back.state_dim == 2 and back.action_dim == 2
+    assert back.info["train_report"]["n_val"] == 100
+
+
+def test_bad_model_files_raise(fitted, tmp_path):
+    model, _ = fitted
+    path = model.save(tmp_path / "model.pt")
+    with pytest.raises(ValueError, match="trained on 'SafeLandNav-v0', not 'SafeAerialNav-v0'"):
+        LearnedModel.load(path, env_id="SafeAerialNav-v0")
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
+    with pytest.raises(ValueError, match="not a readable"):
+        LearnedModel.load(corrupt)
+    payload = torch.load(path, weights_only=True)
+    wrong_dims = tmp_path / "dims.pt"
+    torch.save(payload | {"state_dim": 3}, wrong_dims)
+    with pytest.raises(ValueError, match="state_dim 3"):
+        LearnedModel.load(wrong_dims)
+    wrong_weights = tmp_path / "weights.pt"
+    torch.save(payload | {"hidden": [8, 8]}, wrong_weights)
+    with pytest.raises(ValueError, match="do not match"):
+        LearnedModel.load(wrong_weights)
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(3)}, other)
+    with pytest.raises(ValueError, match="not a SafeNav"):
+        LearnedModel.load(other)
+    pickled = tmp_path / "pickled.pt"
+    torch.save({"format": DynamicsMLP(2, 2)}, pickled)  # a whole module: refused by weights_only
+    with pytest.raises(ValueError, match="not a readable"):
+        LearnedModel.load(pickled)
+    with pytest.raises(FileNotFoundError):
+        LearnedModel.load(tmp_path / "missing.pt")

@@ -1,0 +1,257 @@
+"""``safe-nav collect | train-model | train-policy | mbrl``: the training commands of the CLI.
+
+Run folder (``--out``, default ``runs/<env>/n<samples>-seed<seed>``)::
+
+    data.npz            transitions (collect)
+    model.pt            learnt dynamics model (train-model)
+    error_bound.json    modeling-error bounds: "3sigma" (default) and "conformal" (train-model)
+    model_report.json   validation MSE, std and max |residual| per dimension, epochs, seconds
+    policy_ep100.zip    SB3 SAC checkpoints after 100, 300, 600 episodes in the learnt model (train-policy)
+    policy_report.json  episodes, timesteps, seconds, returns; evaluation in the learnt model and the real env
+
+Each command reuses what the folder already holds (train-policy trains a model first when model.pt is
+missing, train-model collects data first when data.npz is missing or too small).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any
+
+import torch
+
+DEFAULT_ENV = "SafeLandNav-v0"
+
+
+def default_out(args: argparse.Namespace) -> Path:
+    return Path("runs") / args.env / f"n{args.samples}-seed{args.seed}"
+
+
+def _out(args: argparse.Namespace) -> Path:
+    out = Path(args.out) if args.out else default_out(args)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _episodes(text: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(
+            f"--episodes must be comma-separated integers, got {text!r}"
+        ) from err
+    if not values or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"--episodes must be positive integers, got {text!r}")
+    return values
+
+
+def _common(p: argparse.ArgumentParser, samples_help: str) -> None:
+    p.add_argument("--env", default=DEFAULT_ENV, help=f"environment id (default {DEFAULT_ENV})")
+    p.add_argument("--samples", type=int, default=1000, help=samples_help)
+    p.add_argument("--seed", type=int, default=0, help="seed of data, split, weights and policy (default 0)")
+    p.add_argument("--out", default=None, help="run folder (default runs/<env>/n<samples>-seed<seed>)")
+    p.add_argument(
+        "--threads", type=int, default=1, help="torch threads (default 1: fastest on shared cores)"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _fmt(values: Any) -> str:
+    return "[" + ", ".join(f"{float(v):.2e}" for v in values) + "]"
+
+
+# -------------------------------------------------------------------- collect
+def cmd_collect(args: argparse.Namespace) -> int:
+    from training.data import collect_policy, collect_random
+
+    torch.set_num_threads(args.threads)
+    out = _out(args)
+    t0 = time.perf_counter()
+    if args.policy:
+        from training.policy import load_policy
+
+        policy = load_policy(args.policy, args.env)
+        data = collect_policy(args.env, policy, args.samples, args.seed, args.noise, not args.no_progress)
+    else:
+        data = collect_random(
+            args.env, args.samples, args.seed, args.episode_steps, progress=not args.no_progress
+        )
+    path = data.save(out / "data.npz")
+    c = data.counts
+    print(
+        f"collect: {len(data)} transitions of {args.env} ({data.source}, seed {args.seed}) -> {path} "
+        f"| episodes {c['episodes']}, collisions {c['collisions']}, goal {c['successes']}, "
+        f"out of arena {c['out_of_arena']} | {time.perf_counter() - t0:.1f}s"
+    )
+    return 0
+
+
+# -------------------------------------------------------------------- train-model
+def _load_or_collect(args: argparse.Namespace, out: Path) -> Any:
+    from training.data import TransitionData, collect_random
+
+    path = Path(args.data) if getattr(args, "data", None) else out / "data.npz"
+    if path.is_file():
+        data = TransitionData.load(path, env_id=args.env)
+        if len(data) >= args.samples:
+            return data.subset(args.samples) if len(data) > args.samples else data
+        if getattr(args, "data", None):
+            raise SystemExit(
+                f"error: {path} holds {len(data)} transitions, fewer than --samples {args.samples}"
+            )
+    data = collect_random(args.env, args.samples, args.seed, progress=not args.no_progress)
+    data.save(out / "data.npz")
+    return data
+
+
+def _train_model(args: argparse.Namespace, out: Path) -> tuple[Any, dict[str, Any], dict[str, Any]]:
+    from training.mbrl import fit_and_save_model
+    from training.model import ModelConfig
+
+    data = _load_or_collect(args, out)
+    config = ModelConfig(optimizer=args.optimizer, hidden=tuple(args.hidden))
+    return fit_and_save_model(data, out, config, args.seed, args.alpha, progress=not args.no_progress)
+
+
+def cmd_train_model(args: argparse.Namespace) -> int:
+    torch.set_num_threads(args.threads)
+    out = _out(args)
+    _, bounds, summary = _train_model(args, out)
+    conf = bounds.get("conformal")
+    print(
+        f"train-model: {summary['samples']} samples of {args.env} -> {out / 'model.pt'} | "
+        f"val MSE {summary['val_mse']:.3e}, val std {_fmt(summary['val_std'])}, "
+        f"bound 3sigma {_fmt(bounds['3sigma'].d)}"
+        + (f", conformal(alpha={conf.alpha:g}) {_fmt(conf.d)}" if conf else "")
+        + f" | {summary['epochs_run']} epochs, {summary['seconds']:.1f}s"
+    )
+    return 0
+
+
+# -------------------------------------------------------------------- train-policy
+def _model_line(model: Any, out: Path) -> str:
+    """Validation MSE and the 3-sigma bound of the model (from its file and error_bound.json)."""
+    from training import error_bound as eb
+
+    rep = model.info.get("train_report", {})
+    parts = [f"model val MSE {rep['val_mse']:.3e}" if "val_mse" in rep else "model val MSE ?"]
+    try:
+        parts.append(f"bound 3sigma {_fmt(eb.load(out / 'error_bound.json', env_id=model.env_id).d)}")
+    except (FileNotFoundError, ValueError):
+        pass
+    return ", ".join(parts)
+
+
+def cmd_train_policy(args: argparse.Namespace) -> int:
+    from training import agent as ag
+    from training.envs import env_spec
+    from training.model import LearnedModel
+    from training.policy import SB3StatePolicy
+
+    torch.set_num_threads(args.threads)
+    out = _out(args)
+    model_path = Path(args.model) if args.model else out / "model.pt"
+    if model_path.is_file():
+        model = LearnedModel.load(model_path, env_id=args.env)
+    elif args.model:
+        raise SystemExit(f"error: model file not found: {model_path}")
+    else:
+        model, _, _ = _train_model(args, out)
+    spec = env_spec(args.env)
+    config = replace(ag.PolicyConfig(), episodes=args.episodes, n_envs=args.n_envs, threads=args.threads)
+    agent, report = ag.train_policy(model, out, config, args.seed, spec=spec, progress=not args.no_progress)
+    policy = SB3StatePolicy(agent, env_id=args.env)
+    starts = ag.initial_states(spec, args.eval_starts, args.seed + 12345)
+    m_eval = ag.evaluate_model(policy, model, starts, spec)
+    r_eval = ag.evaluate_real(policy, args.env, starts)
+    from training.io import atomic_write_json
+
+    atomic_write_json(
+        out / "policy_report.json",
+        asdict(report)
+        | {"eval_model": asdict(m_eval), "eval_real": asdict(r_eval), "eval_starts": len(starts)},
+    )
+    status = " (interrupted: checkpoints kept)" if report.interrupted else ""
+    print(
+        f"train-policy: {_model_line(model, out)} | {report.episodes} episodes, {report.timesteps} steps "
+        f"in {report.seconds:.0f}s{status}; checkpoints {sorted(report.checkpoints)} in {out} | "
+        f"from {len(starts)} S0 starts: learnt model {m_eval.line()} | real env {r_eval.line()}"
+    )
+    return 130 if report.interrupted else 0
+
+
+# -------------------------------------------------------------------- mbrl
+def cmd_mbrl(args: argparse.Namespace) -> int:
+    from training.agent import PolicyConfig
+    from training.mbrl import MBRLConfig, run_mbrl
+
+    torch.set_num_threads(args.threads)
+    out = _out(args)
+    config = MBRLConfig(
+        env_id=args.env,
+        samples=args.samples,
+        iterations=args.iterations,
+        policy_samples=args.policy_samples,
+        seed=args.seed,
+        policy=replace(PolicyConfig(), episodes=args.episodes, threads=args.threads),
+    )
+    report = run_mbrl(config, out, progress=not args.no_progress)
+    for it in report.iterations:
+        print(
+            f"mbrl iteration {it.iteration}: {it.samples} samples, val MSE {it.val_mse:.3e}, "
+            f"bound 3sigma {_fmt(it.bound_3sigma)}, {it.policy_episodes} episodes | "
+            f"learnt model: return {it.model_eval['mean_return']:.2f}, "
+            f"collisions/episode {it.model_eval['collision_rate']:.2f} | "
+            f"real env: return {it.real_eval['mean_return']:.2f}, "
+            f"success {it.real_eval['success_rate']:.0%}, "
+            f"collisions/episode {it.real_eval['collision_rate']:.2f}"
+        )
+    return 0
+
+
+def add_commands(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("collect", help="collect transitions (s, a, Δs) from an environment")
+    _common(p, "number of transitions (default 1000)")
+    p.add_argument("--episode-steps", type=int, default=10, help="random episodes' length (default 10)")
+    p.add_argument("--policy", default=None, help="collect with this SB3 policy zip (from S0) instead")
+    p.add_argument("--noise", type=float, default=0.0, help="Gaussian action noise with --policy")
+    p.set_defaults(func=cmd_collect)
+
+    p = subparsers.add_parser("train-model", help="learn the dynamics model and its error bound")
+    _common(p, "transitions to train on (default 1000)")
+    p.add_argument(
+        "--data", default=None, help="transition file (default <out>/data.npz, collected if absent)"
+    )
+    p.add_argument("--alpha", type=float, default=0.05, help="conformal level (default 0.05)")
+    p.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs")
+    p.add_argument("--hidden", type=int, nargs="+", default=[64, 64], help="hidden widths (default 64 64)")
+    p.set_defaults(func=cmd_train_model)
+
+    p = subparsers.add_parser("train-policy", help="train an SB3 SAC policy on the learnt model")
+    _common(p, "transitions for the model if it must be trained first (default 1000)")
+    p.add_argument(
+        "--episodes", type=_episodes, default=(100, 300, 600), help="checkpoints (default 100,300,600)"
+    )
+    p.add_argument("--model", default=None, help="model file (default <out>/model.pt)")
+    p.add_argument("--data", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--alpha", type=float, default=0.05, help=argparse.SUPPRESS)
+    p.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs", help=argparse.SUPPRESS)
+    p.add_argument("--hidden", type=int, nargs="+", default=[64, 64], help=argparse.SUPPRESS)
+    p.add_argument("--n-envs", type=int, default=4, help="learnt-model envs stepped together (default 4)")
+    p.add_argument("--eval-starts", type=int, default=50, help="S0 starts for the final evaluation")
+    p.set_defaults(func=cmd_train_policy)
+
+    p = subparsers.add_parser("mbrl", help="Algorithm 1: data, model, policy, then k-1 policy-data rounds")
+    _common(p, "random transitions of iteration 0 (default 1000)")
+    p.add_argument("--iterations", type=int, default=1, help="model/policy rounds (default 1, the paper)")
+    p.add_argument("--policy-samples", type=int, default=1000, help="policy transitions per further round")
+    p.add_argument(
+        "--episodes", type=_episodes, default=(100, 300, 600), help="checkpoints (default 100,300,600)"
+    )
+    p.set_defaults(func=cmd_mbrl)
+
+
+__all__ = ["add_commands"]

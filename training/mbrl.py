@@ -1,0 +1,144 @@
+"""Algorithm 1 of the paper (Appendix A.2): the model-based RL loop.
+
+Iteration 0 collects random-action data D(0) over the free arena, learns f̂θ on it (with its error
+bound) and trains a policy on the learnt model. Each further iteration k collects transitions with the
+current policy in the real env from S0, appends them (D(k) = D(k-1) ∪ ξ), relearns the model and
+retrains the policy from scratch on it. ``iterations=1`` is what the paper's experiments do (one model
+on random data, policies sampled after 100, 300 and 600 episodes).
+
+Files (``out_dir`` is a run folder, e.g. ``runs/SafeLandNav-v0/n1000-seed0``)::
+
+    data.npz  model.pt  error_bound.json  model_report.json  policy_ep100.zip ...  policy_report.json
+    iter1/{data.npz, model.pt, ...}        # iteration 1, when iterations > 1; and so on
+    mbrl_report.json
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from training import error_bound as eb
+from training.agent import PolicyConfig, evaluate_model, evaluate_real, initial_states, train_policy
+from training.data import TransitionData, collect_policy, collect_random
+from training.envs import env_spec
+from training.io import atomic_write_json
+from training.model import LearnedModel, ModelConfig, train_model
+from training.policy import SB3StatePolicy
+
+
+@dataclass(frozen=True)
+class MBRLConfig:
+    env_id: str = "SafeLandNav-v0"
+    samples: int = 1000
+    iterations: int = 1
+    policy_samples: int = 1000
+    exploration_noise: float = 0.1
+    alpha: float = 0.05
+    eval_starts: int = 50
+    seed: int = 0
+    model: ModelConfig = field(default_factory=ModelConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+
+
+@dataclass
+class IterationReport:
+    iteration: int
+    folder: str
+    samples: int
+    val_mse: float
+    val_std: tuple[float, ...]
+    bound_3sigma: tuple[float, ...]
+    bound_conformal: tuple[float, ...] | None
+    checkpoints: dict[int, str]
+    policy_episodes: int
+    model_eval: dict[str, float]
+    real_eval: dict[str, float]
+    seconds: dict[str, float]
+
+
+@dataclass
+class MBRLReport:
+    config: dict[str, Any]
+    iterations: list[IterationReport]
+
+    @property
+    def final(self) -> IterationReport:
+        return self.iterations[-1]
+
+
+def fit_and_save_model(
+    data: TransitionData, folder: Path, config: ModelConfig, seed: int, alpha: float, progress: bool = False
+) -> tuple[LearnedModel, dict[str, eb.ErrorBound], dict[str, Any]]:
+    """Train the model on ``data``; write model.pt, error_bound.json and model_report.json to ``folder``."""
+    model, report = train_model(data, config, seed=seed, progress=progress)
+    bounds = eb.compute_bounds(report.val_residuals, alpha)
+    geometry = env_spec(data.env_id).geometry
+    model.save(folder / "model.pt")
+    eb.save(folder / "error_bound.json", bounds, env_id=data.env_id, state_names=geometry.state_names)
+    summary = report.summary() | {"env_id": data.env_id, "samples": len(data), "seed": seed}
+    atomic_write_json(folder / "model_report.json", summary)
+    return model, bounds, summary
+
+
+def run_mbrl(config: MBRLConfig, out_dir: str | os.PathLike[str], progress: bool = False) -> MBRLReport:
+    """Run Algorithm 1 (see the module docstring); returns the per-iteration report (also as JSON)."""
+    if config.iterations < 1:
+        raise ValueError(f"iterations must be >= 1, got {config.iterations}")
+    if config.policy.threads is not None:
+        torch.set_num_threads(config.policy.threads)
+    out = Path(out_dir)
+    spec = env_spec(config.env_id)
+    starts = initial_states(spec, config.eval_starts, config.seed + 12345)
+    reports: list[IterationReport] = []
+    data: TransitionData | None = None
+    policy: SB3StatePolicy | None = None
+    for k in range(config.iterations):
+        folder = out if k == 0 else out / f"iter{k}"
+        folder.mkdir(parents=True, exist_ok=True)
+        seed_k = config.seed + 1000 * k
+        t0 = time.perf_counter()
+        if data is None:
+            data = collect_random(config.env_id, config.samples, seed_k, progress=progress)
+        else:
+            assert policy is not None
+            new = collect_policy(
+                config.env_id, policy, config.policy_samples, seed_k, config.exploration_noise, progress
+            )
+            data = data.append(new)
+        data.save(folder / "data.npz")
+        t1 = time.perf_counter()
+        model, bounds, msum = fit_and_save_model(data, folder, config.model, seed_k, config.alpha, progress)
+        t2 = time.perf_counter()
+        agent, prep = train_policy(model, folder, config.policy, seed=seed_k, spec=spec, progress=progress)
+        atomic_write_json(folder / "policy_report.json", asdict(prep))
+        t3 = time.perf_counter()
+        policy = SB3StatePolicy(agent, env_id=config.env_id)
+        m_eval = evaluate_model(policy, model, starts, spec)
+        r_eval = evaluate_real(policy, config.env_id, starts)
+        reports.append(
+            IterationReport(
+                iteration=k,
+                folder=str(folder),
+                samples=len(data),
+                val_mse=msum["val_mse"],
+                val_std=tuple(msum["val_std"]),
+                bound_3sigma=bounds["3sigma"].d,
+                bound_conformal=bounds["conformal"].d if "conformal" in bounds else None,
+                checkpoints=prep.checkpoints,
+                policy_episodes=prep.episodes,
+                model_eval=asdict(m_eval),
+                real_eval=asdict(r_eval),
+                seconds={"collect": t1 - t0, "model": t2 - t1, "policy": t3 - t2},
+            )
+        )
+        if prep.interrupted:
+            break
+    report = MBRLReport(config=asdict(config), iterations=reports)
+    atomic_write_json(out / "mbrl_report.json", asdict(report))
+    return report
