@@ -1,0 +1,171 @@
+"""``safe-nav reproduce --quick`` on the land env: artefacts, tables vs reports, caching.
+
+One quick plan is run once for the module (about a minute on 2 cores); the tests then read what it wrote.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from verifier import tables
+from verifier.reproduce import (
+    LAND,
+    ReproduceConfig,
+    ReproduceResult,
+    add_reproduce_command,
+    default_plan,
+    reproduce,
+)
+from verifier.verify import SafetyReport
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[ReproduceResult, float]:
+    out = tmp_path_factory.mktemp("reproduce")
+    config = ReproduceConfig.create([LAND], quick=True, out=out, progress=False)
+    t0 = time.perf_counter()
+    result = reproduce(config)
+    return result, time.perf_counter() - t0
+
+
+def test_every_artefact_is_written(quick_run: tuple[ReproduceResult, float]) -> None:
+    result, _ = quick_run
+    out = Path(result.config.out)
+    plan = default_plan(LAND, quick=True)
+    assert not result.all_cached
+    for n in plan.samples:
+        model_dir = out / LAND / f"model_{n}"
+        for name in ("data.npz", "model.pt", "error_bound.json", "train_report.json", "policy_report.json"):
+            assert (model_dir / name).is_file(), name
+        for k in plan.episodes:
+            assert (model_dir / f"policy_ep{k}.zip").is_file()
+            vdir = model_dir / f"verify_ep{k}"
+            for name in ("verification.json", "verification.npz", "report.json", "report.npz",
+                         "ground_truth.npz"):
+                assert (vdir / name).is_file(), f"{vdir}/{name}"
+    for name in ("environment.png", "frt_grid.png", "brt_grid.png"):
+        path = out / LAND / "figures" / name
+        assert path.is_file() and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    for name in ("table1_validation_std", "controllers", "stage_times"):
+        for ext in ("md", "csv"):
+            assert (out / "tables" / f"{name}.{ext}").is_file()
+    assert all(p.is_file() for p in result.figures + result.tables)
+    summary = json.loads(result.summary_path.read_text())
+    assert summary["seeds"] == {"data": 0, "model": 0, "policy": 0, "ground_truth": 0}
+    assert len(summary["controllers"]) == len(plan.samples) * len(plan.episodes)
+    assert {s["name"] for s in summary["stages"]} == {s.name for s in result.stages}
+
+
+def test_reports_are_complete(quick_run: tuple[ReproduceResult, float]) -> None:
+    result, _ = quick_run
+    plan = default_plan(LAND, quick=True)
+    for c in result.controllers:
+        report = SafetyReport.load(c.report_path)
+        assert report.verdict in ("safe", "unsafe")
+        assert report.frt_true is not None
+        assert report.grid_shape == [plan.grid, plan.grid]
+        assert report.ground_truth is not None and report.ground_truth["starts"] == plan.gt_starts
+        assert report.adversarial is not None
+        assert {"frt_learnt", "frt_true", "brt_union", "brt_obstacle1", "brt_obstacle2"} <= set(report.values)
+        with np.load(c.ground_truth_path) as z:  # the figures' starts are the evaluated ones
+            assert len(z["starts"]) == plan.gt_starts
+            truly_safe = ~z["unsafe"]
+            assert math.isclose(truly_safe.mean(), report.ground_truth["true_safe_fraction"])
+            claimed = z["claimed"]
+            assert int((claimed & ~truly_safe).sum()) == report.ground_truth["false_safe"]
+
+
+def _same(csv_value: str, value: object) -> bool:
+    if value is None:
+        return csv_value == ""
+    if isinstance(value, bool):
+        return csv_value == str(value)
+    if isinstance(value, float):
+        return float(csv_value) == value
+    if isinstance(value, list):
+        return csv_value == " ".join(str(v) for v in value)
+    return csv_value == str(value)
+
+
+def test_tables_agree_with_reports(quick_run: tuple[ReproduceResult, float]) -> None:
+    result, _ = quick_run
+    out = Path(result.config.out)
+    rows = tables.read_csv(out / "tables" / "controllers.csv")
+    md = (out / "tables" / "controllers.md").read_text().splitlines()
+    assert len(rows) == len(result.controllers) == len(md) - 2
+    for row, c in zip(rows, result.controllers, strict=True):
+        report = SafetyReport.load(c.report_path)
+        gt = report.ground_truth or {}
+        expected = {
+            "env": report.env_id,
+            "samples": c.samples,
+            "episodes": c.episodes,
+            "verdict_learnt": report.verdict,
+            "verdict_true_frt": (report.frt_true or {}).get("verdict"),
+            "verdict_ground_truth": gt["verdict"],
+            "agrees": gt["verdict_agrees"],
+            "hit_obstacles": report.hit_obstacles,
+            "safe_fraction": report.safe_fraction,
+            "gt_safe_fraction": gt["true_safe_fraction"],
+            "false_safe_rate": gt["false_safe_rate"],
+            "false_unsafe_rate": gt["conservatism"],
+            "iou": gt["iou"],
+            "bound_covers": gt["bound_covers_residuals"],
+            "adversarial_defects": (report.adversarial or {})["defects"],
+            "consistent": report.consistent,
+        }
+        for key, value in expected.items():
+            assert _same(row[key], value), (key, row[key], value)
+        # The Markdown row shows the same verdicts.
+        cells = [x.strip() for x in md[2 + rows.index(row)].strip("|").split("|")]
+        assert cells[3] == report.verdict and cells[5] == gt["verdict"]
+    t1 = tables.read_csv(out / "tables" / "table1_validation_std.csv")
+    for row in t1:
+        train = json.loads((out / LAND / f"model_{row['samples']}" / "train_report.json").read_text())
+        assert float(row["std_x"]) == train["val_std"][0] and float(row["std_y"]) == train["val_std"][1]
+        bound = json.loads((out / LAND / f"model_{row['samples']}" / "error_bound.json").read_text())
+        assert float(row["3sigma_x"]) == bound["bounds"]["3sigma"]["d"][0]
+
+
+def test_second_run_is_fully_cached(quick_run: tuple[ReproduceResult, float]) -> None:
+    result, first_seconds = quick_run
+    t0 = time.perf_counter()
+    again = reproduce(result.config)
+    seconds = time.perf_counter() - t0
+    assert again.all_cached, [s.name for s in again.stages if not s.cached]
+    assert seconds < max(15.0, first_seconds / 3)
+    old = tables.read_csv(Path(result.config.out) / "tables" / "controllers.csv")
+    assert tables.read_csv(Path(again.config.out) / "tables" / "controllers.csv") == old
+
+
+def test_a_change_redoes_only_the_stages_downstream(quick_run: tuple[ReproduceResult, float]) -> None:
+    result, _ = quick_run
+    out = Path(result.config.out)
+    (out / LAND / "figures" / "frt_grid.png").unlink()  # a lost output: only its stage reruns
+    plan = replace(result.config.plans[0], gt_starts=200)  # a changed setting: ground truth onwards
+    config = replace(result.config, plans=(plan,))
+    redo = {s.name for s in reproduce(config).stages if not s.cached}
+    assert redo == {f"{LAND}/model_300/ground_truth_ep{k}" for k in plan.episodes} | {f"{LAND}/figures"}
+    assert (out / LAND / "figures" / "frt_grid.png").is_file()
+    # Back to the original setting: ground truth is recomputed again, nothing upstream.
+    redo = {s.name for s in reproduce(result.config).stages if not s.cached}
+    assert all("ground_truth" in name or name.endswith("figures") for name in redo)
+
+
+def test_cli_arguments() -> None:
+    parser = argparse.ArgumentParser()
+    add_reproduce_command(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["reproduce"])
+    assert args.env == "all" and not args.quick and args.out == Path("results") and callable(args.func)
+    args = parser.parse_args(["reproduce", "--env", LAND, "--quick", "--out", "x"])
+    assert args.env == LAND and args.quick and args.out == Path("x")
+    with pytest.raises(SystemExit):
+        parser.parse_args(["reproduce", "--env", "Nope-v0"])
