@@ -156,7 +156,8 @@ def train_policy(
     vec = LearnedModelVecEnv(model, config.n_envs, spec=spec, start_sampler=start_sampler, seed=seed)
     agent = make_agent(vec, config, seed)
     callback = EpisodeCheckpointCallback(config.episodes, out_dir, progress=progress)
-    budget = max(config.episodes) * spec.max_episode_steps + config.learning_starts + config.n_envs
+    # enough steps for the last checkpoint even if every episode runs to the time limit
+    budget = (max(config.episodes) + config.n_envs) * spec.max_episode_steps + config.learning_starts
     start = time.perf_counter()
     interrupted = False
     try:

@@ -125,7 +125,11 @@ def cmd_train_model(args: argparse.Namespace) -> int:
         f"train-model: {summary['samples']} samples of {args.env} -> {out / 'model.pt'} | "
         f"val MSE {summary['val_mse']:.3e}, val std {_fmt(summary['val_std'])}, "
         f"bound 3sigma {_fmt(bounds['3sigma'].d)}"
-        + (f", conformal(alpha={conf.alpha:g}) {_fmt(conf.d)}" if conf else "")
+        + (
+            f", conformal(alpha={conf.alpha:g}) {_fmt(conf.d)}"
+            if conf
+            else f", conformal: too few validation residuals for alpha={args.alpha:g}"
+        )
         + f" | {summary['epochs_run']} epochs, {summary['seconds']:.1f}s"
     )
     return 0

@@ -1,0 +1,81 @@
+"""Algorithm 1 on a tiny budget, and the collect / train-model / train-policy commands."""
+
+import warnings
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from training import error_bound as eb
+from training.agent import PolicyConfig
+from training.data import TransitionData
+from training.mbrl import MBRLConfig, run_mbrl
+from training.model import LearnedModel, ModelConfig
+
+ENV = "SafeLandNav-v0"
+TINY_POLICY = PolicyConfig(
+    episodes=(2,), n_envs=2, learning_starts=30, batch_size=32, net_arch=(16, 16), buffer_size=2000
+)
+
+
+@pytest.fixture(autouse=True)
+def _quiet():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        yield
+
+
+def test_two_iterations_append_policy_data_and_retrain(tmp_path):
+    config = MBRLConfig(
+        env_id=ENV,
+        samples=120,
+        iterations=2,
+        policy_samples=60,
+        eval_starts=2,
+        model=ModelConfig(hidden=(16,), epochs=5),
+        policy=TINY_POLICY,
+    )
+    report = run_mbrl(config, tmp_path)
+    assert [it.iteration for it in report.iterations] == [0, 1]
+    for folder, n in ((tmp_path, 120), (tmp_path / "iter1", 180)):
+        for name in ("data.npz", "model.pt", "error_bound.json", "model_report.json", "policy_ep2.zip"):
+            assert (folder / name).is_file(), folder / name
+        data = TransitionData.load(folder / "data.npz", env_id=ENV)
+        assert len(data) == n
+        LearnedModel.load(folder / "model.pt", env_id=ENV)
+        assert eb.load(folder / "error_bound.json").dim == 2
+    assert TransitionData.load(tmp_path / "iter1" / "data.npz").source == "random+policy"
+    assert (tmp_path / "mbrl_report.json").is_file()
+    assert report.final.samples == 180
+
+
+def test_cli_collect_train_model_train_policy(tmp_path, capsys, monkeypatch):
+    import training.agent as ag
+    from verifier.cli import build_parser, main
+
+    monkeypatch.setattr(ag, "PolicyConfig", lambda: replace(TINY_POLICY))
+    parser = build_parser()
+    for name in ("collect", "train-model", "train-policy"):
+        assert name in parser._subparsers._group_actions[0].choices
+    out = tmp_path / "run"
+    common = ["--env", ENV, "--seed", "1", "--out", str(out), "--no-progress"]
+    assert main(["collect", "--samples", "250", *common]) == 0
+    assert "collect: 250 transitions" in capsys.readouterr().out
+    assert main(["train-model", "--samples", "250", "--hidden", "16", *common]) == 0
+    line = capsys.readouterr().out
+    assert "val MSE" in line and "bound 3sigma" in line and "conformal" in line
+    assert len(LearnedModel.load(out / "model.pt").info) > 0
+    assert main(["train-policy", "--episodes", "1,2", "--eval-starts", "2", *common]) == 0
+    line = capsys.readouterr().out
+    assert "learnt model return" in line and "real env return" in line and "collisions/episode" in line
+    assert {p.name for p in out.iterdir()} >= {
+        "data.npz",
+        "model.pt",
+        "error_bound.json",
+        "policy_ep1.zip",
+        "policy_ep2.zip",
+        "policy_report.json",
+    }
+    with pytest.raises(SystemExit):
+        main(["train-policy", "--episodes", "0,x", *common])
+    assert np.isfinite(eb.load(out / "error_bound.json", "conformal").d).all()
