@@ -441,6 +441,8 @@ def write_land_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[str]
                              f"G.T. {gt.get('true_safe_fraction', float('nan')):.2f}")
                     zoom_on_initial_set(ax, geometry, pad=0.25)
                     ax.set_aspect("equal")
+                if (i, j) != (0, 0) and ax.get_legend() is not None:
+                    ax.get_legend().remove()  # one legend per figure, on the first panel
         name = f"{kind}_grid.png"
         save_figure(fig, out_dir / name)
         written.append(name)
@@ -487,6 +489,16 @@ def _figure_names(plan: EnvPlan) -> list[str]:
     return ["environment.png", "frt_grid.png", "brt_grid.png"]
 
 
+def _code_hash(writer: Callable[..., Any]) -> str:
+    """Hash of the figure code (``writer`` and ``verifier.plots``): new plotting code redoes the figures."""
+    import inspect
+
+    from verifier import plots
+
+    text = inspect.getsource(writer) + Path(plots.__file__).read_text(encoding="utf-8")
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 def _make_figures_stage(plan: EnvPlan, env_dir: Path) -> Stage:
     folder = env_dir / "figures"
     inputs = []
@@ -494,8 +506,9 @@ def _make_figures_stage(plan: EnvPlan, env_dir: Path) -> Stage:
         for k in plan.episodes:
             v = env_dir / f"model_{n}" / f"verify_ep{k}"
             inputs += [v / "report.json", v / "report.npz", v / "ground_truth.npz"]
-    config = {"env_id": plan.env_id, "samples": plan.samples, "episodes": plan.episodes, "version": 1}
     writer = write_aerial_figures if plan.env_id == AERIAL else write_land_figures
+    config = {"env_id": plan.env_id, "samples": plan.samples, "episodes": plan.episodes,
+              "code": _code_hash(writer)}
 
     def run() -> dict[str, Any]:
         return {"figures": writer(plan, env_dir, folder)}
