@@ -216,6 +216,40 @@ def cmd_mbrl(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_pipeline(
+    env_id: str,
+    run: str | Path,
+    samples: int = 1000,
+    episodes: tuple[int, ...] = (100, 300, 600),
+    seed: int = 0,
+    threads: int | None = 1,
+    progress: bool = True,
+) -> Any:
+    """collect + train-model + train-policy into ``run`` (one Algorithm-1 iteration); prints a summary."""
+    from training.agent import PolicyConfig
+    from training.mbrl import MBRLConfig, run_mbrl
+
+    if threads is not None:
+        torch.set_num_threads(threads)
+    config = MBRLConfig(
+        env_id=env_id,
+        samples=samples,
+        iterations=1,
+        seed=seed,
+        policy=replace(PolicyConfig(), episodes=tuple(episodes), threads=threads),
+    )
+    report = run_mbrl(config, run, progress=progress)
+    it = report.final
+    print(
+        f"training: {it.samples} samples, val MSE {it.val_mse:.3e}, val std {_fmt(it.val_std)}, "
+        f"bound 3sigma {_fmt(it.bound_3sigma)} | {it.policy_episodes} episodes, checkpoints "
+        f"{sorted(it.checkpoints)} | real env from S0: success {it.real_eval['success_rate']:.0%}, "
+        f"collisions/episode {it.real_eval['collision_rate']:.2f} | "
+        + ", ".join(f"{k} {v:.0f}s" for k, v in it.seconds.items())
+    )
+    return report
+
+
 def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("collect", help="collect transitions (s, a, Δs) from an environment")
     _common(p, "number of transitions (default 1000)")
