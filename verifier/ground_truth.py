@@ -24,6 +24,7 @@ from training.interfaces import DynamicsModel, StatePolicy
 from verifier.closed_loop import TrueStep, policy_actions
 
 SEGMENT_CHECKS = 4  # points checked along each step's straight segment for contact with C
+RESIDUAL_TOLERANCE = 1e-9  # rounding allowed when asking whether the bound covers the true residuals
 
 
 def sample_starts(geometry: NavGeometry, count: int, rng: np.random.Generator) -> np.ndarray:
@@ -221,16 +222,18 @@ def evaluate(
     starts: int = 2000,
     rng: np.random.Generator | None = None,
     adversarial_sequences: int = 12,
-) -> None:
+) -> TrueRollouts | None:
     """Fill ``report.ground_truth`` and ``report.adversarial`` (a :class:`~verifier.verify.SafetyReport`).
 
     The claimed S_safe is ``report.is_safe_start`` (with its default margin). The true-dynamics part is
     skipped when ``true_step`` is None. The ground-truth verdict is "unsafe" iff some start collides.
+    Returns the true-dynamics rollouts (their starts and labels, for plots), or None.
     """
     rng = np.random.default_rng(0) if rng is None else rng
     points = sample_starts(geometry, starts, rng)
     claimed = report.is_safe_start(points, geometry=geometry)
     steps = int(round(report.horizon / geometry.dt))
+    truth = None
     if true_step is not None:
         truth = true_rollouts(geometry, true_step, policy, points, steps=steps, model=model)
         gt = compare_with_claim(claimed, truth.unsafe)
@@ -240,7 +243,7 @@ def evaluate(
             verdict_agrees=(truth.unsafe.any() == (report.verdict == "unsafe")),
             reached_goal_fraction=float(truth.reached_goal.mean()),
             max_true_residual=truth.max_residual.tolist(),
-            bound_covers_residuals=bool(np.all(truth.max_residual <= bound)),
+            bound_covers_residuals=bool(np.all(truth.max_residual <= bound + RESIDUAL_TOLERANCE)),
             residual_steps=truth.residual_steps,
             seconds=truth.seconds,
         )
@@ -252,3 +255,4 @@ def evaluate(
     )
     report.adversarial = adv
     report.timings["adversarial"] = adv["seconds"]
+    return truth

@@ -201,7 +201,7 @@ def default_grid(geometry: NavGeometry, resolution: int | Sequence[int] | None =
 def bound_values(error_bound: Any, dim: int) -> tuple[np.ndarray, str]:
     """The per-dimension bound d and its kind from an ``ErrorBound`` or a plain sequence."""
     kind = str(getattr(error_bound, "kind", "given"))
-    raw = getattr(error_bound, "bound", error_bound)
+    raw = getattr(error_bound, "d", error_bound)  # training.error_bound.ErrorBound keeps d in .d
     d = np.asarray(raw, dtype=np.float64).reshape(-1)
     if d.size == 1:
         d = np.repeat(d, dim)

@@ -1,0 +1,129 @@
+"""VerifiedPolicy: starts only in S_safe, fails closed, works in vector envs and passes check_env."""
+
+from __future__ import annotations
+
+import re
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import safe_nav_envs  # noqa: F401  (registers the envs)
+from safe_nav_envs.geometry import LAND_GEOMETRY
+from tests.test_verify import GRID, HORIZON, KinematicModel, heading, towards
+from verifier.verify import verify
+from verifier.wrapper import EmptySafeSetError, VerifiedPolicy
+
+GEOM = LAND_GEOMETRY
+
+
+@pytest.fixture(scope="module")
+def east_report():
+    return verify(GEOM, KinematicModel(), heading(0.0), (0.001, 0.001), grid=GRID, horizon=HORIZON,
+                  with_true_dynamics=False)
+
+
+@pytest.fixture(scope="module")
+def doomed_report():
+    return verify(GEOM, KinematicModel(), towards((4.0, 1.5)), (0.0, 0.0), grid=GRID, horizon=HORIZON,
+                  with_true_dynamics=False)
+
+
+EAST = heading(0.0)
+
+
+def make(report, policy=EAST):
+    return VerifiedPolicy(gym.make("SafeLandNav-v0"), policy, report=report)
+
+
+def test_resets_only_in_s_safe(east_report) -> None:
+    env = make(east_report)
+    starts = np.array([env.reset(seed=i if i % 10 == 0 else None)[0] for i in range(200)])
+    assert np.all(GEOM.sdf_initial(starts) <= 1e-6)
+    assert np.all(starts[:, 1] < 0.4)  # the closed-form S_safe of the eastward controller: y0 < 0.4
+    assert np.all(env.is_safe_start(starts.astype(np.float64)))
+    assert len(np.unique(starts, axis=0)) > 150  # really random, not one start
+    # the same seed gives the same start
+    np.testing.assert_array_equal(env.reset(seed=7)[0], env.reset(seed=7)[0])
+
+
+def test_explicit_starts(east_report) -> None:
+    env = make(east_report)
+    obs, _ = env.reset(options={"initial_state": np.array([0.0, -0.3])})
+    np.testing.assert_allclose(obs, [0.0, -0.3], atol=1e-6)
+    with pytest.raises(ValueError, match="not in the verified safe set"):
+        env.reset(options={"initial_state": np.array([0.0, 0.6])})
+    with pytest.raises(ValueError, match="not in the verified safe set"):
+        env.reset(options={"initial_state": np.array([3.0, 3.0])})  # outside S0
+
+
+def test_empty_safe_set_fails_closed(doomed_report) -> None:
+    assert doomed_report.safe_fraction == 0.0
+    env = make(doomed_report, towards((4.0, 1.5)))
+    with pytest.raises(EmptySafeSetError, match="S_safe is empty"):
+        env.reset(seed=0)
+
+
+def test_vector_env_autoreset_stays_safe(east_report) -> None:
+    envs = gym.vector.SyncVectorEnv([lambda: make(east_report) for _ in range(4)])
+    obs, _ = envs.reset(seed=3)
+    starts = [obs]
+    done = np.zeros(4, dtype=bool)
+    for _ in range(150):  # episodes end (arena left or time limit): the vector env resets them itself
+        obs, _, term, trunc, _ = envs.step(np.tile([1.0, 0.0], (4, 1)).astype(np.float32))
+        starts.append(obs[done])  # next-step autoreset: the step after an episode's end returns its start
+        done = term | trunc
+    envs.close()
+    starts = np.concatenate(starts)
+    assert len(starts) > 4
+    assert np.all(GEOM.sdf_initial(starts) <= 1e-6) and np.all(starts[:, 1] < 0.4)
+    vec = gym.make_vec("SafeLandNav-v0", num_envs=3, vectorization_mode="sync",
+                       wrappers=[lambda e: VerifiedPolicy(e, heading(0.0), report=east_report)])
+    obs, _ = vec.reset(seed=1)
+    assert np.all(obs[:, 1] < 0.4)
+    vec.close()
+
+
+def test_autoreset_starts_are_safe(east_report) -> None:
+    env = make(east_report)
+    env.reset(seed=0)
+    starts = []
+    for _ in range(30):
+        obs, _ = env.reset()
+        starts.append(obs)
+        done = False
+        while not done:
+            obs, _, term, trunc, info = env.step(env.policy(obs))
+            done = term or trunc
+    assert np.all(np.array(starts)[:, 1] < 0.4)
+
+
+def test_check_env_passes(east_report) -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    from safe_nav_envs.land_nav import SafeLandNavEnv
+    from tests.test_envs_common import WARNING_WHITELIST
+
+    whitelist = WARNING_WHITELIST + [
+        # check_env always says so of a wrapper: the wrapper is what is being checked here.
+        r"is different from the unwrapped version",
+    ]
+    with warnings.catch_warnings(record=True) as records:
+        warnings.simplefilter("always")
+        check_env(VerifiedPolicy(SafeLandNavEnv(), EAST, report=east_report), skip_render_check=True)
+    unexpected = [str(r.message) for r in records if not any(re.search(p, str(r.message)) for p in whitelist)]
+    assert unexpected == []
+
+
+def test_needs_a_report_or_a_model() -> None:
+    with pytest.raises(ValueError, match="either a report or"):
+        VerifiedPolicy(gym.make("SafeLandNav-v0"), heading(0.0))
+
+
+def test_runs_the_verification_itself() -> None:
+    env = VerifiedPolicy(gym.make("SafeLandNav-v0"), heading(0.0), model=KinematicModel(),
+                         error_bound=(0.001, 0.001), grid=61, horizon=HORIZON, with_true_dynamics=False)
+    assert env.report.verdict == "unsafe"
+    obs, _ = env.reset(seed=0)
+    assert env.is_safe_start(obs.astype(np.float64))

@@ -1,0 +1,151 @@
+"""``safe-nav verify`` and ``safe-nav run``: the verifier's subcommands (``reproduce`` lives beside it).
+
+Run folder layout (written by ``safe-nav collect / train-model / train-policy``, read here)::
+
+    runs/<env>/<name>/data.npz  model.pt  error_bound.json  policy_ep100.zip ...
+    runs/<env>/<name>/verify_<policy>/report.json  report.npz  verification.png ...
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from verifier.verify import SafetyReport
+
+
+def add_commands(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("verify", help="verify a trained policy on its learnt model (FRT, BRT, S_safe)")
+    p.add_argument("--run", required=True, type=Path, help="run folder with model.pt and error_bound.json")
+    p.add_argument("--policy", default="policy_ep600.zip", help="policy file, relative to --run or a path")
+    _add_verify_options(p)
+    p.set_defaults(func=cmd_verify)
+
+    p = subparsers.add_parser("run", help="the whole pipeline: collect, train model and policy, verify, plot")
+    p.add_argument("env", help="environment id, e.g. SafeLandNav-v0")
+    p.add_argument("--samples", type=int, default=1000, help="random transitions for the model")
+    p.add_argument("--episodes", default="100,300,600", help="policy checkpoints (episodes in the model)")
+    p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<env>/default)")
+    _add_verify_options(p)
+    p.set_defaults(func=cmd_run)
+
+    try:
+        from verifier.reproduce import add_reproduce_command
+    except ImportError:  # the reproduce pipeline is optional at import time of the CLI
+        return
+    add_reproduce_command(subparsers)
+
+
+def _add_verify_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--bound", choices=("3sigma", "conformal"), default="3sigma", help="error bound kind")
+    p.add_argument("--grid", type=int, default=None, help="grid nodes per dimension (default 201 / 81)")
+    p.add_argument("--scheme", default="weno5", choices=("first", "eno2", "weno3", "weno5"))
+    p.add_argument("--gt-starts", type=int, default=2000, help="ground-truth starts in S0 (0 to skip)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+
+
+def verify_run(
+    run: Path,
+    policy_file: str | Path,
+    bound_kind: str = "3sigma",
+    grid: int | None = None,
+    scheme: str = "weno5",
+    gt_starts: int = 2000,
+    seed: int = 0,
+    plots: bool = True,
+) -> tuple[SafetyReport, Path]:
+    """Verify one policy of a run folder; writes ``verify_<policy>/report.json`` (+ .npz, figures)."""
+    import torch
+
+    from training.envs import make_env
+    from training.error_bound import load as load_bound
+    from training.model import LearnedModel
+    from training.policy import load_policy
+    from verifier import ground_truth
+    from verifier.verify import verify
+
+    torch.set_num_threads(1)
+    run = Path(run)
+    model_path = run / "model.pt"
+    if not model_path.is_file():
+        raise FileNotFoundError(f"{model_path} not found: train a model first (safe-nav train-model)")
+    model = LearnedModel.load(model_path)
+    policy_path = Path(policy_file)
+    if not policy_path.is_absolute() and not policy_path.exists():
+        policy_path = run / policy_path
+    policy = load_policy(policy_path, env_id=model.env_id)
+    bound = load_bound(run / "error_bound.json", kind=bound_kind, env_id=model.env_id)
+    env = make_env(model.env_id)
+    geometry = env.unwrapped.geometry
+    report = verify(env, model, policy, bound, grid=grid, scheme=scheme)
+    truth = None
+    if gt_starts > 0:
+        truth = ground_truth.evaluate(report, geometry, policy, model, env.unwrapped.true_step,
+                                      starts=gt_starts, rng=np.random.default_rng(seed))
+    out = run / f"verify_{policy_path.stem}"
+    path = report.save(out / "report.json")
+    if plots:
+        from verifier.plots import write_report_figures
+
+        write_report_figures(report, geometry, out, *((truth.starts, truth.unsafe) if truth else ()))
+    env.close()
+    return report, path
+
+
+def format_report(report: SafetyReport) -> str:
+    """A small text table of a report's answers."""
+    rows = [
+        ("verdict (augmented learnt model)", report.verdict),
+        ("FRT margin", f"{report.margin:.4f}"),
+        ("FRT hits obstacles", ", ".join(map(str, report.hit_obstacles)) or "none"),
+    ]
+    if report.frt_true:
+        rows.append(("verdict (true dynamics FRT)", report.frt_true["verdict"]))
+    rows += [
+        ("safe fraction of S0", f"{report.safe_fraction:.4f}"),
+        ("FRT and BRT agree", "yes" if report.consistent else "NO: " + "; ".join(report.notes)),
+        (f"error bound ({report.bound_kind})", ", ".join(f"{x:.2e}" for x in report.error_bound)),
+    ]
+    gt = report.ground_truth
+    if gt:
+        rows += [
+            ("ground-truth verdict", gt["verdict"] + (" (agrees)" if gt["verdict_agrees"] else " (DIFFERS)")),
+            ("ground-truth safe fraction", f"{gt['true_safe_fraction']:.4f}"),
+            ("false-safe rate", f"{gt['false_safe_rate']:.4f} ({gt['false_safe']} of {gt['starts']})"),
+            ("conservatism (false unsafe)", f"{gt['conservatism']:.4f}"),
+            ("IoU of S_safe with ground truth", f"{gt['iou']:.4f}"),
+            ("bound covers true residuals", "yes" if gt["bound_covers_residuals"] else "no"),
+        ]
+    if report.adversarial:
+        adv = report.adversarial
+        rows.append(("adversarial defects", f"{adv['defects']} of {adv['starts']} safe starts"))
+    rows.append(("verification time (s)", f"{report.timings.get('total', float('nan')):.2f}"))
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def cmd_verify(args: argparse.Namespace) -> int:
+    t0 = time.perf_counter()
+    report, path = verify_run(args.run, args.policy, args.bound, args.grid, args.scheme, args.gt_starts,
+                              args.seed, not args.no_plots)
+    print(format_report(report))
+    print(f"report: {path} ({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from training.commands import run_pipeline
+
+    episodes = tuple(int(e) for e in str(args.episodes).split(",") if e.strip())
+    run = args.out or Path("runs") / args.env / "default"
+    t0 = time.perf_counter()
+    run_pipeline(args.env, run, samples=args.samples, episodes=episodes, seed=args.seed)
+    report, path = verify_run(run, f"policy_ep{max(episodes)}.zip", args.bound, args.grid, args.scheme,
+                              args.gt_starts, args.seed, not args.no_plots)
+    print(format_report(report))
+    print(f"report: {path}; figures in {path.parent} ({time.perf_counter() - t0:.1f} s in all)")
+    return 0
