@@ -1,10 +1,18 @@
 """Policy training with stable-baselines3 on the learnt model, with episode-count checkpoints.
 
-Algorithm: SAC (see ``PolicyConfig``). Measured on SafeLandNav-v0 with a 1000-sample model (2 CPU
-cores, one torch thread): see ``benchmarks/training.py`` and the module ``training.commands``. SAC, an
-off-policy learner, uses every transition many times and reached the goal from most of S0 within the
-600 episodes the paper trains for, while PPO, on-policy, needs many more episodes than that for the
-same result (it mostly stays in the first local optimum of the progress reward within 600 episodes).
+Algorithm: SAC, chosen by measurement (SafeLandNav-v0, a 1000-sample model, 64x64 networks, one torch
+thread, success = reaching the goal in the real env from 50 random S0 starts):
+
+- SAC, 4 learnt-model envs, 2 gradient steps per vector step (the defaults below): 0% at 100 episodes,
+  100% at 300 and at 600 episodes, for seeds 0 and 1 (about 3.5 min for 600 episodes on 2 idle cores).
+  With 1 gradient step per vector step (4 or 8 envs) it stalled in front of obstacle 2 (0% at 600).
+- PPO (64x64, batch 256): 100% at 600 episodes with 8 envs x 256 steps per rollout, but 0% even after
+  2000 episodes with 4 envs x 128 steps; and with on-policy rollouts of thousands of steps, its
+  checkpoints after 100 and 300 episodes have had only a handful of updates.
+
+SAC, off-policy, reuses every transition and learns the task within the paper's 600 episodes with one
+setting across seeds, so it is the default; any SB3 algorithm can still be trained on
+``LearnedModelVecEnv`` by hand and verified through ``training.policy.load_policy``.
 
 ``train_policy`` runs SAC on a ``LearnedModelVecEnv`` (one batched model call per step for all its
 envs) and saves ``policy_ep{N}.zip`` atomically as soon as ``N`` episodes have ended in the learnt model
