@@ -91,6 +91,9 @@ def test_bad_model_files_raise(fitted, tmp_path):
     torch.save(payload | {"state_dim": 3}, wrong_dims)
     with pytest.raises(ValueError, match="state_dim 3"):
         LearnedModel.load(wrong_dims)
+    torch.save(payload | {"action_dim": 3}, wrong_dims)
+    with pytest.raises(ValueError, match="action_dim 3"):
+        LearnedModel.load(wrong_dims)
     wrong_weights = tmp_path / "weights.pt"
     torch.save(payload | {"hidden": [8, 8]}, wrong_weights)
     with pytest.raises(ValueError, match="do not match"):

@@ -23,6 +23,10 @@ ANGLE_ACTION_DIMS: dict[str, tuple[int, ...]] = {
 }
 
 
+# Action dimensions of the SafeNav envs ([v, psi] and [v, psi, phi]), for checks without making an env.
+KNOWN_ACTION_DIMS: dict[str, int] = {"SafeLandNav-v0": 2, "SafeAerialNav-v0": 3}
+
+
 def make_env(env_id: str, **kwargs: object) -> gym.Env:
     """``gym.make`` after importing ``safe_nav_envs`` (which registers the SafeNav ids)."""
     import safe_nav_envs  # noqa: F401  (registration side effect)

@@ -28,7 +28,7 @@ import torch
 from torch import nn
 
 from training.data import TransitionData
-from training.envs import KNOWN_GEOMETRIES, angle_dims_for
+from training.envs import KNOWN_ACTION_DIMS, KNOWN_GEOMETRIES, angle_dims_for
 from training.io import atomic_write
 
 MODEL_FORMAT = "safe-nav-dynamics-model"
@@ -240,6 +240,9 @@ class LearnedModel:
         if geometry is not None:
             if state_dim != geometry.dim:
                 raise ValueError(f"{path}: state_dim {state_dim} but {model_env} has {geometry.dim} states")
+            want = KNOWN_ACTION_DIMS.get(model_env, action_dim)
+            if action_dim != want:
+                raise ValueError(f"{path}: action_dim {action_dim} but {model_env} has {want} actions")
             if not math.isclose(dt, geometry.dt):
                 raise ValueError(f"{path}: dt {dt} but {model_env} has dt {geometry.dt}")
         try:
