@@ -1,0 +1,220 @@
+"""Benchmark of the level-set solver on the closed-form problem (issue 3), optionally against hj_reachability.
+
+Problem: ds/dt = A s + e, A = -I + w J (J the rotation in the first two dimensions), w = 0.5, target the
+ball |s| <= r = 0.25, horizon T = 2, CFL 0.75, on [-4, 4]^n. With a ball disturbance |e| <= delta = 0.1 the
+BRT value function is known in closed form,
+
+    V(s, -T) = max(exp(-T) |s| - delta (1 - exp(-T)), 0) - r,
+
+and "error" below is max |V - V_exact| over the nodes with |V_exact| < 0.1 (the band around the zero level
+set, away from the kink at the tube's flat core). The timed runs use the box disturbance |e_i| <= 0.1 (as
+the issue asks); the error is measured on a separate ball run of the same scheme, grid and dtype.
+
+Each case prints one JSON line:
+    grid, scheme, dtype, steps, wall_s (best of --repeat after a warm-up), point_updates_per_s
+    (nodes x steps x RK stages / wall), peak_mem_mb (see below), max_error (ball run), inside (tube nodes).
+
+Peak memory: numba allocates its arrays outside Python's allocator, so tracemalloc cannot see them. Each
+case runs in a fresh subprocess that first imports everything and compiles (a tiny warm-up solve); the
+reported ``peak_rss_delta_mb`` is the growth of the process's maximum resident set size
+(resource.getrusage ru_maxrss) over that baseline during the case, i.e. the solve's own peak. ``peak_rss_mb``
+is the absolute peak of the subprocess, and ``est_mem_mb`` the solver's own allocation estimate.
+
+With --vs-hj the same problem is run with hj_reachability 0.7.0 (presets very_high = WENO5 + TVD-RK3 for
+"weno5", low = first order + Euler for "first", its backwards_reachable_tube postprocessor) in the same
+process tree, jax in the same dtype as ours (float32 unless --dtype float64, via jax_enable_x64), and the
+ratio hj_wall / our_wall is printed.
+
+    python benchmarks/solver.py                       # 201^2 and 61^3, weno5 and first
+    python benchmarks/solver.py --vs-hj               # plus hj_reachability and the speed-up ratios
+    python benchmarks/solver.py --case 101^3 --schemes weno5     # the memory check
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+W, DELTA, R, T = 0.5, 0.1, 0.25, 2.0
+HJ_PRESET = {"weno5": "very_high", "first": "low", "eno2": "medium", "weno3": "high"}
+
+
+def problem(ndim: int, n: int):
+    from verifier import Grid
+
+    grid = Grid.from_bounds((-4.0,) * ndim, (4.0,) * ndim, (n,) * ndim)
+    a = -np.eye(ndim)
+    a[0, 1], a[1, 0] = -W, W
+    pts = grid.points
+    field = pts @ a.T
+    radius = np.linalg.norm(pts, axis=-1)
+    target = radius - R
+    exact = np.maximum(np.exp(-T) * radius - DELTA * (1 - np.exp(-T)), 0.0) - R
+    return grid, a, field, target, exact
+
+
+def band_error(values, exact, band=0.1) -> float:
+    mask = np.abs(exact) < band
+    return float(np.max(np.abs(np.asarray(values, dtype=np.float64)[mask] - exact[mask])))
+
+
+def _maxrss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+
+
+# --------------------------------------------------------------------------------------------- ours
+def run_ours(ndim, n, scheme, dtype, repeat):
+    from verifier import Ball, Box, brt
+    from verifier.schemes import get_scheme
+    from verifier.solver import estimate_memory
+
+    grid, _a, field, target, exact = problem(ndim, n)
+    # Warm-up (numba compilation, page faults of the first arrays) on a tiny grid, then the baseline RSS.
+    g0, _, f0, t0, _ = problem(ndim, 9)
+    brt(g0, f0, t0, T, disturbance=Box(DELTA), scheme=scheme, dtype=dtype)
+    brt(g0, f0, t0, T, disturbance=Ball(DELTA), scheme=scheme, dtype=dtype)
+    base = _maxrss_mb()
+    walls = []
+    res = None
+    for _ in range(repeat + 1):  # first run: warm-up at full size
+        t = time.perf_counter()
+        res = brt(grid, field, target, T, disturbance=Box(DELTA), scheme=scheme, cfl=0.75, dtype=dtype)
+        walls.append(time.perf_counter() - t)
+    peak = _maxrss_mb()
+    ball = brt(grid, field, target, T, disturbance=Ball(DELTA), scheme=scheme, cfl=0.75, dtype=dtype)
+    wall = min(walls[1:]) if repeat > 0 else walls[0]
+    stages = get_scheme(scheme).RK_ORDER
+    return {
+        "solver": "safenav",
+        "grid": "x".join(map(str, grid.shape)),
+        "scheme": scheme,
+        "dtype": dtype,
+        "steps": res.steps,
+        "wall_s": round(wall, 4),
+        "point_updates_per_s": float(f"{grid.size * res.steps * stages / wall:.4g}"),
+        "peak_rss_delta_mb": round(peak - base, 1),
+        "peak_rss_mb": round(peak, 1),
+        "est_mem_mb": round(estimate_memory(grid.shape, ndim, dtype, 0, callables=False) / 2**20, 1),
+        "max_error": float(f"{band_error(ball.values, exact):.3e}"),
+        "inside": int(np.count_nonzero(res.values <= 0)),
+        "inside_ball": int(np.count_nonzero(ball.values <= 0)),
+    }
+
+
+# --------------------------------------------------------------------------------------------- hj
+def run_hj(ndim, n, scheme, dtype, repeat):
+    import jax
+
+    jax.config.update("jax_enable_x64", dtype == "float64")
+    import hj_reachability as hj
+    import jax.numpy as jnp
+
+    grid, a, field, target, exact = problem(ndim, n)
+    jdt = jnp.float64 if dtype == "float64" else jnp.float32
+
+    class Linear(hj.ControlAndDisturbanceAffineDynamics):
+        def __init__(self, dist_space):
+            super().__init__("max", "min", hj.sets.Box(jnp.zeros(1), jnp.zeros(1)), dist_space)
+
+        def open_loop_dynamics(self, state, time):
+            return jnp.asarray(a, dtype=jdt) @ state
+
+        def control_jacobian(self, state, time):
+            return jnp.zeros((ndim, 1), dtype=jdt)
+
+        def disturbance_jacobian(self, state, time):
+            return jnp.eye(ndim, dtype=jdt)
+
+    hgrid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
+        hj.sets.Box(jnp.full(ndim, -4.0, dtype=jdt), jnp.full(ndim, 4.0, dtype=jdt)), (n,) * ndim)
+    settings = hj.SolverSettings.with_accuracy(
+        HJ_PRESET[scheme], hamiltonian_postprocessor=hj.solver.backwards_reachable_tube)
+    box = Linear(hj.sets.Box(jnp.full(ndim, -DELTA, dtype=jdt), jnp.full(ndim, DELTA, dtype=jdt)))
+    ballsys = Linear(hj.sets.Ball(jnp.zeros(ndim, dtype=jdt), DELTA))
+    v0 = jnp.asarray(target, dtype=jdt)
+
+    def solve(dyn):
+        out = hj.step(settings, dyn, hgrid, 0.0, v0, -T, progress_bar=False)
+        return np.asarray(out.block_until_ready())
+
+    solve(box)  # compile
+    walls = []
+    vals = None
+    for _ in range(max(repeat, 1)):
+        t = time.perf_counter()
+        vals = solve(box)
+        walls.append(time.perf_counter() - t)
+    vball = solve(ballsys)
+    return {
+        "solver": f"hj_reachability {hj.__version__ if hasattr(hj, '__version__') else '0.7.0'}",
+        "preset": HJ_PRESET[scheme],
+        "grid": "x".join(map(str, grid.shape)),
+        "scheme": scheme,
+        "dtype": dtype,
+        "wall_s": round(min(walls), 4),
+        "max_error": float(f"{band_error(vball, exact):.3e}"),
+        "inside": int(np.count_nonzero(vals <= 0)),
+        "inside_ball": int(np.count_nonzero(vball <= 0)),
+    }
+
+
+# --------------------------------------------------------------------------------------------- driver
+def _subprocess(kind, ndim, n, scheme, dtype, repeat):
+    cmd = [sys.executable, __file__, "--_worker", kind, str(ndim), str(n), scheme, dtype, str(repeat)]
+    env = dict(os.environ)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    if out.returncode != 0:
+        raise RuntimeError(f"{kind} {ndim}-D {n} {scheme} failed:\n{out.stderr[-4000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _parse_case(text):
+    n, _, d = text.partition("^")
+    return int(d or 2), int(n)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--vs-hj", action="store_true", help="also run hj_reachability 0.7.0 and print ratios")
+    p.add_argument("--case", action="append", help="grid as N^d, e.g. 201^2, 61^3, 101^3 (repeatable)")
+    p.add_argument("--schemes", default="weno5,first")
+    p.add_argument("--dtype", default="float32", choices=["float32", "float64"])
+    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--_worker", nargs=6, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args._worker:
+        kind, ndim, n, scheme, dtype, repeat = args._worker
+        fn = run_ours if kind == "ours" else run_hj
+        print(json.dumps(fn(int(ndim), int(n), scheme, dtype, int(repeat))))
+        return 0
+    cases = [_parse_case(c) for c in (args.case or ["201^2", "61^3"])]
+    for ndim, n in cases:
+        for scheme in args.schemes.split(","):
+            ours = _subprocess("ours", ndim, n, scheme, args.dtype, args.repeat)
+            print(json.dumps(ours), flush=True)
+            if args.vs_hj:
+                theirs = _subprocess("hj", ndim, n, scheme, args.dtype, args.repeat)
+                print(json.dumps(theirs), flush=True)
+                ratio = {
+                    "ratio": f"hj/ours {ours['grid']} {scheme}",
+                    "wall_ratio": round(theirs["wall_s"] / ours["wall_s"], 2),
+                    "error_ours": ours["max_error"],
+                    "error_hj": theirs["max_error"],
+                    "inside_ours": ours["inside"],
+                    "inside_hj": theirs["inside"],
+                }
+                print(json.dumps(ratio), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,231 @@
+"""brt / frt: duality, monotonicity, sampled trajectories, save times, backends, bad input."""
+
+import numpy as np
+import pytest
+
+from verifier import Ball, Box, Grid, ReachResult, brt, frt
+from verifier.solver import GridTooLargeError, NonFiniteValueError
+
+GRID = Grid.from_bounds((-3.0, -3.0), (3.0, 3.0), (61, 61))
+
+
+def swirl(s):
+    """A non-symmetric, nonlinear field: drift to the right, a swirl and a y-dependent push."""
+    x, y = s[:, 0], s[:, 1]
+    return np.stack([0.8 + 0.3 * np.sin(y), 0.6 * x - 0.2 * y + 0.1 * x * x], axis=1)
+
+
+def disc(c, r):
+    c = np.asarray(c, dtype=float)
+    return lambda s: np.linalg.norm(s - c, axis=1) - r
+
+
+def test_result_fields_and_step_count():
+    res = brt(GRID, swirl, disc((1, 0), 0.5), 0.5, disturbance=(0.1, 0.05), scheme="weno5")
+    assert isinstance(res, ReachResult)
+    assert res.values.shape == GRID.shape and res.values.dtype == np.float32
+    assert res.times[0] == 0.0 and res.times[-1] == 0.5 and len(res.times) == res.steps + 1
+    assert np.all(np.diff(res.times) <= res.dt * (1 + 1e-12))
+    f = swirl(GRID.points.reshape(-1, 2))
+    alpha = np.abs(f) + [0.1, 0.05]
+    assert res.dt == pytest.approx(0.75 / np.max(alpha[:, 0] / 0.1 + alpha[:, 1] / 0.1))
+    assert res.steps == int(np.ceil(0.5 / res.dt))
+    assert res.tube.sum() > 0 and res.saved == {}
+
+
+def test_array_and_callable_inputs_agree():
+    f = swirl(GRID.points.reshape(-1, 2)).reshape(61, 61, 2)
+    l0 = disc((1, 0), 0.5)(GRID.points.reshape(-1, 2)).reshape(61, 61)
+    a = brt(GRID, f, l0, 0.3, disturbance=0.1, dtype="float64")
+    b = brt(GRID, swirl, disc((1, 0), 0.5), 0.3, disturbance=Box(0.1), dtype="float64")
+    np.testing.assert_array_equal(a.values, b.values)
+
+
+def test_frt_is_brt_of_reversed_field():
+    a = frt(GRID, swirl, disc((-1, 0), 0.4), 0.6, disturbance=0.05, dtype="float64")
+    b = brt(GRID, lambda s: -swirl(s), disc((-1, 0), 0.4), 0.6, disturbance=0.05, dtype="float64")
+    np.testing.assert_array_equal(a.values, b.values)
+    assert a.kind == "frt"
+
+
+def test_tube_contains_target_and_grows_with_horizon():
+    target = disc((0.5, 0.5), 0.4)
+    res = brt(GRID, swirl, target, 1.0, disturbance=0.05, save_times=[0.25, 0.5], dtype="float64")
+    l0 = target(GRID.points.reshape(-1, 2)).reshape(GRID.shape)
+    assert np.all(res.values <= l0 + 1e-12)  # V never increases: the target stays in the tube
+    v25, v50 = res.saved[0.25], res.saved[0.5]
+    assert np.all(res.values <= v50 + 1e-12) and np.all(v50 <= v25 + 1e-12)
+    assert res.tube.sum() > (v50 <= 0).sum() > (v25 <= 0).sum() > (l0 <= 0).sum()
+    assert 0.25 in res.times and 0.5 in res.times
+    # a separate, shorter solve gives a sub-tube too
+    short = brt(GRID, swirl, target, 0.5, disturbance=0.05, dtype="float64")
+    assert not np.any(short.tube & ~res.tube)
+
+
+def test_larger_disturbance_never_shrinks_the_tube():
+    tubes = [
+        brt(GRID, swirl, disc((0.5, 0.5), 0.4), 0.8, disturbance=d, dtype="float64").tube
+        for d in (0.0, 0.1, 0.3)
+    ]
+    for small, big in zip(tubes[:-1], tubes[1:], strict=True):
+        assert not np.any(small & ~big) and big.sum() > small.sum()
+    ball = brt(GRID, swirl, disc((0.5, 0.5), 0.4), 0.8, disturbance=Ball(0.1), dtype="float64").tube
+    boxed = brt(GRID, swirl, disc((0.5, 0.5), 0.4), 0.8, disturbance=Box(0.1), dtype="float64").tube
+    # the ball lies inside the box of the same radius
+    assert not np.any(tubes[0] & ~ball) and not np.any(ball & ~boxed)
+
+
+def test_frt_brt_duality_on_non_symmetric_field():
+    """FRT(A) meets B iff BRT(B) meets A (decided away from the resolution limit)."""
+    horizon, delta = 1.0, 0.05
+    grid = Grid.from_bounds((-3.0, -3.0), (3.0, 3.0), (41, 41))
+    a_set = disc((-1.5, -0.5), 0.35)
+    pts = grid.points.reshape(-1, 2)
+    la = a_set(pts).reshape(grid.shape)
+    fw = frt(grid, swirl, a_set, horizon, disturbance=delta).values
+    decided, hits = 0, 0
+    for cx in np.linspace(-1.8, 0.6, 5):
+        for cy in np.linspace(-2.2, 0.6, 5):
+            b_set = disc((cx, cy), 0.3)
+            lb = b_set(pts).reshape(grid.shape)
+            bw = brt(grid, swirl, b_set, horizon, disturbance=delta).values
+            m_frt = np.min(np.maximum(fw, lb))  # <= 0 iff FRT(A) meets B on the grid
+            m_brt = np.min(np.maximum(bw, la))
+            if min(abs(m_frt), abs(m_brt)) > grid.spacing[0]:
+                decided += 1
+                hits += m_frt <= 0
+                assert (m_frt <= 0) == (m_brt <= 0), (cx, cy, m_frt, m_brt)
+    assert decided >= 12 and 0 < hits < decided, (decided, hits)
+
+
+def test_sampled_disturbed_trajectories_stay_in_frt():
+    horizon, delta = 1.0, np.array([0.1, 0.05])
+    start = disc((-1.0, -0.5), 0.3)
+    res = frt(GRID, swirl, start, horizon, disturbance=delta, scheme="weno5", dtype="float64")
+    rng = np.random.default_rng(1)
+    ang, rad = rng.uniform(0, 2 * np.pi, 300), 0.3 * np.sqrt(rng.uniform(0, 1, 300))
+    s = np.stack([-1.0 + rad * np.cos(ang), -0.5 + rad * np.sin(ang)], axis=1)
+    dt, steps = 0.005, int(horizon / 0.005)
+    corner = rng.choice([-1.0, 1.0], size=s.shape)
+    visited = [s.copy()]
+    for k in range(steps):
+        if k % 20 == 0:  # switch to a fresh random corner of the box
+            flip = rng.random(s.shape) < 0.5
+            corner = np.where(flip, -corner, corner)
+        e = corner * delta
+        k1 = swirl(s) + e
+        k2 = swirl(s + 0.5 * dt * k1) + e
+        s = s + dt * k2
+        visited.append(s.copy())
+    visited = np.concatenate(visited)
+    idx = GRID.nearest_index(visited)
+    padded = np.pad(res.values, 1, constant_values=np.inf)
+    # min of the FRT values over the 3x3 block of nodes around the nearest node: allows one grid cell
+    block = np.min(
+        [padded[idx[:, 0] + 1 + i, idx[:, 1] + 1 + j] for i in (-1, 0, 1) for j in (-1, 0, 1)], axis=0
+    )
+    assert np.all(block <= 0), int(np.sum(block > 0))
+
+
+@pytest.mark.parametrize("scheme", ["first", "eno2", "weno3", "weno5"])
+def test_torch_backend_matches_numba(scheme):
+    kw = dict(disturbance=Ball(0.1), scheme=scheme, dtype="float64")
+    a = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.4, **kw)
+    b = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.4, backend="torch", **kw)
+    assert b.backend == "torch" and a.steps == b.steps
+    np.testing.assert_allclose(a.values, b.values, atol=1e-12)
+    g3 = Grid.from_bounds((-2, -2, -2), (2, 2, 2), (13, 11, 9))
+
+    def f3(s):
+        return np.stack([1 - 0.5 * s[:, 1], 0.3 * s[:, 0], -0.4 * s[:, 2]], axis=1)
+
+    kw3 = dict(disturbance=(0.1, 0.0, 0.05), scheme=scheme, dtype="float64")
+    c = brt(g3, f3, disc((0.5, 0, 0), 0.8), 0.5, **kw3)
+    d = brt(g3, f3, disc((0.5, 0, 0), 0.8), 0.5, backend="torch", **kw3)
+    np.testing.assert_allclose(c.values, d.values, atol=1e-12)
+
+
+def test_torch_float32_and_progress_and_saves(capsys):
+    a = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.3, disturbance=0.1, save_times=[0.1], progress=True)
+    b = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.3, disturbance=0.1, save_times=[0.1], backend="torch")
+    np.testing.assert_allclose(a.values, b.values, atol=2e-5)
+    np.testing.assert_allclose(a.saved[0.1], b.saved[0.1], atol=2e-5)
+    assert a.saved[0.1].shape == GRID.shape
+    assert "brt weno5" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------------ bad input
+FIELD = np.zeros((*GRID.shape, 2))
+TARGET = np.ones(GRID.shape)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(field=np.zeros((61, 61, 3))), r"field has shape \(61, 61, 3\), expected"),
+        (dict(field=np.zeros((2, 61, 61))), "components first"),
+        (dict(field=lambda s: s[:, :1]), "field callable returned shape"),
+        (dict(target=np.ones((61, 60))), "target has shape"),
+        (dict(target=lambda s: s), "target callable returned shape"),
+        (dict(horizon=0.0), "horizon must be finite and > 0"),
+        (dict(horizon=-1.0), "horizon"),
+        (dict(horizon=np.nan), "horizon"),
+        (dict(disturbance=(0.1, -0.1)), "must be >= 0"),
+        (dict(disturbance=-0.2), "must be >= 0"),
+        (dict(disturbance=(0.1, 0.1, 0.1)), "3 half-widths but the grid has 2"),
+        (dict(disturbance=Ball(0.1).__class__.__new__(Ball)), None),
+        (dict(scheme="weno7"), "unknown scheme 'weno7'; valid schemes: first, eno2, weno3, weno5"),
+        (dict(cfl=0.0), "cfl"),
+        (dict(cfl=1.5), "cfl"),
+        (dict(dtype="int32"), "dtype"),
+        (dict(save_times=[3.0]), "save_times"),
+        (dict(backend="jax"), "unknown backend"),
+        (dict(device="cuda:0", backend="numba"), "CPU only"),
+    ],
+)
+def test_bad_inputs_raise_value_error(kwargs, match):
+    args = dict(grid=GRID, field=FIELD, target=TARGET, horizon=1.0)
+    args.update(kwargs)
+    if match is None:  # an un-initialised Ball (no radius) also fails cleanly
+        with pytest.raises((ValueError, AttributeError)):
+            brt(**args)
+        return
+    with pytest.raises(ValueError, match=match):
+        brt(**args)
+
+
+def test_negative_ball_radius():
+    with pytest.raises(ValueError, match=">= 0"):
+        Ball(-0.1)
+
+
+def test_non_finite_field_and_target_say_how_many_and_where():
+    f = FIELD.copy()
+    f[3, 4, 1] = np.nan
+    f[10, 2, 0] = np.inf
+    with pytest.raises(ValueError, match=r"field contains 2 non-finite value\(s\).*\(3, 4, 1\)"):
+        brt(GRID, f, TARGET, 1.0)
+    t = TARGET.copy()
+    t[5, 6] = np.nan
+    with pytest.raises(ValueError, match=r"target contains 1 non-finite.*grid node \(5, 6\)"):
+        brt(GRID, FIELD, t, 1.0)
+    with pytest.raises(ValueError, match="target contains"):
+        brt(GRID, FIELD, lambda s: np.where(s[:, 0] > 2.9, np.nan, 1.0), 1.0)
+
+
+def test_grid_too_large_is_refused_before_allocating():
+    huge = Grid.from_bounds((-1,) * 3, (1,) * 3, (20000,) * 3)
+    with pytest.raises(GridTooLargeError, match=r"would need about .* TiB .* available") as err:
+        brt(huge, lambda s: -s, lambda s: np.linalg.norm(s, axis=1) - 0.5, 1.0)
+    assert isinstance(err.value, ValueError)
+
+
+def test_nan_during_solve_names_time_and_index():
+    # finite float32 inputs whose differences overflow: Inf/NaN appear in the first step
+    t = np.ones(GRID.shape, dtype=np.float64)
+    t[30, 30] = -3e38
+    t[30, 31] = 3e38
+    with pytest.raises(NonFiniteValueError, match=r"time t = -[0-9.e-]+ .*step 1.*grid index \(\d+, \d+\)"):
+        brt(GRID, swirl, t, 1.0, dtype="float32")
+    with pytest.raises(FloatingPointError):
+        brt(GRID, swirl, t, 1.0, dtype="float32", backend="torch")

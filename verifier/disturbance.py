@@ -1,0 +1,96 @@
+"""Disturbance sets for ds/dt = F(s) + e.
+
+Both sets enter the solver only through their support function in the Hamiltonian and through the
+Lax-Friedrichs dissipation bounds:
+
+* ``Box(delta)``:  E = {|e_i| <= delta_i};  min_{e in E} p.e = -sum_i delta_i |p_i|;  alpha_i += delta_i.
+* ``Ball(delta)``: E = {|e|_2 <= delta};    min_{e in E} p.e = -delta |p|_2;          alpha_i += delta
+  (|e_i| <= delta on the ball, so the same per-axis bound as the box that contains it).
+
+The BRT of an unsafe target lets the disturbance *help* reach it, hence the minimum (design.md sec. 4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Box", "Ball", "as_disturbance"]
+
+
+def _check_nonneg(name: str, delta: np.ndarray) -> None:
+    if not np.all(np.isfinite(delta)):
+        raise ValueError(f"{name} disturbance bound must be finite, got {delta.tolist()}")
+    if np.any(delta < 0):
+        raise ValueError(f"{name} disturbance bound must be >= 0, got {delta.tolist()}")
+
+
+@dataclass(frozen=True)
+class Box:
+    """The box {e : |e_i| <= delta_i}; ``delta`` a scalar (same for every axis) or one value per axis."""
+
+    delta: object
+
+    def __post_init__(self) -> None:
+        d = np.atleast_1d(np.asarray(self.delta, dtype=np.float64))
+        if d.ndim != 1:
+            raise ValueError(f"Box disturbance must be a scalar or a 1-D sequence, got shape {d.shape}")
+        _check_nonneg("Box", d)
+        object.__setattr__(self, "delta", tuple(float(x) for x in d))
+
+    def half_widths(self, ndim: int) -> np.ndarray:
+        """The per-axis half-widths delta_i, shape ``(ndim,)``."""
+        d = np.asarray(self.delta, dtype=np.float64)
+        if d.size == 1:
+            return np.full(ndim, d[0])
+        if d.size != ndim:
+            raise ValueError(f"Box disturbance has {d.size} half-widths but the grid has {ndim} dimensions")
+        return d.copy()
+
+    def support(self, p: np.ndarray) -> np.ndarray:
+        """min_{e in E} p.e for gradients ``p`` of shape (..., n)."""
+        return -np.sum(self.half_widths(p.shape[-1]) * np.abs(p), axis=-1)
+
+
+@dataclass(frozen=True)
+class Ball:
+    """The Euclidean ball {e : |e|_2 <= delta}, ``delta`` a non-negative scalar."""
+
+    delta: float
+
+    def __post_init__(self) -> None:
+        d = np.asarray(self.delta, dtype=np.float64)
+        if d.ndim != 0:
+            raise ValueError(f"Ball disturbance radius must be a scalar, got shape {d.shape}")
+        _check_nonneg("Ball", np.atleast_1d(d))
+        object.__setattr__(self, "delta", float(d))
+
+    def half_widths(self, ndim: int) -> np.ndarray:
+        """Per-axis bound on |e_i| over the ball (= delta), shape ``(ndim,)``; used for alpha_i."""
+        return np.full(ndim, self.delta)
+
+    def support(self, p: np.ndarray) -> np.ndarray:
+        """min_{e in E} p.e = -delta |p| for gradients ``p`` of shape (..., n)."""
+        return -self.delta * np.linalg.norm(p, axis=-1)
+
+
+def as_disturbance(disturbance, ndim: int) -> Box | Ball:
+    """Normalise ``None``, a scalar, a per-axis sequence, a ``Box`` or a ``Ball`` to a checked set."""
+    if disturbance is None:
+        return Box(0.0)
+    if isinstance(disturbance, Ball):
+        return disturbance
+    if isinstance(disturbance, Box):
+        box = disturbance
+    else:
+        try:
+            arr = np.asarray(disturbance, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise ValueError(
+                f"disturbance must be a scalar, a sequence of per-axis half-widths, Box or Ball; got "
+                f"{disturbance!r}"
+            ) from err
+        box = Box(arr)
+    box.half_widths(ndim)  # raises on a length mismatch
+    return box

@@ -1,0 +1,15 @@
+"""First-order upwind differences (paired with forward Euler in time).
+
+With the divided differences ``D_i = (u_i - u_{i-1}) / dx``, the left and right derivatives at node i are
+``p- = D_i`` and ``p+ = D_{i+1}``: exact for linear functions, first order in general.
+"""
+
+NAME = "first"
+WIDTH = 1  # ghost cells per side
+ORDER = 1  # spatial order (smooth solutions)
+RK_ORDER = 1  # forward Euler
+
+
+def one_sided(v1):
+    """The upwind derivative from the one difference on the upwind side."""
+    return v1

@@ -1,0 +1,409 @@
+"""Backward and forward reachable tubes of a closed loop ds/dt = F(s) + e, e in E, on a grid.
+
+Equations (design.md sec. 4; the details of the numerical Hamiltonian are in ``verifier.hamiltonian``):
+
+    BRT of the target {l <= 0} over the horizon T, the disturbance helping to reach it:
+        dV/dt + min{0, H(s, grad V)} = 0,   V(s, 0) = l(s),   t from 0 to -T,
+        H(s, p) = p . F(s) - sum_i delta_i |p_i|   (Box)      or   p . F(s) - delta |p|   (Ball);
+        BRT(T) = {s : V(s, -T) <= 0}.
+    In the backward time tau = -t the solver integrates dV/dtau = min{0, H} from tau = 0 to T with
+        - upwind derivatives (p-, p+) of the chosen scheme, extrapolate-away-from-zero ghost cells;
+        - the local Lax-Friedrichs rate min{0, H(s, p_bar) + sum_i alpha_i (p+_i - p-_i)/2},
+          alpha_i = |F_i(s)| + delta_i fixed per grid point (F does not depend on time);
+        - the tube by min{0, .} inside every RK stage (as ToolboxLS termRestrictUpdate and
+          hj_reachability's backwards_reachable_tube), so V never increases;
+        - a fixed step dt = cfl / max_s sum_i alpha_i(s) / dx_i, the last step shortened to land on T.
+
+    FRT of the initial set {l0 <= 0}: the states reachable from it within T under some disturbance are
+    the BRT of the time-reversed system ds/dt = -F(s) - e (the same disturbance set), so
+        frt(grid, F, l0, T) = brt(grid, -F, l0, T).
+
+Arrays in, arrays out: ``field`` is an array (*grid.shape, n) or a callable (M, n) -> (M, n) evaluated once
+on the grid points, ``target`` an array grid.shape or a callable (M, n) -> (M,).
+"""
+
+from __future__ import annotations
+
+import os
+import time as _time
+from dataclasses import dataclass
+from dataclasses import field as dc_field
+
+import numpy as np
+
+from verifier.disturbance import Ball, Box, as_disturbance
+from verifier.grid import Grid
+from verifier.schemes import SCHEME_IDS, get_scheme
+from verifier.time_integration import RK_STAGES, step_schedule
+
+__all__ = ["ReachResult", "brt", "frt", "NonFiniteValueError", "GridTooLargeError", "estimate_memory"]
+
+BACKENDS = ("numba", "torch")
+
+
+class NonFiniteValueError(ValueError, FloatingPointError):
+    """A NaN or Inf appeared in the values during the solve (the message gives the time and grid index)."""
+
+
+class GridTooLargeError(ValueError, MemoryError):
+    """The solve's arrays would not fit in the available memory (checked before allocating)."""
+
+
+@dataclass
+class ReachResult:
+    """Result of :func:`brt` / :func:`frt`.
+
+    values: V(s, -horizon), array ``grid.shape``; the tube is ``{values <= 0}`` (``res.tube``).
+    steps: number of time steps taken.  times: the backward times tau = 0, tau_1, ..., horizon reached
+    (V(s, -tau) after each step; tau_k - tau_{k-1} = dt except before a save time and at the end).
+    saved: ``{tau: values}`` for every requested save time (and ``{}`` if none was asked).
+    dt: the nominal CFL step.  kind: "brt" or "frt".
+    """
+
+    values: np.ndarray
+    steps: int
+    times: np.ndarray
+    saved: dict = dc_field(default_factory=dict)
+    dt: float = 0.0
+    horizon: float = 0.0
+    scheme: str = "weno5"
+    kind: str = "brt"
+    grid: Grid | None = None
+    disturbance: Box | Ball | None = None
+    backend: str = "numba"
+    wall_time: float = 0.0
+
+    @property
+    def tube(self) -> np.ndarray:
+        """Boolean mask of the grid nodes inside the tube, ``values <= 0``."""
+        return self.values <= 0
+
+
+# ---------------------------------------------------------------------------------------------- inputs
+def _first_bad(arr: np.ndarray, grid: Grid, what: str) -> None:
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        count = int(bad.sum())
+        first = tuple(int(i) for i in np.argwhere(bad)[0])
+        node = first[: grid.ndim]
+        state = [grid.lo[k] + node[k] * grid.spacing[k] for k in range(grid.ndim)]
+        raise ValueError(
+            f"{what} contains {count} non-finite value(s) (NaN/Inf); the first at index {first} "
+            f"(grid node {node}, state {np.round(state, 6).tolist()})"
+        )
+
+
+def _field_array(grid: Grid, field) -> np.ndarray:
+    n, shape = grid.ndim, grid.shape
+    if callable(field):
+        pts = grid.points.reshape(-1, n)
+        out = np.asarray(field(pts), dtype=np.float64)
+        if out.shape != (len(pts), n):
+            raise ValueError(
+                f"field callable returned shape {out.shape} for {len(pts)} states; expected ({len(pts)}, {n})"
+            )
+        out = out.reshape(*shape, n)
+    else:
+        out = np.asarray(field, dtype=np.float64)
+        if out.shape != (*shape, n):
+            hint = ""
+            if out.shape == (n, *shape):
+                hint = " (components first: use np.moveaxis(field, 0, -1))"
+            raise ValueError(
+                f"field has shape {out.shape}, expected (*grid.shape, n) = {(*shape, n)}{hint}"
+            )
+    _first_bad(out, grid, "field")
+    return out
+
+
+def _level_set_array(grid: Grid, target, name: str) -> np.ndarray:
+    if callable(target):
+        pts = grid.points.reshape(-1, grid.ndim)
+        out = np.asarray(target(pts), dtype=np.float64)
+        if out.shape != (len(pts),):
+            raise ValueError(f"{name} callable returned shape {out.shape}; expected ({len(pts)},)")
+        out = out.reshape(grid.shape)
+    else:
+        out = np.asarray(target, dtype=np.float64)
+        if out.shape != grid.shape:
+            raise ValueError(f"{name} has shape {out.shape}, expected the grid shape {grid.shape}")
+    _first_bad(out, grid, name)
+    return out
+
+
+def _available_memory() -> int:
+    """Bytes of memory available to a new allocation (MemAvailable, else free physical pages)."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return 1 << 62
+
+
+def estimate_memory(shape, ndim: int, dtype="float32", n_saved: int = 0, callables: bool = True) -> int:
+    """Bytes the solve allocates for a grid of ``shape``: inputs in float64, working copies in ``dtype``."""
+    size = int(np.prod(shape, dtype=object))
+    item = np.dtype(dtype).itemsize
+    per_node = (
+        (ndim * 8 if callables else 0)  # grid.points
+        + ndim * 8  # field in float64 (input / negated copy)
+        + ndim * item  # field in the solve dtype
+        + 8  # level set in float64
+        + 3 * item  # V and two RK stage buffers
+        + item  # the returned values
+        + n_saved * item
+    )
+    return size * per_node
+
+
+def _fmt_bytes(b: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if b < 1024 or unit == "TiB":
+            return f"{b:.1f} {unit}"
+        b /= 1024
+    return f"{b:.1f} TiB"
+
+
+# ---------------------------------------------------------------------------------------------- solver
+def brt(grid: Grid, field, target, horizon: float, disturbance=0.0, scheme: str = "weno5",
+        cfl: float = 0.75, dtype="float32", device="cpu", save_times=None, progress: bool = False,
+        backend: str | None = None) -> ReachResult:
+    """Backward reachable tube of the target {target <= 0} over ``horizon`` (see the module docstring).
+
+    Args:
+        grid: the :class:`Grid`.
+        field: F on the grid, array (*grid.shape, n), or a callable (M, n) -> (M, n) called once.
+        target: level-set function of the target set (negative inside), array grid.shape or callable.
+        horizon: T > 0.
+        disturbance: per-axis box half-widths (a sequence, a scalar, or ``Box``), or ``Ball(delta)``.
+        scheme: "first" (+ Euler), "eno2" (+ RK2), "weno3" / "weno5" (+ TVD-RK3).
+        cfl: CFL number in (0, 1]; dt = cfl / max_s sum_i alpha_i(s) / dx_i.
+        dtype: "float32" or "float64" for the time loop.
+        device: "cpu", or a torch device such as "cuda" / "cuda:1" (uses the torch backend).
+        save_times: backward times tau in [0, horizon] at which to keep V(., -tau) in ``res.saved``.
+        progress: show a tqdm progress bar.
+        backend: "numba" (CPU default) or "torch" (default off the CPU; also runs on the CPU).
+    """
+    if not isinstance(grid, Grid):
+        raise ValueError(f"grid must be a verifier.Grid, got {type(grid).__name__}")
+    n = grid.ndim
+    sch = get_scheme(scheme)
+    try:
+        horizon = float(horizon)
+    except (TypeError, ValueError):
+        raise ValueError(f"horizon must be a number > 0, got {horizon!r}") from None
+    if not np.isfinite(horizon) or horizon <= 0:
+        raise ValueError(f"horizon must be finite and > 0, got {horizon}")
+    try:
+        cfl = float(cfl)
+    except (TypeError, ValueError):
+        raise ValueError(f"cfl must be a number in (0, 1], got {cfl!r}") from None
+    if not (0.0 < cfl <= 1.0):
+        raise ValueError(f"cfl must be in (0, 1], got {cfl}")
+    try:
+        dtype = np.dtype(dtype)
+    except TypeError:
+        raise ValueError(f"dtype must be 'float32' or 'float64', got {dtype!r}") from None
+    if dtype not in (np.float32, np.float64):
+        raise ValueError(f"dtype must be 'float32' or 'float64', got {dtype}")
+    dist = as_disturbance(disturbance, n)
+    saves = [] if save_times is None else [float(s) for s in np.atleast_1d(np.asarray(save_times, float))]
+    for s in saves:
+        if not (0.0 <= s <= horizon) or not np.isfinite(s):
+            raise ValueError(f"save_times must lie in [0, horizon={horizon}], got {s}")
+    dev = str(device)
+    if backend is None:
+        backend = "numba" if dev == "cpu" else "torch"
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
+    if backend == "numba" and dev != "cpu":
+        raise ValueError(f"the numba backend runs on the CPU only; use backend='torch' for device={dev!r}")
+    if backend == "torch" and dev.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ValueError(f"device={dev!r} requested but torch sees no CUDA device")
+
+    # Memory check before any large allocation.
+    need = estimate_memory(grid.shape, n, dtype, len(saves), callables=callable(field) or callable(target))
+    avail = _available_memory()
+    if need > 0.9 * avail:
+        raise GridTooLargeError(
+            f"grid {grid.shape} ({grid.size:,} nodes, {n}-D, {dtype}) would need about {_fmt_bytes(need)} "
+            f"for the solve but only {_fmt_bytes(avail)} of memory is available; use a coarser grid"
+        )
+    if backend == "torch" and dev.startswith("cuda"):
+        import torch
+
+        free, _total = torch.cuda.mem_get_info(torch.device(dev))
+        need_dev = grid.size * np.dtype(dtype).itemsize * (3 * n + 12)
+        if need_dev > 0.9 * free:
+            raise GridTooLargeError(
+                f"grid {grid.shape} would need about {_fmt_bytes(need_dev)} on {dev} but only "
+                f"{_fmt_bytes(free)} is free there"
+            )
+
+    F = _field_array(grid, field)
+    l0 = _level_set_array(grid, target, "target")
+    return _solve(grid, F, l0, horizon, dist, sch, cfl, dtype, dev, saves, progress, backend, "brt")
+
+
+def frt(grid: Grid, field, initial, horizon: float, disturbance=0.0, scheme: str = "weno5",
+        cfl: float = 0.75, dtype="float32", device="cpu", save_times=None, progress: bool = False,
+        backend: str | None = None) -> ReachResult:
+    """Forward reachable tube of {initial <= 0}: the BRT of the reversed field -F (same disturbance set).
+
+    A state s is in the FRT over T iff some disturbed trajectory from the initial set reaches s within T;
+    reversing time, s -> initial set under ds/dt = -F(s) - e, and -E = E for a box or a ball.
+    """
+    if callable(field):
+        fwd = field
+
+        def reversed_field(states):
+            return -np.asarray(fwd(states), dtype=np.float64)
+
+        rev = reversed_field
+    else:
+        rev = -np.asarray(field, dtype=np.float64)
+    res = brt(grid, rev, initial, horizon, disturbance=disturbance, scheme=scheme, cfl=cfl, dtype=dtype,
+              device=device, save_times=save_times, progress=progress, backend=backend)
+    res.kind = "frt"
+    return res
+
+
+def cfl_time_step(field: np.ndarray, alpha_extra: np.ndarray, spacing: np.ndarray, cfl: float) -> float:
+    """dt = cfl / max_s sum_i alpha_i(s) / dx_i with alpha_i = |F_i(s)| + delta_i (float64)."""
+    rate = np.zeros(field.shape[:-1])
+    for i in range(field.shape[-1]):
+        rate += (np.abs(field[..., i]) + alpha_extra[i]) / spacing[i]
+    top = float(rate.max())
+    return np.inf if top == 0.0 else cfl / top
+
+
+def _solve(grid, F, l0, horizon, dist, sch, cfl, dtype, device, saves, progress, backend, kind):
+    n = grid.ndim
+    spacing = grid.spacing
+    alpha_extra = dist.half_widths(n)
+    if isinstance(dist, Ball):
+        ball, dbox, dball = 1, np.zeros(n), dist.delta
+    else:
+        ball, dbox, dball = 0, alpha_extra.copy(), 0.0
+    dt = cfl_time_step(F, alpha_extra, spacing, cfl)
+    if not np.isfinite(dt):  # F = 0 and no disturbance: nothing moves
+        dt = horizon
+    times = step_schedule(dt, horizon, saves)
+    stages = RK_STAGES[sch.RK_ORDER]
+    save_set = {s: None for s in saves}
+    saved: dict[float, np.ndarray] = {}
+    if 0.0 in save_set:
+        saved[0.0] = l0.astype(dtype)
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(times) - 1, desc=f"{kind} {sch.NAME}", unit="step")
+    t_start = _time.perf_counter()
+    try:
+        if backend == "numba":
+            values = _run_numba(grid, F, l0, times, stages, sch, spacing, alpha_extra, dbox, dball, ball,
+                                dtype, saves, saved, bar)
+        else:
+            values = _run_torch(grid, F, l0, times, stages, sch, spacing, alpha_extra, dbox, dball, ball,
+                                dtype, device, saves, saved, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = _time.perf_counter() - t_start
+    return ReachResult(values=values, steps=len(times) - 1, times=times, saved=saved, dt=float(dt),
+                       horizon=horizon, scheme=sch.NAME, kind=kind, grid=grid, disturbance=dist,
+                       backend=backend, wall_time=wall)
+
+
+def _nonfinite_error(grid, count, first, tau, step):
+    idx = tuple(int(i) for i in np.unravel_index(first, grid.shape))
+    state = [round(float(grid.lo[k] + idx[k] * grid.spacing[k]), 6) for k in range(grid.ndim)]
+    return NonFiniteValueError(
+        f"non-finite values (NaN/Inf) appeared during the solve at time t = {-tau:.6g} "
+        f"(tau = {tau:.6g}, step {step}): {count} node(s) with a non-finite rate or value, the first at "
+        f"grid index {idx} (state {state})"
+    )
+
+
+def _run_numba(grid, F, l0, times, stages, sch, spacing, alpha_extra, dbox, dball, ball, dtype, saves,
+               saved, bar):
+    import numba
+
+    from verifier._numba_kernels import stage_arrays, stage_function
+
+    tp = dtype.type
+    dims, strides = stage_arrays(grid.shape, dtype)
+    field = np.ascontiguousarray(np.moveaxis(F, -1, 0), dtype=dtype).reshape(-1)
+    inv_dx = (1.0 / spacing).astype(dtype)
+    a_ex = np.asarray(alpha_extra, dtype=dtype)
+    db = np.asarray(dbox, dtype=dtype)
+    v = np.ascontiguousarray(l0, dtype=dtype).reshape(-1).copy()
+    u1 = np.empty_like(v)
+    u2 = np.empty_like(v)
+    rows = v.size // grid.shape[-1]
+    chk = np.zeros((rows, 2), dtype=np.int64)
+    nchunks = int(min(rows, 8 * numba.get_num_threads()))
+    sid = SCHEME_IDS[sch.NAME]
+    width = sch.WIDTH
+    save_at = {float(s) for s in saves}
+
+    kernel = stage_function(sid, dtype)
+
+    def stage(u, base, out, h, a, b):
+        kernel(u, base, out, field, dims, strides, inv_dx, a_ex, db, tp(dball), tp(h), tp(a), tp(b), chk,
+                 nchunks, width, sid)
+
+    for k in range(len(times) - 1):
+        h = times[k + 1] - times[k]
+        if len(stages) == 1:
+            stage(v, v, u1, h, 0.0, 1.0)
+            v, u1 = u1, v
+        elif len(stages) == 2:
+            stage(v, v, u1, h, 0.0, 1.0)
+            stage(u1, v, u2, h, 0.5, 0.5)
+            v, u2 = u2, v
+        else:
+            stage(v, v, u1, h, 0.0, 1.0)
+            stage(u1, v, u2, h, 0.75, 0.25)
+            stage(u2, v, u1, h, 1.0 / 3.0, 2.0 / 3.0)
+            v, u1 = u1, v
+        if chk[:, 0].any():
+            m = int(np.flatnonzero(chk[:, 0])[0])
+            first = m * grid.shape[-1] + int(chk[m, 1])
+            raise _nonfinite_error(grid, int(chk[:, 0].sum()), first, times[k + 1], k + 1)
+        if times[k + 1] in save_at:
+            saved[float(times[k + 1])] = v.reshape(grid.shape).copy()
+        if bar is not None:
+            bar.update(1)
+    return v.reshape(grid.shape).copy()
+
+
+def _run_torch(grid, F, l0, times, stages, sch, spacing, alpha_extra, dbox, dball, ball, dtype, device,
+               saves, saved, bar):
+    from verifier._torch_backend import TorchStepper
+
+    stepper = TorchStepper(F, alpha_extra, dbox, dball, ball, sch, 1.0 / spacing, dtype, device)
+    v = stepper.to_device(l0.astype(dtype))
+    save_at = {float(s) for s in saves}
+    for k in range(len(times) - 1):
+        h = float(times[k + 1] - times[k])
+        v = stepper.step(v, h, stages)
+        bad = stepper.first_nonfinite(v)
+        if bad is not None:
+            raise _nonfinite_error(grid, bad[0], bad[1], times[k + 1], k + 1)
+        if times[k + 1] in save_at:
+            saved[float(times[k + 1])] = stepper.to_host(v).copy()
+        if bar is not None:
+            bar.update(1)
+    return stepper.to_host(v).copy()
