@@ -48,8 +48,13 @@ def test_every_artefact_is_written(quick_run: tuple[ReproduceResult, float]) -> 
         for k in plan.episodes:
             assert (model_dir / f"policy_ep{k}.zip").is_file()
             vdir = model_dir / f"verify_ep{k}"
-            for name in ("verification.json", "verification.npz", "report.json", "report.npz",
-                         "ground_truth.npz"):
+            for name in (
+                "verification.json",
+                "verification.npz",
+                "report.json",
+                "report.npz",
+                "ground_truth.npz",
+            ):
                 assert (vdir / name).is_file(), f"{vdir}/{name}"
     for name in ("environment.png", "frt_grid.png", "brt_grid.png"):
         path = out / LAND / "figures" / name

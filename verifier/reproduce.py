@@ -81,13 +81,27 @@ def default_plan(env_id: str, quick: bool = False) -> EnvPlan:
     """The paper's plan for ``env_id``; ``quick``: small sizes that run in about a minute (CI)."""
     if env_id == LAND:
         if quick:
-            return EnvPlan(LAND, samples=(300,), episodes=(10, 30), grid=61, gt_starts=300,
-                           model_epochs=60, policy_learning_starts=300)
+            return EnvPlan(
+                LAND,
+                samples=(300,),
+                episodes=(10, 30),
+                grid=61,
+                gt_starts=300,
+                model_epochs=60,
+                policy_learning_starts=300,
+            )
         return EnvPlan(LAND, samples=(300, 600, 1000), episodes=(100, 300, 600), grid=201, gt_starts=2000)
     if env_id == AERIAL:
         if quick:
-            return EnvPlan(AERIAL, samples=(300,), episodes=(10,), grid=31, gt_starts=300,
-                           model_epochs=60, policy_learning_starts=300)
+            return EnvPlan(
+                AERIAL,
+                samples=(300,),
+                episodes=(10,),
+                grid=31,
+                gt_starts=300,
+                model_epochs=60,
+                policy_learning_starts=300,
+            )
         return EnvPlan(AERIAL, samples=(1000,), episodes=(600,), grid=81, gt_starts=2000)
     raise ValueError(f"unknown env {env_id!r}; choose from {ENV_IDS}")
 
@@ -106,7 +120,10 @@ class ReproduceConfig:
 
     @classmethod
     def create(
-        cls, envs: Sequence[str] = ENV_IDS, quick: bool = False, out: str | os.PathLike[str] = "results",
+        cls,
+        envs: Sequence[str] = ENV_IDS,
+        quick: bool = False,
+        out: str | os.PathLike[str] = "results",
         **kwargs: Any,
     ) -> ReproduceConfig:
         return cls(out=Path(out), plans=tuple(default_plan(e, quick) for e in envs), quick=quick, **kwargs)
@@ -281,8 +298,12 @@ def _geometry_and_true_step(env_id: str) -> tuple[Any, Any]:
 def _data_stage(plan: EnvPlan, n: int, folder: Path, seeds: Seeds) -> Stage:
     from training.data import collect_random
 
-    config = {"env_id": plan.env_id, "samples": n, "seed": seeds.data,
-              "episode_steps": plan.collect_episode_steps}
+    config = {
+        "env_id": plan.env_id,
+        "samples": n,
+        "seed": seeds.data,
+        "episode_steps": plan.collect_episode_steps,
+    }
 
     def run() -> dict[str, Any]:
         data = collect_random(plan.env_id, n, seed=seeds.data, episode_steps=plan.collect_episode_steps)
@@ -311,8 +332,14 @@ def _model_stage(plan: EnvPlan, n: int, folder: Path, seeds: Seeds) -> Stage:
         write_json(folder / "train_report.json", summary)
         return {"val_std": summary["val_std"], "val_mse": summary["val_mse"]}
 
-    return Stage(f"{plan.env_id}/model_{n}/model", folder, config, [folder / "data.npz"],
-                 ["model.pt", "error_bound.json", "train_report.json"], run)
+    return Stage(
+        f"{plan.env_id}/model_{n}/model",
+        folder,
+        config,
+        [folder / "data.npz"],
+        ["model.pt", "error_bound.json", "train_report.json"],
+        run,
+    )
 
 
 def _policy_stage(plan: EnvPlan, n: int, folder: Path, seeds: Seeds) -> Stage:
@@ -330,8 +357,16 @@ def _policy_stage(plan: EnvPlan, n: int, folder: Path, seeds: Seeds) -> Stage:
             raise KeyboardInterrupt
         summary = asdict(report)
         write_json(folder / "policy_report.json", summary)
-        return {k: summary[k] for k in ("episodes", "timesteps", "mean_return_last100",
-                                         "collisions_per_episode_last100", "success_rate_last100")}
+        return {
+            k: summary[k]
+            for k in (
+                "episodes",
+                "timesteps",
+                "mean_return_last100",
+                "collisions_per_episode_last100",
+                "success_rate_last100",
+            )
+        }
 
     return Stage(f"{plan.env_id}/model_{n}/policy", folder, config, [folder / "model.pt"], outputs, run)
 
@@ -352,14 +387,32 @@ def _verify_stage(plan: EnvPlan, n: int, k: int, folder: Path) -> Stage:
         model = LearnedModel.load(inputs[0], env_id=plan.env_id)
         bound = eb.load(inputs[1], kind=plan.bound_kind, env_id=plan.env_id)
         policy = load_policy(inputs[2], env_id=plan.env_id)
-        report = verify(geometry, model, policy, bound, grid=plan.grid, horizon=plan.horizon,
-                        scheme=plan.scheme, true_step=true_step)
+        report = verify(
+            geometry,
+            model,
+            policy,
+            bound,
+            grid=plan.grid,
+            horizon=plan.horizon,
+            scheme=plan.scheme,
+            true_step=true_step,
+        )
         report.save(folder / "verification.json")
-        return {"verdict": report.verdict, "hit_obstacles": report.hit_obstacles,
-                "safe_fraction": report.safe_fraction, "timings": report.timings}
+        return {
+            "verdict": report.verdict,
+            "hit_obstacles": report.hit_obstacles,
+            "safe_fraction": report.safe_fraction,
+            "timings": report.timings,
+        }
 
-    return Stage(f"{plan.env_id}/model_{n}/verify_ep{k}", folder, config, inputs,
-                 ["verification.json", "verification.npz"], run)
+    return Stage(
+        f"{plan.env_id}/model_{n}/verify_ep{k}",
+        folder,
+        config,
+        inputs,
+        ["verification.json", "verification.npz"],
+        run,
+    )
 
 
 def _ground_truth_stage(plan: EnvPlan, n: int, k: int, folder: Path, seeds: Seeds) -> Stage:
@@ -371,19 +424,33 @@ def _ground_truth_stage(plan: EnvPlan, n: int, k: int, folder: Path, seeds: Seed
     from verifier.verify import SafetyReport
 
     model_dir = folder.parent
-    config = {"starts": plan.gt_starts, "seed": seeds.ground_truth,
-              "adversarial_sequences": plan.adversarial_sequences}
-    inputs = [model_dir / "model.pt", model_dir / checkpoint_name(k),
-              folder / "verification.json", folder / "verification.npz"]
+    config = {
+        "starts": plan.gt_starts,
+        "seed": seeds.ground_truth,
+        "adversarial_sequences": plan.adversarial_sequences,
+    }
+    inputs = [
+        model_dir / "model.pt",
+        model_dir / checkpoint_name(k),
+        folder / "verification.json",
+        folder / "verification.npz",
+    ]
 
     def run() -> dict[str, Any]:
         geometry, true_step = _geometry_and_true_step(plan.env_id)
         model = LearnedModel.load(inputs[0], env_id=plan.env_id)
         policy = load_policy(inputs[1], env_id=plan.env_id)
         report = SafetyReport.load(folder / "verification.json")
-        gt_evaluate(report, geometry, policy, model, true_step, starts=plan.gt_starts,
-                    rng=np.random.default_rng(seeds.ground_truth),
-                    adversarial_sequences=plan.adversarial_sequences)
+        gt_evaluate(
+            report,
+            geometry,
+            policy,
+            model,
+            true_step,
+            starts=plan.gt_starts,
+            rng=np.random.default_rng(seeds.ground_truth),
+            adversarial_sequences=plan.adversarial_sequences,
+        )
         # The same starts again (same seed) for the figures: evaluate() draws them first from its rng.
         starts = sample_starts(geometry, plan.gt_starts, np.random.default_rng(seeds.ground_truth))
         steps = int(round(report.horizon / geometry.dt))
@@ -396,8 +463,14 @@ def _ground_truth_stage(plan: EnvPlan, n: int, k: int, folder: Path, seeds: Seed
         report.save(folder / "report.json")
         return {"ground_truth": report.ground_truth, "adversarial": report.adversarial}
 
-    return Stage(f"{plan.env_id}/model_{n}/ground_truth_ep{k}", folder, config, inputs,
-                 ["report.json", "report.npz", "ground_truth.npz"], run)
+    return Stage(
+        f"{plan.env_id}/model_{n}/ground_truth_ep{k}",
+        folder,
+        config,
+        inputs,
+        ["report.json", "report.npz", "ground_truth.npz"],
+        run,
+    )
 
 
 # ------------------------------------------------------------------------------------------- figures
@@ -420,8 +493,11 @@ def write_land_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[str]
     save_figure(fig, out_dir / "environment.png")
     written.append("environment.png")
     rows, cols = len(plan.samples), len(plan.episodes)
-    reports = {(n, k): SafetyReport.load(env_dir / f"model_{n}" / f"verify_ep{k}" / "report.json")
-               for n in plan.samples for k in plan.episodes}
+    reports = {
+        (n, k): SafetyReport.load(env_dir / f"model_{n}" / f"verify_ep{k}" / "report.json")
+        for n in plan.samples
+        for k in plan.episodes
+    }
     for kind in ("frt", "brt"):
         fig = Figure(figsize=(4.4 * cols, 4.2 * rows))
         axes = np.atleast_2d(fig.subplots(rows, cols, squeeze=False))
@@ -431,14 +507,24 @@ def write_land_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[str]
                 tag = f"{n} samples, ep {k}"
                 if kind == "frt":
                     true = (report.frt_true or {}).get("verdict", "n/a")
-                    plot_frt(ax, report, geometry, title=f"{tag}: learnt {report.verdict}"
-                             f"{report.hit_obstacles or ''}, true {true}")
+                    plot_frt(
+                        ax,
+                        report,
+                        geometry,
+                        title=f"{tag}: learnt {report.verdict}{report.hit_obstacles or ''}, true {true}",
+                    )
                 else:
                     starts, unsafe = _load_gt(env_dir / f"model_{n}" / f"verify_ep{k}")
                     gt = report.ground_truth or {}
-                    plot_brt(ax, report, geometry, starts, unsafe,
-                             title=f"{tag}: S_safe {report.safe_fraction:.2f}, "
-                             f"G.T. {gt.get('true_safe_fraction', float('nan')):.2f}")
+                    plot_brt(
+                        ax,
+                        report,
+                        geometry,
+                        starts,
+                        unsafe,
+                        title=f"{tag}: S_safe {report.safe_fraction:.2f}, "
+                        f"G.T. {gt.get('true_safe_fraction', float('nan')):.2f}",
+                    )
                     zoom_on_initial_set(ax, geometry, pad=0.25)
                     ax.set_aspect("equal")
                 if (i, j) != (0, 0) and ax.get_legend() is not None:
@@ -470,8 +556,14 @@ def write_aerial_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[st
             names = ["frt_learnt"] + (["frt_true"] if "frt_true" in report.values else [])
             fig = figure_3d(report, geometry, names, title=f"FRT ({report.verdict})")
             save_figure(fig, out_dir / f"frt_3d{suffix}.png")
-            fig = figure_3d(report, geometry, ["brt_union"], starts=starts, unsafe=unsafe,
-                            title=f"BRT (S_safe {report.safe_fraction:.2f})")
+            fig = figure_3d(
+                report,
+                geometry,
+                ["brt_union"],
+                starts=starts,
+                unsafe=unsafe,
+                title=f"BRT (S_safe {report.safe_fraction:.2f})",
+            )
             save_figure(fig, out_dir / f"brt_3d{suffix}.png")
             written += [f"frt_3d{suffix}.png", f"brt_3d{suffix}.png"]
     return written
@@ -507,8 +599,12 @@ def _make_figures_stage(plan: EnvPlan, env_dir: Path) -> Stage:
             v = env_dir / f"model_{n}" / f"verify_ep{k}"
             inputs += [v / "report.json", v / "report.npz", v / "ground_truth.npz"]
     writer = write_aerial_figures if plan.env_id == AERIAL else write_land_figures
-    config = {"env_id": plan.env_id, "samples": plan.samples, "episodes": plan.episodes,
-              "code": _code_hash(writer)}
+    config = {
+        "env_id": plan.env_id,
+        "samples": plan.samples,
+        "episodes": plan.episodes,
+        "code": _code_hash(writer),
+    }
 
     def run() -> dict[str, Any]:
         return {"figures": writer(plan, env_dir, folder)}
@@ -558,8 +654,9 @@ def reproduce(config: ReproduceConfig) -> ReproduceResult:
         wall = time.perf_counter() - t0
         stamps[stage.name] = stamp
         records.append(StageRecord(stage.name, cached, wall, float(stamp.get("seconds", 0.0))))
-        line = (f"{stage.name:<48s} {'cached' if cached else 'done':>6s}  {wall:8.2f} s"
-                + (f"  (computed in {stamp['seconds']:.1f} s)" if cached else ""))
+        line = f"{stage.name:<48s} {'cached' if cached else 'done':>6s}  {wall:8.2f} s" + (
+            f"  (computed in {stamp['seconds']:.1f} s)" if cached else ""
+        )
         if config.progress:
             tqdm.write(line)
         else:
@@ -578,27 +675,42 @@ def reproduce(config: ReproduceConfig) -> ReproduceResult:
                 "train_report": json.loads((mdir / "train_report.json").read_text()),
                 "error_bound": json.loads((mdir / "error_bound.json").read_text()),
                 "policy_report": json.loads((mdir / "policy_report.json").read_text()),
-                "seconds": {s: stamps[f"{plan.env_id}/model_{n}/{s}"]["seconds"]
-                            for s in ("data", "model", "policy")},
+                "seconds": {
+                    s: stamps[f"{plan.env_id}/model_{n}/{s}"]["seconds"] for s in ("data", "model", "policy")
+                },
             }
             for k in plan.episodes:
                 vdir = mdir / f"verify_ep{k}"
-                controllers.append(ControllerResult(
-                    plan.env_id, n, k, vdir / "report.json", vdir / "ground_truth.npz",
-                    {
-                        "data": stamps[f"{plan.env_id}/model_{n}/data"]["seconds"],
-                        "model": stamps[f"{plan.env_id}/model_{n}/model"]["seconds"],
-                        "policy": stamps[f"{plan.env_id}/model_{n}/policy"]["seconds"],
-                        "verify": stamps[f"{plan.env_id}/model_{n}/verify_ep{k}"]["seconds"],
-                        "ground_truth": stamps[f"{plan.env_id}/model_{n}/ground_truth_ep{k}"]["seconds"],
-                    },
-                ))
+                controllers.append(
+                    ControllerResult(
+                        plan.env_id,
+                        n,
+                        k,
+                        vdir / "report.json",
+                        vdir / "ground_truth.npz",
+                        {
+                            "data": stamps[f"{plan.env_id}/model_{n}/data"]["seconds"],
+                            "model": stamps[f"{plan.env_id}/model_{n}/model"]["seconds"],
+                            "policy": stamps[f"{plan.env_id}/model_{n}/policy"]["seconds"],
+                            "verify": stamps[f"{plan.env_id}/model_{n}/verify_ep{k}"]["seconds"],
+                            "ground_truth": stamps[f"{plan.env_id}/model_{n}/ground_truth_ep{k}"]["seconds"],
+                        },
+                    )
+                )
         if config.figures:
             figures += [env_dir / "figures" / name for name in _figure_names(plan)]
 
     table_paths = tables.write_tables(out / "tables", controllers, models, records)
-    result = ReproduceResult(config, records, controllers, models, figures, table_paths,
-                             out / "summary.json", time.perf_counter() - t_start)
+    result = ReproduceResult(
+        config,
+        records,
+        controllers,
+        models,
+        figures,
+        table_paths,
+        out / "summary.json",
+        time.perf_counter() - t_start,
+    )
     write_json(result.summary_path, summary_dict(result))
     result.seconds = time.perf_counter() - t_start
     return result
@@ -610,13 +722,20 @@ def summary_dict(result: ReproduceResult) -> dict[str, Any]:
 
     cfg = result.config
     return {
-        "config": {"out": str(cfg.out), "quick": cfg.quick, "threads": cfg.threads,
-                   "plans": [asdict(p) for p in cfg.plans]},
+        "config": {
+            "out": str(cfg.out),
+            "quick": cfg.quick,
+            "threads": cfg.threads,
+            "plans": [asdict(p) for p in cfg.plans],
+        },
         "seeds": asdict(cfg.seeds),
         "models": {env: {str(n): m for n, m in ms.items()} for env, ms in result.models.items()},
         "controllers": [
-            {"row": tables.controller_row(c), "report_path": str(c.report_path),
-             "report": json.loads(c.report_path.read_text())}
+            {
+                "row": tables.controller_row(c),
+                "report_path": str(c.report_path),
+                "report": json.loads(c.report_path.read_text()),
+            }
             for c in result.controllers
         ],
         "stages": [asdict(s) for s in result.stages],
@@ -648,13 +767,16 @@ def add_reproduce_command(subparsers: argparse._SubParsersAction) -> argparse.Ar
 
 def run_reproduce(args: argparse.Namespace) -> int:
     envs = ENV_IDS if args.env == "all" else (args.env,)
-    config = ReproduceConfig.create(envs, quick=args.quick, out=args.out,
-                                    progress=not getattr(args, "no_progress", False))
+    config = ReproduceConfig.create(
+        envs, quick=args.quick, out=args.out, progress=not getattr(args, "no_progress", False)
+    )
     result = reproduce(config)
     from verifier import tables
 
     print()
     print(tables.controllers_markdown([tables.controller_row(c) for c in result.controllers]))
-    print(f"\n{len(result.stages)} stages, {sum(s.cached for s in result.stages)} cached, "
-          f"{result.seconds:.1f} s; tables in {Path(args.out) / 'tables'}, summary {result.summary_path}")
+    print(
+        f"\n{len(result.stages)} stages, {sum(s.cached for s in result.stages)} cached, "
+        f"{result.seconds:.1f} s; tables in {Path(args.out) / 'tables'}, summary {result.summary_path}"
+    )
     return 0

@@ -73,8 +73,11 @@ def controller_row(controller: Any) -> dict[str, Any]:
     frt_true = report.get("frt_true") or {}
     bound = report.get("error_bound") or []
     residual = gt.get("max_true_residual")
-    ratio = (max(r / b if b > 0 else math.inf for r, b in zip(residual, bound, strict=True))
-             if residual and bound else None)
+    ratio = (
+        max(r / b if b > 0 else math.inf for r, b in zip(residual, bound, strict=True))
+        if residual and bound
+        else None
+    )
     brt = report.get("brt_unsafe_fraction", {})
     t = controller.stage_seconds
     return {
@@ -145,8 +148,12 @@ def table1_rows(models: dict[str, dict[int, dict[str, Any]]]) -> tuple[list[tupl
         for n, info in sorted(by_samples.items()):
             bounds = info["error_bound"]
             dims = bounds.get("state_names") or [f"s{i}" for i in range(len(info["train_report"]["val_std"]))]
-            row: dict[str, Any] = {"env": env_id, "samples": int(n), "n_val": info["train_report"]["n_val"],
-                                   "val_mse": info["train_report"]["val_mse"]}
+            row: dict[str, Any] = {
+                "env": env_id,
+                "samples": int(n),
+                "n_val": info["train_report"]["n_val"],
+                "val_mse": info["train_report"]["val_mse"],
+            }
             for i, name in enumerate(dims):
                 if name not in names:
                     names.append(name)
@@ -163,8 +170,12 @@ def table1_rows(models: dict[str, dict[int, dict[str, Any]]]) -> tuple[list[tupl
     return columns, rows
 
 
-STAGE_COLUMNS = (("name", "stage"), ("cached", "cached this run"), ("compute_seconds", "compute time (s)"),
-                 ("seconds", "this run (s)"))
+STAGE_COLUMNS = (
+    ("name", "stage"),
+    ("cached", "cached this run"),
+    ("compute_seconds", "compute time (s)"),
+    ("seconds", "this run (s)"),
+)
 
 
 def write_tables(
@@ -180,8 +191,10 @@ def write_tables(
     t1_cols, t1_rows = table1_rows(models)
     tables = [("table1_validation_std", t1_cols, t1_rows), ("controllers", list(CONTROLLER_COLUMNS), rows)]
     if stages:
-        stage_rows = [{"name": s.name, "cached": s.cached, "compute_seconds": s.compute_seconds,
-                       "seconds": s.seconds} for s in stages]
+        stage_rows = [
+            {"name": s.name, "cached": s.cached, "compute_seconds": s.compute_seconds, "seconds": s.seconds}
+            for s in stages
+        ]
         tables.append(("stage_times", list(STAGE_COLUMNS), stage_rows))
     paths = []
     for name, cols, trows in tables:
