@@ -1,0 +1,98 @@
+"""Benchmark the whole verification of a trained controller, and its ground truth.
+
+For each env: a model on 1000 random samples and a SAC policy (trained once into ``runs/bench/<env>``
+if missing, or taken from ``--run``), then, timed:
+
+- ``verify``: the closed-loop field from the networks (one batched pass), the FRT over the augmented
+  learnt model and over the true dynamics, the BRT of each obstacle and of their union (201x201 in
+  2-D, 81^3 in 3-D; WENO5 + TVD-RK3, float32);
+- ``ground_truth``: true-dynamics rollouts from 2000 starts in S0 and the adversarial rollouts.
+
+Prints one JSON line per env and stage (median and min over ``--repeats`` runs after a warm-up).
+Targets (issue 5): land verification under 5 s, aerial under 2 minutes, ground truth under 30 s.
+
+    python benchmarks/verify.py --env all
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ENVS = ("SafeLandNav-v0", "SafeAerialNav-v0")
+
+
+def ensure_run(env_id: str, run: Path) -> Path:
+    from training.commands import run_pipeline
+
+    if not (run / "model.pt").is_file() or not (run / "policy_ep100.zip").is_file():
+        run_pipeline(env_id, run, samples=1000, episodes=(100,), seed=0, progress=False)
+    return run
+
+
+def bench_env(env_id: str, run: Path, repeats: int, gt_starts: int) -> list[dict]:
+    from training.envs import make_env
+    from training.error_bound import load as load_bound
+    from training.model import LearnedModel
+    from training.policy import load_policy
+    from verifier import ground_truth
+    from verifier.verify import verify
+
+    model = LearnedModel.load(run / "model.pt")
+    policy = load_policy(run / "policy_ep100.zip", env_id=env_id)
+    bound = load_bound(run / "error_bound.json", kind="3sigma", env_id=env_id)
+    env = make_env(env_id)
+    geometry = env.unwrapped.geometry
+
+    verify(env, model, policy, bound, grid=21)  # warm-up: compiles the kernels
+    times, report = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        report = verify(env, model, policy, bound)
+        times.append(time.perf_counter() - t0)
+    rows = [{
+        "env": env_id, "stage": "verify", "grid": report.grid_shape, "scheme": report.scheme,
+        "horizon": report.horizon, "median_s": statistics.median(times), "min_s": min(times),
+        "stages_s": {k: round(v, 3) for k, v in report.timings.items()}, "verdict": report.verdict,
+        "safe_fraction": report.safe_fraction,
+    }]
+    gt_times = []
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        ground_truth.evaluate(report, geometry, policy, model, env.unwrapped.true_step, starts=gt_starts,
+                              rng=np.random.default_rng(i))
+        gt_times.append(time.perf_counter() - t0)
+    rows.append({
+        "env": env_id, "stage": "ground_truth", "starts": gt_starts,
+        "median_s": statistics.median(gt_times), "min_s": min(gt_times),
+        "true_rollouts_s": round(report.timings["ground_truth"], 3),
+        "adversarial_s": round(report.timings["adversarial"], 3),
+        "adversarial_rollouts": report.adversarial["rollouts"],
+    })
+    env.close()
+    return rows
+
+
+def main() -> None:
+    fmt = argparse.RawDescriptionHelpFormatter
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=fmt)
+    parser.add_argument("--env", default="SafeLandNav-v0", choices=(*ENVS, "all"))
+    parser.add_argument("--run", type=Path, default=None, help="run folder with model.pt, policy_ep100.zip")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--gt-starts", type=int, default=2000)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    for env_id in ENVS if args.env == "all" else (args.env,):
+        run = ensure_run(env_id, args.run or Path("runs") / "bench" / env_id)
+        for row in bench_env(env_id, run, args.repeats, args.gt_starts):
+            print(json.dumps(row), flush=True)
+
+
+if __name__ == "__main__":
+    main()
