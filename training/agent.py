@@ -3,15 +3,17 @@
 Algorithm: SAC, chosen by measurement (SafeLandNav-v0, a 1000-sample model, 64x64 networks, one torch
 thread, success = reaching the goal in the real env from 50 random S0 starts):
 
-- SAC, 4 learnt-model envs, 2 gradient steps per vector step (the defaults below): 0% at 100 episodes,
-  100% at 300 and at 600 episodes, for seeds 0 and 1 (about 3.5 min for 600 episodes on 2 idle cores).
-  With 1 gradient step per vector step (4 or 8 envs) it stalled in front of obstacle 2 (0% at 600).
+- SAC, 4 learnt-model envs, 2 gradient steps per vector step, gamma 0.98 (the defaults below): 0% at
+  100 episodes, 100% at 300 and at 600 episodes for seeds 0 and 1; seed 2 stalls in front of obstacle 2
+  (0% at 600; with gamma 0.99 seed 2 reaches 100% but seed 0 stalls: the task sits on a local optimum
+  of the progress reward, and which seeds escape it varies). About 3.5 min for 600 episodes on 2 idle
+  cores. With 1 gradient step per vector step (4 or 8 envs) seed 0 stalled too (0% at 600).
 - PPO (64x64, batch 256): 100% at 600 episodes with 8 envs x 256 steps per rollout, but 0% even after
   2000 episodes with 4 envs x 128 steps; and with on-policy rollouts of thousands of steps, its
   checkpoints after 100 and 300 episodes have had only a handful of updates.
 
 SAC, off-policy, reuses every transition and learns the task within the paper's 600 episodes with one
-setting across seeds, so it is the default; any SB3 algorithm can still be trained on
+setting for most seeds, so it is the default; any SB3 algorithm can still be trained on
 ``LearnedModelVecEnv`` by hand and verified through ``training.policy.load_policy``.
 
 ``train_policy`` runs SAC on a ``LearnedModelVecEnv`` (one batched model call per step for all its
