@@ -151,11 +151,11 @@ def test_ground_truth_and_adversarial(east_report: SafetyReport) -> None:
     assert cmp["iou"] > 0.9
     adv = adversarial_rollouts(GEOM, KinematicModel(), heading(0.0), np.zeros(2), starts[claimed], rng,
                                steps=int(HORIZON / GEOM.dt))
-    assert adv["defects"] == 0 and adv["starts"] == int(claimed.sum())
+    assert adv["defects"] == adv["touching"] == 0 and adv["starts"] == int(claimed.sum())
     # starts claimed unsafe are driven into C by the same rollouts
     bad = adversarial_rollouts(GEOM, KinematicModel(), heading(0.0), np.zeros(2), starts[truth.unsafe], rng,
                                steps=int(HORIZON / GEOM.dt))
-    assert bad["defects"] == bad["starts"] > 0
+    assert bad["touching"] == bad["defects"] == bad["starts"] > 0
 
 
 def test_evaluate_fills_the_report(east_report: SafetyReport) -> None:

@@ -62,16 +62,20 @@ class TrueRollouts:
     collision_step: np.ndarray  # first step touching C, -1 if none
     reached_goal: np.ndarray
     max_residual: np.ndarray | None  # per dimension, max |true - model| one-step error along the rollouts
-    residual_steps: int
+    residual_steps: int  # steps whose residual was measured (those without contact)
+    exceeding_steps: int  # of those, the steps with some |residual_i| above the bound d_i (if given)
     seconds: float
+
+
+def _min_distance(geometry: NavGeometry, s: np.ndarray, s_next: np.ndarray) -> np.ndarray:
+    """The smallest signed distance to C at the checked points of each step's segment."""
+    return np.min([geometry.sdf_unsafe(s + (s_next - s) * (k / SEGMENT_CHECKS))
+                   for k in range(1, SEGMENT_CHECKS + 1)], axis=0)
 
 
 def _touches(geometry: NavGeometry, s: np.ndarray, s_next: np.ndarray) -> np.ndarray:
     """Whether the straight segment ``s -> s_next`` touches C (checked at a few points, ends included)."""
-    hit = np.zeros(len(s), dtype=bool)
-    for k in range(1, SEGMENT_CHECKS + 1):
-        hit |= geometry.in_collision(s + (s_next - s) * (k / SEGMENT_CHECKS))
-    return hit
+    return _min_distance(geometry, s, s_next) <= 0.0
 
 
 def true_rollouts(
@@ -81,8 +85,13 @@ def true_rollouts(
     starts: np.ndarray,
     steps: int | None = None,
     model: DynamicsModel | None = None,
+    bound: np.ndarray | None = None,
 ) -> TrueRollouts:
-    """Roll ``policy`` out under ``true_step`` from every start at once (see the module docstring)."""
+    """Roll ``policy`` out under ``true_step`` from every start at once (see the module docstring).
+
+    With ``model``, the one-step residuals ``true - model`` are measured along the way; with ``bound``
+    too, the steps where some residual exceeds it are counted.
+    """
     t0 = time.perf_counter()
     starts = np.asarray(starts, dtype=np.float64)
     steps = geometry.max_episode_steps if steps is None else int(steps)
@@ -93,7 +102,7 @@ def true_rollouts(
     collision_step = np.where(unsafe, 0, -1)
     reached = np.zeros(m, dtype=bool)
     max_res = np.zeros(geometry.dim) if model is not None else None
-    res_steps = 0
+    res_steps = exceeding = 0
     for t in range(steps):
         idx = np.flatnonzero(active)
         if idx.size == 0:
@@ -108,6 +117,8 @@ def true_rollouts(
                 r = (s_next[free] - s[free]) - np.asarray(model.predict(s[free], a[free]), dtype=np.float64)
                 max_res = np.maximum(max_res, np.abs(r).max(axis=0))
                 res_steps += int(free.sum())
+                if bound is not None:
+                    exceeding += int((np.abs(r) > bound + RESIDUAL_TOLERANCE).any(axis=1).sum())
         goal = geometry.in_goal(s_next) & ~hit
         out = ~geometry.in_arena(s_next) & ~hit
         state[idx] = s_next
@@ -115,7 +126,8 @@ def true_rollouts(
         collision_step[idx[hit]] = t + 1
         reached[idx[goal]] = True
         active[idx[hit | goal | out]] = False
-    return TrueRollouts(starts, unsafe, collision_step, reached, max_res, res_steps, time.perf_counter() - t0)
+    return TrueRollouts(starts, unsafe, collision_step, reached, max_res, res_steps, exceeding,
+                        time.perf_counter() - t0)
 
 
 def compare_with_claim(claimed_safe: np.ndarray, truly_unsafe: np.ndarray) -> dict[str, float | int]:
@@ -172,24 +184,30 @@ def adversarial_rollouts(
     rng: np.random.Generator,
     sequences: int = 12,
     steps: int | None = None,
+    resolution: float = 0.0,
 ) -> dict[str, float | int]:
     """Drive the augmented learnt model from each start with ``sequences`` corner disturbances.
 
-    Returns the counts: starts checked, rollouts run, starts with a rollout entering C (``defects``)
-    and the smallest signed distance to C reached (negative means inside).
+    The rollouts are discrete-time (one env step each) while the tubes are computed in continuous time
+    on a grid, so a rollout from a start near the edge of S_safe may graze C by a fraction of a grid
+    cell. A *defect* is a start from which some rollout gets deeper into C than ``resolution`` (the
+    grid spacing): beyond grid resolution. Returns the counts: starts checked, rollouts run,
+    ``touching`` (starts with a rollout touching C at all), ``defects``, and the smallest signed
+    distance to C reached (negative: inside).
     """
     t0 = time.perf_counter()
     starts = np.asarray(starts, dtype=np.float64)
     steps = geometry.max_episode_steps if steps is None else int(steps)
     d = np.asarray(bound, dtype=np.float64).reshape(1, -1)
+    result = {"starts": int(len(starts)), "rollouts": 0, "touching": 0, "defects": 0,
+              "resolution": float(resolution), "min_distance_to_unsafe": float("inf"), "seconds": 0.0}
     if len(starts) == 0:
-        return {"starts": 0, "rollouts": 0, "defects": 0, "min_distance_to_unsafe": float("inf"),
-                "seconds": 0.0}
+        return result
     signs = _corner_sequences(geometry.dim, sequences, steps, rng)  # (K, steps, n)
     k = len(signs)
     state = np.repeat(starts, k, axis=0)  # start-major: rows j*k .. j*k+k-1 belong to start j
     signs = np.tile(signs, (len(starts), 1, 1))
-    entered = np.zeros(len(state), dtype=bool)
+    touched = np.zeros(len(state), dtype=bool)
     inside = np.ones(len(state), dtype=bool)  # a rollout that leaves the arena ends there, as its episode
     min_dist = geometry.sdf_unsafe(state)
     for t in range(steps):
@@ -199,18 +217,20 @@ def adversarial_rollouts(
         s = state[idx]
         a = policy_actions(policy, s)
         s_next = s + np.asarray(model.predict(s, a), dtype=np.float64) + signs[idx, t] * d
-        entered[idx] |= _touches(geometry, s, s_next)
-        min_dist[idx] = np.minimum(min_dist[idx], geometry.sdf_unsafe(s_next))
+        step_dist = _min_distance(geometry, s, s_next)
+        touched[idx] |= step_dist <= 0.0
+        min_dist[idx] = np.minimum(min_dist[idx], step_dist)
         state[idx] = s_next
         inside[idx] = geometry.in_arena(s_next)
-    per_start = entered.reshape(len(starts), k).any(axis=1)
-    return {
-        "starts": int(len(starts)),
-        "rollouts": int(len(state)),
-        "defects": int(per_start.sum()),
-        "min_distance_to_unsafe": float(min_dist.min()),
-        "seconds": time.perf_counter() - t0,
-    }
+    per_start = min_dist.reshape(len(starts), k).min(axis=1)
+    result.update(
+        rollouts=int(len(state)),
+        touching=int(touched.reshape(len(starts), k).any(axis=1).sum()),
+        defects=int((per_start < -resolution).sum()),
+        min_distance_to_unsafe=float(per_start.min()),
+        seconds=time.perf_counter() - t0,
+    )
+    return result
 
 
 def evaluate(
@@ -235,15 +255,16 @@ def evaluate(
     steps = int(round(report.horizon / geometry.dt))
     truth = None
     if true_step is not None:
-        truth = true_rollouts(geometry, true_step, policy, points, steps=steps, model=model)
-        gt = compare_with_claim(claimed, truth.unsafe)
         bound = np.asarray(report.error_bound)
+        truth = true_rollouts(geometry, true_step, policy, points, steps=steps, model=model, bound=bound)
+        gt = compare_with_claim(claimed, truth.unsafe)
         gt.update(
             verdict="unsafe" if truth.unsafe.any() else "safe",
-            verdict_agrees=(truth.unsafe.any() == (report.verdict == "unsafe")),
+            verdict_agrees=bool(truth.unsafe.any() == (report.verdict == "unsafe")),
             reached_goal_fraction=float(truth.reached_goal.mean()),
             max_true_residual=truth.max_residual.tolist(),
             bound_covers_residuals=bool(np.all(truth.max_residual <= bound + RESIDUAL_TOLERANCE)),
+            residual_steps_exceeding_bound=truth.exceeding_steps,
             residual_steps=truth.residual_steps,
             seconds=truth.seconds,
         )
@@ -251,7 +272,7 @@ def evaluate(
         report.timings["ground_truth"] = truth.seconds
     adv = adversarial_rollouts(
         geometry, model, policy, np.asarray(report.error_bound), points[claimed], rng,
-        sequences=adversarial_sequences, steps=steps,
+        sequences=adversarial_sequences, steps=steps, resolution=float(np.max(report.grid.spacing)),
     )
     report.adversarial = adv
     report.timings["adversarial"] = adv["seconds"]

@@ -420,7 +420,6 @@ def _ground_truth_stage(plan: EnvPlan, n: int, k: int, folder: Path, seeds: Seed
     from training.model import LearnedModel
     from training.policy import load_policy
     from verifier.ground_truth import evaluate as gt_evaluate
-    from verifier.ground_truth import sample_starts, true_rollouts
     from verifier.verify import SafetyReport
 
     model_dir = folder.parent
@@ -441,7 +440,7 @@ def _ground_truth_stage(plan: EnvPlan, n: int, k: int, folder: Path, seeds: Seed
         model = LearnedModel.load(inputs[0], env_id=plan.env_id)
         policy = load_policy(inputs[1], env_id=plan.env_id)
         report = SafetyReport.load(folder / "verification.json")
-        gt_evaluate(
+        truth = gt_evaluate(
             report,
             geometry,
             policy,
@@ -451,15 +450,10 @@ def _ground_truth_stage(plan: EnvPlan, n: int, k: int, folder: Path, seeds: Seed
             rng=np.random.default_rng(seeds.ground_truth),
             adversarial_sequences=plan.adversarial_sequences,
         )
-        # The same starts again (same seed) for the figures: evaluate() draws them first from its rng.
-        starts = sample_starts(geometry, plan.gt_starts, np.random.default_rng(seeds.ground_truth))
-        steps = int(round(report.horizon / geometry.dt))
-        truth = true_rollouts(geometry, true_step, policy, starts, steps=steps)
-        claimed = report.is_safe_start(starts, geometry=geometry)
-        np.savez_compressed(folder / "ground_truth.npz", starts=starts, unsafe=truth.unsafe, claimed=claimed)
-        # evaluate() may leave numpy scalars (e.g. np.bool_) in its dicts: make them plain for JSON.
-        report.ground_truth = _plain(report.ground_truth)
-        report.adversarial = _plain(report.adversarial)
+        claimed = report.is_safe_start(truth.starts, geometry=geometry)
+        np.savez_compressed(
+            folder / "ground_truth.npz", starts=truth.starts, unsafe=truth.unsafe, claimed=claimed
+        )
         report.save(folder / "report.json")
         return {"ground_truth": report.ground_truth, "adversarial": report.adversarial}
 
