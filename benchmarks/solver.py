@@ -133,9 +133,11 @@ def run_hj(ndim, n, scheme, dtype, repeat):
             return jnp.eye(ndim, dtype=jdt)
 
     hgrid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
-        hj.sets.Box(jnp.full(ndim, -4.0, dtype=jdt), jnp.full(ndim, 4.0, dtype=jdt)), (n,) * ndim)
+        hj.sets.Box(jnp.full(ndim, -4.0, dtype=jdt), jnp.full(ndim, 4.0, dtype=jdt)), (n,) * ndim
+    )
     settings = hj.SolverSettings.with_accuracy(
-        HJ_PRESET[scheme], hamiltonian_postprocessor=hj.solver.backwards_reachable_tube)
+        HJ_PRESET[scheme], hamiltonian_postprocessor=hj.solver.backwards_reachable_tube
+    )
     box = Linear(hj.sets.Box(jnp.full(ndim, -DELTA, dtype=jdt), jnp.full(ndim, DELTA, dtype=jdt)))
     ballsys = Linear(hj.sets.Ball(jnp.zeros(ndim, dtype=jdt), DELTA))
     v0 = jnp.asarray(target, dtype=jdt)

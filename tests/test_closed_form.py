@@ -34,7 +34,7 @@ def _errors(ndim, sizes, scheme, dtype="float64"):
     out = []
     for n in sizes:
         grid, field, target, exact = closed_form_problem(ndim, n)
-        res = brt(grid, field, target, T, disturbance=Ball(DELTA), scheme=scheme, dtype=dtype)
+        res = brt(grid, field, target, T, disturbance=Ball(DELTA), scheme=scheme, dtype=dtype, threads=1)
         out.append(band_error(res.values, exact))
     return out
 
@@ -61,7 +61,7 @@ def test_intermediate_schemes_accurate(scheme, bound):
 
 def test_float32_close_to_float64():
     grid, field, target, exact = closed_form_problem(2, 101)
-    r32 = brt(grid, field, target, T, disturbance=Ball(DELTA), scheme="weno5", dtype="float32")
+    r32 = brt(grid, field, target, T, disturbance=Ball(DELTA), scheme="weno5", dtype="float32", threads=1)
     assert r32.values.dtype == np.float32
     assert band_error(r32.values, exact) < 1.2 * 7.0e-4
 

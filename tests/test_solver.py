@@ -145,6 +145,27 @@ def test_torch_backend_matches_numba(scheme):
     np.testing.assert_allclose(c.values, d.values, atol=1e-12)
 
 
+def test_parallel_stages_equal_serial(monkeypatch):
+    numba = pytest.importorskip("numba")
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba has one thread")
+    kw = dict(disturbance=(0.1, 0.05), scheme="first", dtype="float64", save_times=[0.2])
+    one = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, threads=1, **kw)
+    two = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, threads=2, **kw)
+    # (not bitwise: the serial and the parallel machine code may contract or vectorise differently)
+    np.testing.assert_allclose(one.values, two.values, atol=1e-12)
+    np.testing.assert_allclose(one.saved[0.2], two.saved[0.2], atol=1e-12)
+    # automatic mode: times serial and parallel runs and switches between them mid-solve
+    import verifier.solver as solver
+
+    monkeypatch.setattr(solver, "PARALLEL_MIN_WORK", 0)
+    auto = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, progress=True, **kw)
+    np.testing.assert_allclose(one.values, auto.values, atol=1e-12)
+    np.testing.assert_allclose(one.saved[0.2], auto.saved[0.2], atol=1e-12)
+    with pytest.raises(ValueError, match="threads"):
+        brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, threads=0)
+
+
 def test_torch_float32_and_progress_and_saves(capsys):
     a = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.3, disturbance=0.1, save_times=[0.1], progress=True)
     b = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.3, disturbance=0.1, save_times=[0.1], backend="torch")

@@ -36,7 +36,8 @@ def _hj_values(n, preset, disturbance, x64):
         else hj.sets.Box(jnp.full(2, -DELTA, dtype=dt), jnp.full(2, DELTA, dtype=dt))
     )
     grid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
-        hj.sets.Box(jnp.full(2, -4.0, dtype=dt), jnp.full(2, 4.0, dtype=dt)), (n, n))
+        hj.sets.Box(jnp.full(2, -4.0, dtype=dt), jnp.full(2, 4.0, dtype=dt)), (n, n)
+    )
     settings = hj.SolverSettings.with_accuracy(
         preset, hamiltonian_postprocessor=hj.solver.backwards_reachable_tube
     )
@@ -59,8 +60,15 @@ def test_same_tube_as_hj_reachability(preset, scheme, disturbance, x64):
     grid = Grid.from_bounds((-4, -4), (4, 4), (n, n))
     a = np.array([[-1.0, -W], [W, -1.0]])
     dist = Ball(DELTA) if disturbance == "ball" else Box(DELTA)
-    ours = brt(grid, grid.points @ a.T, np.linalg.norm(grid.points, axis=-1) - R, T, disturbance=dist,
-               scheme=scheme, dtype="float64" if x64 else "float32").values
+    ours = brt(
+        grid,
+        grid.points @ a.T,
+        np.linalg.norm(grid.points, axis=-1) - R,
+        T,
+        disturbance=dist,
+        scheme=scheme,
+        dtype="float64" if x64 else "float32",
+    ).values
     theirs = _hj_values(n, preset, disturbance, x64)
     assert abs(int((ours <= 0).sum()) - int((theirs <= 0).sum())) <= 2
     np.testing.assert_allclose(ours, theirs, atol=1e-10 if x64 else 2e-5)

@@ -1,26 +1,29 @@
-"""Fused numba kernels for one Runge-Kutta stage of the tube PDE (CPU path).
+"""Fused numba kernels for the tube PDE on the CPU: the whole time loop in compiled code.
 
-One call of :func:`rk_stage` computes, for every grid node s (see ``verifier.hamiltonian``),
+Every Runge-Kutta stage computes, for every grid node s (see ``verifier.hamiltonian``),
 
     rate(s) = min{0, sum_i [F_i p_bar_i + alpha_i (p+_i - p-_i)/2] - dist(p_bar)},
     dist(p) = sum_i delta_i |p_i| (box)  or  delta |p| (ball),       alpha_i = |F_i| + delta_i,
     out(s)  = a * base(s) + b * (u(s) + dt * rate(s))                (one Shu-Osher RK stage),
 
-in a single parallel pass. Arrays are flat (C order); a grid "row" is a line along the last, contiguous
-axis. Each task (a chunk of rows) owns small scratch buffers, allocated once per call:
+in a single pass over the grid (one parallel region per stage, or a serial loop for small grids).
+Arrays are flat (C order); a grid "row" is a line along the last, contiguous axis, and every loop below
+runs along a row, so all memory access is unit-stride (vectorised) whatever the axis:
 
-* for every axis d it gathers the 2W+1 values u(s - W e_d) .. u(s + W e_d) of the whole row into
-  ``vb[k, j]`` (ghost values by the extrapolate-away-from-zero rule where the stencil leaves the grid), so
-  the stencil loop below reads contiguous memory whatever the axis: for a non-last axis the neighbours are
-  whole rows at a fixed stride, copied with unit-stride loops (no strided access);
-* the stencil loop (vectorised over the row) forms the 2W divided differences, the upwind pair (p-, p+),
-  and accumulates the LF terms into ``acc`` (and |p_bar|^2 into ``acc2`` for a ball);
-* a last loop applies min{0, .}, the RK combination, and a finiteness check: ``chk[row, 0]`` counts the
-  nodes of the row whose rate or new value is NaN or Inf, ``chk[row, 1]`` is the first such column.
+* last axis: the row is copied once into a padded line buffer ``P`` with W ghost values per side; the
+  stencil values of column j are ``P[j .. j + 2W]``;
+* any other axis d (stride S): for an interior row (index i along d with W <= i < N - W) the stencil
+  values are the whole rows ``u[r0 + (k - W) S + j]``, read in place; only for the W boundary rows at
+  each end are the 2W + 1 rows, with ghost rows, gathered into a small buffer ``vb`` first;
+* the stencil loop forms the 2W divided differences, the upwind pair (p-, p+) and accumulates the LF
+  terms into the row buffers ``acc`` (and |p_bar|^2 into ``acc2``); a last loop applies min{0, .}, the RK
+  combination and a finiteness check (``chk[row, 0]`` counts the nodes whose rate or new value is NaN or
+  Inf, ``chk[row, 1]`` is the first such column).
 
-The scheme is a compile-time constant (a numba literal), so each scheme is its own specialised, cached
-machine code; box and ball share one code path (box: dball = 0; ball: dbox = 0). fastmath is on except
-for the no-NaN/no-Inf assumptions, which the finiteness check needs.
+Ghost values follow ``verifier.boundary.ghost_value`` (extrapolate away from zero). Box and ball share one
+code path (box: dball = 0; ball: dbox = 0). The scheme is a compile-time constant (a numba literal), so each
+scheme is its own specialised, cached machine code. fastmath is on except for the no-NaN/no-Inf
+assumptions, which the finiteness check needs.
 """
 
 from __future__ import annotations
@@ -37,157 +40,252 @@ from verifier.boundary import ghost_value
 from verifier.hamiltonian import lf_axis_terms
 from verifier.schemes import SCHEME_IDS, SCHEMES
 
-__all__ = ["rk_stage", "stage_arrays", "stage_function"]
+__all__ = ["run_steps", "stage_arrays", "scratch_arrays"]
 
 _FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
-_ghost = njit(inline="always", cache=True)(ghost_value)
-_lf = njit(inline="always", cache=True)(lf_axis_terms)
-_ONE_SIDED = {SCHEME_IDS[name]: njit(inline="always", cache=True)(m.one_sided) for name, m in SCHEMES.items()}
+# error_model="numpy": x / 0 gives inf instead of raising, so no divisor test blocks vectorisation.
+_JIT = dict(fastmath=_FASTMATH, error_model="numpy", cache=True)
+_ghost = njit(inline="always", **_JIT)(ghost_value)
+_lf = njit(inline="always", **_JIT)(lf_axis_terms)
+_ONE_SIDED = {SCHEME_IDS[name]: njit(inline="always", **_JIT)(m.one_sided) for name, m in SCHEMES.items()}
 _WIDTH = {SCHEME_IDS[name]: m.WIDTH for name, m in SCHEMES.items()}
 
 
-def _pair(scheme, vb, j, inv_dx):
-    """(p-, p+) at column j of the gathered stencil rows ``vb`` (compiled only; see the overload)."""
+def _pair(scheme, src, b, ks, inv_dx):
+    """(p-, p+) from the stencil values src[b + k * ks], k = 0..2W (compiled only; see the overload)."""
     raise NotImplementedError
 
 
 @overload(_pair, prefer_literal=True, inline="always")
-def _pair_numba(scheme, vb, j, inv_dx):
+def _pair_numba(scheme, src, b, ks, inv_dx):
     if not isinstance(scheme, types.IntegerLiteral):
         return None
     sid = scheme.literal_value
     f = _ONE_SIDED[sid]
     w = _WIDTH[sid]
+    # d_k = (v_k - v_{k-1}) / dx are D_{i-W+1} .. D_{i+W}; p- from the first 2W-1, p+ from the last, mirrored.
     if w == 1:
 
-        def impl(scheme, vb, j, inv_dx):
-            d1 = (vb[1, j] - vb[0, j]) * inv_dx
-            d2 = (vb[2, j] - vb[1, j]) * inv_dx
-            return f(d1), f(d2)
+        def impl(scheme, src, b, ks, inv_dx):
+            b1 = b + ks
+            v0, v1, v2 = src[b], src[b1], src[b1 + ks]
+            return f((v1 - v0) * inv_dx), f((v2 - v1) * inv_dx)
 
     elif w == 2:
 
-        def impl(scheme, vb, j, inv_dx):
-            d1 = (vb[1, j] - vb[0, j]) * inv_dx
-            d2 = (vb[2, j] - vb[1, j]) * inv_dx
-            d3 = (vb[3, j] - vb[2, j]) * inv_dx
-            d4 = (vb[4, j] - vb[3, j]) * inv_dx
+        def impl(scheme, src, b, ks, inv_dx):
+            b1 = b + ks
+            b2 = b1 + ks
+            b3 = b2 + ks
+            v0, v1, v2, v3, v4 = src[b], src[b1], src[b2], src[b3], src[b3 + ks]
+            d1 = (v1 - v0) * inv_dx
+            d2 = (v2 - v1) * inv_dx
+            d3 = (v3 - v2) * inv_dx
+            d4 = (v4 - v3) * inv_dx
             return f(d1, d2, d3), f(d4, d3, d2)
 
     else:
 
-        def impl(scheme, vb, j, inv_dx):
-            d1 = (vb[1, j] - vb[0, j]) * inv_dx
-            d2 = (vb[2, j] - vb[1, j]) * inv_dx
-            d3 = (vb[3, j] - vb[2, j]) * inv_dx
-            d4 = (vb[4, j] - vb[3, j]) * inv_dx
-            d5 = (vb[5, j] - vb[4, j]) * inv_dx
-            d6 = (vb[6, j] - vb[5, j]) * inv_dx
+        def impl(scheme, src, b, ks, inv_dx):
+            b1 = b + ks
+            b2 = b1 + ks
+            b3 = b2 + ks
+            b4 = b3 + ks
+            b5 = b4 + ks
+            v0, v1, v2, v3 = src[b], src[b1], src[b2], src[b3]
+            v4, v5, v6 = src[b4], src[b5], src[b5 + ks]
+            d1 = (v1 - v0) * inv_dx
+            d2 = (v2 - v1) * inv_dx
+            d3 = (v3 - v2) * inv_dx
+            d4 = (v4 - v3) * inv_dx
+            d5 = (v5 - v4) * inv_dx
+            d6 = (v6 - v5) * inv_dx
             return f(d1, d2, d3, d4, d5), f(d6, d5, d4, d3, d2)
 
     return impl
 
 
-@njit(inline="always", fastmath=_FASTMATH, cache=True)
-def _gather_line(u, r0, L, W, vb):
-    """vb[k, j] = u at column j + k - W of the row starting at r0 (ghosts beyond both ends)."""
-    for k in range(2 * W + 1):
-        sh = k - W
-        lo = max(0, -sh)
-        hi = min(L, L - sh)
-        for j in range(lo, hi):
-            vb[k, j] = u[r0 + j + sh]
-        for j in range(0, lo):  # left ghosts: column j + sh < 0
-            vb[k, j] = _ghost(u[r0], u[r0 + 1], -(j + sh))
-        for j in range(hi, L):  # right ghosts: column j + sh > L - 1
-            vb[k, j] = _ghost(u[r0 + L - 1], u[r0 + L - 2], j + sh - (L - 1))
+@njit(inline="always", **_JIT)
+def _axis_terms(src, b0, ks, L, acc, acc2, field, fidx, inv_dx, ae, db, scheme):
+    """acc[j] += F p_bar + alpha (p+ - p-)/2 - db |p_bar|, acc2[j] += p_bar^2 over the row's columns j.
+
+    The stencil values of column j are src[b0 + j + k ks], k = 0..2W.
+    """
+    # Unsigned indices: numba then skips the negative-index wraparound select, which would block
+    # vectorisation of this loop.
+    bu = np.uint64(b0)
+    ku = np.uint64(ks)
+    for j in range(L):
+        pm, pp = _pair(scheme, src, bu + np.uint64(j), ku, inv_dx)
+        f = field[fidx + j]
+        lin, pbar = _lf(f, abs(f) + ae, pm, pp)
+        acc[j] += lin - db * abs(pbar)
+        acc2[j] += pbar * pbar
 
 
-@njit(inline="always", fastmath=_FASTMATH, cache=True)
+@njit(inline="always", **_JIT)
 def _gather_rows(u, r0, S, i, N, L, W, vb):
-    """vb[k, j] = u at index i + k - W along an axis of stride S and length N (row r0, ghosts outside)."""
+    """vb[k * L + j] = u at index i + k - W along an axis of stride S, length N (ghost rows outside)."""
     for k in range(2 * W + 1):
         e = i + k - W
+        o = k * L
         if e >= 0 and e < N:
             off = r0 + (e - i) * S
             for j in range(L):
-                vb[k, j] = u[off + j]
+                vb[o + j] = u[off + j]
         elif e < 0:
             b0 = r0 - i * S
             for j in range(L):
-                vb[k, j] = _ghost(u[b0 + j], u[b0 + S + j], -e)
+                vb[o + j] = _ghost(u[b0 + j], u[b0 + S + j], -e)
         else:
             b0 = r0 + (N - 1 - i) * S
             for j in range(L):
-                vb[k, j] = _ghost(u[b0 + j], u[b0 - S + j], e - (N - 1))
+                vb[o + j] = _ghost(u[b0 + j], u[b0 - S + j], e - (N - 1))
 
 
-@njit(parallel=True, fastmath=_FASTMATH, cache=True)
-def rk_stage(u, base, out, field, dims, strides, inv_dx, alpha_extra, dbox, dball, dt, ca, cb, chk,
-             nchunks, width, scheme):
-    """out = ca * base + cb * (u + dt * min(0, LF rate of u)); chk[row] != 0 flags a NaN/Inf in that row.
-
-    u, base, out: flat value arrays (out must not alias u or base). field: flat (n * size,) component-major
-    F. dims / strides: grid shape and element strides. inv_dx: 1/dx per axis. alpha_extra: delta_i added to
-    |F_i| in alpha_i. dbox: per-axis box half-widths in H (0 for a ball). dball: ball radius (0 for a box).
-    scheme: integer id (a literal: each scheme is its own machine code), width: ghost cells of the scheme.
-    """
-    literally(scheme)
+@njit(inline="always", **_JIT)
+def _rows(m_lo, m_hi, u, base, out, field, dims, strides, inv_dx, ae, db, dball, dt, ca, cb, chk,
+          vb, P, acc, acc2, W, scheme):
+    """One RK stage on the rows m_lo..m_hi-1 (see the module docstring)."""
     n = dims.shape[0]
     L = dims[n - 1]
     size = u.shape[0]
-    rows = size // L
-    per = (rows + nchunks - 1) // nchunks
     zero = u.dtype.type(0.0)
     big = u.dtype.type(np.finfo(u.dtype).max)
-    for c in prange(nchunks):
-        m_lo = c * per
-        m_hi = min(rows, m_lo + per)
-        vb = np.empty((2 * width + 1, L), dtype=u.dtype)
-        acc = np.empty(L, dtype=u.dtype)
-        acc2 = np.empty(L, dtype=u.dtype)
-        for m in range(m_lo, m_hi):
-            r0 = m * L
-            for j in range(L):
-                acc[j] = zero
-                acc2[j] = zero
-            for d in range(n):
-                if d == n - 1:
-                    _gather_line(u, r0, L, width, vb)
-                else:
-                    S = strides[d]
-                    i = (r0 // S) % dims[d]
-                    _gather_rows(u, r0, S, i, dims[d], L, width, vb)
-                idx = d * size + r0
-                ivd = inv_dx[d]
-                ae = alpha_extra[d]
-                db = dbox[d]
+    for m in range(m_lo, m_hi):
+        r0 = m * L
+        for j in range(L):
+            acc[j] = zero
+            acc2[j] = zero
+        for d in range(n):
+            if d == n - 1:
+                # Last (contiguous) axis: padded copy of the row, stencil values P[j .. j + 2W].
                 for j in range(L):
-                    pm, pp = _pair(scheme, vb, j, ivd)
-                    f = field[idx + j]
-                    lin, pbar = _lf(f, abs(f) + ae, pm, pp)
-                    # box: db = delta_d, dball = 0;  ball: db = 0, dball = delta (branch-free).
-                    acc[j] += lin - db * abs(pbar)
-                    acc2[j] += pbar * pbar
-            bad = 0
+                    P[W + j] = u[r0 + j]
+                for g in range(1, W + 1):
+                    P[W - g] = _ghost(u[r0], u[r0 + 1], g)
+                    P[W + L - 1 + g] = _ghost(u[r0 + L - 1], u[r0 + L - 2], g)
+                src, b0, ks = P, 0, 1
+            else:
+                # Other axes: the neighbour rows at stride S, read in place for interior rows.
+                S = strides[d]
+                N = dims[d]
+                i = (r0 // S) % N
+                if i >= W and i < N - W:
+                    src, b0, ks = u, r0 - W * S, S
+                else:
+                    _gather_rows(u, r0, S, i, N, L, W, vb)
+                    src, b0, ks = vb, 0, L
+            _axis_terms(src, b0, ks, L, acc, acc2, field, d * size + r0, inv_dx[d], ae[d], db[d], scheme)
+        # min{0, .}, the RK combination, the finiteness check.
+        bad = 0
+        for j in range(L):
+            r = acc[j] - dball * math.sqrt(acc2[j])
+            v = ca * base[r0 + j] + cb * (u[r0 + j] + dt * (r if r < zero else zero))
+            out[r0 + j] = v
+            # |x| <= max finite is False for NaN and +-Inf (kept: fastmath here does not assume nnan/ninf)
+            bad += 0 if (abs(r) <= big and abs(v) <= big) else 1
+        if bad > 0:  # rare path; counts add up over the stages of a step (the caller stops on any)
+            chk[m, 0] += bad
             for j in range(L):
                 r = acc[j] - dball * math.sqrt(acc2[j])
-                v = ca * base[r0 + j] + cb * (u[r0 + j] + dt * (r if r < zero else zero))
-                out[r0 + j] = v
-                # |x| <= max finite is False for NaN and +-Inf (kept: fastmath here assumes no nnan/ninf)
-                bad += 0 if (abs(r) <= big and abs(v) <= big) else 1
-            if bad > 0:  # rare path; counts add up over the stages of a step (the caller raises on any)
-                chk[m, 0] += bad
-                for j in range(L):
-                    r = acc[j] - dball * math.sqrt(acc2[j])
-                    if not (abs(r) <= big and abs(out[r0 + j]) <= big):
-                        chk[m, 1] = j
-                        break
+                if not (abs(r) <= big and abs(out[r0 + j]) <= big):
+                    chk[m, 1] = j
+                    break
 
 
-def stage_arrays(shape, dtype):
-    """Integer metadata arrays the kernel needs: (dims, element strides) of a C-ordered grid array."""
+@njit(parallel=True, **_JIT)
+def _stage_parallel(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme):
+    """One stage, the rows split into as many chunks as scratch rows, run in parallel."""
+    literally(scheme)
+    field, dims, strides, inv_dx, ae, db, dball = prob
+    vb, P, acc, acc2 = scratch
+    L = dims[dims.shape[0] - 1]
+    rows = u.shape[0] // L
+    nchunks = P.shape[0]
+    per = (rows + nchunks - 1) // nchunks
+    for c in prange(nchunks):
+        lo = c * per
+        hi = min(rows, lo + per)
+        _rows(lo, hi, u, base, out, field, dims, strides, inv_dx, ae, db, dball, dt, ca, cb, chk,
+              vb[c], P[c], acc[c], acc2[c], W, scheme)
+
+
+@njit(**_JIT)
+def _stage_serial(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme):
+    """One stage, all rows in this thread."""
+    literally(scheme)
+    field, dims, strides, inv_dx, ae, db, dball = prob
+    vb, P, acc, acc2 = scratch
+    L = dims[dims.shape[0] - 1]
+    _rows(0, u.shape[0] // L, u, base, out, field, dims, strides, inv_dx, ae, db, dball, dt, ca, cb, chk,
+          vb[0], P[0], acc[0], acc2[0], W, scheme)
+
+
+def _stage(parallel, u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme):
+    """One RK stage, in parallel or not (a compile-time choice; see the overload)."""
+    raise NotImplementedError
+
+
+@overload(_stage, prefer_literal=True, inline="always")
+def _stage_numba(parallel, u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme):
+    if not isinstance(parallel, types.BooleanLiteral):
+        return None
+    if parallel.literal_value:
+
+        def impl(parallel, u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme):
+            _stage_parallel(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme)
+
+    else:
+
+        def impl(parallel, u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme):
+            _stage_serial(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme)
+
+    return impl
+
+
+@njit(error_model="numpy", cache=True)
+def _run(v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, W, parallel, scheme):
+    """Steps k0..k1-1 of the schedule ``times``; returns (v, u1, u2, failed step or -1).
+
+    Shu-Osher stages U_k = a V + b (U_{k-1} + dt L(U_{k-1})): order 1 (0, 1); order 2 (0, 1), (1/2, 1/2);
+    order 3 (0, 1), (3/4, 1/4), (1/3, 2/3). The output of a stage never aliases its input or its base.
+    After step k, ``saved[save_flag[k+1] - 1] = V`` when save_flag[k+1] > 0.
+    """
+    literally(scheme)
+    literally(parallel)
+    tp = v.dtype.type
+    one, zero = tp(1.0), tp(0.0)
+    for k in range(k0, k1):
+        h = tp(times[k + 1] - times[k])
+        if order == 1:
+            _stage(parallel, v, v, u1, prob, h, zero, one, chk, scratch, W, scheme)
+            v, u1 = u1, v
+        elif order == 2:
+            _stage(parallel, v, v, u1, prob, h, zero, one, chk, scratch, W, scheme)
+            _stage(parallel, u1, v, u2, prob, h, tp(0.5), tp(0.5), chk, scratch, W, scheme)
+            v, u2 = u2, v
+        else:
+            _stage(parallel, v, v, u1, prob, h, zero, one, chk, scratch, W, scheme)
+            _stage(parallel, u1, v, u2, prob, h, tp(0.75), tp(0.25), chk, scratch, W, scheme)
+            _stage(parallel, u2, v, u1, prob, h, tp(1.0 / 3.0), tp(2.0 / 3.0), chk, scratch, W, scheme)
+            v, u1 = u1, v
+        failed = False
+        for m in range(chk.shape[0]):
+            if chk[m, 0] != 0:
+                failed = True
+                break
+        if failed:
+            return v, u1, u2, k
+        s = save_flag[k + 1]
+        if s > 0:
+            saved[s - 1, :] = v
+    return v, u1, u2, -1
+
+
+def stage_arrays(shape):
+    """Integer metadata the kernels need: (dims, element strides) of a C-ordered grid array."""
     dims = np.asarray(shape, dtype=np.int64)
     strides = np.ones(len(shape), dtype=np.int64)
     for k in range(len(shape) - 2, -1, -1):
@@ -195,32 +293,61 @@ def stage_arrays(shape, dtype):
     return dims, strides
 
 
+def scratch_arrays(shape, width: int, nchunks: int, dtype):
+    """Per-chunk scratch rows: vb ((2W+1) L), P (L + 2W), acc (L), acc2 (L), each (nchunks, .)."""
+    L = int(shape[-1])
+    return (
+        np.zeros((nchunks, (2 * width + 1) * L), dtype=dtype),
+        np.zeros((nchunks, L + 2 * width), dtype=dtype),
+        np.zeros((nchunks, L), dtype=dtype),
+        np.zeros((nchunks, L), dtype=dtype),
+    )
+
+
 _ENTRY: dict = {}
 
 
-def stage_function(scheme_id: int, dtype):
-    """The compiled :func:`rk_stage` for one (scheme, dtype), as a direct entry point.
+def _entry_point(scheme_id: int, dtype, parallel: bool):
+    """The compiled :func:`_run` for one (scheme, dtype, parallel), called directly.
 
-    The scheme is a numba literal; going through the dispatcher would re-run its literal
-    resolution (slow) on every call, so the specialised machine code is looked up once and called directly.
+    The scheme and the parallel flag are numba literals; going through the dispatcher would re-run its
+    literal resolution (slow) on every call, so the specialised machine code is looked up once and called
+    directly. Only the variants a run needs are compiled (and cached on disk).
     """
-    key = (int(scheme_id), np.dtype(dtype).name)
+    key = (int(scheme_id), np.dtype(dtype).name, bool(parallel))
     fn = _ENTRY.get(key)
     if fn is not None:
         return fn
+    shape = (3, 3)
+    w = _WIDTH[key[0]]
+    dims, strides = stage_arrays(shape)
     tp = np.dtype(dtype).type
-    dims, strides = stage_arrays((3, 3), dtype)
-    u = np.zeros(9, dtype=dtype)
+    z = np.zeros(9, dtype=dtype)
     vec = np.zeros(2, dtype=dtype)
-    rk_stage(u, u, np.zeros(9, dtype=dtype), np.zeros(18, dtype=dtype), dims, strides, vec, vec, vec, tp(0),
-             tp(0), tp(0), tp(1), np.zeros((3, 2), dtype=np.int64), 1, _WIDTH[key[0]], key[0])
-    for sig, cres in rk_stage.overloads.items():
-        lit = sig[-1]
+    prob = (np.zeros(18, dtype=dtype), dims, strides, vec, vec, vec, tp(0))
+    scratch = scratch_arrays(shape, w, 1, dtype)
+    _run(z, z.copy(), z.copy(), prob, np.array([0.0, 1.0]), 0, 0, 1, np.zeros((3, 2), dtype=np.int64),
+         np.zeros(2, dtype=np.int64), np.zeros((1, 9), dtype=dtype), scratch, w, key[2], key[0])
+    want = numpy_support.from_dtype(np.dtype(dtype))
+    for sig, cres in _run.overloads.items():
+        lit_p, lit_s = sig[-2], sig[-1]
         if (
-            isinstance(lit, types.IntegerLiteral)
-            and lit.literal_value == key[0]
-            and sig[0].dtype == numpy_support.from_dtype(np.dtype(dtype))
+            isinstance(lit_s, types.IntegerLiteral)
+            and lit_s.literal_value == key[0]
+            and isinstance(lit_p, types.BooleanLiteral)
+            and lit_p.literal_value == key[2]
+            and sig[0].dtype == want
         ):
             _ENTRY[key] = cres.entry_point
             return cres.entry_point
-    raise RuntimeError(f"no compiled rk_stage for {key}")  # pragma: no cover
+    raise RuntimeError(f"no compiled kernel for {key}")  # pragma: no cover
+
+
+def run_steps(scheme_name, v, u1, u2, field, dims, strides, inv_dx, ae, db, dball, times, k0, k1, order, chk,
+              save_flag, saved, scratch, parallel):
+    """Advance V over steps k0..k1-1 (see :func:`_run`); returns (v, u1, u2, failed step or -1)."""
+    sid = SCHEME_IDS[scheme_name]
+    fn = _entry_point(sid, v.dtype, parallel)
+    prob = (field, dims, strides, inv_dx, ae, db, v.dtype.type(dball))
+    return fn(v, u1, u2, prob, times, int(k0), int(k1), int(order), chk, save_flag, saved, tuple(scratch),
+              _WIDTH[sid], bool(parallel), sid)

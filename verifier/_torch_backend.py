@@ -28,8 +28,9 @@ class TorchStepper:
         self.device = torch.device(device)
         self.dtype = {"float32": torch.float32, "float64": torch.float64}[np.dtype(dtype).name]
         n = field.shape[-1]
-        f = torch.as_tensor(np.ascontiguousarray(np.moveaxis(field, -1, 0)), dtype=self.dtype,
-                            device=self.device)
+        f = torch.as_tensor(
+            np.ascontiguousarray(np.moveaxis(field, -1, 0)), dtype=self.dtype, device=self.device
+        )
         self.field = [f[i] for i in range(n)]
         self.alpha = [f[i].abs() + float(alpha_extra[i]) for i in range(n)]
         self.dbox = [float(x) for x in dbox]

@@ -119,7 +119,7 @@ class Grid:
         frac = pos - i0  # in [0, 1]
         out = np.zeros(len(s), dtype=np.float64)
         # Sum over the 2^n corners of each cell: prod_k (frac_k if corner_k else 1 - frac_k) * V[corner].
-        for corner in range(2 ** self.ndim):
+        for corner in range(2**self.ndim):
             bits = [(corner >> k) & 1 for k in range(self.ndim)]
             weight = np.ones(len(s))
             for k, b in enumerate(bits):

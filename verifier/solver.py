@@ -33,7 +33,7 @@ import numpy as np
 
 from verifier.disturbance import Ball, Box, as_disturbance
 from verifier.grid import Grid
-from verifier.schemes import SCHEME_IDS, get_scheme
+from verifier.schemes import get_scheme
 from verifier.time_integration import RK_STAGES, step_schedule
 
 __all__ = ["ReachResult", "brt", "frt", "NonFiniteValueError", "GridTooLargeError", "estimate_memory"]
@@ -109,9 +109,7 @@ def _field_array(grid: Grid, field) -> np.ndarray:
             hint = ""
             if out.shape == (n, *shape):
                 hint = " (components first: use np.moveaxis(field, 0, -1))"
-            raise ValueError(
-                f"field has shape {out.shape}, expected (*grid.shape, n) = {(*shape, n)}{hint}"
-            )
+            raise ValueError(f"field has shape {out.shape}, expected (*grid.shape, n) = {(*shape, n)}{hint}")
     _first_bad(out, grid, "field")
     return out
 
@@ -171,9 +169,21 @@ def _fmt_bytes(b: float) -> str:
 
 
 # ---------------------------------------------------------------------------------------------- solver
-def brt(grid: Grid, field, target, horizon: float, disturbance=0.0, scheme: str = "weno5",
-        cfl: float = 0.75, dtype="float32", device="cpu", save_times=None, progress: bool = False,
-        backend: str | None = None) -> ReachResult:
+def brt(
+    grid: Grid,
+    field,
+    target,
+    horizon: float,
+    disturbance=0.0,
+    scheme: str = "weno5",
+    cfl: float = 0.75,
+    dtype="float32",
+    device="cpu",
+    save_times=None,
+    progress: bool = False,
+    backend: str | None = None,
+    threads: int | None = None,
+) -> ReachResult:
     """Backward reachable tube of the target {target <= 0} over ``horizon`` (see the module docstring).
 
     Args:
@@ -189,6 +199,9 @@ def brt(grid: Grid, field, target, horizon: float, disturbance=0.0, scheme: str 
         save_times: backward times tau in [0, horizon] at which to keep V(., -tau) in ``res.saved``.
         progress: show a tqdm progress bar.
         backend: "numba" (CPU default) or "torch" (default off the CPU; also runs on the CPU).
+        threads: numba backend only. None (default): automatic, a stage runs in parallel over numba's threads
+            when the grid is large enough and that is measured to be faster than one thread (re-measured
+            during the solve, so a busy machine falls back to one thread); 1: one thread; k > 1: k threads.
     """
     if not isinstance(grid, Grid):
         raise ValueError(f"grid must be a verifier.Grid, got {type(grid).__name__}")
@@ -217,6 +230,8 @@ def brt(grid: Grid, field, target, horizon: float, disturbance=0.0, scheme: str 
     for s in saves:
         if not (0.0 <= s <= horizon) or not np.isfinite(s):
             raise ValueError(f"save_times must lie in [0, horizon={horizon}], got {s}")
+    if threads is not None and (not isinstance(threads, (int, np.integer)) or threads < 1):
+        raise ValueError(f"threads must be None or a positive integer, got {threads!r}")
     dev = str(device)
     if backend is None:
         backend = "numba" if dev == "cpu" else "torch"
@@ -251,12 +266,24 @@ def brt(grid: Grid, field, target, horizon: float, disturbance=0.0, scheme: str 
 
     F = _field_array(grid, field)
     l0 = _level_set_array(grid, target, "target")
-    return _solve(grid, F, l0, horizon, dist, sch, cfl, dtype, dev, saves, progress, backend, "brt")
+    return _solve(grid, F, l0, horizon, dist, sch, cfl, dtype, dev, saves, progress, backend, threads, "brt")
 
 
-def frt(grid: Grid, field, initial, horizon: float, disturbance=0.0, scheme: str = "weno5",
-        cfl: float = 0.75, dtype="float32", device="cpu", save_times=None, progress: bool = False,
-        backend: str | None = None) -> ReachResult:
+def frt(
+    grid: Grid,
+    field,
+    initial,
+    horizon: float,
+    disturbance=0.0,
+    scheme: str = "weno5",
+    cfl: float = 0.75,
+    dtype="float32",
+    device="cpu",
+    save_times=None,
+    progress: bool = False,
+    backend: str | None = None,
+    threads: int | None = None,
+) -> ReachResult:
     """Forward reachable tube of {initial <= 0}: the BRT of the reversed field -F (same disturbance set).
 
     A state s is in the FRT over T iff some disturbed trajectory from the initial set reaches s within T;
@@ -271,8 +298,21 @@ def frt(grid: Grid, field, initial, horizon: float, disturbance=0.0, scheme: str
         rev = reversed_field
     else:
         rev = -np.asarray(field, dtype=np.float64)
-    res = brt(grid, rev, initial, horizon, disturbance=disturbance, scheme=scheme, cfl=cfl, dtype=dtype,
-              device=device, save_times=save_times, progress=progress, backend=backend)
+    res = brt(
+        grid,
+        rev,
+        initial,
+        horizon,
+        disturbance=disturbance,
+        scheme=scheme,
+        cfl=cfl,
+        dtype=dtype,
+        device=device,
+        save_times=save_times,
+        progress=progress,
+        backend=backend,
+        threads=threads,
+    )
     res.kind = "frt"
     return res
 
@@ -286,37 +326,52 @@ def cfl_time_step(field: np.ndarray, alpha_extra: np.ndarray, spacing: np.ndarra
     return np.inf if top == 0.0 else cfl / top
 
 
-def _solve(grid, F, l0, horizon, dist, sch, cfl, dtype, device, saves, progress, backend, kind):
+@dataclass
+class _Problem:
+    """Everything a backend needs for the time loop (F and alpha are fixed: computed once here)."""
+
+    grid: Grid
+    field: np.ndarray  # (*shape, n) float64
+    l0: np.ndarray  # grid.shape float64
+    times: np.ndarray  # the step schedule, float64
+    stages: tuple
+    scheme: object  # the scheme module
+    alpha_extra: np.ndarray  # delta_i added to |F_i|
+    dbox: np.ndarray  # box half-widths in H (0 for a ball)
+    dball: float  # ball radius in H (0 for a box)
+    dtype: np.dtype
+    saves: list
+    saved: dict
+    bar: object
+
+
+def _solve(grid, F, l0, horizon, dist, sch, cfl, dtype, device, saves, progress, backend, threads, kind):
     n = grid.ndim
-    spacing = grid.spacing
     alpha_extra = dist.half_widths(n)
     if isinstance(dist, Ball):
-        ball, dbox, dball = 1, np.zeros(n), dist.delta
+        dbox, dball = np.zeros(n), dist.delta
     else:
-        ball, dbox, dball = 0, alpha_extra.copy(), 0.0
-    dt = cfl_time_step(F, alpha_extra, spacing, cfl)
+        dbox, dball = alpha_extra.copy(), 0.0
+    dt = cfl_time_step(F, alpha_extra, grid.spacing, cfl)
     if not np.isfinite(dt):  # F = 0 and no disturbance: nothing moves
         dt = horizon
     times = step_schedule(dt, horizon, saves)
-    stages = RK_STAGES[sch.RK_ORDER]
-    save_set = {s: None for s in saves}
     saved: dict[float, np.ndarray] = {}
-    if 0.0 in save_set:
+    if 0.0 in saves:
         saved[0.0] = l0.astype(dtype)
-
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(times) - 1, desc=f"{kind} {sch.NAME}", unit="step")
+    prob = _Problem(grid, F, l0, times, RK_STAGES[sch.RK_ORDER], sch, alpha_extra, dbox, dball, dtype,
+                    saves, saved, bar)
     t_start = _time.perf_counter()
     try:
         if backend == "numba":
-            values = _run_numba(grid, F, l0, times, stages, sch, spacing, alpha_extra, dbox, dball, ball,
-                                dtype, saves, saved, bar)
+            values = _run_numba(prob, threads)
         else:
-            values = _run_torch(grid, F, l0, times, stages, sch, spacing, alpha_extra, dbox, dball, ball,
-                                dtype, device, saves, saved, bar)
+            values = _run_torch(prob, device)
     finally:
         if bar is not None:
             bar.close()
@@ -336,74 +391,118 @@ def _nonfinite_error(grid, count, first, tau, step):
     )
 
 
-def _run_numba(grid, F, l0, times, stages, sch, spacing, alpha_extra, dbox, dball, ball, dtype, saves,
-               saved, bar):
+# Relative cost per node and axis of a stage for each scheme, and the work (nodes x axes x cost) above which
+# running a stage in parallel is considered at all: below it, one parallel region's start-up and barrier
+# (tens of microseconds, far more on a loaded machine) costs more than it saves.
+_SCHEME_COST = {"first": 1.0, "eno2": 2.0, "weno3": 3.0, "weno5": 6.0}
+PARALLEL_MIN_WORK = 200_000
+
+
+def _run_numba(prob: _Problem, threads):
+    """The numba time loop, in segments; in automatic mode, serial and parallel runs are timed and compared
+    (a few steps each, again every few segments) and the faster goes on."""
     import numba
 
-    from verifier._numba_kernels import stage_arrays, stage_function
+    from verifier._numba_kernels import run_steps, scratch_arrays, stage_arrays
 
-    tp = dtype.type
-    dims, strides = stage_arrays(grid.shape, dtype)
-    field = np.ascontiguousarray(np.moveaxis(F, -1, 0), dtype=dtype).reshape(-1)
-    inv_dx = (1.0 / spacing).astype(dtype)
-    a_ex = np.asarray(alpha_extra, dtype=dtype)
-    db = np.asarray(dbox, dtype=dtype)
-    v = np.ascontiguousarray(l0, dtype=dtype).reshape(-1).copy()
+    grid, dtype, times = prob.grid, prob.dtype, prob.times
+    dims, strides = stage_arrays(grid.shape)
+    field = np.ascontiguousarray(np.moveaxis(prob.field, -1, 0), dtype=dtype).reshape(-1)
+    inv_dx = (1.0 / grid.spacing).astype(dtype)
+    a_ex = np.asarray(prob.alpha_extra, dtype=dtype)
+    db = np.asarray(prob.dbox, dtype=dtype)
+    v = np.ascontiguousarray(prob.l0, dtype=dtype).reshape(-1).copy()
     u1 = np.empty_like(v)
-    u2 = np.empty_like(v)
+    u2 = np.empty_like(v) if len(prob.stages) > 1 else u1[:0]
     rows = v.size // grid.shape[-1]
     chk = np.zeros((rows, 2), dtype=np.int64)
-    nchunks = int(min(rows, 8 * numba.get_num_threads()))
-    sid = SCHEME_IDS[sch.NAME]
-    width = sch.WIDTH
-    save_at = {float(s) for s in saves}
+    order = len(prob.stages)
+    # save_flag[k] = j + 1 when times[k] is the j-th save time (0 otherwise).
+    save_list = [t for t in prob.saves if t > 0.0]
+    save_flag = np.zeros(len(times), dtype=np.int64)
+    save_buf = np.empty((max(len(save_list), 1), v.size if save_list else 0), dtype=dtype)
+    pos = {float(t): k for k, t in enumerate(times)}
+    for j, t in enumerate(save_list):
+        save_flag[pos[float(t)]] = j + 1
 
-    kernel = stage_function(sid, dtype)
+    max_threads = numba.config.NUMBA_NUM_THREADS
+    n_threads = numba.get_num_threads() if threads is None else min(int(threads), max_threads)
+    work = grid.size * grid.ndim * _SCHEME_COST[prob.scheme.NAME]
+    can_par = n_threads > 1 and rows >= 2 and (threads is not None or work >= PARALLEL_MIN_WORK)
+    auto = threads is None and can_par
+    nchunks = int(min(rows, 4 * n_threads)) if can_par else 1
+    scratch = scratch_arrays(grid.shape, prob.scheme.WIDTH, nchunks, dtype)
+    n_steps = len(times) - 1
+    state = {"v": v, "u1": u1, "u2": u2}
 
-    def stage(u, base, out, h, a, b):
-        kernel(u, base, out, field, dims, strides, inv_dx, a_ex, db, tp(dball), tp(h), tp(a), tp(b), chk,
-                 nchunks, width, sid)
-
-    for k in range(len(times) - 1):
-        h = times[k + 1] - times[k]
-        if len(stages) == 1:
-            stage(v, v, u1, h, 0.0, 1.0)
-            v, u1 = u1, v
-        elif len(stages) == 2:
-            stage(v, v, u1, h, 0.0, 1.0)
-            stage(u1, v, u2, h, 0.5, 0.5)
-            v, u2 = u2, v
-        else:
-            stage(v, v, u1, h, 0.0, 1.0)
-            stage(u1, v, u2, h, 0.75, 0.25)
-            stage(u2, v, u1, h, 1.0 / 3.0, 2.0 / 3.0)
-            v, u1 = u1, v
-        if chk[:, 0].any():
+    def advance(k0, k1, parallel):
+        t0 = _time.perf_counter()
+        out = run_steps(prob.scheme.NAME, state["v"], state["u1"], state["u2"], field, dims, strides,
+                        inv_dx, a_ex, db, prob.dball, times, k0, k1, order, chk, save_flag, save_buf, scratch,
+                        parallel)
+        state["v"], state["u1"], state["u2"], failed = out
+        if failed >= 0:
             m = int(np.flatnonzero(chk[:, 0])[0])
             first = m * grid.shape[-1] + int(chk[m, 1])
-            raise _nonfinite_error(grid, int(chk[:, 0].sum()), first, times[k + 1], k + 1)
-        if times[k + 1] in save_at:
-            saved[float(times[k + 1])] = v.reshape(grid.shape).copy()
-        if bar is not None:
-            bar.update(1)
-    return v.reshape(grid.shape).copy()
+            raise _nonfinite_error(grid, int(chk[:, 0].sum()), first, times[failed + 1], failed + 1)
+        if prob.bar is not None:
+            prob.bar.update(k1 - k0)
+        return (_time.perf_counter() - t0) / max(k1 - k0, 1)
+
+    seg = max(1, n_steps // 100) if prob.bar is not None else n_steps
+    previous = numba.get_num_threads()
+    if can_par:
+        numba.set_num_threads(n_threads)
+    try:
+        k = 0
+        if not auto:
+            while k < n_steps:
+                k1 = min(n_steps, k + seg)
+                advance(k, k1, can_par)
+                k = k1
+        else:
+            probe = max(1, min(3, n_steps // 60))
+            seg = max(probe, min(seg, n_steps // 10))
+            est = {}
+            for mode in (True, False, True):  # the first parallel probe also starts the thread pool
+                if k < n_steps:
+                    k1 = min(n_steps, k + probe)
+                    est[mode] = advance(k, k1, mode)
+                    k = k1
+            count = 0
+            while k < n_steps:
+                mode = min(est, key=est.get)
+                k1 = min(n_steps, k + seg)
+                est[mode] = advance(k, k1, mode)
+                k = k1
+                count += 1
+                if count % 3 == 0 and k < n_steps:  # re-measure the other mode: the machine's load changes
+                    k1 = min(n_steps, k + probe)
+                    est[not mode] = advance(k, k1, not mode)
+                    k = k1
+    finally:
+        numba.set_num_threads(previous)
+    for j, t in enumerate(save_list):
+        prob.saved[float(t)] = save_buf[j].reshape(grid.shape).copy()
+    return state["v"].reshape(grid.shape).copy()
 
 
-def _run_torch(grid, F, l0, times, stages, sch, spacing, alpha_extra, dbox, dball, ball, dtype, device,
-               saves, saved, bar):
+def _run_torch(prob: _Problem, device):
     from verifier._torch_backend import TorchStepper
 
-    stepper = TorchStepper(F, alpha_extra, dbox, dball, ball, sch, 1.0 / spacing, dtype, device)
-    v = stepper.to_device(l0.astype(dtype))
-    save_at = {float(s) for s in saves}
+    grid, times = prob.grid, prob.times
+    stepper = TorchStepper(prob.field, prob.alpha_extra, prob.dbox, prob.dball, prob.dball > 0, prob.scheme,
+                           1.0 / grid.spacing, prob.dtype, device)
+    v = stepper.to_device(prob.l0.astype(prob.dtype))
+    save_at = {float(s) for s in prob.saves}
     for k in range(len(times) - 1):
         h = float(times[k + 1] - times[k])
-        v = stepper.step(v, h, stages)
+        v = stepper.step(v, h, prob.stages)
         bad = stepper.first_nonfinite(v)
         if bad is not None:
             raise _nonfinite_error(grid, bad[0], bad[1], times[k + 1], k + 1)
-        if times[k + 1] in save_at:
-            saved[float(times[k + 1])] = stepper.to_host(v).copy()
-        if bar is not None:
-            bar.update(1)
+        if times[k + 1] in save_at and float(times[k + 1]) > 0:
+            prob.saved[float(times[k + 1])] = stepper.to_host(v).copy()
+        if prob.bar is not None:
+            prob.bar.update(1)
     return stepper.to_host(v).copy()
