@@ -23,7 +23,9 @@ runs along a row, so all memory access is unit-stride (vectorised) whatever the 
 Ghost values follow ``verifier.boundary.ghost_value`` (extrapolate away from zero). Box and ball share one
 code path (box: dball = 0; ball: dbox = 0). The scheme is a compile-time constant (a numba literal), so each
 scheme is its own specialised, cached machine code. fastmath is on except for the no-NaN/no-Inf
-assumptions, which the finiteness check needs.
+assumptions, which the finiteness check needs; error_model="numpy" removes Python's division-by-zero test,
+which would otherwise keep LLVM from vectorising the stencil loop. The time loop itself (:func:`_run`)
+is compiled too: no Python runs between stages, and nothing is allocated inside it.
 """
 
 from __future__ import annotations
