@@ -26,6 +26,10 @@ scheme is its own specialised, cached machine code. fastmath is on except for th
 assumptions, which the finiteness check needs; error_model="numpy" removes Python's division-by-zero test,
 which would otherwise keep LLVM from vectorising the stencil loop. The time loop itself (:func:`_run`)
 is compiled too: no Python runs between stages, and nothing is allocated inside it.
+
+Cache note: numba's on-disk cache (cache=True) is invalidated by changes to *this* file only. After editing
+a formula in verifier/schemes/, boundary.py or hamiltonian.py, touch this file (or delete its
+__pycache__/*.nbi/*.nbc) so the kernels are recompiled.
 """
 
 from __future__ import annotations
