@@ -19,6 +19,7 @@ from matplotlib.lines import Line2D
 
 from safe_nav_envs.geometry import NavGeometry
 from safe_nav_envs.rendering import draw_geometry, draw_geometry_3d
+from training.io import atomic_write
 from verifier.verify import SafetyReport
 
 FRT_COLORS = {"frt_learnt": "tab:blue", "frt_true": "tab:orange"}
@@ -28,16 +29,7 @@ VIEWS = ((25.0, -60.0), (20.0, 30.0), (85.0, -90.0))  # (elevation, azimuth) in 
 
 def save_figure(fig: Figure, path: str | os.PathLike) -> Path:
     """Write ``fig`` as PNG atomically (a temporary file, then a rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.png")
-    try:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight"), suffix=".png")
 
 
 def _zero_contour(ax: Any, report: SafetyReport, name: str, color: str, **kwargs: Any) -> None:

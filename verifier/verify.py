@@ -28,6 +28,7 @@ import numpy as np
 
 from safe_nav_envs.geometry import NavGeometry
 from training.interfaces import DynamicsModel, StatePolicy
+from training.io import atomic_write, atomic_write_text
 from verifier.closed_loop import TrueStep, disturbance_from_bound, learnt_field, true_field
 from verifier.grid import Grid
 from verifier.solver import brt, frt
@@ -131,10 +132,8 @@ class SafetyReport:
     def save(self, path: str | os.PathLike) -> Path:
         """Write ``path`` (JSON) and the value functions beside it (same name, ``.npz``), atomically."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        npz = path.with_suffix(".npz")
-        _atomic_write(npz, lambda f: np.savez_compressed(f, **self.values))
-        _atomic_write(path, lambda f: f.write(json.dumps(self.to_dict(), indent=2).encode()))
+        atomic_write(path.with_suffix(".npz"), lambda tmp: np.savez_compressed(tmp, **self.values))
+        atomic_write_text(path, json.dumps(self.to_dict(), indent=2))
         return path
 
     @classmethod
@@ -159,19 +158,6 @@ class SafetyReport:
             if arr.shape != tuple(report.grid_shape):
                 raise ValueError(f"{npz}: array {name!r} has shape {arr.shape}, grid is {report.grid_shape}")
         return report
-
-
-def _atomic_write(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def eroded_values(values: np.ndarray, margin_cells: float) -> np.ndarray:
