@@ -127,3 +127,18 @@ def test_runs_the_verification_itself() -> None:
     assert env.report.verdict == "unsafe"
     obs, _ = env.reset(seed=0)
     assert env.is_safe_start(obs.astype(np.float64))
+
+
+def test_sb3_vector_env_autoreset_stays_safe(east_report) -> None:
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    vec = DummyVecEnv([lambda: make(east_report) for _ in range(2)])
+    vec.seed(5)
+    starts = [vec.reset()]
+    for _ in range(150):  # DummyVecEnv resets finished episodes itself, without seed or options
+        obs, _, dones, _ = vec.step(np.tile([1.0, 0.0], (2, 1)).astype(np.float32))
+        starts.append(obs[dones])
+    vec.close()
+    starts = np.concatenate(starts)
+    assert len(starts) > 2
+    assert np.all(GEOM.sdf_initial(starts) <= 1e-6) and np.all(starts[:, 1] < 0.4)
