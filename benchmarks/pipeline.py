@@ -6,9 +6,9 @@
    with the wall time of each stage, then the checkpoints evaluated from S0 starts in the learnt
    model and in the real env (success rate, collisions per episode).
 
-    python benchmarks/training.py                 # both parts
-    python benchmarks/training.py --table-only    # part 1 only (seconds)
-    python benchmarks/training.py --seeds 0 1 2   # part 2 for several seeds
+    python benchmarks/pipeline.py                 # both parts
+    python benchmarks/pipeline.py --table-only    # part 1 only (seconds)
+    python benchmarks/pipeline.py --seeds 0 1 2   # part 2 for several seeds
 
 One torch thread (``--threads``): on 2 shared cores that is the fastest setting for SB3.
 """
@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import tempfile
 import time
 import warnings
@@ -26,15 +25,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-# Run as a script, this file's folder comes first on sys.path and its name would shadow the package.
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
-
-from training import error_bound as eb  # noqa: E402
-from training.agent import PolicyConfig, evaluate_model, evaluate_real, initial_states, train_policy  # noqa: E402
-from training.data import collect_random  # noqa: E402
-from training.envs import env_spec  # noqa: E402
-from training.model import ModelConfig, train_model  # noqa: E402
-from training.policy import load_policy  # noqa: E402
+from training import error_bound as eb
+from training.agent import PolicyConfig, evaluate_model, evaluate_real, initial_states, train_policy
+from training.data import collect_random
+from training.envs import env_spec
+from training.model import ModelConfig, train_model
+from training.policy import load_policy
 
 
 def table(env_id: str, seed: int, sizes: tuple[int, ...]) -> None:
