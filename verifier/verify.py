@@ -15,12 +15,13 @@ Level sets: ``l_C`` and ``l_0`` are the signed distances to C and S0 (negative i
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import platform
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -124,10 +125,9 @@ class SafetyReport:
 
     # -- persistence -----------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d.pop("values")
-        d.pop("_eroded")
-        return d
+        """The JSON part of the report (everything but the value functions)."""
+        skip = ("values", "_eroded")
+        return copy.deepcopy({f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip})
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write ``path`` (JSON) and the value functions beside it (same name, ``.npz``), atomically."""
