@@ -76,6 +76,14 @@ def check_actions(actions: Any, low: np.ndarray, high: np.ndarray) -> np.ndarray
     return np.clip(a, low, high)
 
 
+def check_action(action: Any, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """:func:`check_actions` for exactly one action of shape ``low.shape`` (what ``step`` takes)."""
+    a = check_actions(action, low, high)
+    if a.shape != low.shape:
+        raise ValueError(f"action must have shape {low.shape}, got {a.shape}")
+    return a
+
+
 class NavEnv(gym.Env):
     """Base class of the SafeNav environments (not registered itself).
 
@@ -166,9 +174,7 @@ class NavEnv(gym.Env):
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self.state is None:
             raise RuntimeError("call reset() before step()")
-        a = check_actions(action, self._a_low, self._a_high)
-        if a.shape != self._a_low.shape:
-            raise ValueError(f"action must have shape {self._a_low.shape}, got {a.shape}")
+        a = check_action(action, self._a_low, self._a_high)
         state = self.state
         next_state, collision = self._simulate(state.copy(), a)
         next_state = np.asarray(next_state, dtype=np.float64).reshape(self.geometry.dim)

@@ -24,7 +24,7 @@ import numpy as np
 from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
-from safe_nav_envs.base import check_actions, check_initial_state
+from safe_nav_envs.base import check_action, check_actions, check_initial_state
 from safe_nav_envs.task import step_outcome
 from training.envs import EnvSpec, env_spec
 from training.interfaces import DynamicsModel
@@ -102,9 +102,7 @@ class LearnedModelEnv(gym.Env):
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self.state is None:
             raise RuntimeError("call reset() before step()")
-        a = check_actions(action, self._a_low, self._a_high)
-        if a.shape != self._a_low.shape:
-            raise ValueError(f"action must have shape {self._a_low.shape}, got {a.shape}")
+        a = check_action(action, self._a_low, self._a_high)
         s = self.state
         delta = np.asarray(self.model.predict(s[None], a[None]), dtype=np.float64).reshape(s.shape)
         s_next = np.maximum(s + delta, self._clamp_lo)
