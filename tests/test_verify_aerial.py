@@ -1,0 +1,77 @@
+"""verify() and the 3-D figures on a hand-made aerial closed loop (nominal kinematics, no training)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from safe_nav_envs.geometry import AERIAL_GEOMETRY
+from verifier.plots import write_report_figures
+from verifier.verify import verify
+
+GEOM = AERIAL_GEOMETRY
+GRID = 41
+HORIZON = 6.0
+
+
+class Kinematics3D:
+    """Delta s = dt * v * (cos phi cos psi, cos phi sin psi, sin phi): the nominal UAV kinematics."""
+
+    dt = GEOM.dt
+
+    def predict(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        v, psi, phi = actions.T
+        return self.dt * v[:, None] * np.stack(
+            [np.cos(phi) * np.cos(psi), np.cos(phi) * np.sin(psi), np.sin(phi)], axis=-1)
+
+
+def fly_towards(point):
+    def policy(states: np.ndarray) -> np.ndarray:
+        d = np.asarray(point) - states
+        psi = np.arctan2(d[:, 1], d[:, 0])
+        phi = np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1]))
+        return np.stack([np.ones(len(states)), psi, phi], axis=-1)
+
+    return policy
+
+
+def fixed_heading(psi: float, phi: float):
+    def policy(states: np.ndarray) -> np.ndarray:
+        return np.tile([1.0, psi, phi], (len(states), 1))
+
+    return policy
+
+
+def test_flying_into_cylinder_one_is_unsafe(tmp_path) -> None:
+    # a parallel flow whose line through S0's centre passes 0.6 m (the inflated radius) beside cylinder
+    # 1's axis: about half of S0 hits it, the rest passes beside it
+    report = verify(GEOM, Kinematics3D(), fixed_heading(np.arctan2(3.73, 2.54), 0.1), (0.0, 0.0, 0.0),
+                    grid=GRID, horizon=HORIZON, with_true_dynamics=False)
+    assert report.verdict == "unsafe" and report.hit_obstacles == [1]
+    assert 0.0 < report.safe_fraction < 1.0 and report.brt_unsafe_fraction["2"] == 0.0
+    assert report.consistent
+    paths = write_report_figures(report, GEOM, tmp_path)
+    assert {p.name for p in paths} == {"environment.png", "frt_3d.png", "brt_3d.png"}
+    assert all(p.stat().st_size > 10_000 for p in paths)
+
+
+def test_a_disagreement_between_frt_and_brt_is_reported() -> None:
+    # every trajectory converges on a point inside cylinder 1: the BRT finds all of S0 unsafe, while the
+    # FRT, a set thinner than a cell of this coarse grid before it arrives, vanishes numerically
+    report = verify(GEOM, Kinematics3D(), fly_towards((2.0, 4.0, 2.0)), (0.0, 0.0, 0.0), grid=GRID,
+                    horizon=HORIZON, with_true_dynamics=False)
+    assert report.safe_fraction == 0.0
+    assert report.verdict == "safe"  # the FRT's own answer, on this grid
+    assert not report.consistent
+    assert any("FRT and BRT disagree" in note for note in report.notes)
+
+
+def test_flying_away_is_safe() -> None:
+    report = verify(GEOM, Kinematics3D(), fly_towards((-1.4, -1.4, 0.0)), (0.002, 0.002, 0.002),
+                    grid=GRID, horizon=HORIZON, with_true_dynamics=False)
+    assert report.verdict == "safe" and report.margin > 0
+    assert report.safe_fraction == 1.0
+    starts = GEOM.initial_set.sample(np.random.default_rng(0), 50)
+    interior = starts[GEOM.sdf_initial(starts) < -0.2]  # away from S0's faces: the margin cell is inside
+    assert report.is_safe_start(interior, geometry=GEOM).all()
+    assert report.s0_measure == pytest.approx(0.5)
