@@ -3,7 +3,7 @@
 Run folder layout (written by ``safe-nav collect / train-model / train-policy``, read here)::
 
     runs/<env>/<name>/data.npz  model.pt  error_bound.json  policy_ep100.zip ...
-    runs/<env>/<name>/verify_<policy>/report.json  report.npz  verification.png ...
+    runs/<env>/<name>/verify_<policy>[_<bound>][_grid<N>][_<scheme>]/report.json  report.npz  *.png
 """
 
 from __future__ import annotations
@@ -86,7 +86,10 @@ def verify_run(
     if gt_starts > 0:
         truth = ground_truth.evaluate(report, geometry, policy, model, env.unwrapped.true_step,
                                       starts=gt_starts, rng=np.random.default_rng(seed))
-    out = run / f"verify_{policy_path.stem}"
+    # one folder per configuration, so verifying with other settings never overwrites a report
+    suffix = ("" if bound_kind == "3sigma" else f"_{bound_kind}") + ("" if grid is None else f"_grid{grid}")
+    suffix += "" if scheme == "weno5" else f"_{scheme}"
+    out = run / f"verify_{policy_path.stem}{suffix}"
     path = report.save(out / "report.json")
     if plots:
         from verifier.plots import write_report_figures
