@@ -20,7 +20,7 @@ import numpy as np
 from gymnasium import spaces
 
 from safe_nav_envs.geometry import NavGeometry
-from safe_nav_envs.task import step_outcome
+from safe_nav_envs.task import step_info, step_outcome
 
 # The observation box is the arena plus this margin (metres) on every side where the arena can be
 # left (not below the ground in the aerial task): one step moves the robot by at most about 0.11 m,
@@ -183,16 +183,8 @@ class NavEnv(gym.Env):
         )
         self.state = next_state.copy()
         self.trajectory.append(self.state.copy())
-        hit = bool(out.collision[0])
-        cost = 1.0 if hit else 0.0
-        self.cost_episode += cost
-        info = {
-            "cost": cost,
-            "cost_episode": float(self.cost_episode),
-            "collision": hit,
-            "is_success": bool(out.success[0]),
-            "out_of_arena": bool(out.out_of_arena[0]),
-        }
+        self.cost_episode += float(out.collision[0])
+        info = step_info(out, self.cost_episode)
         if self.render_mode == "human":
             self.render()
         return self._obs(), float(out.reward[0]), bool(out.terminated[0]), False, info

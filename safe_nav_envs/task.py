@@ -7,6 +7,7 @@ env that steps a learnt model instead of the simulator gives exactly the same re
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -64,3 +65,19 @@ def step_outcome(
         success=success,
         out_of_arena=out,
     )
+
+
+def step_info(outcome: StepOutcome, cost_episode: float, index: int = 0) -> dict[str, Any]:
+    """The ``info`` dict of transition ``index`` of ``outcome``, in plain Python types.
+
+    ``cost`` is 1.0 on the step that touches an obstacle, else 0.0 (the Safety-Gymnasium convention);
+    ``cost_episode`` is the episode's cost so far, this step included (the caller keeps the sum).
+    """
+    hit = bool(outcome.collision[index])
+    return {
+        "cost": 1.0 if hit else 0.0,
+        "cost_episode": float(cost_episode),
+        "collision": hit,
+        "is_success": bool(outcome.success[index]),
+        "out_of_arena": bool(outcome.out_of_arena[index]),
+    }

@@ -25,7 +25,7 @@ from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
 from safe_nav_envs.base import check_action, check_actions, check_initial_state
-from safe_nav_envs.task import step_outcome
+from safe_nav_envs.task import step_info, step_outcome
 from training.envs import EnvSpec, env_spec
 from training.interfaces import DynamicsModel
 
@@ -109,18 +109,10 @@ class LearnedModelEnv(gym.Env):
         out = step_outcome(self.geometry, s[None], s_next[None])
         self.state = s_next
         self.steps += 1
-        hit = bool(out.collision[0])
-        cost = 1.0 if hit else 0.0
-        self.cost_episode += cost
+        self.cost_episode += float(out.collision[0])
         terminated = bool(out.terminated[0])
         truncated = (not terminated) and self.steps >= self.max_episode_steps
-        info = {
-            "cost": cost,
-            "cost_episode": float(self.cost_episode),
-            "collision": hit,
-            "is_success": bool(out.success[0]),
-            "out_of_arena": bool(out.out_of_arena[0]),
-        }
+        info = step_info(out, self.cost_episode)
         return s_next.astype(np.float32), float(out.reward[0]), terminated, truncated, info
 
 
@@ -208,14 +200,8 @@ class LearnedModelVecEnv(VecEnv):
         obs_next = s_next.astype(np.float32)
         infos: list[dict[str, Any]] = []
         for i in range(self.num_envs):
-            info: dict[str, Any] = {
-                "cost": float(cost[i]),
-                "cost_episode": float(self.ep_cost[i]),
-                "collision": bool(out.collision[i]),
-                "is_success": bool(out.success[i]),
-                "out_of_arena": bool(out.out_of_arena[i]),
-                "TimeLimit.truncated": bool(truncated[i]),
-            }
+            info = step_info(out, self.ep_cost[i], i)
+            info["TimeLimit.truncated"] = bool(truncated[i])
             if dones[i]:
                 info["terminal_observation"] = obs_next[i].copy()
                 info["episode"] = {
