@@ -118,10 +118,14 @@ class SafetyReport:
             in_s0 = geometry.sdf_initial(states) <= 0
         else:
             in_s0 = grid.interpolate(self.values["l_initial"], states) <= 0
-        eroded = self._eroded.get(k)
-        if eroded is None:
-            eroded = self._eroded[k] = eroded_values(self.values["brt_union"], k)
-        return in_s0 & (grid.interpolate(eroded, states) > 0)
+        return in_s0 & (grid.interpolate(self.eroded_brt(k), states) > 0)
+
+    def eroded_brt(self, margin_cells: float | None = None) -> np.ndarray:
+        """The union BRT's values lowered to their minimum over ``margin_cells`` cells (cached)."""
+        k = self.safe_start_margin_cells if margin_cells is None else float(margin_cells)
+        if k not in self._eroded:
+            self._eroded[k] = eroded_values(self.values["brt_union"], k)
+        return self._eroded[k]
 
     # -- persistence -----------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:

@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 
 from training.interfaces import DynamicsModel, StatePolicy
-from verifier.verify import SafetyReport, eroded_values, verify
+from verifier.verify import SafetyReport, verify
 
 REJECTION_TRIES = 256  # S0 samples tried per reset before falling back to the safe grid nodes
 
@@ -85,8 +85,7 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if self._safe_nodes is None:
             grid = self.report.grid
             points = grid.points.reshape(-1, grid.ndim)
-            eroded = eroded_values(self.report.values["brt_union"], self.report.safe_start_margin_cells)
-            keep = (self.geometry.sdf_initial(points) <= 0) & (eroded.reshape(-1) > 0)
+            keep = (self.geometry.sdf_initial(points) <= 0) & (self.report.eroded_brt().reshape(-1) > 0)
             self._safe_nodes = points[keep]
         return self._safe_nodes
 
