@@ -243,7 +243,9 @@ def run_pipeline(
     print(
         f"training: {it.samples} samples, val MSE {it.val_mse:.3e}, val std {_fmt(it.val_std)}, "
         f"bound 3sigma {_fmt(it.bound_3sigma)} | {it.policy_episodes} episodes, checkpoints "
-        f"{sorted(it.checkpoints)} | real env from S0: success {it.real_eval['success_rate']:.0%}, "
+        f"{sorted(it.checkpoints)} | from S0, learnt model: return {it.model_eval['mean_return']:.1f}, "
+        f"collisions/episode {it.model_eval['collision_rate']:.2f}; real env: return "
+        f"{it.real_eval['mean_return']:.1f}, success {it.real_eval['success_rate']:.0%}, "
         f"collisions/episode {it.real_eval['collision_rate']:.2f} | "
         + ", ".join(f"{k} {v:.0f}s" for k, v in it.seconds.items())
     )
