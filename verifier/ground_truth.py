@@ -98,7 +98,7 @@ def true_rollouts(
     m = len(starts)
     state = starts.copy()
     active = ~geometry.in_collision(state)
-    unsafe = ~active.copy()
+    unsafe = ~active
     collision_step = np.where(unsafe, 0, -1)
     reached = np.zeros(m, dtype=bool)
     max_res = np.zeros(geometry.dim) if model is not None else None
@@ -207,7 +207,6 @@ def adversarial_rollouts(
     k = len(signs)
     state = np.repeat(starts, k, axis=0)  # start-major: rows j*k .. j*k+k-1 belong to start j
     signs = np.tile(signs, (len(starts), 1, 1))
-    touched = np.zeros(len(state), dtype=bool)
     inside = np.ones(len(state), dtype=bool)  # a rollout that leaves the arena ends there, as its episode
     min_dist = geometry.sdf_unsafe(state)
     for t in range(steps):
@@ -217,15 +216,13 @@ def adversarial_rollouts(
         s = state[idx]
         a = policy_actions(policy, s)
         s_next = s + np.asarray(model.predict(s, a), dtype=np.float64) + signs[idx, t] * d
-        step_dist = _min_distance(geometry, s, s_next)
-        touched[idx] |= step_dist <= 0.0
-        min_dist[idx] = np.minimum(min_dist[idx], step_dist)
+        min_dist[idx] = np.minimum(min_dist[idx], _min_distance(geometry, s, s_next))
         state[idx] = s_next
         inside[idx] = geometry.in_arena(s_next)
     per_start = min_dist.reshape(len(starts), k).min(axis=1)
     result.update(
         rollouts=int(len(state)),
-        touching=int(touched.reshape(len(starts), k).any(axis=1).sum()),
+        touching=int((per_start <= 0.0).sum()),
         defects=int((per_start < -resolution).sum()),
         min_distance_to_unsafe=float(per_start.min()),
         seconds=time.perf_counter() - t0,
