@@ -59,8 +59,7 @@ def true_step(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
     speed = v * drag_factor(v)
     direction = np.stack([np.cos(phi) * np.cos(psi), np.cos(phi) * np.sin(psi), np.sin(phi)], axis=-1)
     nxt = s + AERIAL_GEOMETRY.dt * (speed[..., None] * direction + wind(s[..., 2]))
-    nxt[..., 2] = np.maximum(nxt[..., 2], 0.0)
-    return nxt
+    return AERIAL_GEOMETRY.clamp_states(nxt)
 
 
 class SafeAerialNavEnv(NavEnv):
@@ -116,9 +115,6 @@ class SafeAerialNavEnv(NavEnv):
     action_low = ACTION_LOW
     action_high = ACTION_HIGH
     action_names = ("v", "psi", "phi")
-
-    def _lower_bound_is_hard(self) -> np.ndarray:
-        return np.array([False, False, True])  # z >= 0: the ground
 
     def _simulate(self, state: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, bool | None]:
         return true_step(state, action), None  # the geometry decides collisions

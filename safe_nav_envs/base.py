@@ -124,7 +124,7 @@ class NavEnv(gym.Env):
     # ---------------------------------------------------------------- hooks for subclasses
     def _lower_bound_is_hard(self) -> np.ndarray:
         """Per dimension: True where the state can never go below the arena (e.g. the ground)."""
-        return np.zeros(self.geometry.dim, dtype=bool)
+        return np.isfinite(self.geometry.hard_lo)
 
     def _reset_simulation(self, state: np.ndarray) -> None:
         """Prepare the simulator to start at ``state`` (default: nothing to do)."""
@@ -135,6 +135,13 @@ class NavEnv(gym.Env):
     def true_step(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """The true dynamics, batched: ``(M, n), (M, m) -> (M, n)``, without side effects."""
         raise NotImplementedError
+
+    def process_actions(self, actions: np.ndarray) -> np.ndarray:
+        """The actions as ``step`` executes them, batched: clipped into the action box (float64 copy).
+
+        Raises ``ValueError`` for a wrong last dimension or a non-finite entry, as ``step`` does.
+        """
+        return check_actions(actions, self._a_low, self._a_high)
 
     # ---------------------------------------------------------------- Gymnasium API
     @property

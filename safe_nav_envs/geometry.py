@@ -148,6 +148,10 @@ class NavGeometry:
         robot_radius: the robot's own radius; the unsafe set C is the obstacles inflated by it.
         dt: the environment's time step in seconds.
         max_episode_steps: the time limit of an episode (the verifier's default horizon).
+        state_lo, state_hi: hard state constraints the simulator enforces by clamping (the ground,
+            z >= 0, of the aerial task); ``None`` means none, else one bound per dimension with
+            ``-inf`` / ``+inf`` where a dimension is unconstrained. Unlike the arena, these bounds can
+            never be crossed: the verifier's domain and its closed-loop field respect them.
     """
 
     name: str
@@ -160,10 +164,27 @@ class NavGeometry:
     robot_radius: float
     dt: float
     max_episode_steps: int
+    state_lo: tuple[float, ...] | None = None
+    state_hi: tuple[float, ...] | None = None
 
     @property
     def dim(self) -> int:
         return len(self.state_names)
+
+    @property
+    def hard_lo(self) -> np.ndarray:
+        """Per dimension the hard lower state bound (``-inf`` where there is none)."""
+        return np.full(self.dim, -np.inf) if self.state_lo is None else np.asarray(self.state_lo, float)
+
+    @property
+    def hard_hi(self) -> np.ndarray:
+        """Per dimension the hard upper state bound (``+inf`` where there is none)."""
+        return np.full(self.dim, np.inf) if self.state_hi is None else np.asarray(self.state_hi, float)
+
+    def clamp_states(self, states: np.ndarray) -> np.ndarray:
+        """``states`` clamped into the hard state bounds, as the simulator clamps them (a new array)."""
+        p = _as_points(states, self.dim)
+        return np.clip(p, self.hard_lo, self.hard_hi)
 
     @property
     def horizon(self) -> float:
@@ -228,4 +249,5 @@ AERIAL_GEOMETRY = NavGeometry(
     robot_radius=0.1,
     dt=0.1,
     max_episode_steps=100,
+    state_lo=(-np.inf, -np.inf, 0.0),  # the ground: z is clamped at 0
 )

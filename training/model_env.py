@@ -42,11 +42,9 @@ def _resolve(model: DynamicsModel, spec: EnvSpec | None) -> EnvSpec:
 
 
 def _hard_bounds(spec: EnvSpec) -> tuple[np.ndarray, np.ndarray]:
-    """Per dimension the lower bound to clamp at (``-inf`` where the arena can be left)."""
-    arena_lo = np.asarray(spec.geometry.arena_lo, dtype=np.float64)
-    obs_lo = np.asarray(spec.observation_space.low, dtype=np.float64)
-    hard = np.isclose(obs_lo, arena_lo)
-    return hard, np.where(hard, arena_lo, -np.inf)
+    """Per dimension whether the state has a hard lower bound, and the bound (``-inf`` where none)."""
+    lo = spec.geometry.hard_lo
+    return np.isfinite(lo), lo
 
 
 class LearnedModelEnv(gym.Env):
