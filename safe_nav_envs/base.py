@@ -93,6 +93,12 @@ class NavEnv(gym.Env):
     The observation is the state, a float32 ``Box`` with the arena bounds widened by
     ``OBSERVATION_MARGIN`` (see there). An action outside its ``Box`` is clipped into it; a NaN or
     infinite action raises ``ValueError``.
+
+    Stepping past the end: the terminal state is absorbing. A ``step`` after one that returned
+    ``terminated=True`` (without a ``reset`` in between) still validates the action, then leaves the
+    state where it is and returns the same observation, reward 0.0, ``terminated=True``, and the
+    terminal step's ``info`` flags (``collision``, ``is_success``, ``out_of_arena``) with
+    ``cost=0.0`` and ``cost_episode`` unchanged: no new cost is ever added after the end.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
@@ -119,6 +125,7 @@ class NavEnv(gym.Env):
         self.state: np.ndarray | None = None
         self.trajectory: list[np.ndarray] = []
         self.cost_episode = 0.0
+        self._terminal_info: dict[str, Any] | None = None  # the terminal step's info, once terminated
         self._renderer: Any = None
 
     # ---------------------------------------------------------------- hooks for subclasses
@@ -174,6 +181,7 @@ class NavEnv(gym.Env):
         self._reset_simulation(self.state.copy())
         self.trajectory = [self.state.copy()]
         self.cost_episode = 0.0
+        self._terminal_info = None
         if self.render_mode == "human":
             self.render()
         return self._obs(), {"cost_episode": 0.0}
@@ -182,6 +190,8 @@ class NavEnv(gym.Env):
         if self.state is None:
             raise RuntimeError("call reset() before step()")
         a = check_action(action, self._a_low, self._a_high)
+        if self._terminal_info is not None:  # the terminal state is absorbing (see the class docstring)
+            return self._obs(), 0.0, True, False, {**self._terminal_info, "cost": 0.0}
         state = self.state
         next_state, collision = self._simulate(state.copy(), a)
         next_state = np.asarray(next_state, dtype=np.float64).reshape(self.geometry.dim)
@@ -192,9 +202,12 @@ class NavEnv(gym.Env):
         self.trajectory.append(self.state.copy())
         self.cost_episode += float(out.collision[0])
         info = step_info(out, self.cost_episode)
+        terminated = bool(out.terminated[0])
+        if terminated:
+            self._terminal_info = dict(info)
         if self.render_mode == "human":
             self.render()
-        return self._obs(), float(out.reward[0]), bool(out.terminated[0]), False, info
+        return self._obs(), float(out.reward[0]), terminated, False, info
 
     def render(self) -> np.ndarray | None:
         """``"rgb_array"``: an RGB uint8 frame of the arena and the trajectory so far;

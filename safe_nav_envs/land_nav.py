@@ -123,6 +123,9 @@ class SafeLandNavEnv(NavEnv):
     ## Episode end
     ``terminated`` on a collision, on reaching the goal or on leaving the arena; ``truncated`` only by
     the ``TimeLimit`` of ``gym.make`` (``max_episode_steps`` = 100).
+    The terminal state is absorbing: a ``step`` after ``terminated=True`` without a ``reset`` returns
+    the same observation, reward 0.0, ``terminated=True`` and the terminal step's info flags, with
+    ``cost`` 0.0 and ``cost_episode`` unchanged (no new cost); the action is still validated.
 
     ## Info
     ``cost`` (1.0 on the collision step, else 0.0), ``cost_episode`` (cumulative), ``collision``,

@@ -333,3 +333,53 @@ def test_cli_rollout_unknown_env(capsys):
 
     assert main(["envs", "--rollout", "CartPole-v1"]) == 2
     assert "unknown environment" in capsys.readouterr().out
+
+
+def _ending_start(g, ending):
+    """A start and an action that end the episode by ``ending`` within a few steps."""
+    if ending == "collision":
+        return _inside_obstacle(g, 0.5), [1.0, np.pi, 0.0]  # towards -x, into obstacle 1's +x face
+    if ending == "out_of_arena":
+        start = np.asarray(_inside_obstacle(g, 0.5), dtype=np.float64)
+        start[0] = g.arena_lo[0] + 0.3
+        start[1] = g.arena_lo[1] + 0.3
+        return start, [1.0, np.pi, 0.0]
+    goal = np.asarray(g.goal.center, dtype=np.float64)
+    return goal - np.eye(g.dim)[1] * 0.7, [1.0, np.pi / 2, 0.0]  # from 0.7 m south, northwards
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("ending", ["collision", "out_of_arena", "is_success"])
+def test_terminal_state_is_absorbing(env_id, ending):
+    """After terminated=True, further steps change nothing and add no cost (the documented rule)."""
+    g = GEOMETRY[env_id]
+    env = gym.make(env_id)
+    start, action = _ending_start(g, ending)
+    env.reset(options={"initial_state": start})
+    action = np.array(action[: g.dim])
+    for _ in range(30):
+        obs, reward, terminated, truncated, info = env.step(action)
+        if terminated:
+            break
+    assert terminated and info[ending] and not truncated
+    assert sum(info[k] for k in ("collision", "out_of_arena", "is_success")) == 1
+    state, cost_episode = env.unwrapped.state.copy(), info["cost_episode"]
+    assert cost_episode == (1.0 if ending == "collision" else 0.0)
+    length = len(env.unwrapped.trajectory)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        a = rng.uniform(env.action_space.low, env.action_space.high)
+        obs2, reward2, terminated2, truncated2, info2 = env.step(a)
+        np.testing.assert_array_equal(obs2, obs)
+        assert obs2 is not obs and env.observation_space.contains(obs2)
+        assert reward2 == 0.0 and type(reward2) is float
+        assert terminated2 is True and truncated2 is False
+        assert info2 == {**info, "cost": 0.0}
+        assert info2["cost_episode"] == cost_episode
+    np.testing.assert_array_equal(env.unwrapped.state, state)
+    assert len(env.unwrapped.trajectory) == length
+    with pytest.raises(ValueError, match="finite"):  # actions are still validated
+        env.step(np.full(g.dim, np.nan))
+    env.reset(options={"initial_state": FREE_START[env_id]})  # reset ends the absorbing state
+    _, _, terminated, _, info = env.step(np.zeros(g.dim))
+    assert not terminated and info["cost_episode"] == 0.0
