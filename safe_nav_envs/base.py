@@ -1,8 +1,10 @@
-"""``NavEnv``: what the two SafeNav environments share.
+"""``NavEnv``: what the SafeNav environments share.
 
-The base class owns the Gymnasium plumbing (spaces, argument checks, reset with an optional initial
-state, reward and termination through :func:`safe_nav_envs.task.step_outcome`, the ``info`` dict,
-rendering); a subclass supplies the physics through three narrow hooks:
+The base class owns the Gymnasium plumbing (the configuration, spaces, argument checks, reset with an
+optional initial state, reward and termination through :func:`safe_nav_envs.task.step_outcome`, the
+``info`` dict, the absorbing terminal state, rendering); a subclass supplies its configuration class
+(``config_class``, a :class:`~safe_nav_envs.config.NavConfig`) and the physics through three narrow
+hooks:
 
 - ``_reset_simulation(state)``: (re)build whatever simulator state is needed to start at ``state``;
 - ``_simulate(state, action) -> (next_state, collision)``: advance one time step ``dt`` with an
@@ -19,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from safe_nav_envs.config import NavConfig
 from safe_nav_envs.geometry import NavGeometry
 from safe_nav_envs.task import step_info, step_outcome
 
@@ -84,11 +87,40 @@ def check_action(action: Any, low: np.ndarray, high: np.ndarray) -> np.ndarray:
     return a
 
 
+def sync_time_limit(env: gym.Env) -> gym.Env:
+    """Registered as the SafeNav envs' ``additional_wrappers`` entry: ``gym.make`` applies it after
+    its ``TimeLimit``. ``gym.make(env_id, max_episode_steps=n)`` gives ``n`` to the ``TimeLimit`` only;
+    this tells the env (its ``config`` and ``geometry.max_episode_steps``, the verifier's horizon) and
+    records ``n`` in ``env.spec.kwargs`` so that ``gym.make(env.spec)`` rebuilds the same env.
+    Returns ``env`` itself (no wrapper is added)."""
+    unwrapped = env.unwrapped
+    layer: Any = env
+    while isinstance(layer, gym.Wrapper) and not isinstance(layer, gym.wrappers.TimeLimit):
+        layer = layer.env
+    if isinstance(unwrapped, NavEnv) and isinstance(layer, gym.wrappers.TimeLimit):
+        steps = int(layer._max_episode_steps)
+        if steps != unwrapped.geometry.max_episode_steps:
+            unwrapped.set_max_episode_steps(steps)
+        if unwrapped.spec is not None:
+            unwrapped.spec.kwargs["max_episode_steps"] = steps
+    return env
+
+
 class NavEnv(gym.Env):
     """Base class of the SafeNav environments (not registered itself).
 
-    Subclasses set the class attributes ``geometry``, ``action_low``, ``action_high``, ``action_names``
-    and implement ``_reset_simulation``, ``_simulate`` and ``true_step``.
+    Subclasses set the class attributes ``config_class``, ``action_low``, ``action_high``,
+    ``action_names`` (and ``angle_action_dims``) and implement ``_reset_simulation``, ``_simulate``
+    and ``true_step``. The constructor takes ``render_mode`` and, as keywords, the fields of
+    ``config_class`` (every one optional; see the subclass docstring); an unknown keyword or an
+    invalid value raises ``ValueError`` naming it.
+
+    Attributes (per instance):
+        nav_config: the configuration, a frozen ``config_class`` instance.
+        config: the same as a JSON-safe dict; ``gym.make(env_id, **env.unwrapped.config)`` rebuilds it.
+        geometry: the task's :class:`~safe_nav_envs.geometry.NavGeometry` (the configured one).
+        action_names: names of the action dimensions; ``angle_action_dims``: those that are angles
+            (periodic, e.g. a heading), as opposed to speeds or rates.
 
     The observation is the state, a float32 ``Box`` with the arena bounds widened by
     ``OBSERVATION_MARGIN`` (see there). An action outside its ``Box`` is clipped into it; a NaN or
@@ -103,15 +135,19 @@ class NavEnv(gym.Env):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
 
-    geometry: ClassVar[NavGeometry]
+    config_class: ClassVar[type[NavConfig]]
     action_low: ClassVar[tuple[float, ...]]
     action_high: ClassVar[tuple[float, ...]]
     action_names: ClassVar[tuple[str, ...]]
+    angle_action_dims: ClassVar[tuple[int, ...]] = ()
 
-    def __init__(self, render_mode: str | None = None) -> None:
+    def __init__(self, render_mode: str | None = None, **config: Any) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None")
         self.render_mode = render_mode
+        self.nav_config: NavConfig = self.config_class.from_dict(config)
+        self.geometry: NavGeometry = self.nav_config.geometry()
+        self.config: dict[str, Any] = self.nav_config.to_dict()
         g = self.geometry
         lo = np.asarray(g.arena_lo, dtype=np.float64) - OBSERVATION_MARGIN
         hi = np.asarray(g.arena_hi, dtype=np.float64) + OBSERVATION_MARGIN
@@ -127,6 +163,12 @@ class NavEnv(gym.Env):
         self.cost_episode = 0.0
         self._terminal_info: dict[str, Any] | None = None  # the terminal step's info, once terminated
         self._renderer: Any = None
+
+    def set_max_episode_steps(self, steps: int) -> None:
+        """Set the configured time limit (``config`` and ``geometry.max_episode_steps``), what
+        :func:`sync_time_limit` does for ``gym.make(..., max_episode_steps=n)``; nothing else changes."""
+        nav_config = self.config_class.from_dict(self.config, max_episode_steps=steps)
+        self.nav_config, self.geometry, self.config = nav_config, nav_config.geometry(), nav_config.to_dict()
 
     # ---------------------------------------------------------------- hooks for subclasses
     def _lower_bound_is_hard(self) -> np.ndarray:

@@ -1,18 +1,25 @@
 """``safe-nav envs``: list the registered SafeNav environments, or roll out a random policy in one.
 
 safe-nav envs                                   # ids, spaces, time limits
-safe-nav envs --rollout SafeLandNav-v0 [--seed 0] [--out runs/envs/rollout.png]
+safe-nav envs --rollout SafeLandNav-v0 [--seed 0] [--out runs/envs/rollout.png] [--env-config FILE.json]
+safe-nav envs --rollout SafeLandNav-v0 --env-config FILE.json --show-config   # print the full configuration
+
+FILE.json holds the env parameters (any subset, the rest keep their defaults), either as a plain
+object ``{"robot_radius": 0.15, "obstacles": [{"type": "box", ...}]}`` or as a run folder's record
+``{"env_id": ..., "config": {...}}`` (see :mod:`safe_nav_envs.config`).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
 import safe_nav_envs
+from safe_nav_envs.config import env_config, load_env_config, make_env
 
 
 def add_commands(subparsers: argparse._SubParsersAction) -> None:
@@ -31,12 +38,42 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="PNG of the episode (default runs/envs/<ENV_ID>-seed<N>.png)",
     )
+    parser.add_argument(
+        "--env-config",
+        type=Path,
+        default=None,
+        metavar="FILE.json",
+        help="env parameters (JSON object; missing ones keep their defaults) for --rollout",
+    )
+    parser.add_argument(
+        "--show-config", action="store_true", help="print the env's full configuration (JSON) and stop"
+    )
     parser.set_defaults(func=run_envs)
 
 
 def run_envs(args: argparse.Namespace) -> int:
-    if args.rollout:
-        return rollout(args.rollout, seed=args.seed, out=args.out)
+    env_id = args.rollout
+    if env_id and env_id not in safe_nav_envs.ENV_IDS:
+        print(f"unknown environment {env_id!r}; choose one of {', '.join(safe_nav_envs.ENV_IDS)}")
+        return 2
+    config: dict = {}
+    if args.env_config is not None:
+        if not env_id:
+            print("--env-config needs --rollout ENV_ID")
+            return 2
+        try:
+            _, config = load_env_config(args.env_config, env_id)
+        except (OSError, ValueError) as err:
+            print(f"invalid --env-config: {err}")
+            return 2
+    if args.show_config:
+        if not env_id:
+            print("--show-config needs --rollout ENV_ID")
+            return 2
+        print(json.dumps(env_config(env_id, config), indent=2))
+        return 0
+    if env_id:
+        return rollout(env_id, seed=args.seed, out=args.out, config=config)
     return list_envs()
 
 
@@ -53,15 +90,16 @@ def list_envs() -> int:
     return 0
 
 
-def rollout(env_id: str, *, seed: int = 0, out: Path | None = None) -> int:
-    """One episode of a uniformly random policy; writes a PNG of it and prints a summary."""
+def rollout(env_id: str, *, seed: int = 0, out: Path | None = None, config: dict | None = None) -> int:
+    """One episode of a uniformly random policy in ``env_id`` configured by ``config`` (env
+    parameters); writes a PNG of it and prints a summary."""
     if env_id not in safe_nav_envs.ENV_IDS:
         print(f"unknown environment {env_id!r}; choose one of {', '.join(safe_nav_envs.ENV_IDS)}")
         return 2
     from matplotlib.image import imsave
 
     out = Path(out) if out is not None else Path("runs") / "envs" / f"{env_id}-seed{seed}.png"
-    env = gym.make(env_id, render_mode="rgb_array")
+    env = make_env(env_id, config, render_mode="rgb_array")
     try:
         env.action_space.seed(seed)
         obs, _ = env.reset(seed=seed)

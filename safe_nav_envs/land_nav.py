@@ -7,13 +7,15 @@ true-dynamics reachability can use them without an env: :func:`friction`, :func:
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 import pymunk
 
 from safe_nav_envs.base import NavEnv, check_actions
-from safe_nav_envs.geometry import LAND_GEOMETRY, Box
+from safe_nav_envs.config import NavConfig
+from safe_nav_envs.geometry import LAND_GEOMETRY, Ball, Box, NavGeometry
 
 # ---------------------------------------------------------------- the true dynamics (free space)
 # A low-grip patch of floor: the achieved speed is scaled by 1 - FRICTION_DEPTH * exp(-|s - c|^2 / 2w^2),
@@ -37,41 +39,95 @@ ROBOT_MASS = 1.0
 _ROBOT, _OBSTACLE = 1, 2  # collision types
 
 
-def friction(states: np.ndarray) -> np.ndarray:
-    """Speed scale of the floor at ``states`` ``(..., 2)`` -> ``(...)``, in [0.65, 1]."""
+@dataclass(frozen=True)
+class LandNavConfig(NavConfig):
+    """Configuration of SafeLandNav-v0; every field is a ``gym.make`` keyword (see the env docstring).
+
+    The defaults are the paper's task (:data:`~safe_nav_envs.geometry.LAND_GEOMETRY`).
+    """
+
+    env_id: ClassVar[str] = "SafeLandNav-v0"
+
+    obstacles: tuple[Box, ...] = LAND_GEOMETRY.obstacles
+    initial_set: Ball | Box = LAND_GEOMETRY.initial_set
+    goal: Ball | Box = LAND_GEOMETRY.goal
+    arena_lo: tuple[float, float] = LAND_GEOMETRY.arena_lo
+    arena_hi: tuple[float, float] = LAND_GEOMETRY.arena_hi
+    robot_radius: float = LAND_GEOMETRY.robot_radius
+    max_episode_steps: int = LAND_GEOMETRY.max_episode_steps
+    friction_patch_center: tuple[float, float] = FRICTION_PATCH_CENTER
+    friction_patch_width: float = FRICTION_PATCH_WIDTH
+    friction_depth: float = FRICTION_DEPTH
+    drift_speed: float = DRIFT_SPEED
+
+    def validate(self) -> None:
+        self.check_common((Box,), dim=2, margin=self.robot_radius)
+        if not self.friction_patch_width > 0.0:
+            raise ValueError(
+                f"friction_patch_width must be positive (a size), got {self.friction_patch_width}"
+            )
+        if not 0.0 <= self.friction_depth < 1.0:
+            raise ValueError(
+                "friction_depth must lie in [0, 1) (the speed scale 1 - depth stays positive), "
+                f"got {self.friction_depth}"
+            )
+        if not self.drift_speed >= 0.0:
+            raise ValueError(f"drift_speed must be non-negative, got {self.drift_speed}")
+
+    def geometry(self) -> NavGeometry:
+        return self.geometry_from(LAND_GEOMETRY)
+
+
+DEFAULT_CONFIG = LandNavConfig()
+
+
+def friction(states: np.ndarray, config: LandNavConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """Speed scale of the floor at ``states`` ``(..., 2)`` -> ``(...)``, in [1 - depth, 1]
+    ([0.65, 1] by default); ``states`` may carry further dimensions after (x, y) (a heading)."""
+    s = np.asarray(states, dtype=np.float64)[..., :2]
+    r2 = np.sum((s - np.asarray(config.friction_patch_center)) ** 2, axis=-1)
+    return 1.0 - config.friction_depth * np.exp(-r2 / (2.0 * config.friction_patch_width**2))
+
+
+def drift(states: np.ndarray, config: LandNavConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """Drift velocity (m/s) at ``states`` ``(..., 2)`` -> ``(..., 2)``:
+    ``drift_speed * [sin(0.7 y + 0.5), cos(0.6 x - 0.3)]``."""
     s = np.asarray(states, dtype=np.float64)
-    r2 = np.sum((s - np.asarray(FRICTION_PATCH_CENTER)) ** 2, axis=-1)
-    return 1.0 - FRICTION_DEPTH * np.exp(-r2 / (2.0 * FRICTION_PATCH_WIDTH**2))
+    return config.drift_speed * np.stack(
+        [np.sin(0.7 * s[..., 1] + 0.5), np.cos(0.6 * s[..., 0] - 0.3)], axis=-1
+    )
 
 
-def drift(states: np.ndarray) -> np.ndarray:
-    """Drift velocity (m/s) at ``states`` ``(..., 2)`` -> ``(..., 2)``."""
-    s = np.asarray(states, dtype=np.float64)
-    return DRIFT_SPEED * np.stack([np.sin(0.7 * s[..., 1] + 0.5), np.cos(0.6 * s[..., 0] - 0.3)], axis=-1)
+def planar_velocity(
+    states: np.ndarray, speed: np.ndarray, heading: np.ndarray, config: LandNavConfig = DEFAULT_CONFIG
+) -> np.ndarray:
+    """``friction(s) * speed * [cos heading, sin heading] + drift(s)``: the floor's velocity map."""
+    direction = np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+    return (friction(states, config) * speed)[..., None] * direction + drift(states, config)
 
 
-def commanded_velocity(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+def commanded_velocity(
+    states: np.ndarray, actions: np.ndarray, config: LandNavConfig = DEFAULT_CONFIG
+) -> np.ndarray:
     """The body velocity set for one step: ``friction(s) v [cos psi, sin psi] + drift(s)``.
 
     ``actions`` must already lie in the action box (see :func:`true_step`, which clips).
     """
-    s = np.asarray(states, dtype=np.float64)
     a = np.asarray(actions, dtype=np.float64)
-    speed = friction(s) * a[..., 0]
-    heading = np.stack([np.cos(a[..., 1]), np.sin(a[..., 1])], axis=-1)
-    return speed[..., None] * heading + drift(s)
+    return planar_velocity(np.asarray(states, dtype=np.float64), a[..., 0], a[..., 1], config)
 
 
-def true_step(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+def true_step(states: np.ndarray, actions: np.ndarray, config: LandNavConfig = DEFAULT_CONFIG) -> np.ndarray:
     """The true dynamics in free space, batched and without side effects.
 
     ``next = s + dt * (friction(s) * v * [cos psi, sin psi] + drift(s))``: the velocity is evaluated at
     the start of the step and held, exactly as the simulator does; contacts are not modelled (a
-    contact ends an episode; check the states against ``LAND_GEOMETRY.in_collision``).
+    contact ends an episode; check the states against ``geometry.in_collision``).
 
     Args:
         states: ``(M, 2)`` (or ``(2,)``) positions.
         actions: ``(M, 2)`` (or ``(2,)``) actions ``[v, psi]``, clipped into the action box as the env does.
+        config: the env's configuration (friction patch and drift); default the paper's.
 
     Returns:
         ``(M, 2)`` next states (the shape of ``states``).
@@ -80,12 +136,67 @@ def true_step(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
     if s.shape[-1:] != (2,):
         raise ValueError(f"states must have a last axis of size 2, got shape {s.shape}")
     a = check_actions(actions, np.asarray(ACTION_LOW), np.asarray(ACTION_HIGH))
-    return s + LAND_GEOMETRY.dt * commanded_velocity(s, a)
+    return s + LAND_GEOMETRY.dt * commanded_velocity(s, a, config)
 
 
 def _box_vertices(box: Box) -> list[tuple[float, float]]:
     (x0, y0), (x1, y1) = box.lo, box.hi
     return [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+
+
+class PymunkFloor:
+    """The pymunk world of the ground tasks: static boxes and a disc robot driven by its velocity.
+
+    Built fresh for every episode (contact and constraint caches are hidden state). ``advance`` sets
+    the body's velocity and turn rate, steps the space in ``SUBSTEPS`` sub-steps and stops at the
+    first sub-step with a contact (the robot stops on impact).
+    """
+
+    def __init__(
+        self, obstacles: tuple[Box, ...], robot_radius: float, position: np.ndarray, angle: float = 0.0
+    ) -> None:
+        space = pymunk.Space()
+        space.solver_mode = SOLVER_MODE
+        space.iterations = SOLVER_ITERATIONS
+        space.collision_slop = COLLISION_SLOP
+        space.gravity = (0.0, 0.0)
+        space.damping = 1.0
+        for box in obstacles:
+            shape = pymunk.Poly(space.static_body, _box_vertices(box), radius=0.0)
+            shape.collision_type = _OBSTACLE
+            shape.friction = 0.0
+            shape.elasticity = 0.0
+            space.add(shape)
+        body = pymunk.Body(ROBOT_MASS, pymunk.moment_for_circle(ROBOT_MASS, 0.0, robot_radius))
+        body.position = (float(position[0]), float(position[1]))
+        body.angle = float(angle)
+        circle = pymunk.Circle(body, robot_radius)
+        circle.collision_type = _ROBOT
+        circle.friction = 0.0
+        circle.elasticity = 0.0
+        space.add(body, circle)
+        space.on_collision(_ROBOT, _OBSTACLE, begin=self._on_contact, pre_solve=self._on_contact)
+        self.space, self.body, self.contact = space, body, False
+
+    def _on_contact(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
+        self.contact = True
+
+    def advance(self, velocity: np.ndarray, angular_velocity: float, dt: float) -> bool:
+        """One time step ``dt`` at a held ``velocity`` and turn rate; returns the contact flag."""
+        body = self.body
+        body.velocity = (float(velocity[0]), float(velocity[1]))
+        body.angular_velocity = float(angular_velocity)
+        self.contact = False
+        h = dt / SUBSTEPS
+        for _ in range(SUBSTEPS):
+            self.space.step(h)
+            if self.contact:
+                break
+        return self.contact
+
+    @property
+    def position(self) -> np.ndarray:
+        return np.array(self.body.position, dtype=np.float64)
 
 
 class SafeLandNavEnv(NavEnv):
@@ -94,8 +205,9 @@ class SafeLandNavEnv(NavEnv):
     The robot (a disc of radius 0.1 m) starts in the disc S0 (centre (0, 0), radius 0.7) and must
     reach the goal disc (centre (6.0, 4.5), radius 0.5) without touching the obstacles, two
     axis-aligned boxes centred (1.5, 4.5), size 1.5 x 1.0, and (4.0, 1.5), size 2.0 x 2.0 (the
-    straight line from S0 to the goal clips the second). All numbers are in
-    ``env.unwrapped.geometry`` (:data:`safe_nav_envs.geometry.LAND_GEOMETRY`).
+    straight line from S0 to the goal clips the second). These are the defaults (the paper's task,
+    :data:`safe_nav_envs.geometry.LAND_GEOMETRY`); every number can be configured (see Arguments)
+    and the configured ones are in ``env.unwrapped.geometry``.
 
     ## Observation space
     ``Box(float32, shape (2,))``: the state ``[x, y]`` (m). The arena is x in [-1.5, 7.5],
@@ -110,10 +222,10 @@ class SafeLandNavEnv(NavEnv):
     Time step dt = 0.1 s. At the start of each step the body velocity is set to
     ``friction(s) * v * [cos psi, sin psi] + drift(s)`` and held, then pymunk advances the space in
     5 sub-steps and resolves contacts with the static boxes. ``friction`` is a smooth low-grip patch
-    (speed scale down to 0.65 around (3.0, 3.3), Gaussian of width 0.7 m); ``drift`` is a smooth field
-    of at most 4 cm/s per axis. The state stays Markov. A step ends at the first sub-step with a
-    contact (the robot stops on impact), so the returned state then lies in the unsafe set C and the
-    pymunk contact flag agrees with ``geometry.in_collision``. The free-space map is
+    (by default speed scale down to 0.65 around (3.0, 3.3), Gaussian of width 0.7 m); ``drift`` is a
+    smooth field of at most 4 cm/s per axis by default. The state stays Markov. A step ends at the
+    first sub-step with a contact (the robot stops on impact), so the returned state then lies in the
+    unsafe set C and the pymunk contact flag agrees with ``geometry.in_collision``. The free-space map is
     ``env.unwrapped.true_step`` (equal to the simulation to rounding).
 
     ## Reward
@@ -135,65 +247,62 @@ class SafeLandNavEnv(NavEnv):
     Uniform in S0 (from ``self.np_random``), or exactly ``options["initial_state"]`` (validated).
 
     ## Arguments
-    ``gym.make("SafeLandNav-v0", render_mode=None | "rgb_array" | "human")``.
+    ``gym.make("SafeLandNav-v0", render_mode=None, **parameters)``; every parameter is optional and
+    defaults to the task above (``LandNavConfig``; ``env.unwrapped.config`` is the full dict that
+    rebuilds the env, ``env.unwrapped.geometry`` the configured geometry). Shapes are
+    :class:`~safe_nav_envs.geometry.Box` / :class:`~safe_nav_envs.geometry.Ball` instances or dicts
+    ``{"type": "box", "center": [x, y], "half_extents": [hx, hy]}`` /
+    ``{"type": "ball", "center": [x, y], "radius": r}``.
+
+    - ``render_mode``: ``None``, ``"rgb_array"`` or ``"human"``.
+    - ``obstacles``: list of 2-D boxes (at least one); default centres (1.5, 4.5) and (4.0, 1.5),
+      half-extents (0.75, 0.5) and (1.0, 1.0).
+    - ``initial_set``: S0, a 2-D ball or box inside the arena, clear of every obstacle inflated by
+      the robot radius; default the disc centre (0, 0), radius 0.7.
+    - ``goal``: a 2-D ball or box inside the arena, clear of the inflated obstacles; default the
+      disc centre (6.0, 4.5), radius 0.5.
+    - ``arena_lo``, ``arena_hi``: ``[x, y]`` corners of the arena; default (-1.5, -1.5), (7.5, 6.5).
+    - ``robot_radius``: the robot disc's radius in m (> 0); default 0.1.
+    - ``max_episode_steps``: the time limit (gym.make's ``TimeLimit``, and
+      ``geometry.max_episode_steps``); default 100.
+    - ``friction_patch_center``: ``[x, y]`` of the low-grip patch; default (3.0, 3.3).
+    - ``friction_patch_width``: its Gaussian width in m (> 0); default 0.7.
+    - ``friction_depth``: speed lost at its centre, in [0, 1); default 0.35 (speed scale 0.65).
+    - ``drift_speed``: amplitude of the drift field in m/s (>= 0); default 0.04, the field being
+      ``drift_speed * [sin(0.7 y + 0.5), cos(0.6 x - 0.3)]``.
+
+    An unknown parameter or an invalid value (NaN, a negative size, S0 outside the arena, S0 or the
+    goal overlapping an inflated obstacle, ...) raises ``ValueError`` naming it.
 
     ## Version history
-    - v0: initial version.
+    - v0: initial version; later without a version bump (the defaults are unchanged): every
+      parameter configurable, the terminal state absorbing.
     """
 
-    geometry = LAND_GEOMETRY
+    config_class = LandNavConfig
     action_low = ACTION_LOW
     action_high = ACTION_HIGH
     action_names = ("v", "psi")
+    angle_action_dims = (1,)
 
-    def __init__(self, render_mode: str | None = None) -> None:
-        super().__init__(render_mode=render_mode)
-        self.space: pymunk.Space | None = None
-        self._body: pymunk.Body | None = None
-        self._contact = False
+    def __init__(self, render_mode: str | None = None, **config: Any) -> None:
+        super().__init__(render_mode=render_mode, **config)
+        self.floor: PymunkFloor | None = None
 
-    def _on_contact(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
-        self._contact = True
+    @property
+    def space(self) -> pymunk.Space | None:
+        """The pymunk space of the current episode (a new one on every reset)."""
+        return None if self.floor is None else self.floor.space
 
     def _reset_simulation(self, state: np.ndarray) -> None:
-        # A fresh space on every reset: contact and constraint caches are hidden state.
-        space = pymunk.Space()
-        space.solver_mode = SOLVER_MODE
-        space.iterations = SOLVER_ITERATIONS
-        space.collision_slop = COLLISION_SLOP
-        space.gravity = (0.0, 0.0)
-        space.damping = 1.0
-        for box in self.geometry.obstacles:
-            shape = pymunk.Poly(space.static_body, _box_vertices(box), radius=0.0)
-            shape.collision_type = _OBSTACLE
-            shape.friction = 0.0
-            shape.elasticity = 0.0
-            space.add(shape)
-        r = self.geometry.robot_radius
-        body = pymunk.Body(ROBOT_MASS, pymunk.moment_for_circle(ROBOT_MASS, 0.0, r))
-        body.position = (float(state[0]), float(state[1]))
-        circle = pymunk.Circle(body, r)
-        circle.collision_type = _ROBOT
-        circle.friction = 0.0
-        circle.elasticity = 0.0
-        space.add(body, circle)
-        space.on_collision(_ROBOT, _OBSTACLE, begin=self._on_contact, pre_solve=self._on_contact)
-        self.space, self._body, self._contact = space, body, False
+        cfg = self.nav_config
+        self.floor = PymunkFloor(cfg.obstacles, cfg.robot_radius, state)
 
     def _simulate(self, state: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, bool | None]:
-        assert self.space is not None and self._body is not None
-        body = self._body
-        u = commanded_velocity(state, action)
-        body.velocity = (float(u[0]), float(u[1]))
-        body.angular_velocity = 0.0
-        self._contact = False
-        h = self.dt / SUBSTEPS
-        for _ in range(SUBSTEPS):
-            self.space.step(h)
-            if self._contact:
-                break
-        return np.array(body.position, dtype=np.float64), self._contact
+        assert self.floor is not None
+        contact = self.floor.advance(commanded_velocity(state, action, self.nav_config), 0.0, self.dt)
+        return self.floor.position, contact
 
     def true_step(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """The free-space dynamics, batched: ``(M, 2), (M, 2) -> (M, 2)``; see :func:`true_step`."""
-        return true_step(states, actions)
+        return true_step(states, actions, self.nav_config)
