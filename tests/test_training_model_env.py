@@ -91,3 +91,31 @@ def test_vec_env_equals_stepping_the_env_one_by_one(spec):
                 o, _ = e.reset()
             np.testing.assert_allclose(obs_v[i], o, atol=1e-6)
     assert ended >= 5 and vec.episodes_done == ended
+
+
+def test_vec_env_attributes_and_methods_honour_indices(spec):
+    vec = LearnedModelVecEnv(NominalModel(), 3, spec, seed=0)
+    vec.reset()
+    states = vec.states.copy()
+    assert np.array_equal(np.array(vec.get_attr("state")), states)
+    np.testing.assert_array_equal(vec.get_attr("state", [2])[0], states[2])
+    assert vec.get_attr("geometry", [0, 1]) == [spec.geometry, spec.geometry]
+    vec.set_attr("state", [1.0, 1.0], indices=[1])
+    np.testing.assert_array_equal(vec.states, [states[0], [1.0, 1.0], states[2]])
+    vec.set_attr("steps", 5, indices=2)
+    assert vec.get_attr("steps") == [0, 0, 5]
+    with pytest.raises(ValueError, match="shared by all 3 sub-envs"):
+        vec.set_attr("max_episode_steps", 10, indices=[0])
+    vec.set_attr("max_episode_steps", 10)
+    assert vec.max_episode_steps == 10
+    # reset of one sub-env: only that one, exactly as LearnedModelEnv.reset(seed=...)
+    [(obs, info)] = vec.env_method("reset", seed=11, indices=[0])
+    single, _ = LearnedModelEnv(NominalModel(), spec).reset(seed=11)
+    np.testing.assert_array_equal(obs, single)
+    np.testing.assert_array_equal(vec.states[1:], [[1.0, 1.0], states[2]])
+    assert vec.get_attr("steps") == [0, 0, 5] and info == {"cost_episode": 0.0}
+    vec.env_method("reset", options={"initial_state": [0.5, 0.5]}, indices=[1, 2])
+    np.testing.assert_array_equal(vec.states[1:], [[0.5, 0.5], [0.5, 0.5]])
+    with pytest.raises(ValueError, match="method 'close'"):
+        vec.env_method("close", indices=[1])
+    assert vec.env_method("close") == [None, None, None]

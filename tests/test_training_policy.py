@@ -42,6 +42,19 @@ def test_state_policy_equals_predict(algo, spec):
     expected, _ = model.predict(states.astype(np.float32), deterministic=True)
     np.testing.assert_array_equal(policy(states), expected)
     assert policy(states).shape == (64, 2)
+    # what SB3StatePolicy computed before it used the public predict: _predict, then unscale or clip
+    with torch.no_grad():
+        raw = model.policy._predict(torch.as_tensor(states.astype(np.float32)), deterministic=True).numpy()
+    space = model.action_space
+    squash = model.policy.squash_output
+    before = model.policy.unscale_action(raw) if squash else np.clip(raw, space.low, space.high)
+    np.testing.assert_array_equal(policy(states), before)
+    # batched in chunks (a matmul's rounding depends on the batch size), or around the bare network
+    np.testing.assert_allclose(SB3StatePolicy(model, chunk=7)(states), expected, rtol=0, atol=1e-5)
+    bare = SB3StatePolicy(model.policy, algorithm=algo.__name__)
+    np.testing.assert_array_equal(bare(states), expected)
+    assert bare.algorithm == policy.algorithm == algo.__name__
+    assert policy(states[:0]).shape == (0, 2)
     with pytest.raises(ValueError, match="shape"):
         policy(np.zeros((4, 3)))
 

@@ -11,13 +11,16 @@ bound (the aerial env's ground, z >= 0) is clamped there, as the real env clamps
 like SB3's ``DummyVecEnv`` (``terminal_observation`` in the infos) with Monitor-like ``info["episode"]``
 stats ``{"r", "l", "t"}``, so SB3 logs returns and episode counts without a Monitor wrapper. Sub-env
 ``i`` seeded with ``seed`` behaves exactly like ``LearnedModelEnv`` reset with ``seed + i``.
+``get_attr``/``set_attr``/``env_method`` honour ``indices``: ``state``, ``steps``, ``cost_episode`` and
+``np_random`` are per sub-env, and ``env_method("reset", seed=, options=, indices=...)`` resets only those
+sub-envs; every other attribute or method is shared by all of them and can be set or called only for all.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -222,18 +225,70 @@ class LearnedModelVecEnv(VecEnv):
     def _indices(self, indices: VecEnvIndices) -> list[int]:
         return list(self._get_indices(indices))
 
+    # Sub-env ``i`` as ``LearnedModelEnv`` names its attributes: the row ``i`` of these per-env arrays. Every
+    # other attribute (model, geometry, spaces, ...) is one object shared by all the sub-envs.
+    PER_ENV_ATTRIBUTES: ClassVar[dict[str, str]] = {
+        "state": "states",
+        "steps": "steps",
+        "cost_episode": "ep_cost",
+        "np_random": "_rngs",
+    }
+
+    def _all_or_refuse(self, idx: list[int], what: str) -> None:
+        if sorted(set(idx)) != list(range(self.num_envs)):
+            raise ValueError(
+                f"{what} is shared by all {self.num_envs} sub-envs of LearnedModelVecEnv: use indices=None "
+                f"(per sub-env: the attributes {sorted(self.PER_ENV_ATTRIBUTES)} and the method 'reset')"
+            )
+
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """Sub-env ``i``'s value for each index: its row of a per-env array, else the shared attribute."""
+        idx = self._indices(indices)
+        if attr_name in self.PER_ENV_ATTRIBUTES:
+            values = getattr(self, self.PER_ENV_ATTRIBUTES[attr_name])
+            if attr_name == "np_random":
+                return [values[i] for i in idx]
+            return [values[i].copy() if values.ndim > 1 else values[i].item() for i in idx]
         value = getattr(self, attr_name)
-        return [value for _ in self._indices(indices)]
+        return [value for _ in idx]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        setattr(self, attr_name, value)
+        """Set a per-env attribute for the given sub-envs only; a shared one only for all of them."""
+        idx = self._indices(indices)
+        if attr_name == "np_random":
+            if not isinstance(value, np.random.Generator):
+                raise TypeError(f"np_random must be a numpy Generator, got {type(value).__name__}")
+            for i in idx:
+                self._rngs[i] = value
+        elif attr_name in self.PER_ENV_ATTRIBUTES:
+            values = getattr(self, self.PER_ENV_ATTRIBUTES[attr_name])
+            for i in idx:
+                values[i] = value
+        else:
+            self._all_or_refuse(idx, f"attribute {attr_name!r}")
+            setattr(self, attr_name, value)
+
+    def _reset_sub_env(
+        self, i: int, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset sub-env ``i`` alone, as ``LearnedModelEnv.reset(seed=, options=)`` does."""
+        if seed is not None:
+            self._rngs[i] = seeding.np_random(seed)[0]
+        self._reset_one(i, options)
+        self.reset_infos[i] = {"cost_episode": 0.0}
+        return self.states[i].astype(np.float32), {"cost_episode": 0.0}
 
     def env_method(
         self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
     ) -> list[Any]:
-        method = getattr(self, method_name)
-        return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
+        """``reset`` runs per sub-env (only those in ``indices``); another method, shared by all the
+        sub-envs, runs once and only for ``indices=None`` (or all of them), its result given for each."""
+        idx = self._indices(indices)
+        if method_name == "reset":
+            return [self._reset_sub_env(i, *method_args, **method_kwargs) for i in idx]
+        self._all_or_refuse(idx, f"method {method_name!r}")
+        result = getattr(self, method_name)(*method_args, **method_kwargs)
+        return [result for _ in idx]
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
         return [False for _ in self._indices(indices)]
