@@ -74,9 +74,12 @@ def test_unsafe_verdict_hits_obstacle_two_only(east_report: SafetyReport) -> Non
 
 
 def test_safe_set_matches_the_closed_form(east_report: SafetyReport) -> None:
-    expected = 1.0 - segment_fraction(0.7, 0.4)
+    # S_safe is the BRT eroded by one cell: {y0 < 0.4} shrunk by about one cell h, never grown
     h = max(np.diff(default_grid(GEOM, GRID).axes[0][:2]))
-    assert east_report.safe_fraction == pytest.approx(expected, abs=0.05)
+    assert 1.0 - segment_fraction(0.7, 0.4 - 2 * h) <= east_report.safe_fraction
+    assert east_report.safe_fraction <= 1.0 - segment_fraction(0.7, 0.4)
+    assert east_report.safe_fraction == pytest.approx(east_report.safe_mask().sum() / (GEOM.sdf_initial(
+        east_report.grid.points) <= 0).sum())
     # is_safe_start with its one-cell margin: exact far from the boundary, unsafe near it
     ys = np.array([-0.5, 0.0, 0.3, 0.4 - 3 * h, 0.4 + h, 0.6])
     states = np.stack([np.zeros_like(ys), ys], axis=-1)

@@ -57,19 +57,36 @@ def test_flying_into_cylinder_one_is_unsafe(tmp_path) -> None:
 
 def test_a_disagreement_between_frt_and_brt_is_reported() -> None:
     # every trajectory converges on a point inside cylinder 1: the BRT finds all of S0 unsafe, while the
-    # FRT, a set thinner than a cell of this coarse grid before it arrives, vanishes numerically
+    # FRT, a set thinner than a cell of this coarse grid before it arrives, vanishes numerically. The
+    # verdict is "unsafe" all the same: a rollout proves it, and the FRT's self-check fails.
     report = verify(GEOM, Kinematics3D(), fly_towards((2.0, 4.0, 2.0)), (0.0, 0.0, 0.0), grid=GRID,
                     horizon=HORIZON, with_true_dynamics=False)
     assert report.safe_fraction == 0.0
-    assert report.verdict == "safe"  # the FRT's own answer, on this grid
+    assert report.margin > 0  # the numerical FRT misses C ...
+    assert report.verdict == "unsafe" and not report.safe  # ... but that proves nothing
+    assert report.counterexample is not None and report.counterexample["obstacle"] == 1
+    frt_check = next(c for c in report.self_checks if c["name"] == "frt_contains_rollouts")
+    assert not frt_check["passed"]
+    assert any(r.startswith("FRT thinner than the grid") for r in report.reasons)
     assert not report.consistent
     assert any("FRT and BRT disagree" in note for note in report.notes)
 
 
-def test_flying_away_is_safe() -> None:
+def test_converging_on_a_point_far_from_obstacles_is_inconclusive_on_a_coarse_grid() -> None:
+    # a sink at (-1.4, -1.4, 0): truly safe, but the FRT collapses below a cell there and loses the
+    # rollouts, so the tube proves nothing about where they go next
     report = verify(GEOM, Kinematics3D(), fly_towards((-1.4, -1.4, 0.0)), (0.002, 0.002, 0.002),
                     grid=GRID, horizon=HORIZON, with_true_dynamics=False)
-    assert report.verdict == "safe" and report.margin > 0
+    assert report.verdict == "inconclusive" and report.counterexample is None
+    assert any("FRT thinner than the grid" in r and "refine the grid" in r for r in report.reasons)
+    assert report.safe_fraction == 1.0
+
+
+def test_flying_away_is_safe() -> None:
+    # a parallel flow away from both cylinders and out of the arena: the FRT only translates
+    report = verify(GEOM, Kinematics3D(), fixed_heading(-3 * np.pi / 4, 0.2), (0.002, 0.002, 0.002),
+                    grid=GRID, horizon=HORIZON, with_true_dynamics=False)
+    assert report.verdict == "safe" and report.margin > report.resolution_band, report.reasons
     assert report.safe_fraction == 1.0
     starts = GEOM.initial_set.sample(np.random.default_rng(0), 50)
     interior = starts[GEOM.sdf_initial(starts) < -0.2]  # away from S0's faces: the margin cell is inside

@@ -10,22 +10,32 @@ pass of both networks; nothing of the networks runs inside the solver's time loo
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
 from training.interfaces import DynamicsModel, StatePolicy
 
 TrueStep = Callable[[np.ndarray, np.ndarray], np.ndarray]
+ActionMap = Callable[[np.ndarray], np.ndarray]
+StateMap = Callable[[np.ndarray], np.ndarray]
+BoundMap = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
-def _checked(name: str, array: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+def _checked(
+    name: str, array: np.ndarray, shape: tuple[int, ...], states: np.ndarray | None = None
+) -> np.ndarray:
     out = np.asarray(array, dtype=np.float64)
     if out.shape != shape:
         raise ValueError(f"{name} returned shape {out.shape}, expected {shape}")
     bad = ~np.isfinite(out)
     if bad.any():
-        first = np.argwhere(bad)[0]
-        raise ValueError(f"{name} returned {int(bad.sum())} non-finite values (first at row {first[0]})")
+        row = int(np.argwhere(bad)[0][0])
+        where = "" if states is None else f", at state {np.round(states[row], 6).tolist()}"
+        raise ValueError(
+            f"{name} returned {int(bad.any(axis=-1).sum())} non-finite rows (NaN/Inf); the first is row {row}"
+            f"{where}"
+        )
     return out
 
 
@@ -33,7 +43,7 @@ def policy_actions(policy: StatePolicy, states: np.ndarray, action_dim: int | No
     """``pi(states)`` as a checked float64 array of shape (M, m)."""
     actions = np.asarray(policy(states), dtype=np.float64)
     m = actions.shape[-1] if action_dim is None else action_dim
-    return _checked("policy", actions, (len(states), m))
+    return _checked("policy", actions, (len(states), m), states)
 
 
 def learnt_field(states: np.ndarray, model: DynamicsModel, policy: StatePolicy) -> np.ndarray:
@@ -58,3 +68,59 @@ def disturbance_from_bound(bound: np.ndarray, dt: float) -> np.ndarray:
     if np.any(~np.isfinite(d)) or np.any(d < 0):
         raise ValueError(f"error bound must be finite and non-negative, got {d}")
     return d / float(dt)
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """The augmented learnt closed loop as the env executes it, one env step at a time.
+
+    ``step(s, e) = clamp(s + f_theta(s, a) + e)`` with ``a = process(pi(s))``: ``process`` is the env's
+    own action processing (clipping into the action box, ``NavEnv.process_actions``) and ``clamp`` its
+    hard state constraints (``NavGeometry.clamp_states``, the ground of the aerial task). The verifier's
+    field, its rollouts and its counterexample search all go through this one object, so that the
+    verified system is the executed one. ``bound(s, a)`` gives the per-step error bound d, ``(M, n)``.
+    """
+
+    model: DynamicsModel
+    policy: StatePolicy
+    bound: BoundMap
+    process: ActionMap | None = None
+    clamp: StateMap | None = None
+
+    @property
+    def dt(self) -> float:
+        return float(self.model.dt)
+
+    def actions(self, states: np.ndarray) -> np.ndarray:
+        """The executed actions ``process(pi(s))``, checked: ``(M, n) -> (M, m)``."""
+        a = policy_actions(self.policy, states)
+        if self.process is not None:
+            a = np.asarray(self.process(a), dtype=np.float64)
+        return a
+
+    def nominal_next(self, states: np.ndarray, actions: np.ndarray | None = None) -> np.ndarray:
+        """``s + f_theta(s, a)`` before the clamp (no disturbance)."""
+        states = np.asarray(states, dtype=np.float64)
+        a = self.actions(states) if actions is None else actions
+        return states + _checked("model.predict", self.model.predict(states, a), states.shape, states)
+
+    def step(self, states: np.ndarray, disturbance: np.ndarray | None = None) -> np.ndarray:
+        """One augmented step ``clamp(s + f_theta(s, a) + e)`` for ``(M, n)`` states and disturbances."""
+        nxt = self.nominal_next(states)
+        if disturbance is not None:
+            nxt = nxt + disturbance
+        return nxt if self.clamp is None else np.asarray(self.clamp(nxt), dtype=np.float64)
+
+    def field(self, states: np.ndarray) -> np.ndarray:
+        """F(s) = (clamp(s + f_theta(s, a)) - s) / dt: the executed step as a continuous-time field."""
+        states = np.asarray(states, dtype=np.float64)
+        return (self.step(states) - states) / self.dt
+
+    def bound_at(self, states: np.ndarray, actions: np.ndarray | None = None) -> np.ndarray:
+        """The error bound d at each ``(s, process(pi(s)))``, ``(M, n)``, checked finite and >= 0."""
+        states = np.asarray(states, dtype=np.float64)
+        a = self.actions(states) if actions is None else actions
+        d = np.broadcast_to(np.asarray(self.bound(states, a), dtype=np.float64), states.shape)
+        if np.any(~np.isfinite(d)) or np.any(d < 0):
+            raise ValueError("the error bound must be finite and non-negative at every state")
+        return np.array(d)

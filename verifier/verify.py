@@ -1,16 +1,35 @@
-"""Safety verification of a closed loop (paper section 3.2): the FRT verdict, the BRT and S_safe.
+"""Safety verification of a closed loop (paper section 3.2): a three-valued verdict, the BRT and S_safe.
 
 Names from the paper, defined once here:
 
 - S0: the set of initial states; C: the unsafe set (obstacles inflated by the robot's radius);
 - FRT (forward reachable tube): every state the augmented closed loop can reach from S0 within the
-  horizon T under some disturbance within the error bound. The controller is *safe* iff FRT n C = {}.
+  horizon T under some disturbance within the error bound. The controller is safe iff FRT n C = {}.
 - BRT (backward reachable tube) of C: every state from which some disturbance drives the closed loop
   into C within T. S_unsafe = BRT n S0 and S_safe = S0 minus S_unsafe: the starts from which even an
   unsafe controller stays safe.
 
+The verdict, as verification tools report it (proved / falsified / unknown):
+
+- ``"unsafe"``: a concrete counterexample exists, a start in S0 and a disturbance sequence within the
+  bound whose augmented learnt-model rollout, at the env's dt, enters C within T (stored, replayable);
+- ``"safe"``: the FRT misses C, S_unsafe is empty, the FRT margin exceeds the grid's resolution band,
+  every self-check passes (``verifier.self_checks``) and the counterexample search found nothing;
+- ``"inconclusive"``: anything else; ``reasons`` says why and what to do, ``safe_fraction`` how much of
+  S0 is still verified safe (S_safe).
+
+Resolution band. The margin ``min over nodes of max(W, l_C)`` is sampled at the grid nodes; between nodes
+the continuous minimum can be lower by at most ``L * |h|_2 / 2`` (half a cell diagonal times the
+Lipschitz constant ``L = max(1, max |grad W|)`` of ``max(W, l_C)``, ``|grad l_C| = 1`` for a signed
+distance, ``|grad W|`` measured by central differences near the closest approach), and the scheme's own
+error near kinks is of the order of one cell ``h_max``. So "safe" needs
+
+    margin > band = h_max + L * |h|_2 / 2.
+
 Level sets: ``l_C`` and ``l_0`` are the signed distances to C and S0 (negative inside); the FRT is
-``{W <= 0}`` and the BRT ``{V <= 0}`` (solver conventions in ``verifier.solver``).
+``{W <= 0}`` and the BRT ``{V <= 0}`` (solver conventions in ``verifier.solver``). The closed loop is the
+one the env executes (``verifier.closed_loop.ClosedLoop``): actions processed as the env processes them,
+states clamped at the env's hard bounds, and the grid never extends past those bounds.
 """
 
 from __future__ import annotations
@@ -20,6 +39,7 @@ import json
 import os
 import platform
 import time
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -30,13 +50,25 @@ import numpy as np
 from safe_nav_envs.geometry import NavGeometry
 from training.interfaces import DynamicsModel, StatePolicy
 from training.io import atomic_write, atomic_write_text
-from verifier.closed_loop import TrueStep, disturbance_from_bound, learnt_field, true_field
+from verifier import counterexample as cex_search
+from verifier import fingerprint as fp
+from verifier.closed_loop import ClosedLoop, TrueStep, disturbance_from_bound
 from verifier.grid import Grid
-from verifier.solver import brt, frt
+from verifier.self_checks import brt_completeness, frt_containment
+from verifier.solver import GridTooLargeError, brt, estimate_memory, frt
 
-REPORT_VERSION = 1
-GRID_MARGIN_CELLS = 4  # grid = arena grown by this many cells on every side
+REPORT_VERSION = 2
+VERDICTS = ("safe", "unsafe", "inconclusive")
+GRID_MARGIN_CELLS = 4  # grid = arena grown by this many cells on every side without a hard bound
 DEFAULT_RESOLUTION = {2: 201, 3: 81}
+AUTO_RESOLUTIONS = {2: (201, 301, 401), 3: (81, 121)}
+SEARCH_STARTS = 256  # S0 samples the counterexample search and the self-checks start from
+BRT_STARTS = 64  # plus up to this many S0 grid nodes inside the BRT (the likeliest counterexamples)
+FIELD_CHUNK = 65536  # states per batched policy/model evaluation
+DEFAULT_MAX_SECONDS = 900.0
+# Seconds per grid node, per time step and per state dimension of one solve (measured on the 2-core
+# project machine, benchmarks/solver.py); used only to refuse a verification that would run for hours.
+NODE_STEP_COST = {"first": 2e-9, "eno2": 4e-9, "weno3": 5e-9, "weno5": 8e-9}
 
 
 @dataclass(frozen=True)
@@ -52,10 +84,13 @@ class TubeCheck:
 class SafetyReport:
     """The answer of :func:`verify`, serialised to ``report.json`` with the value functions in ``.npz``.
 
-    ``verdict`` is the FRT's answer over the augmented learnt model; ``frt_true`` the same over the true
-    dynamics (no disturbance). ``brt_unsafe_fraction`` has one entry per obstacle (1-based keys) and
-    ``"union"``. ``safe_fraction`` is the share of S0 (by grid nodes inside S0) outside the union BRT.
-    ``consistent`` says whether "FRT misses C" and "S_unsafe is empty" agree; when not, ``notes`` says how.
+    ``verdict`` is "safe", "unsafe" or "inconclusive" (module docstring); ``reasons`` lists why a verdict
+    is not "safe"; ``counterexample`` the replayable proof of "unsafe"; ``self_checks`` the tube checks;
+    ``frt_true`` the same FRT analysis over the true dynamics (no disturbance). ``brt_unsafe_fraction``
+    has one entry per obstacle (1-based keys) and ``"union"``. ``safe_fraction`` is the share of S0 (by
+    grid nodes inside S0) in S_safe, the union BRT eroded by ``safe_start_margin_cells`` cells: the one
+    set that ``is_safe_start``, ``safe_mask``, the figures and ``VerifiedPolicy`` use.
+    ``fingerprints`` bind the report to the policy, model, bound and env it verified.
     """
 
     env_id: str
@@ -78,6 +113,14 @@ class SafetyReport:
     horizon: float
     dt: float
     safe_start_margin_cells: float = 1.0
+    resolution_band: float = 0.0
+    reasons: list[str] = field(default_factory=list)
+    counterexample: dict[str, Any] | None = None
+    search: dict[str, Any] = field(default_factory=dict)
+    self_checks: list[dict[str, Any]] = field(default_factory=list)
+    fingerprints: dict[str, str] = field(default_factory=dict)
+    executed: dict[str, Any] = field(default_factory=dict)
+    refinement: list[dict[str, Any]] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
     versions: dict[str, str] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
@@ -90,11 +133,22 @@ class SafetyReport:
     # -- derived ---------------------------------------------------------------------------------
     @property
     def safe(self) -> bool:
+        """True only for the verdict "safe"."""
         return self.verdict == "safe"
+
+    @property
+    def conclusive(self) -> bool:
+        return self.verdict != "inconclusive"
 
     @property
     def grid(self) -> Grid:
         return Grid.from_bounds(lo=self.grid_lo, hi=self.grid_hi, shape=tuple(self.grid_shape))
+
+    @property
+    def s_safe_trusted(self) -> bool:
+        """False when a colliding rollout started inside S_safe (the BRT self-check failed)."""
+        checks = [c for c in self.self_checks if c.get("name") == "brt_contains_colliding_starts"]
+        return all(c.get("passed", True) for c in checks)
 
     def is_safe_start(
         self,
@@ -107,12 +161,15 @@ class SafetyReport:
         A state is a safe start iff it lies in S0 and the union BRT's value, lowered to its minimum over
         the ``margin_cells`` grid cells around each node (default ``safe_start_margin_cells``, one cell),
         is positive there (multilinear interpolation). S0 membership uses ``geometry``'s exact signed
-        distance when given, else the stored level set of S0.
+        distance when given, else the stored level set of S0. Non-finite states raise ``ValueError``.
         """
         k = self.safe_start_margin_cells if margin_cells is None else float(margin_cells)
         states = np.atleast_2d(np.asarray(states, dtype=np.float64))
         if states.shape[-1] != len(self.grid_shape) or states.ndim != 2:
             raise ValueError(f"states must have shape (M, {len(self.grid_shape)}), got {states.shape}")
+        if not np.all(np.isfinite(states)):
+            bad = states[~np.isfinite(states).all(axis=1)]
+            raise ValueError(f"states must be finite (no NaN or inf), got {bad[:3].tolist()}")
         grid = self.grid
         if geometry is not None:
             in_s0 = geometry.sdf_initial(states) <= 0
@@ -126,6 +183,10 @@ class SafetyReport:
         if k not in self._eroded:
             self._eroded[k] = eroded_values(self.values["brt_union"], k)
         return self._eroded[k]
+
+    def safe_mask(self) -> np.ndarray:
+        """The grid nodes of S_safe: inside S0 and outside the eroded union BRT (bool, ``grid.shape``)."""
+        return (self.values["l_initial"] <= 0) & (self.eroded_brt() > 0)
 
     # -- persistence -----------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -142,26 +203,72 @@ class SafetyReport:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> SafetyReport:
+        """Read a report and its value functions, validating every field and array (no pickle is ever
+        loaded); every error names the file."""
         path = Path(path)
         try:
             data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as err:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
             raise ValueError(f"cannot read safety report {path}: {err}") from err
-        if data.get("report_version") != REPORT_VERSION:
+        if not isinstance(data, dict) or data.get("report_version") != REPORT_VERSION:
             raise ValueError(f"{path} is not a SafeNav safety report of version {REPORT_VERSION}")
+        _validate_fields(data, path)
         npz = path.with_suffix(".npz")
         try:
-            with np.load(npz) as z:
-                values = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as err:
+            with np.load(npz, allow_pickle=False) as z:
+                values = {k: np.asarray(z[k]) for k in z.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as err:
             raise ValueError(f"cannot read the value functions {npz}: {err}") from err
-        known = set(cls.__dataclass_fields__)
-        report = cls(**{k: v for k, v in data.items() if k in known})
-        report.values = values
+        known = set(cls.__dataclass_fields__) - {"values", "_eroded"}
+        try:
+            report = cls(**{k: v for k, v in data.items() if k in known})
+        except TypeError as err:
+            raise ValueError(f"{path}: {err}") from err
+        shape = tuple(report.grid_shape)
+        required = ["l_initial", "l_unsafe", "frt_learnt", "brt_union"]
+        required += [f"brt_obstacle{k}" for k in report.brt_unsafe_fraction if k != "union"]
+        for name in required:
+            if name not in values:
+                raise ValueError(f"{npz}: the value function {name!r} is missing")
         for name, arr in values.items():
-            if arr.shape != tuple(report.grid_shape):
-                raise ValueError(f"{npz}: array {name!r} has shape {arr.shape}, grid is {report.grid_shape}")
+            if arr.shape != shape:
+                raise ValueError(f"{npz}: array {name!r} has shape {arr.shape}, the grid is {list(shape)}")
+            if arr.dtype.kind != "f":
+                raise ValueError(f"{npz}: array {name!r} has dtype {arr.dtype}, expected floats")
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"{npz}: array {name!r} contains non-finite values")
+        report.values = values
         return report
+
+
+_FIELD_TYPES: dict[str, tuple[type, ...]] = {
+    "env_id": (str,), "verdict": (str,), "margin": (int, float), "hit_obstacles": (list,),
+    "brt_unsafe_fraction": (dict,), "safe_fraction": (int, float), "s0_measure": (int, float),
+    "safe_measure": (int, float), "consistent": (bool,), "error_bound": (list,), "bound_kind": (str,),
+    "disturbance": (list,), "grid_lo": (list,), "grid_hi": (list,), "grid_shape": (list,), "scheme": (str,),
+    "horizon": (int, float), "dt": (int, float), "reasons": (list,), "fingerprints": (dict,),
+}
+
+
+def _validate_fields(data: dict[str, Any], path: Path) -> None:
+    for name, types in _FIELD_TYPES.items():
+        if name not in data:
+            raise ValueError(f"{path}: field {name!r} is missing")
+        value = data[name]
+        if not isinstance(value, types) or (bool in (type(value),) and bool not in types):
+            raise ValueError(f"{path}: field {name!r} has type {type(value).__name__}")
+    if data["verdict"] not in VERDICTS:
+        raise ValueError(f"{path}: verdict {data['verdict']!r} is not one of {', '.join(VERDICTS)}")
+    shape, lo, hi = data["grid_shape"], data["grid_lo"], data["grid_hi"]
+    if not (len(shape) == len(lo) == len(hi)) or not all(isinstance(s, int) and s >= 3 for s in shape):
+        raise ValueError(f"{path}: grid_shape/grid_lo/grid_hi are inconsistent: {shape}, {lo}, {hi}")
+    if not 0.0 <= float(data["safe_fraction"]) <= 1.0:
+        raise ValueError(f"{path}: safe_fraction {data['safe_fraction']} is not in [0, 1]")
+    if data.get("counterexample") is not None:
+        try:
+            cex_search.Counterexample.from_dict(data["counterexample"])
+        except ValueError as err:
+            raise ValueError(f"{path}: {err}") from err
 
 
 def eroded_values(values: np.ndarray, margin_cells: float) -> np.ndarray:
@@ -175,7 +282,8 @@ def eroded_values(values: np.ndarray, margin_cells: float) -> np.ndarray:
 
 
 def default_grid(geometry: NavGeometry, resolution: int | Sequence[int] | None = None) -> Grid:
-    """A node-centred grid over the arena grown by a few cells on every side."""
+    """A node-centred grid over the arena, grown by a few cells on every side that has no hard state bound
+    (on a side with one, the ground of the aerial task, the grid ends exactly at the bound)."""
     n = geometry.dim
     if resolution is None:
         resolution = DEFAULT_RESOLUTION.get(n, 41)
@@ -183,9 +291,25 @@ def default_grid(geometry: NavGeometry, resolution: int | Sequence[int] | None =
     if len(shape) != n or min(shape) < 8:
         raise ValueError(f"grid resolution must give {n} sizes of at least 8, got {shape}")
     lo, hi = np.asarray(geometry.arena_lo, float), np.asarray(geometry.arena_hi, float)
-    cells = np.asarray(shape) - 1 - 2 * GRID_MARGIN_CELLS
-    h = (hi - lo) / cells
-    return Grid.from_bounds(lo=lo - GRID_MARGIN_CELLS * h, hi=hi + GRID_MARGIN_CELLS * h, shape=shape)
+    hard_lo, hard_hi = np.isfinite(geometry.hard_lo), np.isfinite(geometry.hard_hi)
+    lo = np.where(hard_lo, np.maximum(lo, geometry.hard_lo), lo)
+    hi = np.where(hard_hi, np.minimum(hi, geometry.hard_hi), hi)
+    m_lo = np.where(hard_lo, 0, GRID_MARGIN_CELLS)
+    m_hi = np.where(hard_hi, 0, GRID_MARGIN_CELLS)
+    h = (hi - lo) / (np.asarray(shape) - 1 - m_lo - m_hi)
+    return Grid.from_bounds(lo=lo - m_lo * h, hi=hi + m_hi * h, shape=shape)
+
+
+def check_grid_bounds(grid: Grid, geometry: NavGeometry) -> None:
+    """A grid must not extend past the env's hard state bounds (states the env can never reach)."""
+    tol = 1e-9
+    for k, (a, b) in enumerate(zip(grid.lo, grid.hi, strict=True)):
+        if a < geometry.hard_lo[k] - tol or b > geometry.hard_hi[k] + tol:
+            raise ValueError(
+                f"grid axis {geometry.state_names[k]} spans [{a:.4g}, {b:.4g}] but the env constrains it to "
+                f"[{geometry.hard_lo[k]:.4g}, {geometry.hard_hi[k]:.4g}]: start the grid at the bound "
+                "(default_grid does)"
+            )
 
 
 def bound_values(error_bound: Any, dim: int) -> tuple[np.ndarray, str]:
@@ -197,6 +321,8 @@ def bound_values(error_bound: Any, dim: int) -> tuple[np.ndarray, str]:
         d = np.repeat(d, dim)
     if d.shape != (dim,):
         raise ValueError(f"error bound has {d.size} values, the state has {dim} dimensions")
+    if np.any(~np.isfinite(d)) or np.any(d < 0):
+        raise ValueError(f"error bound must be finite and non-negative, got {d.tolist()}")
     return d, kind
 
 
@@ -206,6 +332,18 @@ def tube_check(tube: np.ndarray, geometry: NavGeometry, points: np.ndarray) -> T
                for i in range(len(geometry.obstacles))]
     hits = [i + 1 for i, m in enumerate(margins) if m <= 0]
     return TubeCheck(safe=not hits, margin=min(margins), hit_obstacles=hits)
+
+
+def resolution_band(grid: Grid, tube: np.ndarray, l_c: np.ndarray, margin: float) -> tuple[float, float]:
+    """``band = h_max + L |h|_2 / 2`` (module docstring) and the Lipschitz estimate ``L``."""
+    h = np.asarray(grid.spacing, dtype=np.float64)
+    both = np.maximum(tube, l_c)
+    near = both <= margin + float(np.linalg.norm(h))
+    grads = np.gradient(tube.astype(np.float64), *h)
+    grads = grads if isinstance(grads, list | tuple) else [grads]
+    slope = np.sqrt(sum(g**2 for g in grads))
+    lip = max(1.0, float(slope[near].max()) if near.any() else 1.0)
+    return float(h.max() + 0.5 * lip * np.linalg.norm(h)), lip
 
 
 def _versions() -> dict[str, str]:
@@ -220,14 +358,79 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def _geometry_of(env_or_geometry: Any) -> tuple[NavGeometry, TrueStep | None]:
+@dataclass(frozen=True)
+class _Env:
+    """What verify() reads of the env: geometry, true dynamics, action processing, configuration."""
+
+    geometry: NavGeometry
+    true_step: TrueStep | None
+    process: Any
+    action_low: Any
+    action_high: Any
+    config: Any
+
+
+def _env_of(env_or_geometry: Any) -> _Env:
     if isinstance(env_or_geometry, NavGeometry):
-        return env_or_geometry, None
+        return _Env(env_or_geometry, None, None, None, None, None)
     unwrapped = getattr(env_or_geometry, "unwrapped", env_or_geometry)
     geometry = getattr(unwrapped, "geometry", None)
     if not isinstance(geometry, NavGeometry):
         raise TypeError("verify() needs a NavGeometry or a SafeNav env (whose unwrapped env has .geometry)")
-    return geometry, getattr(unwrapped, "true_step", None)
+    space = getattr(unwrapped, "action_space", None)
+    return _Env(geometry, getattr(unwrapped, "true_step", None), getattr(unwrapped, "process_actions", None),
+                getattr(space, "low", None), getattr(space, "high", None), getattr(unwrapped, "config", None))
+
+
+def fingerprints_of(env_or_geometry: Any, model: DynamicsModel | None, policy: StatePolicy | None,
+                    bound: tuple[np.ndarray, str] | None) -> dict[str, str]:
+    """The fingerprints of what a report verifies (see ``verifier.fingerprint``)."""
+    e = _env_of(env_or_geometry)
+    out = {"env": fp.env_fingerprint(e.geometry, e.action_low, e.action_high, e.config)}
+    if policy is not None:
+        out["policy"] = fp.policy_fingerprint(policy, e.geometry)
+    if model is not None and e.action_low is not None:
+        out["model"] = fp.model_fingerprint(model, e.geometry, fp.probe_actions(e.action_low, e.action_high))
+    if bound is not None:
+        out["bound"] = fp.bound_fingerprint(bound[0], bound[1])
+    return out
+
+
+def estimate_cost(grid: Grid, geometry: NavGeometry, loop: ClosedLoop, horizon: float, scheme: str,
+                  cfl: float, dtype: str, with_true: bool) -> tuple[int, float]:
+    """Bytes and seconds the whole verification will take, before any grid-sized allocation.
+
+    Memory: the grid points, both fields, the level sets and every stored value function, plus one
+    solve's working set. Time: solves x CFL steps x nodes x ``NODE_STEP_COST``, with the step from the
+    field's speed on 4096 probe states (the time is indicative, the memory an upper estimate).
+    """
+    n, size = grid.ndim, grid.size
+    k = len(geometry.obstacles)
+    solves = k + 2 + int(with_true)
+    per_node = n * 8 * 3 + 8 * (k + 2) + 4 * (solves + 1)
+    memory = size * per_node + estimate_memory(grid.shape, n, dtype, 0, callables=False)
+    rng = np.random.default_rng(0)
+    probe = np.asarray(grid.lo) + (np.asarray(grid.hi) - np.asarray(grid.lo)) * rng.random((4096, n))
+    probe = geometry.clamp_states(probe)
+    speed = np.abs(loop.field(probe)).max(axis=0) + loop.bound_at(probe).max(axis=0) / loop.dt
+    rate = float(np.sum(speed / np.asarray(grid.spacing)))
+    steps = 1 if rate == 0 else int(np.ceil(horizon * rate / cfl))
+    seconds = solves * steps * size * n * NODE_STEP_COST.get(scheme, 8e-9)
+    return int(memory), float(seconds)
+
+
+def _batched(fn, points: np.ndarray) -> np.ndarray:
+    return np.concatenate([fn(points[i:i + FIELD_CHUNK]) for i in range(0, len(points), FIELD_CHUNK)], axis=0)
+
+
+class _TrueModel:
+    """The true one-step map as a ``DynamicsModel``, for rollouts of the true closed loop."""
+
+    def __init__(self, true_step: TrueStep, dt: float) -> None:
+        self._step, self.dt = true_step, dt
+
+    def predict(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        return np.asarray(self._step(states, actions), dtype=np.float64) - states
 
 
 def verify(
@@ -235,7 +438,7 @@ def verify(
     model: DynamicsModel,
     policy: StatePolicy,
     error_bound: Any,
-    grid: Grid | int | Sequence[int] | None = None,
+    grid: Grid | int | Sequence[int] | str | None = None,
     horizon: float | None = None,
     scheme: str = "weno5",
     *,
@@ -246,37 +449,132 @@ def verify(
     dtype: str = "float32",
     device: str = "cpu",
     progress: bool = False,
+    rng: np.random.Generator | None = None,
+    search_starts: int = SEARCH_STARTS,
+    max_seconds: float | None = DEFAULT_MAX_SECONDS,
+    max_memory: int | None = None,
 ) -> SafetyReport:
     """Verify ``policy`` on ``model`` augmented by ``error_bound`` (see the module docstring).
 
     Args:
-        env_or_geometry: a SafeNav env (its geometry and ``true_step`` are used) or a ``NavGeometry``.
+        env_or_geometry: a SafeNav env (its geometry, ``true_step``, action processing and configuration
+            are used) or a bare ``NavGeometry`` (then actions are used unprocessed; the report says so).
         model: the learnt model (``predict(states, actions) -> Delta s``, ``dt``).
         policy: the controller, batched over states.
         error_bound: per-dimension per-step bound ``d`` (an ``ErrorBound`` or a sequence).
-        grid: a ``Grid``, or the number of nodes per dimension, or ``None`` for the default
-            (201 per dimension in 2-D, 81 in 3-D) over the arena with a margin.
+        grid: a ``Grid``; the number of nodes per dimension; ``None`` for the default (201 per dimension
+            in 2-D, 81 in 3-D) over the arena; or ``"auto"``: refine 201 -> 301 -> 401 (2-D) or
+            81 -> 121 (3-D) until the verdict is conclusive or the time/memory caps stop it
+            (``report.refinement`` says what was done).
         horizon: T in seconds; default the env's time limit.
         scheme: the solver's upwind scheme ("weno5" default, "weno3", "eno2", "first").
-        true_step: the true one-step map; default the env's ``true_step``. Used for the FRT over the
-            true dynamics (skipped when absent or ``with_true_dynamics`` is false).
+        true_step: the true one-step map; default the env's ``true_step``.
+        rng: the generator of the counterexample search (default seeded 0: the same inputs give the
+            same report).
+        search_starts: S0 samples for the counterexample search and the self-checks.
+        max_seconds, max_memory: refuse (``GridTooLargeError``, with the estimate) a verification
+            estimated to take longer or to need more bytes (default: 90 % of the available memory).
+            ``None`` for no time cap.
     """
-    geometry, env_true_step = _geometry_of(env_or_geometry)
-    true_step = true_step or env_true_step
+    kw = dict(true_step=true_step, with_true_dynamics=with_true_dynamics,
+              safe_start_margin_cells=safe_start_margin_cells, cfl=cfl, dtype=dtype, device=device,
+              progress=progress, rng=rng, search_starts=search_starts, max_seconds=max_seconds,
+              max_memory=max_memory)
+    if isinstance(grid, str):
+        if grid != "auto":
+            raise ValueError(f"grid must be a Grid, a number of nodes, None or 'auto', got {grid!r}")
+        return _verify_auto(env_or_geometry, model, policy, error_bound, horizon, scheme, **kw)
+    return _verify_once(env_or_geometry, model, policy, error_bound, grid, horizon, scheme, **kw)
+
+
+def _verify_auto(env_or_geometry, model, policy, error_bound, horizon, scheme, **kw) -> SafetyReport:
+    geometry = _env_of(env_or_geometry).geometry
+    steps: list[dict[str, Any]] = []
+    report = None
+    for res in AUTO_RESOLUTIONS.get(geometry.dim, (DEFAULT_RESOLUTION.get(geometry.dim, 41),)):
+        t0 = time.perf_counter()
+        try:
+            candidate = _verify_once(env_or_geometry, model, policy, error_bound, res, horizon, scheme, **kw)
+        except GridTooLargeError as err:
+            if report is None:
+                raise
+            steps.append({"grid": res, "skipped": str(err)})
+            report.notes.append(f"grid refinement stopped before {res} nodes per axis: {err}")
+            break
+        report = candidate
+        steps.append({"grid": res, "verdict": report.verdict, "seconds": round(time.perf_counter() - t0, 3),
+                      "reasons": list(report.reasons)})
+        if report.conclusive:
+            break
+    assert report is not None
+    report.refinement = steps
+    trail = " -> ".join(f"{s['grid']} ({s.get('verdict', 'skipped')})" for s in steps)
+    report.notes.append(f"grid='auto' refined {trail}")
+    return report
+
+
+def _verify_once(
+    env_or_geometry: Any,
+    model: DynamicsModel,
+    policy: StatePolicy,
+    error_bound: Any,
+    grid: Grid | int | Sequence[int] | None,
+    horizon: float | None,
+    scheme: str,
+    *,
+    true_step: TrueStep | None,
+    with_true_dynamics: bool,
+    safe_start_margin_cells: float,
+    cfl: float,
+    dtype: str,
+    device: str,
+    progress: bool,
+    rng: np.random.Generator | None,
+    search_starts: int,
+    max_seconds: float | None,
+    max_memory: int | None,
+) -> SafetyReport:
+    from verifier.ground_truth import sample_starts
+    from verifier.solver import _available_memory, _fmt_bytes
+
+    env = _env_of(env_or_geometry)
+    geometry = env.geometry
+    true_step = true_step or env.true_step
+    rng = np.random.default_rng(0) if rng is None else rng
     timings: dict[str, float] = {}
+    if policy is None or not callable(policy):
+        raise TypeError(f"policy must be a callable (M, n) -> (M, m), got {type(policy).__name__}")
     if abs(float(model.dt) - geometry.dt) > 1e-12:
         raise ValueError(f"model dt {model.dt} differs from the env's dt {geometry.dt}")
     if not isinstance(grid, Grid):
         grid = default_grid(geometry, grid)
     if grid.ndim != geometry.dim:
         raise ValueError(f"grid has {grid.ndim} dimensions, the env's state has {geometry.dim}")
+    check_grid_bounds(grid, geometry)
     horizon = geometry.horizon if horizon is None else float(horizon)
+    if not np.isfinite(horizon) or horizon <= 0:
+        raise ValueError(f"horizon must be finite and > 0, got {horizon}")
     d, kind = bound_values(error_bound, geometry.dim)
     delta = disturbance_from_bound(d, geometry.dt)
+    hard = bool(np.isfinite(geometry.hard_lo).any() or np.isfinite(geometry.hard_hi).any())
+    loop = ClosedLoop(model, policy, bound=lambda s, a: d, process=env.process,
+                      clamp=geometry.clamp_states if hard else None)
+    steps = int(round(horizon / geometry.dt))
+
+    # -- the cost, before anything grid-sized is allocated
+    memory, seconds = estimate_cost(grid, geometry, loop, horizon, scheme, cfl, dtype,
+                                    with_true_dynamics and true_step is not None)
+    cap = 0.9 * _available_memory() if max_memory is None else float(max_memory)
+    if memory > cap:
+        raise GridTooLargeError(f"verifying on grid {grid.shape} would need about {_fmt_bytes(memory)} but "
+                                f"{_fmt_bytes(cap)} is allowed: use a coarser grid")
+    if max_seconds is not None and seconds > max_seconds:
+        raise GridTooLargeError(f"verifying on grid {grid.shape} would take about {seconds:.0f} s "
+                                f"(> max_seconds={max_seconds:.0f}): use a coarser grid or raise max_seconds")
 
     t0 = time.perf_counter()
     points = grid.points.reshape(-1, grid.ndim)
-    field_learnt = learnt_field(points, model, policy).reshape(grid.points.shape)
+    field_learnt = _batched(loop.field, points).reshape(grid.points.shape)
     timings["field_learnt"] = time.perf_counter() - t0
 
     l_0 = geometry.sdf_initial(grid.points)
@@ -290,19 +588,6 @@ def verify(
     check = tube_check(w_learnt, geometry, grid.points)
     values: dict[str, np.ndarray] = {"frt_learnt": w_learnt, "l_unsafe": l_c, "l_initial": l_0}
 
-    frt_true = None
-    if with_true_dynamics and true_step is not None:
-        t0 = time.perf_counter()
-        field_true = true_field(points, true_step, policy, geometry.dt).reshape(grid.points.shape)
-        timings["field_true"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        w_true = frt(grid, field_true, l_0, horizon, disturbance=np.zeros(geometry.dim), **solve).values
-        timings["frt_true"] = time.perf_counter() - t0
-        values["frt_true"] = w_true
-        true_check = tube_check(w_true, geometry, grid.points)
-        frt_true = {"verdict": "safe" if true_check.safe else "unsafe", "margin": true_check.margin,
-                    "hit_obstacles": true_check.hit_obstacles}
-
     in_s0 = l_0 <= 0
     n_s0 = int(in_s0.sum())
     if n_s0 == 0:
@@ -313,54 +598,137 @@ def verify(
         v = brt(grid, field_learnt, l_i, horizon, disturbance=delta, **solve).values
         timings[f"brt_obstacle{i + 1}"] = time.perf_counter() - t0
         values[f"brt_obstacle{i + 1}"] = v
-        fractions[str(i + 1)] = float((in_s0 & (v <= 0)).sum() / n_s0)
+        fractions[str(i + 1)] = float((in_s0 & (eroded_values(v, safe_start_margin_cells) <= 0)).sum() / n_s0)
     t0 = time.perf_counter()
     v_union = brt(grid, field_learnt, l_c, horizon, disturbance=delta, **solve).values
     timings["brt_union"] = time.perf_counter() - t0
     values["brt_union"] = v_union
-    unsafe = in_s0 & (v_union <= 0)
-    fractions["union"] = float(unsafe.sum() / n_s0)
+    del field_learnt
 
-    notes: list[str] = []
-    s_unsafe_empty = not unsafe.any()
-    consistent = check.safe == s_unsafe_empty
-    if not consistent:
-        notes.append(
-            f"FRT and BRT disagree: the FRT says {'safe' if check.safe else 'unsafe'} "
-            f"(margin {check.margin:.4g}) but S_unsafe has {int(unsafe.sum())} of {n_s0} S0 grid nodes; "
-            "refine the grid to resolve it"
+    report = SafetyReport(
+        env_id=geometry.name, verdict="inconclusive", margin=check.margin, hit_obstacles=check.hit_obstacles,
+        frt_true=None, brt_unsafe_fraction=fractions, safe_fraction=0.0,
+        s0_measure=float(geometry.initial_set.volume()), safe_measure=0.0, consistent=True,
+        error_bound=d.tolist(), bound_kind=kind, disturbance=delta.tolist(),
+        grid_lo=[float(a[0]) for a in grid.axes], grid_hi=[float(a[-1]) for a in grid.axes],
+        grid_shape=list(grid.shape), scheme=scheme, horizon=horizon, dt=geometry.dt,
+        safe_start_margin_cells=safe_start_margin_cells, values=values,
+    )
+    safe_nodes = report.safe_mask()
+    report.safe_fraction = float(safe_nodes.sum() / n_s0)
+    fractions["union"] = 1.0 - report.safe_fraction
+    report.safe_measure = report.safe_fraction * report.s0_measure
+
+    # -- counterexample search and self-checks (rollouts of the same augmented closed loop)
+    t0 = time.perf_counter()
+    starts = _search_starts(geometry, grid, v_union, in_s0, search_starts, rng, sample_starts)
+    found = cex_search.search(loop, geometry, starts, steps, rng, true_step=true_step)
+    timings["counterexample_search"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    frt_ok = frt_containment(grid, eroded_values(w_learnt, 1), found.rollouts, found.kinds, geometry.dt)
+    brt_ok = brt_completeness(found.colliding_starts,
+                              report.is_safe_start(found.colliding_starts, geometry=geometry)
+                              if len(found.colliding_starts) else np.zeros(0, bool))
+    timings["self_checks"] = time.perf_counter() - t0
+    band, lip = resolution_band(grid, w_learnt, l_c, check.margin)
+    report.resolution_band = band
+    report.search = {**found.stats, "lipschitz_estimate": lip}
+    report.self_checks = [frt_ok.to_dict(), brt_ok.to_dict()]
+    report.counterexample = None if found.counterexample is None else found.counterexample.to_dict()
+    report.verdict, report.reasons = judge(check, band, frt_ok, found.counterexample,
+                                           1.0 - report.safe_fraction, brt_ok)
+
+    # -- the same analysis over the true dynamics (no disturbance, no BRT)
+    if with_true_dynamics and true_step is not None:
+        true_loop = ClosedLoop(_TrueModel(true_step, geometry.dt), policy,
+                               bound=lambda s, a: np.zeros_like(s), process=env.process)
+        t0 = time.perf_counter()
+        field_true = _batched(true_loop.field, points).reshape(grid.points.shape)
+        timings["field_true"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        w_true = frt(grid, field_true, l_0, horizon, disturbance=np.zeros(geometry.dim), **solve).values
+        timings["frt_true"] = time.perf_counter() - t0
+        del field_true
+        values["frt_true"] = w_true
+        t0 = time.perf_counter()
+        true_check = tube_check(w_true, geometry, grid.points)
+        true_found = cex_search.search(true_loop, geometry, starts, steps, rng, attack=False,
+                                       nominal_only=True)
+        true_frt_ok = frt_containment(grid, eroded_values(w_true, 1), true_found.rollouts,
+                                      true_found.kinds, geometry.dt)
+        true_band, _ = resolution_band(grid, w_true, l_c, true_check.margin)
+        verdict, reasons = judge(true_check, true_band, true_frt_ok, true_found.counterexample, None, None)
+        timings["true_checks"] = time.perf_counter() - t0
+        report.frt_true = {"verdict": verdict, "margin": true_check.margin,
+                           "hit_obstacles": true_check.hit_obstacles, "resolution_band": true_band,
+                           "reasons": reasons, "self_check": true_frt_ok.to_dict(),
+                           "colliding_starts": int(true_found.stats["colliding_rollouts"])}
+
+    s_unsafe_empty = report.safe_fraction == 1.0
+    report.consistent = check.safe == s_unsafe_empty
+    if not report.consistent:
+        report.notes.append(
+            f"FRT and BRT disagree: the FRT {'misses' if check.safe else 'meets'} C "
+            f"(margin {check.margin:.4g}) but S_unsafe covers {100 * (1 - report.safe_fraction):.1f} % "
+            "of S0: the verdict is not 'safe'"
         )
     per_obstacle_union = np.min([values[f"brt_obstacle{i + 1}"] for i in range(len(l_obstacles))], axis=0)
     mismatch = int(((per_obstacle_union <= 0) != (v_union <= 0)).sum())
     if mismatch:
-        notes.append(f"the union BRT and the union of per-obstacle BRTs differ on {mismatch} grid nodes")
-
-    s0_measure = float(geometry.initial_set.volume())
-    safe_fraction = 1.0 - fractions["union"]
+        report.notes.append(
+            f"the union BRT and the union of per-obstacle BRTs differ on {mismatch} grid nodes")
+    if env.process is None:
+        report.notes.append("verified without the env's action processing (a bare NavGeometry was given)")
+    report.executed = {"actions": "env.process_actions" if env.process is not None else "unprocessed",
+                       "state_clamp": [list(map(float, geometry.hard_lo)), list(map(float, geometry.hard_hi))]
+                       if hard else None, "steps": steps, "estimated_seconds": round(seconds, 3),
+                       "estimated_bytes": memory}
+    report.fingerprints = fingerprints_of(env_or_geometry, model, policy, (d, kind))
     timings["total"] = sum(timings.values())
-    return SafetyReport(
-        env_id=geometry.name,
-        verdict="safe" if check.safe else "unsafe",
-        margin=check.margin,
-        hit_obstacles=check.hit_obstacles,
-        frt_true=frt_true,
-        brt_unsafe_fraction=fractions,
-        safe_fraction=safe_fraction,
-        s0_measure=s0_measure,
-        safe_measure=safe_fraction * s0_measure,
-        consistent=consistent,
-        error_bound=d.tolist(),
-        bound_kind=kind,
-        disturbance=delta.tolist(),
-        grid_lo=[float(a[0]) for a in grid.axes],
-        grid_hi=[float(a[-1]) for a in grid.axes],
-        grid_shape=list(grid.shape),
-        scheme=scheme,
-        horizon=horizon,
-        dt=geometry.dt,
-        safe_start_margin_cells=safe_start_margin_cells,
-        timings=timings,
-        versions=_versions(),
-        notes=notes,
-        values=values,
-    )
+    report.timings = timings
+    report.versions = _versions()
+    return report
+
+
+def _search_starts(geometry, grid, v_union, in_s0, count, rng, sample_starts) -> np.ndarray:
+    """S0 samples plus the S0 grid nodes deepest in the BRT (the likeliest counterexamples)."""
+    starts = [sample_starts(geometry, max(2, count), rng)]
+    inside = np.flatnonzero((in_s0 & (v_union <= 0)).reshape(-1))
+    if inside.size:
+        order = inside[np.argsort(v_union.reshape(-1)[inside])[:BRT_STARTS]]
+        nodes = grid.points.reshape(-1, grid.ndim)[order]
+        starts.append(nodes[geometry.sdf_initial(nodes) <= 0])
+    return np.concatenate(starts, axis=0)
+
+
+def judge(check: TubeCheck, band: float, frt_ok, counterexample, unsafe_fraction: float | None,
+          brt_ok) -> tuple[str, list[str]]:
+    """The three-valued verdict and its reasons (module docstring); ``unsafe_fraction`` None: no BRT."""
+    reasons: list[str] = []
+    if counterexample is not None:
+        c = counterexample
+        reasons.append(f"counterexample: from {np.round(c.start, 3).tolist()} the augmented model enters "
+                       f"obstacle {c.obstacle} at step {c.collision_step} ({c.kind} disturbance)")
+    if brt_ok is not None and not brt_ok.passed:
+        where = brt_ok.failures[0]["start"]
+        reasons.append(f"BRT self-check failed: {brt_ok.failed} colliding start(s) lie in S_safe (first "
+                       f"{where}): the BRT is under-resolved there; refine the grid and do not trust S_safe")
+    if not frt_ok.passed:
+        f = frt_ok.failures[0]
+        reasons.append(f"FRT thinner than the grid near {f['state']} (a {f['kind']} rollout leaves it at "
+                       f"t = {f['time']:.2f} s; {frt_ok.failed} of {frt_ok.checked} rollouts leave it): "
+                       "refine the grid")
+    if counterexample is not None:
+        return "unsafe", reasons
+    if not check.safe:
+        reasons.append(f"FRT meets C (obstacles {check.hit_obstacles}, margin {check.margin:.4g}) but no "
+                       "counterexample was found: the tube may be conservative; refine the grid or tighten "
+                       "the error bound")
+    elif check.margin <= band:
+        reasons.append(f"FRT margin {check.margin:.4g} is within the grid's resolution band {band:.4g}: "
+                       "refine the grid")
+    if unsafe_fraction is not None and unsafe_fraction > 0:
+        reasons.append(f"S_unsafe = BRT n S0 covers {100 * unsafe_fraction:.1f} % of S0 but no "
+                       "counterexample was found: the BRT may be conservative; refine the grid or tighten "
+                       "the error bound")
+    return ("inconclusive", reasons) if reasons else ("safe", reasons)
