@@ -142,3 +142,38 @@ def test_sb3_vector_env_autoreset_stays_safe(east_report) -> None:
     starts = np.concatenate(starts)
     assert len(starts) > 2
     assert np.all(GEOM.sdf_initial(starts) <= 1e-6) and np.all(starts[:, 1] < 0.4)
+
+
+def test_refuses_a_report_made_for_another_policy_or_none(east_report) -> None:
+    with pytest.raises(TypeError, match="needs the verified policy"):
+        make(east_report, None)
+    with pytest.raises(ValueError, match="verified another policy"):
+        make(east_report, heading(0.3))  # a policy acting differently on the probe states
+    make(east_report, heading(0.0))  # the same controller, written again: accepted
+
+
+def test_refuses_a_report_made_for_another_env_layout(east_report) -> None:
+    moved = gym.make("SafeLandNav-v0", robot_radius=0.2)
+    with pytest.raises(ValueError, match="another env configuration"):
+        VerifiedPolicy(moved, EAST, report=east_report)
+
+
+def test_non_finite_initial_state_is_a_value_error(east_report) -> None:
+    env = make(east_report)
+    for bad in ([np.nan, np.nan], [np.inf, 0.0], [0.0]):
+        with pytest.raises(ValueError, match="finite numbers"):
+            env.reset(options={"initial_state": bad})
+
+
+def test_seeded_reset_resets_the_inner_env_once(east_report) -> None:
+    env = make(east_report)
+    calls = []
+    inner_reset = env.env.reset
+
+    def counting_reset(**kwargs):
+        calls.append(kwargs)
+        return inner_reset(**kwargs)
+
+    env.env.reset = counting_reset
+    env.reset(seed=3)
+    assert len(calls) == 1

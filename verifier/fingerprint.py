@@ -67,10 +67,13 @@ def bound_fingerprint(values: Any, kind: str) -> str:
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
-def env_fingerprint(geometry: NavGeometry, action_low: Any = None, action_high: Any = None,
-                    config: Any = None) -> str:
-    """SHA-256 of the geometry (every field), the action box and the env configuration, if any."""
-    payload = repr(geometry) + repr(None if action_low is None else np.asarray(action_low, float).tolist())
-    payload += repr(None if action_high is None else np.asarray(action_high, float).tolist())
-    payload += json.dumps(config, sort_keys=True, default=repr) if config is not None else ""
+def env_fingerprint(geometry: NavGeometry) -> str:
+    """SHA-256 of the geometry, every field (S0, goal, obstacles, arena, radius, dt, bounds)."""
+    return hashlib.sha256(repr(geometry).encode()).hexdigest()[:16]
+
+
+def env_config_fingerprint(action_low: Any, action_high: Any, config: Any) -> str:
+    """SHA-256 of what the geometry does not hold: the action box and the env's configuration."""
+    payload = repr(np.asarray(action_low, float).tolist()) + repr(np.asarray(action_high, float).tolist())
+    payload += json.dumps(config, sort_keys=True, default=repr)
     return hashlib.sha256(payload.encode()).hexdigest()[:16]

@@ -386,7 +386,9 @@ def fingerprints_of(env_or_geometry: Any, model: DynamicsModel | None, policy: S
                     bound: tuple[np.ndarray, str] | None) -> dict[str, str]:
     """The fingerprints of what a report verifies (see ``verifier.fingerprint``)."""
     e = _env_of(env_or_geometry)
-    out = {"env": fp.env_fingerprint(e.geometry, e.action_low, e.action_high, e.config)}
+    out = {"env": fp.env_fingerprint(e.geometry)}
+    if e.action_low is not None:
+        out["env_config"] = fp.env_config_fingerprint(e.action_low, e.action_high, e.config)
     if policy is not None:
         out["policy"] = fp.policy_fingerprint(policy, e.geometry)
     if model is not None and e.action_low is not None:

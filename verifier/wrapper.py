@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 
 from training.interfaces import DynamicsModel, StatePolicy
-from verifier.verify import SafetyReport, verify
+from verifier.verify import SafetyReport, fingerprints_of, verify
 
 REJECTION_TRIES = 256  # S0 samples tried per reset before falling back to the safe grid nodes
 
@@ -36,8 +36,12 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ``reset(seed=..., options=...)`` draws s0 from S_safe with the env's ``np_random``: rejection
     sampling from S0 against ``is_safe_start`` (at most ``REJECTION_TRIES`` samples), then a uniform pick
     among the grid nodes of S_safe; it hands s0 to the env as ``options["initial_state"]``. An explicit
-    ``options["initial_state"]`` outside S_safe raises ``ValueError``; an empty S_safe raises
-    :class:`EmptySafeSetError` (fail closed). Vector envs auto-reset without options, which works.
+    ``options["initial_state"]`` outside S_safe (or not finite) raises ``ValueError``; an empty S_safe
+    raises :class:`EmptySafeSetError` (fail closed). Vector envs auto-reset without options, which works.
+
+    The report must be the one made for this policy and this env: its fingerprints
+    (``verifier.fingerprint``) are checked against ``policy`` and ``env`` and a mismatch raises
+    ``ValueError``; so does a report whose BRT self-check failed (its S_safe cannot be trusted).
     """
 
     def __init__(
@@ -56,6 +60,9 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
         geometry = getattr(env.unwrapped, "geometry", None)
         if geometry is None:
             raise TypeError("VerifiedPolicy needs a SafeNav env: env.unwrapped has no .geometry")
+        if policy is None or not callable(policy):
+            raise TypeError("VerifiedPolicy needs the verified policy, a callable (M, n) -> (M, m); got "
+                            f"{type(policy).__name__}")
         self.geometry = geometry
         if report is None:
             if model is None or error_bound is None:
@@ -63,6 +70,7 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
             report = verify(env, model, policy, error_bound, **verify_kwargs)
         elif report.env_id != geometry.name:
             raise ValueError(f"the report is for {report.env_id}, the env is {geometry.name}")
+        _check_report_matches(report, env, policy)
         self.report = report
         self._policy = policy
         self._safe_nodes: np.ndarray | None = None
@@ -81,23 +89,28 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return bool(safe[0]) if states.ndim == 1 else safe
 
     def safe_nodes(self) -> np.ndarray:
-        """The grid nodes of S_safe (with the report's margin), ``(K, n)``; may be empty."""
+        """The grid nodes of S_safe (``report.safe_mask()``), ``(K, n)``; may be empty."""
         if self._safe_nodes is None:
             grid = self.report.grid
             points = grid.points.reshape(-1, grid.ndim)
-            keep = (self.geometry.sdf_initial(points) <= 0) & (self.report.eroded_brt().reshape(-1) > 0)
-            self._safe_nodes = points[keep]
+            self._safe_nodes = points[self.report.safe_mask().reshape(-1)]
         return self._safe_nodes
 
     # -- gymnasium ------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         options = dict(options or {})
         unwrapped = self.env.unwrapped
-        if seed is not None:  # seed the env's generator the env's own way before drawing from it
-            self.env.reset(seed=seed)
+        if seed is not None:  # seed the env's generator as Env.reset(seed=...) does, without a reset
+            unwrapped.np_random, _ = gym.utils.seeding.np_random(seed)
         if options.get("initial_state") is not None:
-            s0 = np.asarray(options["initial_state"], dtype=np.float64)
-            if s0.shape != (self.geometry.dim,) or not self.is_safe_start(s0):
+            try:
+                s0 = np.asarray(options["initial_state"], dtype=np.float64)
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"initial_state must be {self.geometry.dim} numbers: {err}") from err
+            if s0.shape != (self.geometry.dim,) or not np.all(np.isfinite(s0)):
+                raise ValueError(
+                    f"initial_state must be {self.geometry.dim} finite numbers, got {s0.tolist()}")
+            if not self.is_safe_start(s0):
                 raise ValueError(f"initial_state {s0.tolist()} is not in the verified safe set S_safe")
         else:
             s0 = self._draw_safe_start(unwrapped.np_random)
@@ -116,3 +129,22 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if ok.size:
             return candidates[ok[0]]
         return nodes[rng.integers(len(nodes))].copy()
+
+
+def _check_report_matches(report: SafetyReport, env: gym.Env, policy: StatePolicy) -> None:
+    """Refuse a report made for another policy or env, or one whose S_safe failed its self-check."""
+    stored = report.fingerprints or {}
+    if "policy" not in stored or "env" not in stored:
+        raise ValueError("the report carries no policy/env fingerprints (made by an older SafeNav): "
+                         "verify the policy again")
+    mine = fingerprints_of(env, None, policy, None)
+    for key in ("env", "env_config"):
+        if key in stored and mine.get(key) != stored[key]:
+            raise ValueError(f"the report was made for another env configuration ({key} fingerprint "
+                             f"{stored[key]}, this env {mine.get(key)}): verify the policy on this env")
+    if mine["policy"] != stored["policy"]:
+        raise ValueError(f"the report verified another policy (fingerprint {stored['policy']}, this policy "
+                         f"{mine['policy']}): verify this policy, or pass the report made for it")
+    if not report.s_safe_trusted:
+        raise ValueError("the report's BRT self-check failed (a colliding rollout starts inside S_safe): "
+                         "S_safe cannot be trusted; verify again on a finer grid")
