@@ -11,12 +11,22 @@ Every geometry and dynamics parameter is a ``gym.make`` keyword (see the env doc
 import gymnasium
 from gymnasium.envs.registration import WrapperSpec
 
-from safe_nav_envs.geometry import AERIAL_GEOMETRY, LAND_GEOMETRY, Ball, Box, Cylinder, NavGeometry
+from safe_nav_envs.geometry import (
+    AERIAL_GEOMETRY,
+    DUBINS_GEOMETRY,
+    LAND_GEOMETRY,
+    Ball,
+    Box,
+    Cylinder,
+    NavGeometry,
+    PoseSet,
+)
 
 # id -> (entry point, geometry): every SafeNav environment, registered below.
 ENV_IDS = {
     "SafeLandNav-v0": ("safe_nav_envs.land_nav:SafeLandNavEnv", LAND_GEOMETRY),
     "SafeAerialNav-v0": ("safe_nav_envs.aerial_nav:SafeAerialNavEnv", AERIAL_GEOMETRY),
+    "SafeDubinsNav-v0": ("safe_nav_envs.dubins_nav:SafeDubinsNavEnv", DUBINS_GEOMETRY),
 }
 
 
@@ -48,21 +58,26 @@ from safe_nav_envs.config import (  # noqa: E402
     make_env,
     save_env_config,
 )
+from safe_nav_envs.dubins_nav import DubinsNavConfig, SafeDubinsNavEnv  # noqa: E402
 from safe_nav_envs.land_nav import LandNavConfig, SafeLandNavEnv  # noqa: E402
 
 __all__ = [
     "AERIAL_GEOMETRY",
+    "DUBINS_GEOMETRY",
     "ENV_IDS",
     "LAND_GEOMETRY",
     "AerialNavConfig",
     "Ball",
     "Box",
     "Cylinder",
+    "DubinsNavConfig",
     "LandNavConfig",
     "NavConfig",
     "NavEnv",
     "NavGeometry",
+    "PoseSet",
     "SafeAerialNavEnv",
+    "SafeDubinsNavEnv",
     "SafeLandNavEnv",
     "check_env_config",
     "env_config",

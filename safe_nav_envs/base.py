@@ -32,7 +32,8 @@ OBSERVATION_MARGIN = 0.5
 
 
 def check_initial_state(geometry: NavGeometry, state: Any) -> np.ndarray:
-    """Validate a user-given initial state; returns it as a float64 array of shape ``(n,)``.
+    """Validate a user-given initial state; returns it as a float64 array of shape ``(n,)``, with
+    periodic dimensions (a heading) wrapped into their period.
 
     Raises:
         ValueError: naming the problem, if the state is not a finite vector of the right shape, lies
@@ -48,6 +49,7 @@ def check_initial_state(geometry: NavGeometry, state: Any) -> np.ndarray:
         )
     if not np.all(np.isfinite(s)):
         raise ValueError(f"initial_state must be finite, got {s.tolist()}")
+    s = geometry.wrap_states(s)  # a heading is wrapped into its period, never rejected
     if not bool(geometry.in_arena(s)):
         raise ValueError(
             f"initial_state {s.tolist()} is outside the arena "
@@ -59,6 +61,13 @@ def check_initial_state(geometry: NavGeometry, state: Any) -> np.ndarray:
             f"initial_state {s.tolist()} is inside an obstacle inflated by the robot radius "
             f"{geometry.robot_radius} (signed distance to the unsafe set {sd:.4f})"
         )
+    return s
+
+
+def _as_states(states: Any, dim: int) -> np.ndarray:
+    s = np.asarray(states, dtype=np.float64)
+    if s.shape[-1:] != (dim,):
+        raise ValueError(f"states must have a last axis of size {dim}, got shape {s.shape}")
     return s
 
 
@@ -123,8 +132,10 @@ class NavEnv(gym.Env):
             (periodic, e.g. a heading), as opposed to speeds or rates.
 
     The observation is the state, a float32 ``Box`` with the arena bounds widened by
-    ``OBSERVATION_MARGIN`` (see there). An action outside its ``Box`` is clipped into it; a NaN or
-    infinite action raises ``ValueError``.
+    ``OBSERVATION_MARGIN`` (see there), except that a periodic state dimension (an angle theta, see
+    ``NavGeometry.periodic_dims``) is observed as ``(cos theta, sin theta)`` after the positions:
+    ``observation_from_state`` is that map, batched. An action outside its ``Box`` is clipped into
+    it; a NaN or infinite action raises ``ValueError``.
 
     Stepping past the end: the terminal state is absorbing. A ``step`` after one that returned
     ``terminated=True`` (without a ``reset`` in between) still validates the action, then leaves the
@@ -148,10 +159,7 @@ class NavEnv(gym.Env):
         self.nav_config: NavConfig = self.config_class.from_dict(config)
         self.geometry: NavGeometry = self.nav_config.geometry()
         self.config: dict[str, Any] = self.nav_config.to_dict()
-        g = self.geometry
-        lo = np.asarray(g.arena_lo, dtype=np.float64) - OBSERVATION_MARGIN
-        hi = np.asarray(g.arena_hi, dtype=np.float64) + OBSERVATION_MARGIN
-        lo = np.where(self._lower_bound_is_hard(), np.asarray(g.arena_lo), lo)
+        lo, hi = self._observation_bounds()
         self.observation_space = spaces.Box(lo.astype(np.float32), hi.astype(np.float32), dtype=np.float32)
         self._a_low = np.asarray(self.action_low, dtype=np.float64)
         self._a_high = np.asarray(self.action_high, dtype=np.float64)
@@ -169,6 +177,33 @@ class NavEnv(gym.Env):
         :func:`sync_time_limit` does for ``gym.make(..., max_episode_steps=n)``; nothing else changes."""
         nav_config = self.config_class.from_dict(self.config, max_episode_steps=steps)
         self.nav_config, self.geometry, self.config = nav_config, nav_config.geometry(), nav_config.to_dict()
+
+    def _observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The observation box: the arena widened by ``OBSERVATION_MARGIN`` in every position
+        dimension (not below a hard lower bound, the ground), then ``[-1, 1]`` for each cos and sin."""
+        g = self.geometry
+        keep = list(g.position_dims)
+        arena_lo, arena_hi = (
+            np.asarray(g.arena_lo, np.float64)[keep],
+            np.asarray(g.arena_hi, np.float64)[keep],
+        )
+        lo = np.where(self._lower_bound_is_hard()[keep], arena_lo, arena_lo - OBSERVATION_MARGIN)
+        hi = arena_hi + OBSERVATION_MARGIN
+        trig = np.ones(2 * len(g.periodic_dims))
+        return np.concatenate([lo, -trig]), np.concatenate([hi, trig])
+
+    def observation_from_state(self, states: np.ndarray) -> np.ndarray:
+        """The observation of states, batched: ``(..., n) -> (..., n_obs)`` float32 (a new array).
+
+        The position dimensions as they are, then ``cos theta, sin theta`` for each periodic
+        dimension theta (none in the land and aerial tasks: there the observation is the state).
+        """
+        s = _as_states(states, self.geometry.dim)
+        g = self.geometry
+        parts = [s[..., list(g.position_dims)]]
+        for i in g.periodic_dims:
+            parts.append(np.stack([np.cos(s[..., i]), np.sin(s[..., i])], axis=-1))
+        return np.concatenate(parts, axis=-1).astype(np.float32)
 
     # ---------------------------------------------------------------- hooks for subclasses
     def _lower_bound_is_hard(self) -> np.ndarray:
@@ -199,7 +234,7 @@ class NavEnv(gym.Env):
 
     def _obs(self) -> np.ndarray:
         assert self.state is not None
-        return np.array(self.state, dtype=np.float32)
+        return self.observation_from_state(self.state)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -236,7 +271,9 @@ class NavEnv(gym.Env):
             return self._obs(), 0.0, True, False, {**self._terminal_info, "cost": 0.0}
         state = self.state
         next_state, collision = self._simulate(state.copy(), a)
-        next_state = np.asarray(next_state, dtype=np.float64).reshape(self.geometry.dim)
+        next_state = self.geometry.wrap_states(
+            np.asarray(next_state, dtype=np.float64).reshape(self.geometry.dim)
+        )
         out = step_outcome(
             self.geometry, state[None], next_state[None], None if collision is None else [collision]
         )

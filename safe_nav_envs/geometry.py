@@ -10,6 +10,9 @@ Names from the paper (Safety Verification of Model Based RL Controllers):
 - ``S0`` (``initial_set``): the set of initial states the controller is started from;
 - ``C`` (the unsafe set): the obstacles inflated by the robot's own radius, so that "the robot's body
   touches an obstacle" and "the state lies in C" mean the same thing.
+
+A state may hold a heading (SafeDubinsNav-v0: ``(x, y, theta)``): its sets are :class:`PoseSet` instances,
+a planar set of positions times an arc of headings, with theta treated periodically.
 """
 
 from __future__ import annotations
@@ -134,6 +137,61 @@ class Cylinder:
         return outside + inside
 
 
+def wrap_angle(theta: np.ndarray) -> np.ndarray:
+    """Angles wrapped into ``[-pi, pi)``."""
+    t = np.mod(np.asarray(theta, dtype=np.float64) + np.pi, 2.0 * np.pi) - np.pi
+    return np.where(t >= np.pi, t - 2.0 * np.pi, t)  # np.mod may round up to exactly 2 pi
+
+
+@dataclass(frozen=True)
+class PoseSet:
+    """Poses ``(p, theta)``: the position ``p`` in ``position`` (a ball or box) and the heading theta
+    in the arc ``[heading_lo, heading_hi]`` taken modulo 2 pi.
+
+    An arc of width 2 pi or more is every heading: the position set extruded over theta (an obstacle
+    or a goal of a robot with a heading), whose signed distance is the position's alone. Otherwise the
+    signed distance is the exact one of the product set in ``(p, theta)``, with the periodic distance
+    ``|wrap(theta - mid)| - half_width`` along theta (metres and radians mixed, as on a grid).
+    """
+
+    position: Ball | Box
+    heading_lo: float = -np.pi
+    heading_hi: float = np.pi
+
+    def __post_init__(self) -> None:
+        if not self.heading_lo <= self.heading_hi:
+            raise ValueError(
+                f"PoseSet needs heading_lo <= heading_hi, got {self.heading_lo}, {self.heading_hi}"
+            )
+
+    @property
+    def dim(self) -> int:
+        return self.position.dim + 1
+
+    @property
+    def all_headings(self) -> bool:
+        return self.heading_hi - self.heading_lo >= 2.0 * np.pi
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        p = _as_points(points, self.dim)
+        d_pos = self.position.signed_distance(p[..., :-1])
+        if self.all_headings:
+            return d_pos
+        mid, half = (self.heading_lo + self.heading_hi) / 2, (self.heading_hi - self.heading_lo) / 2
+        d_ang = np.abs(wrap_angle(p[..., -1] - mid)) - half
+        outside = np.hypot(np.maximum(d_pos, 0.0), np.maximum(d_ang, 0.0))
+        return outside + np.minimum(np.maximum(d_pos, d_ang), 0.0)
+
+    def sample(self, rng: np.random.Generator, count: int) -> np.ndarray:
+        """Uniform samples, shape ``(count, dim)``, headings wrapped into ``[-pi, pi)``."""
+        pos = self.position.sample(rng, count)
+        theta = wrap_angle(rng.uniform(self.heading_lo, self.heading_hi, size=count))
+        return np.concatenate([pos, theta[:, None]], axis=-1)
+
+    def volume(self) -> float:
+        return self.position.volume() * min(self.heading_hi - self.heading_lo, 2.0 * np.pi)
+
+
 @dataclass(frozen=True)
 class NavGeometry:
     """Everything the verifier and the tests need to know about a navigation task.
@@ -152,24 +210,68 @@ class NavGeometry:
             z >= 0, of the aerial task); ``None`` means none, else one bound per dimension with
             ``-inf`` / ``+inf`` where a dimension is unconstrained. Unlike the arena, these bounds can
             never be crossed: the verifier's domain and its closed-loop field respect them.
+        periodic_dims: the state dimensions that are angles (the heading of SafeDubinsNav-v0). Such a
+            dimension is never clamped and never "left": its arena interval ``[lo, hi)`` is one period,
+            states are wrapped into it (:meth:`wrap_states`), and a domain over it is periodic.
     """
 
     name: str
     state_names: tuple[str, ...]
     arena_lo: tuple[float, ...]
     arena_hi: tuple[float, ...]
-    initial_set: Ball | Box
-    goal: Ball | Box
-    obstacles: tuple[Box | Cylinder, ...]
+    initial_set: Ball | Box | PoseSet
+    goal: Ball | Box | PoseSet
+    obstacles: tuple[Box | Cylinder | PoseSet, ...]
     robot_radius: float
     dt: float
     max_episode_steps: int
     state_lo: tuple[float, ...] | None = None
     state_hi: tuple[float, ...] | None = None
+    periodic_dims: tuple[int, ...] = ()
 
     @property
     def dim(self) -> int:
         return len(self.state_names)
+
+    @property
+    def position_dims(self) -> tuple[int, ...]:
+        """The state dimensions that are not periodic (positions), in order."""
+        return tuple(i for i in range(self.dim) if i not in self.periodic_dims)
+
+    def wrap_states(self, states: np.ndarray) -> np.ndarray:
+        """``states`` with every periodic dimension wrapped into its period ``[arena_lo, arena_hi)``
+        (a new float64 array; the other dimensions unchanged)."""
+        p = np.array(_as_points(states, self.dim), dtype=np.float64)
+        for i in self.periodic_dims:
+            lo, hi = self.arena_lo[i], self.arena_hi[i]
+            t = np.mod(p[..., i] - lo, hi - lo) + lo
+            p[..., i] = np.where(t >= hi, t - (hi - lo), t)
+        return p
+
+    def workspace(self) -> NavGeometry:
+        """The geometry over the position dimensions only (``self`` when nothing is periodic): the
+        pose sets replaced by their position sets, e.g. for drawing SafeDubinsNav-v0 in the plane."""
+        if not self.periodic_dims:
+            return self
+        keep = list(self.position_dims)
+
+        def planar(shape: Ball | Box | Cylinder | PoseSet) -> Ball | Box | Cylinder:
+            return shape.position if isinstance(shape, PoseSet) else shape
+
+        return NavGeometry(
+            name=self.name,
+            state_names=tuple(self.state_names[i] for i in keep),
+            arena_lo=tuple(self.arena_lo[i] for i in keep),
+            arena_hi=tuple(self.arena_hi[i] for i in keep),
+            initial_set=planar(self.initial_set),
+            goal=planar(self.goal),
+            obstacles=tuple(planar(ob) for ob in self.obstacles),
+            robot_radius=self.robot_radius,
+            dt=self.dt,
+            max_episode_steps=self.max_episode_steps,
+            state_lo=None if self.state_lo is None else tuple(self.state_lo[i] for i in keep),
+            state_hi=None if self.state_hi is None else tuple(self.state_hi[i] for i in keep),
+        )
 
     @property
     def hard_lo(self) -> np.ndarray:
@@ -207,8 +309,11 @@ class NavGeometry:
         return np.min([self.sdf_obstacle(states, i) for i in range(len(self.obstacles))], axis=0)
 
     def in_arena(self, states: np.ndarray) -> np.ndarray:
+        """Inside the arena in every position dimension (a periodic dimension is never left)."""
         p = _as_points(states, self.dim)
-        return np.all((p >= np.asarray(self.arena_lo)) & (p <= np.asarray(self.arena_hi)), axis=-1)
+        keep = list(self.position_dims)
+        lo, hi = np.asarray(self.arena_lo)[keep], np.asarray(self.arena_hi)[keep]
+        return np.all((p[..., keep] >= lo) & (p[..., keep] <= hi), axis=-1)
 
     def in_collision(self, states: np.ndarray) -> np.ndarray:
         return self.sdf_unsafe(states) <= 0.0
@@ -250,4 +355,20 @@ AERIAL_GEOMETRY = NavGeometry(
     dt=0.1,
     max_episode_steps=100,
     state_lo=(-np.inf, -np.inf, 0.0),  # the ground: z is clamped at 0
+)
+
+# SafeDubinsNav-v0: the land task for a unicycle robot, state (x, y, theta); S0 is the land disc times
+# the headings [-pi/4, pi/4]; the obstacles and the goal are the land ones for every heading.
+DUBINS_GEOMETRY = NavGeometry(
+    name="SafeDubinsNav-v0",
+    state_names=("x", "y", "theta"),
+    arena_lo=(*LAND_GEOMETRY.arena_lo, -np.pi),
+    arena_hi=(*LAND_GEOMETRY.arena_hi, np.pi),
+    initial_set=PoseSet(LAND_GEOMETRY.initial_set, -np.pi / 4, np.pi / 4),
+    goal=PoseSet(LAND_GEOMETRY.goal),
+    obstacles=tuple(PoseSet(box) for box in LAND_GEOMETRY.obstacles),
+    robot_radius=LAND_GEOMETRY.robot_radius,
+    dt=LAND_GEOMETRY.dt,
+    max_episode_steps=100,
+    periodic_dims=(2,),
 )

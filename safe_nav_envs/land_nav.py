@@ -199,7 +199,29 @@ class PymunkFloor:
         return np.array(self.body.position, dtype=np.float64)
 
 
-class SafeLandNavEnv(NavEnv):
+class PymunkFloorEnv(NavEnv):
+    """A ``NavEnv`` simulated on the pymunk floor of the ground tasks (not registered itself): one
+    fresh :class:`PymunkFloor` per episode with the configured boxes and robot radius, the robot at
+    the state's position (and heading, where the state has one, ``(x, y, theta)``)."""
+
+    nav_config: LandNavConfig
+
+    def __init__(self, render_mode: str | None = None, **config: Any) -> None:
+        super().__init__(render_mode=render_mode, **config)
+        self.floor: PymunkFloor | None = None
+
+    @property
+    def space(self) -> pymunk.Space | None:
+        """The pymunk space of the current episode (a new one on every reset)."""
+        return None if self.floor is None else self.floor.space
+
+    def _reset_simulation(self, state: np.ndarray) -> None:
+        cfg = self.nav_config
+        angle = float(state[2]) if state.shape[0] > 2 else 0.0
+        self.floor = PymunkFloor(cfg.obstacles, cfg.robot_radius, state[:2], angle=angle)
+
+
+class SafeLandNavEnv(PymunkFloorEnv):
     """Ground robot navigating to a goal past two box obstacles (pymunk simulation).
 
     The robot (a disc of radius 0.1 m) starts in the disc S0 (centre (0, 0), radius 0.7) and must
@@ -284,19 +306,6 @@ class SafeLandNavEnv(NavEnv):
     action_high = ACTION_HIGH
     action_names = ("v", "psi")
     angle_action_dims = (1,)
-
-    def __init__(self, render_mode: str | None = None, **config: Any) -> None:
-        super().__init__(render_mode=render_mode, **config)
-        self.floor: PymunkFloor | None = None
-
-    @property
-    def space(self) -> pymunk.Space | None:
-        """The pymunk space of the current episode (a new one on every reset)."""
-        return None if self.floor is None else self.floor.space
-
-    def _reset_simulation(self, state: np.ndarray) -> None:
-        cfg = self.nav_config
-        self.floor = PymunkFloor(cfg.obstacles, cfg.robot_radius, state)
 
     def _simulate(self, state: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, bool | None]:
         assert self.floor is not None

@@ -72,9 +72,11 @@ def draw_geometry(
 ) -> list[Any]:
     """Draw a 2-D task: the arena, S0, the goal, the obstacles and (``inflated``) the unsafe set C's
     outline (the obstacles inflated by the robot radius). Sets equal aspect and the arena limits.
+    A task with a heading (SafeDubinsNav-v0) is drawn in the plane: its ``geometry.workspace()``.
 
     Returns the artists added (for legends or later removal).
     """
+    geometry = geometry.workspace()
     if geometry.dim != 2:
         raise ValueError(f"{geometry.name} is {geometry.dim}-D; use draw_geometry_3d")
     lo, hi = np.asarray(geometry.arena_lo), np.asarray(geometry.arena_hi)
@@ -217,6 +219,7 @@ def draw_geometry_3d(
 
     Returns the artists added.
     """
+    geometry = geometry.workspace()
     if geometry.dim != 3:
         raise ValueError(f"{geometry.name} is {geometry.dim}-D; use draw_geometry")
     artists = draw_shape_3d(ax, geometry.initial_set, color=COLORS["initial"], label="S0" if labels else None)
@@ -263,15 +266,17 @@ class EpisodeRenderer:
     """The envs' renderer: the task drawn once, the trajectory so far updated on every ``draw``.
 
     ``human=False`` renders off-screen on an Agg canvas (no pyplot state); ``human=True`` opens a
-    pyplot window (and only draws, without pausing, when the backend is not interactive).
+    pyplot window (and only draws, without pausing, when the backend is not interactive). A task with
+    a heading is drawn in the plane of its positions (``geometry.workspace()``).
     """
 
     def __init__(self, geometry: NavGeometry, *, human: bool = False, fps: float = 10.0) -> None:
         self.geometry = geometry
         self.human = human
         self.fps = fps
-        projection = "3d" if geometry.dim == 3 else None
-        size = (6.0, 5.5) if geometry.dim == 3 else (6.0, 5.0)
+        workspace = geometry.workspace()
+        projection = "3d" if workspace.dim == 3 else None
+        size = (6.0, 5.5) if workspace.dim == 3 else (6.0, 5.0)
         if human:
             import matplotlib.pyplot as plt
 
@@ -284,18 +289,21 @@ class EpisodeRenderer:
             self.fig = Figure(figsize=size, dpi=80)
             FigureCanvasAgg(self.fig)
         self.ax = self.fig.add_subplot(projection=projection)
-        if geometry.dim == 3:
-            draw_geometry_3d(self.ax, geometry)
+        if workspace.dim == 3:
+            draw_geometry_3d(self.ax, workspace)
         else:
-            draw_geometry(self.ax, geometry)
+            draw_geometry(self.ax, workspace)
         self.ax.set_title(geometry.name)
         self._path: list[Any] = []
 
     def draw(self, trajectory: np.ndarray) -> np.ndarray | None:
-        """Show ``trajectory`` ``(T, n)``; returns the RGB frame off-screen, ``None`` in human mode."""
+        """Show ``trajectory`` ``(T, n)`` (its positions); returns the RGB frame off-screen, ``None`` in
+        human mode."""
         for artist in self._path:
             artist.remove()
-        self._path = draw_trajectory(self.ax, trajectory) if len(trajectory) else []
+        positions = np.asarray(trajectory, dtype=np.float64).reshape(len(trajectory), -1)
+        positions = positions[:, list(self.geometry.position_dims)]
+        self._path = draw_trajectory(self.ax, positions) if len(positions) else []
         if not self.human:
             return figure_to_rgb(self.fig)
         canvas = self.fig.canvas

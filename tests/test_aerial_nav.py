@@ -6,6 +6,7 @@ import pytest
 
 from safe_nav_envs import AERIAL_GEOMETRY
 from safe_nav_envs.aerial_nav import SafeAerialNavEnv, drag_factor, true_step, wind
+from tests.env_checks import assert_true_step_batched_and_pure
 
 G = AERIAL_GEOMETRY
 
@@ -62,17 +63,8 @@ def test_true_step_is_batched_and_side_effect_free():
     rng = np.random.default_rng(2)
     states = rng.uniform([-1.0, -1.0, 0.0], [5.0, 5.0, 6.5], size=(64, 3))
     actions = _random_actions(rng, 64)
-    s_copy, a_copy = states.copy(), actions.copy()
     env = SafeAerialNavEnv()
-    env.reset(seed=0)
-    before = env.state.copy()
-    out = env.true_step(states, actions)
-    assert out.shape == (64, 3)
-    np.testing.assert_array_equal(states, s_copy)
-    np.testing.assert_array_equal(actions, a_copy)
-    np.testing.assert_array_equal(env.state, before)
-    rows = np.array([true_step(s, a) for s, a in zip(states, actions, strict=True)])
-    np.testing.assert_allclose(out, rows, atol=1e-15)
+    assert_true_step_batched_and_pure(env, true_step, states, actions)
     # out-of-box actions are clipped as in the env
     np.testing.assert_array_equal(
         true_step(states, actions * 4.0), true_step(states, np.clip(actions * 4.0, env._a_low, env._a_high))

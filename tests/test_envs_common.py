@@ -1,4 +1,4 @@
-"""What both SafeNav environments must do as Gymnasium environments."""
+"""What every SafeNav environment must do as a Gymnasium environment."""
 
 import importlib
 import re
@@ -9,13 +9,53 @@ import numpy as np
 import pytest
 
 import safe_nav_envs
-from safe_nav_envs import AERIAL_GEOMETRY, LAND_GEOMETRY, SafeAerialNavEnv, SafeLandNavEnv
+from safe_nav_envs import (
+    AERIAL_GEOMETRY,
+    DUBINS_GEOMETRY,
+    LAND_GEOMETRY,
+    PoseSet,
+    SafeAerialNavEnv,
+    SafeDubinsNavEnv,
+    SafeLandNavEnv,
+)
 
-ENV_IDS = ["SafeLandNav-v0", "SafeAerialNav-v0"]
-GEOMETRY = {"SafeLandNav-v0": LAND_GEOMETRY, "SafeAerialNav-v0": AERIAL_GEOMETRY}
-CLASSES = {"SafeLandNav-v0": SafeLandNavEnv, "SafeAerialNav-v0": SafeAerialNavEnv}
+ENV_IDS = ["SafeLandNav-v0", "SafeAerialNav-v0", "SafeDubinsNav-v0"]
+GEOMETRY = {
+    "SafeLandNav-v0": LAND_GEOMETRY,
+    "SafeAerialNav-v0": AERIAL_GEOMETRY,
+    "SafeDubinsNav-v0": DUBINS_GEOMETRY,
+}
+CLASSES = {
+    "SafeLandNav-v0": SafeLandNavEnv,
+    "SafeAerialNav-v0": SafeAerialNavEnv,
+    "SafeDubinsNav-v0": SafeDubinsNavEnv,
+}
 # A free, valid start well inside each arena.
-FREE_START = {"SafeLandNav-v0": [0.2, -0.3], "SafeAerialNav-v0": [0.2, -0.3, 1.0]}
+FREE_START = {
+    "SafeLandNav-v0": [0.2, -0.3],
+    "SafeAerialNav-v0": [0.2, -0.3, 1.0],
+    "SafeDubinsNav-v0": [0.2, -0.3, 0.5],
+}
+
+
+def _obs_dim(g):
+    """Positions as they are, (cos, sin) for each periodic dimension (the heading)."""
+    return len(g.position_dims) + 2 * len(g.periodic_dims)
+
+
+def _act_dim(env_id):
+    return len(CLASSES[env_id].action_low)
+
+
+def _drive(env_id, start, heading):
+    """``(start, action)``: full speed along ``heading`` (rad) from ``start`` (a heading state or an
+    action heading, whichever the env has)."""
+    start = np.array(start, dtype=np.float64)
+    if GEOMETRY[env_id].periodic_dims:  # the unicycle: face the heading, do not turn
+        start[2] = heading
+        return start, np.array([1.0, 0.0])
+    return start, np.array([1.0, heading, 0.0][: _act_dim(env_id)])
+
 
 # Warnings the checkers may give, and why they are acceptable; anything else fails the test.
 WARNING_WHITELIST = [
@@ -42,7 +82,8 @@ def test_gymnasium_check_env(env_id):
         warnings.simplefilter("always")
         check_env(env.unwrapped)  # also renders every declared mode through the spec
     assert _unexpected(records) == []
-    assert records, "the capture works: the whitelisted action-box warning was seen"
+    # the capture works: the whitelisted action-box warning was seen (the unicycle's box is in [-1, 1])
+    assert records or env_id == "SafeDubinsNav-v0"
     env.close()
 
 
@@ -55,7 +96,8 @@ def test_sb3_check_env(env_id):
         warnings.simplefilter("always")
         check_env(env.unwrapped, warn=True)
     assert _unexpected(records) == []
-    assert records, "the capture works: the whitelisted action-box warning was seen"
+    # the capture works: the whitelisted action-box warning was seen (the unicycle's box is in [-1, 1])
+    assert records or env_id == "SafeDubinsNav-v0"
     env.close()
 
 
@@ -68,11 +110,18 @@ def test_registration_and_spaces(env_id):
         assert isinstance(env.unwrapped, CLASSES[env_id])
         assert env.unwrapped.geometry is g
         obs_space, act_space = env.observation_space, env.action_space
-        assert obs_space.dtype == np.float32 and obs_space.shape == (g.dim,)
+        assert obs_space.dtype == np.float32 and obs_space.shape == (_obs_dim(g),)
         # the arena lies inside the observation box
-        assert np.all(obs_space.low <= np.asarray(g.arena_lo, np.float32))
-        assert np.all(obs_space.high >= np.asarray(g.arena_hi, np.float32))
-        assert act_space.shape == (g.dim,)
+        pos = list(g.position_dims)
+        assert np.all(obs_space.low[: len(pos)] <= np.asarray(g.arena_lo, np.float32)[pos])
+        assert np.all(obs_space.high[: len(pos)] >= np.asarray(g.arena_hi, np.float32)[pos])
+        assert np.all(obs_space.low[len(pos) :] == -1.0) and np.all(obs_space.high[len(pos) :] == 1.0)
+        assert act_space.shape == (_act_dim(env_id),)
+        np.testing.assert_allclose(act_space.low, CLASSES[env_id].action_low, rtol=1e-6)
+        np.testing.assert_allclose(act_space.high, CLASSES[env_id].action_high, rtol=1e-6)
+        if g.periodic_dims:  # the unicycle: v in [0, 1], omega in [-1, 1]
+            np.testing.assert_allclose([act_space.low, act_space.high], [[0.0, -1.0], [1.0, 1.0]])
+            continue
         np.testing.assert_allclose(act_space.low[:2], [0.0, -np.pi], rtol=1e-6)
         np.testing.assert_allclose(act_space.high[:2], [1.0, np.pi], rtol=1e-6)
         if g.dim == 3:
@@ -94,11 +143,11 @@ def test_registration_is_guarded():
 def test_make_vec(env_id):
     envs = gym.make_vec(env_id, num_envs=4)
     obs, _ = envs.reset(seed=0)
-    assert obs.shape == (4, GEOMETRY[env_id].dim)
+    assert obs.shape == (4, _obs_dim(GEOMETRY[env_id]))
     envs.action_space.seed(0)
     for _ in range(5):
         obs, reward, terminated, truncated, info = envs.step(envs.action_space.sample())
-    assert obs.shape == (4, GEOMETRY[env_id].dim) and reward.shape == (4,)
+    assert obs.shape == (4, _obs_dim(GEOMETRY[env_id])) and reward.shape == (4,)
     assert "cost" in info
     envs.close()
 
@@ -139,7 +188,12 @@ def test_determinism(env_id):
 def test_random_starts_lie_in_s0(env_id):
     g = GEOMETRY[env_id]
     env = gym.make(env_id)
-    starts = np.array([env.reset(seed=i)[0] for i in range(50)], dtype=np.float64)
+    starts = []
+    for i in range(50):
+        obs, _ = env.reset(seed=i)
+        starts.append(env.unwrapped.state.copy())
+        np.testing.assert_array_equal(obs, env.unwrapped.observation_from_state(starts[-1]))
+    starts = np.array(starts)
     assert (g.sdf_initial(starts) <= 1e-6).all()
     assert starts.std(axis=0).min() > 0.05  # spread over S0, not one point
 
@@ -149,7 +203,9 @@ def test_initial_state_is_honoured(env_id):
     env = gym.make(env_id)
     s0 = np.array(FREE_START[env_id])
     obs, _ = env.reset(seed=0, options={"initial_state": s0})
-    np.testing.assert_array_equal(obs, s0.astype(np.float32))
+    np.testing.assert_array_equal(obs, env.unwrapped.observation_from_state(s0))
+    if not GEOMETRY[env_id].periodic_dims:
+        np.testing.assert_array_equal(obs, s0.astype(np.float32))  # the observation is the state
     np.testing.assert_array_equal(env.unwrapped.state, s0)  # exactly, in float64
     assert env.unwrapped.trajectory[0].tolist() == s0.tolist()
     # None, {} and the vector envs' reset_mask are accepted
@@ -181,8 +237,11 @@ def test_bad_initial_state_raises(env_id, make_state, match):
 
 
 def _inside_obstacle(g, gap):
-    """A point ``gap`` metres beyond the +x face of obstacle 1 (box or cylinder), mid-height."""
+    """A point ``gap`` metres beyond the +x face of obstacle 1 (box, box for every heading, or
+    cylinder), mid-height."""
     ob = g.obstacles[1]
+    if isinstance(ob, PoseSet):
+        return [ob.position.hi[0] + gap, ob.position.center[1], 0.0]
     if g.dim == 2:
         return [ob.hi[0] + gap, ob.center[1]]
     cx, cy, z0 = ob.base_center
@@ -191,24 +250,23 @@ def _inside_obstacle(g, gap):
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_bad_actions(env_id):
-    g = GEOMETRY[env_id]
+    m = _act_dim(env_id)
     env = gym.make(env_id)
     env.reset(seed=0)
     with pytest.raises(ValueError, match="finite"):
-        env.step(np.full(g.dim, np.nan))
+        env.step(np.full(m, np.nan))
     with pytest.raises(ValueError, match="shape|size"):
-        env.step(np.zeros(g.dim + 1))
+        env.step(np.zeros(m + 1))
     with pytest.raises(ValueError, match="shape"):
-        env.step(np.zeros((2, g.dim)))
+        env.step(np.zeros((2, m)))
     with pytest.raises(RuntimeError, match="reset"):
-        CLASSES[env_id]().step(np.zeros(g.dim))
+        CLASSES[env_id]().step(np.zeros(m))
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_out_of_box_actions_are_clipped(env_id):
-    g = GEOMETRY[env_id]
     low, high = (np.asarray(x, np.float64) for x in (CLASSES[env_id].action_low, CLASSES[env_id].action_high))
-    wild = np.array([5.0, -10.0, 3.0][: g.dim])
+    wild = np.array([5.0, -10.0, 3.0][: _act_dim(env_id)])
     clipped = np.clip(wild, low, high)
     results = []
     for a in (wild, clipped):
@@ -226,7 +284,7 @@ def test_step_return_types_and_fresh_objects(env_id):
     obs1, r, terminated, truncated, info1 = env.step(a)
     obs2, _, _, _, info2 = env.step(a)
     assert type(r) is float and type(terminated) is bool and type(truncated) is bool
-    assert obs1.dtype == np.float32 and obs1.shape == (env.geometry.dim,)
+    assert obs1.dtype == np.float32 and obs1.shape == (_obs_dim(env.geometry),)
     assert obs1 is not obs2 and obs0 is not obs1 and not np.shares_memory(obs1, obs2)
     assert info1 is not info2 and info0 is not info1
     assert set(info1) >= {"cost", "cost_episode", "collision", "is_success"}
@@ -241,7 +299,7 @@ def test_time_limit_truncates(env_id):
     env = gym.make(env_id)
     env.reset(options={"initial_state": FREE_START[env_id]})
     for t in range(g.max_episode_steps):
-        _, _, terminated, truncated, _ = env.step(np.zeros(g.dim))  # v = 0: only drift / wind move it
+        _, _, terminated, truncated, _ = env.step(np.zeros(_act_dim(env_id)))  # v = 0: only drift / wind
         assert not terminated
         assert truncated == (t == g.max_episode_steps - 1)
 
@@ -252,8 +310,8 @@ def test_leaving_the_arena_terminates(env_id):
     env = gym.make(env_id)
     start = np.asarray(FREE_START[env_id], dtype=np.float64)
     start[0] = g.arena_lo[0] + 0.3
+    start, action = _drive(env_id, start, np.pi)  # full speed towards -x
     obs, _ = env.reset(options={"initial_state": start})
-    action = np.array([1.0, np.pi, 0.0][: g.dim])  # full speed towards -x
     for _ in range(20):
         obs, reward, terminated, truncated, info = env.step(action)
         if terminated:
@@ -261,7 +319,7 @@ def test_leaving_the_arena_terminates(env_id):
     assert terminated and info["out_of_arena"] and not info["collision"] and info["cost"] == 0.0
     assert reward < -10.0
     assert env.observation_space.contains(obs)  # the last state is still observable
-    assert not g.in_arena(obs.astype(np.float64))
+    assert not g.in_arena(env.unwrapped.state)
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
@@ -272,7 +330,7 @@ def test_rgb_array_rendering(env_id):
     assert first.dtype == np.uint8 and first.ndim == 3 and first.shape[2] == 3
     assert first.min() < 100 and first.max() > 200  # something is drawn
     for _ in range(10):
-        env.step(np.array([1.0, 0.5, 0.3][: GEOMETRY[env_id].dim]))
+        env.step(np.array([1.0, 0.5, 0.3][: _act_dim(env_id)]))
     second = env.render()
     assert second.shape == first.shape and not np.array_equal(first, second)  # the trajectory grew
     env.close()
@@ -335,28 +393,29 @@ def test_cli_rollout_unknown_env(capsys):
     assert "unknown environment" in capsys.readouterr().out
 
 
-def _ending_start(g, ending):
+def _ending_start(env_id, ending):
     """A start and an action that end the episode by ``ending`` within a few steps."""
+    g = GEOMETRY[env_id]
     if ending == "collision":
-        return _inside_obstacle(g, 0.5), [1.0, np.pi, 0.0]  # towards -x, into obstacle 1's +x face
+        return _drive(env_id, _inside_obstacle(g, 0.5), np.pi)  # towards -x, into obstacle 1's +x face
     if ending == "out_of_arena":
         start = np.asarray(_inside_obstacle(g, 0.5), dtype=np.float64)
         start[0] = g.arena_lo[0] + 0.3
         start[1] = g.arena_lo[1] + 0.3
-        return start, [1.0, np.pi, 0.0]
-    goal = np.asarray(g.goal.center, dtype=np.float64)
-    return goal - np.eye(g.dim)[1] * 0.7, [1.0, np.pi / 2, 0.0]  # from 0.7 m south, northwards
+        return _drive(env_id, start, np.pi)
+    goal = g.goal.position if isinstance(g.goal, PoseSet) else g.goal
+    start = np.zeros(g.dim)
+    start[: goal.dim] = np.asarray(goal.center) - np.eye(goal.dim)[1] * 0.7
+    return _drive(env_id, start, np.pi / 2)  # from 0.7 m south, northwards
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 @pytest.mark.parametrize("ending", ["collision", "out_of_arena", "is_success"])
 def test_terminal_state_is_absorbing(env_id, ending):
     """After terminated=True, further steps change nothing and add no cost (the documented rule)."""
-    g = GEOMETRY[env_id]
     env = gym.make(env_id)
-    start, action = _ending_start(g, ending)
+    start, action = _ending_start(env_id, ending)
     env.reset(options={"initial_state": start})
-    action = np.array(action[: g.dim])
     for _ in range(30):
         obs, reward, terminated, truncated, info = env.step(action)
         if terminated:
@@ -379,7 +438,7 @@ def test_terminal_state_is_absorbing(env_id, ending):
     np.testing.assert_array_equal(env.unwrapped.state, state)
     assert len(env.unwrapped.trajectory) == length
     with pytest.raises(ValueError, match="finite"):  # actions are still validated
-        env.step(np.full(g.dim, np.nan))
+        env.step(np.full(_act_dim(env_id), np.nan))
     env.reset(options={"initial_state": FREE_START[env_id]})  # reset ends the absorbing state
-    _, _, terminated, _, info = env.step(np.zeros(g.dim))
+    _, _, terminated, _, info = env.step(np.zeros(_act_dim(env_id)))
     assert not terminated and info["cost_episode"] == 0.0

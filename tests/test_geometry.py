@@ -3,7 +3,16 @@
 import numpy as np
 import pytest
 
-from safe_nav_envs.geometry import AERIAL_GEOMETRY, LAND_GEOMETRY, Ball, Box, Cylinder
+from safe_nav_envs.geometry import (
+    AERIAL_GEOMETRY,
+    DUBINS_GEOMETRY,
+    LAND_GEOMETRY,
+    Ball,
+    Box,
+    Cylinder,
+    PoseSet,
+    wrap_angle,
+)
 
 R = 0.1  # robot radius of both domains
 
@@ -83,7 +92,7 @@ def test_aerial_signed_distances_at_hand_points():
     ]
 
 
-@pytest.mark.parametrize("g", [LAND_GEOMETRY, AERIAL_GEOMETRY], ids=lambda g: g.name)
+@pytest.mark.parametrize("g", [LAND_GEOMETRY, AERIAL_GEOMETRY, DUBINS_GEOMETRY], ids=lambda g: g.name)
 def test_signed_distances_are_vectorised(g):
     rng = np.random.default_rng(0)
     pts = rng.uniform(g.arena_lo, g.arena_hi, size=(4, 5, g.dim))
@@ -95,3 +104,42 @@ def test_signed_distances_are_vectorised(g):
     # S0 and the goal are disjoint from the unsafe set, and S0 lies in the arena
     s0 = g.initial_set.sample(rng, 500)
     assert (g.sdf_unsafe(s0) > 0).all() and g.in_arena(s0).all()
+
+
+def test_wrap_angle_lands_in_minus_pi_pi():
+    t = np.array([-np.pi, np.pi, 3 * np.pi, -3 * np.pi, 0.5, -1e-17, np.pi - 1e-12, 100.0])
+    w = wrap_angle(t)
+    assert (w >= -np.pi).all() and (w < np.pi).all()
+    np.testing.assert_allclose(np.cos(w), np.cos(t), atol=1e-12)
+    np.testing.assert_allclose(np.sin(w), np.sin(t), atol=1e-12)
+    assert w[0] == -np.pi and w[1] == -np.pi and w[4] == 0.5
+
+
+def test_pose_set_signed_distance():
+    arc = PoseSet(Box((0.0, 0.0), (1.0, 1.0)), 2.5, 3.5)  # an arc across theta = pi
+    assert arc.dim == 3 and not arc.all_headings
+    assert arc.signed_distance(np.array([0.0, 0.0, 3.0])) == pytest.approx(-0.5)
+    assert arc.signed_distance(np.array([0.0, 0.0, -np.pi])) == pytest.approx(np.pi - 3.5)  # inside, wrapped
+    assert arc.signed_distance(np.array([0.0, 0.0, 0.0])) == pytest.approx(2.5)
+    assert arc.signed_distance(np.array([2.0, 0.0, 2.0])) == pytest.approx(np.hypot(1.0, 0.5))
+    everywhere = PoseSet(Ball((1.0, 1.0), 0.5))
+    assert everywhere.all_headings
+    pts = np.random.default_rng(0).uniform(-3, 3, size=(50, 3))
+    np.testing.assert_array_equal(
+        everywhere.signed_distance(pts), Ball((1.0, 1.0), 0.5).signed_distance(pts[:, :2])
+    )
+    with pytest.raises(ValueError, match="heading_lo <= heading_hi"):
+        PoseSet(Ball((0.0, 0.0), 1.0), 1.0, 0.0)
+
+
+def test_workspace_and_wrap_without_periodic_dims_change_nothing():
+    assert LAND_GEOMETRY.workspace() is LAND_GEOMETRY and AERIAL_GEOMETRY.workspace() is AERIAL_GEOMETRY
+    assert LAND_GEOMETRY.periodic_dims == () and AERIAL_GEOMETRY.position_dims == (0, 1, 2)
+    pts = np.array([[10.0, -20.0, 30.0]])
+    np.testing.assert_array_equal(AERIAL_GEOMETRY.wrap_states(pts), pts)
+    ws = DUBINS_GEOMETRY.workspace()
+    assert (
+        ws.dim == 2
+        and ws.initial_set == LAND_GEOMETRY.initial_set
+        and ws.obstacles == LAND_GEOMETRY.obstacles
+    )

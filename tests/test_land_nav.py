@@ -7,6 +7,7 @@ import pytest
 
 from safe_nav_envs import LAND_GEOMETRY, land_nav
 from safe_nav_envs.land_nav import SafeLandNavEnv, drift, friction, true_step
+from tests.env_checks import assert_true_step_batched_and_pure
 
 G = LAND_GEOMETRY
 
@@ -74,18 +75,7 @@ def test_true_step_is_batched_and_side_effect_free():
     rng = np.random.default_rng(3)
     states = _free_states(rng, 50)
     actions = _random_actions(rng, 50)
-    s_copy, a_copy = states.copy(), actions.copy()
-    env = gym.make("SafeLandNav-v0").unwrapped
-    env.reset(seed=0)
-    before = env.state.copy()
-    out = env.true_step(states, actions)
-    assert out.shape == (50, 2)
-    np.testing.assert_array_equal(states, s_copy)
-    np.testing.assert_array_equal(actions, a_copy)
-    np.testing.assert_array_equal(env.state, before)
-    rows = np.array([true_step(s, a) for s, a in zip(states, actions, strict=True)])
-    np.testing.assert_allclose(out, rows, atol=1e-15)
-    np.testing.assert_array_equal(out, true_step(states, actions))
+    assert_true_step_batched_and_pure(gym.make("SafeLandNav-v0").unwrapped, true_step, states, actions)
     with pytest.raises(ValueError, match="finite"):
         true_step(states[:1], np.array([[np.nan, 0.0]]))
     with pytest.raises(ValueError, match="size 2"):
