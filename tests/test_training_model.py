@@ -108,3 +108,71 @@ def test_bad_model_files_raise(fitted, tmp_path):
         LearnedModel.load(pickled)
     with pytest.raises(FileNotFoundError):
         LearnedModel.load(tmp_path / "missing.pt")
+
+
+# ---------------------------------------------------------------- ensembles
+ENSEMBLE = ModelConfig(hidden=(16,), epochs=6, ensemble=3)
+
+
+@pytest.fixture(scope="module")
+def ensemble():
+    return train_model(analytic_data(300, 2), ENSEMBLE, seed=4)
+
+
+def test_ensemble_predicts_the_mean_and_a_positive_sigma(ensemble):
+    model, report = ensemble
+    assert model.ensemble_size == 3 and report.ensemble == 3 and len(report.member_val_mse) == 3
+    s = np.random.default_rng(3).uniform([-1.5, -1.5], [7.5, 6.5], size=(50, 2))
+    a = np.column_stack([np.full(50, 0.7), np.linspace(-3, 3, 50)])
+    members = model.predict_members(s, a)
+    assert members.shape == (3, 50, 2)
+    np.testing.assert_allclose(model.predict(s, a), members.mean(axis=0), rtol=1e-12)
+    mean, sigma = model.predict_with_sigma(s, a)
+    np.testing.assert_array_equal(mean, model.predict(s, a))
+    # σ_i = sqrt(std_k² + floor_i²) > 0
+    np.testing.assert_allclose(sigma, np.sqrt(members.std(axis=0) ** 2 + model.sigma_floor**2), rtol=1e-12)
+    assert np.all(sigma >= model.sigma_floor) and np.all(model.sigma_floor > 0)
+    assert report.val_sigma.shape == report.val_residuals.shape
+    t = model.predict_torch(torch.tensor(s), torch.tensor(a))
+    np.testing.assert_allclose(t.detach().numpy(), mean, rtol=1e-5, atol=1e-8)
+    # the members disagree more far from the data than on it
+    far = s + np.array([30.0, 30.0])
+    assert np.median(model.sigma(far, a)) > 3 * np.median(sigma)
+
+
+def test_ensemble_is_deterministic_and_round_trips(ensemble, tmp_path):
+    model, _ = ensemble
+    again, _ = train_model(analytic_data(300, 2), ENSEMBLE, seed=4)
+    for m1, m2 in zip(model.members, again.members, strict=True):
+        for k, v in m1.state_dict().items():
+            assert torch.equal(v, m2.state_dict()[k])
+    assert model.weights_hash() == again.weights_hash()
+    other, _ = train_model(analytic_data(300, 2), ENSEMBLE, seed=5)
+    assert other.weights_hash() != model.weights_hash()
+    assert not torch.equal(model.members[0].net[0].weight, model.members[1].net[0].weight)
+    path = model.save(tmp_path / "model.pt")
+    assert [p.name for p in tmp_path.iterdir()] == ["model.pt"]
+    back = LearnedModel.load(path, env_id=ENV)  # torch.load(weights_only=True) inside
+    assert back.ensemble_size == 3 and back.weights_hash() == model.weights_hash()
+    s, a = np.random.default_rng(1).normal(size=(10, 2)), np.random.default_rng(2).uniform(0, 1, (10, 2))
+    np.testing.assert_array_equal(back.predict(s, a), model.predict(s, a))
+    np.testing.assert_array_equal(back.sigma(s, a), model.sigma(s, a))
+    payload = torch.load(path, weights_only=True)
+    bad = tmp_path / "bad.pt"
+    torch.save(payload | {"ensemble": 4}, bad)
+    with pytest.raises(ValueError, match="4 members|3 members"):
+        LearnedModel.load(bad)
+
+
+def test_single_model_is_unchanged_and_old_files_load(fitted, tmp_path):
+    model, report = fitted
+    assert model.ensemble_size == 1 and model.net is model.members[0] and report.member_val_mse == ()
+    s = np.random.default_rng(0).uniform(0, 5, (20, 2))
+    a = np.random.default_rng(1).uniform(0, 1, (20, 2))
+    np.testing.assert_allclose(model.sigma(s, a), np.broadcast_to(model.sigma_floor, (20, 2)))
+    payload = torch.load(model.save(tmp_path / "model.pt"), weights_only=True)
+    v1 = {k: v for k, v in payload.items() if k not in ("state_dicts", "ensemble", "sigma_floor")}
+    torch.save(v1 | {"version": 1, "state_dict": payload["state_dicts"][0]}, tmp_path / "v1.pt")
+    old = LearnedModel.load(tmp_path / "v1.pt")
+    np.testing.assert_array_equal(old.predict(s, a), model.predict(s, a))
+    assert old.ensemble_size == 1 and np.all(old.sigma(s, a) > 0)

@@ -3,8 +3,9 @@
 Run folder (``--out``, default ``runs/<env>/n<samples>-seed<seed>``)::
 
     data.npz            transitions (collect)
-    model.pt            learnt dynamics model (train-model)
-    error_bound.json    modeling-error bounds: "3sigma" (default) and "conformal" (train-model)
+    model.pt            learnt dynamics model: an ensemble of --ensemble members, default 5 (train-model)
+    error_bound.json    modeling-error bounds on the validation split: "3sigma" (default), "conformal",
+                        "local" (q · σ(s, a), σ from the ensemble; names model.pt and its hash)
     model_report.json   validation MSE, std and max |residual| per dimension, epochs, seconds
     policy_ep100.zip    SB3 SAC checkpoints after 100, 300, 600 episodes in the learnt model (train-policy)
     policy_report.json  episodes, timesteps, seconds, returns; evaluation in the learnt model and the real env
@@ -24,6 +25,7 @@ from typing import Any
 import torch
 
 DEFAULT_ENV = "SafeLandNav-v0"
+DEFAULT_ENSEMBLE = 5
 
 
 def default_out(args: argparse.Namespace) -> Path:
@@ -46,6 +48,16 @@ def _episodes(text: str) -> tuple[int, ...]:
     if not values or min(values) < 1:
         raise argparse.ArgumentTypeError(f"--episodes must be positive integers, got {text!r}")
     return values
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from err
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
 
 
 def _common(p: argparse.ArgumentParser, samples_help: str) -> None:
@@ -112,7 +124,7 @@ def _train_model(args: argparse.Namespace, out: Path) -> tuple[Any, dict[str, An
     from training.model import ModelConfig
 
     data = _load_or_collect(args, out)
-    config = ModelConfig(optimizer=args.optimizer, hidden=tuple(args.hidden))
+    config = ModelConfig(optimizer=args.optimizer, hidden=tuple(args.hidden), ensemble=args.ensemble)
     return fit_and_save_model(data, out, config, args.seed, args.alpha, progress=not args.no_progress)
 
 
@@ -120,16 +132,17 @@ def cmd_train_model(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     out = _out(args)
     _, bounds, summary = _train_model(args, out)
-    conf = bounds.get("conformal")
+    conf, loc = bounds.get("conformal"), bounds.get("local")
     print(
-        f"train-model: {summary['samples']} samples of {args.env} -> {out / 'model.pt'} | "
-        f"val MSE {summary['val_mse']:.3e}, val std {_fmt(summary['val_std'])}, "
+        f"train-model: {summary['samples']} samples of {args.env}, ensemble of {summary['ensemble']} "
+        f"-> {out / 'model.pt'} | val MSE {summary['val_mse']:.3e}, val std {_fmt(summary['val_std'])}, "
         f"bound 3sigma {_fmt(bounds['3sigma'].d)}"
         + (
             f", conformal(alpha={conf.alpha:g}) {_fmt(conf.d)}"
             if conf
             else f", conformal: too few validation residuals for alpha={args.alpha:g}"
         )
+        + (f", local q={loc.q:.2f} (max {_fmt(loc.d)})" if loc else "")
         + f" | {summary['epochs_run']} epochs, {summary['seconds']:.1f}s"
     )
     return 0
@@ -268,6 +281,12 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--alpha", type=float, default=0.05, help="conformal level (default 0.05)")
     p.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs")
     p.add_argument("--hidden", type=int, nargs="+", default=[64, 64], help="hidden widths (default 64 64)")
+    p.add_argument(
+        "--ensemble",
+        type=_positive,
+        default=DEFAULT_ENSEMBLE,
+        help=f"ensemble members, their spread scales the local bound (default {DEFAULT_ENSEMBLE}, 1: one)",
+    )
     p.set_defaults(func=cmd_train_model)
 
     p = subparsers.add_parser("train-policy", help="train an SB3 SAC policy on the learnt model")
@@ -280,6 +299,7 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--alpha", type=float, default=0.05, help=argparse.SUPPRESS)
     p.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs", help=argparse.SUPPRESS)
     p.add_argument("--hidden", type=int, nargs="+", default=[64, 64], help=argparse.SUPPRESS)
+    p.add_argument("--ensemble", type=_positive, default=DEFAULT_ENSEMBLE, help=argparse.SUPPRESS)
     p.add_argument("--n-envs", type=int, default=4, help="learnt-model envs stepped together (default 4)")
     p.add_argument("--eval-starts", type=int, default=50, help="S0 starts for the final evaluation")
     p.set_defaults(func=cmd_train_policy)

@@ -1,17 +1,35 @@
-"""The modeling-error bound d per state dimension (paper §3.1), from validation residuals.
+"""The modeling-error bound d (paper §3.1): constant boxes and a locally adaptive conformal bound.
 
-Residuals ``r = Δŝ - Δs`` of the learnt model on the held-out validation set give the box
-``D = {e : |e_i| <= d_i}`` of the augmented dynamics ``f̂θ(s, a) + e``. Two bounds:
+Residuals ``r = Δŝ - Δs`` of the learnt model on calibration transitions give the box
+``D(s, a) = {e : |e_i| <= d_i(s, a)}`` of the augmented dynamics ``f̂θ(s, a) + e``. Four kinds:
 
-- ``three_sigma``: ``d_i = 3 · std(r_i)`` (sample std, ddof=1), the paper's choice (its Table 1 lists the
+- ``3sigma``: ``d_i = 3 · std(r_i)`` (sample std, ddof=1), the paper's choice (its Table 1 lists the
   std). It has no coverage guarantee; it assumes zero-mean, roughly Gaussian residuals.
 - ``conformal``: split conformal, per dimension the ``k``-th smallest ``|r_i|`` with
-  ``k = ceil((n + 1)(1 - alpha / n_dims))`` (Bonferroni over the ``n_dims`` dimensions). If the validation
+  ``k = ceil((n + 1)(1 - alpha / n_dims))`` (Bonferroni over the ``n_dims`` dimensions). If the calibration
   transitions and a fresh one are exchangeable, the fresh residual lies in the box with probability
   ``>= 1 - alpha`` (each dimension ``>= 1 - alpha / n_dims``). Needs ``k <= n`` (e.g. n >= 39 for
   alpha = 0.05 and two dimensions), else ``ValueError``.
+- ``local`` (locally adaptive, normalised split conformal): with a scale ``σ(s, a) > 0`` per dimension
+  (the ensemble spread plus a floor, ``LearnedModel.sigma``), each calibration transition j gets one score
+  ``R_j = max_i |r_ji| / σ_i(s_j, a_j)``; ``q = R_(k)``, the ``k = ceil((n + 1)(1 - alpha))``-th smallest
+  score, and ``d(s, a) = q · σ(s, a)``. Exchangeable calibration and fresh transitions give
+  ``P(|r_i| <= q σ_i(s, a) for every i) >= 1 - alpha``: all dimensions at once, no Bonferroni.
+- ``local_episode``: the same with one score per episode, ``R_e = max over its steps t of R_t``, and q the
+  ``ceil((m + 1)(1 - alpha))``-th smallest of the m episode scores: for i.i.d. episodes
+  ``P(every step of a fresh episode is covered) >= 1 - alpha``. The step-level kinds are exact for a
+  fresh transition drawn like the calibration ones; steps of one episode are not independent, so for
+  closed-loop data only this kind is a guarantee about whole trajectories.
 
-Both go into one JSON file (``error_bound.json``); ``load(path, kind)`` picks one, default 3 sigma.
+``ErrorBound.at(states, actions) -> (M, n)`` gives ``d`` at each pair for every kind (the constant kinds
+broadcast ``d``). A local bound needs its model to compute σ: the bound file names the model file (relative
+to the bound file) and the model's ``weights_hash()``; ``load(path, kind, model=None)`` loads that file (or
+checks the model passed) and refuses a model whose hash differs. For the local kinds ``.d`` is the
+envelope ``max_j q · σ(s_j, a_j)`` over the calibration points: a constant box for consumers that need one,
+with no guarantee of its own (prefer ``conformal`` for a constant bound with a guarantee).
+
+One JSON file holds all kinds of one calibration (``error_bound.json`` from the validation split,
+``error_bound_<policy>.json`` from a policy's closed-loop transitions, see ``training.calibration``).
 """
 
 from __future__ import annotations
@@ -19,21 +37,46 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from training.io import atomic_write_json
 
-KINDS = ("3sigma", "conformal")
+CONSTANT_KINDS = ("3sigma", "conformal")
+LOCAL_KINDS = ("local", "local_episode")
+KINDS = CONSTANT_KINDS + LOCAL_KINDS
+SOURCES = ("validation", "closed-loop", "given")
 BOUND_FORMAT = "safe-nav-error-bound"
+BOUND_VERSION = 2  # 2: local kinds, model_file / model_hash, coverage; version-1 files (no "version") load
+
+
+class ScaledModel(Protocol):
+    """What a local bound needs of its model: the uncertainty scale and an identity."""
+
+    def sigma(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray: ...
+
+    def weights_hash(self) -> str: ...
 
 
 @dataclass(frozen=True)
 class ErrorBound:
-    """A per-dimension bound ``d`` on the modeling error, with the statistics it came from."""
+    """A bound on the modeling error with the statistics it came from.
+
+    Attributes:
+        kind: one of ``KINDS``.
+        d: per-dimension constant bound (for the local kinds: the envelope over the calibration points).
+        n: calibration transitions (steps); ``n_episodes``: calibration episodes when known.
+        alpha: the conformal level (None for 3sigma).
+        std, mean, max_abs: of the calibration residuals per dimension.
+        source: "validation" (the model's validation split), "closed-loop" (a policy in the real env).
+        q: the conformal quantile of the normalised scores (local kinds only).
+        model_hash: ``weights_hash()`` of the model the bound was calibrated with (None: not recorded).
+        coverage: measured on held-out transitions (``coverage()``), None when not measured.
+        model: the model that computes σ for ``at`` (local kinds; not saved, attached by ``load``).
+    """
 
     kind: str
     d: tuple[float, ...]
@@ -42,12 +85,24 @@ class ErrorBound:
     std: tuple[float, ...]
     mean: tuple[float, ...]
     max_abs: tuple[float, ...]
+    source: str = "validation"
+    q: float | None = None
+    n_episodes: int | None = None
+    model_hash: str | None = None
+    coverage: dict[str, float] | None = None
+    model: Any = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
         if not all(math.isfinite(x) and x >= 0 for x in self.d):
             raise ValueError(f"bound must be finite and >= 0, got {self.d}")
+        if self.is_local and (self.q is None or not (math.isfinite(self.q) and self.q >= 0)):
+            raise ValueError(f"a {self.kind!r} bound needs a finite quantile q >= 0, got {self.q}")
+
+    @property
+    def is_local(self) -> bool:
+        return self.kind in LOCAL_KINDS
 
     @property
     def array(self) -> np.ndarray:
@@ -57,22 +112,75 @@ class ErrorBound:
     def dim(self) -> int:
         return len(self.d)
 
+    def at(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """The bound ``d(s, a)`` at each pair, ``(M, n)``: ``q · σ(s, a)`` (local) or ``d`` broadcast."""
+        s = np.asarray(states, dtype=np.float64)
+        if s.ndim != 2 or s.shape[1] != self.dim:
+            raise ValueError(f"states must have shape (M, {self.dim}), got {s.shape}")
+        if not self.is_local:
+            return np.broadcast_to(self.array, s.shape).copy()
+        if self.model is None:
+            raise ValueError(
+                f"this {self.kind!r} bound has no model to compute sigma(s, a): load it with "
+                "training.error_bound.load(path, kind, model=...) or call bound.with_model(model)"
+            )
+        assert self.q is not None
+        return self.q * np.asarray(self.model.sigma(s, actions), dtype=np.float64)
+
+    def with_model(self, model: ScaledModel) -> ErrorBound:
+        """This bound bound to ``model`` (for ``at``); ValueError if the recorded model hash differs."""
+        check_model(self.model_hash, model, what=f"{self.kind!r} bound")
+        return replace(self, model=model)
+
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            if f.name == "model":
+                continue
+            value = getattr(self, f.name)
+            out[f.name] = list(value) if isinstance(value, tuple) else value
+        return out
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ErrorBound:
+        def opt(key: str, kind: type) -> Any:
+            return None if d.get(key) is None else kind(d[key])
+
         return cls(
             kind=str(d["kind"]),
             d=tuple(float(x) for x in d["d"]),
             n=int(d["n"]),
-            alpha=None if d.get("alpha") is None else float(d["alpha"]),
+            alpha=opt("alpha", float),
             std=tuple(float(x) for x in d["std"]),
             mean=tuple(float(x) for x in d["mean"]),
             max_abs=tuple(float(x) for x in d["max_abs"]),
+            source=str(d.get("source", "validation")),
+            q=opt("q", float),
+            n_episodes=opt("n_episodes", int),
+            model_hash=opt("model_hash", str),
+            coverage=None if d.get("coverage") is None else {str(k): v for k, v in d["coverage"].items()},
         )
 
 
+def check_model(expected_hash: str | None, model: Any, what: str = "bound") -> None:
+    """ValueError unless ``model.weights_hash()`` is ``expected_hash`` (no check when None)."""
+    if expected_hash is None:
+        return
+    hasher = getattr(model, "weights_hash", None)
+    if hasher is None:
+        raise ValueError(
+            f"the {what} was calibrated for model {expected_hash[:12]}...; {model!r} has no weights_hash()"
+        )
+    got = hasher()
+    if got != expected_hash:
+        raise ValueError(
+            f"the {what} was calibrated for model {expected_hash[:12]}..., not for this model "
+            f"({got[:12]}...): recalibrate it for this model (safe-nav train-model / safe-nav calibrate) "
+            "or pass the model it names"
+        )
+
+
+# -------------------------------------------------------------------- computing bounds
 def _check(residuals: np.ndarray) -> np.ndarray:
     r = np.asarray(residuals, dtype=np.float64)
     if r.ndim == 1:
@@ -84,6 +192,15 @@ def _check(residuals: np.ndarray) -> np.ndarray:
     return r
 
 
+def _check_sigma(sigma: np.ndarray, r: np.ndarray) -> np.ndarray:
+    s = np.asarray(sigma, dtype=np.float64)
+    if s.shape != r.shape:
+        raise ValueError(f"sigma must have the residuals' shape {r.shape}, got {s.shape}")
+    if not np.all(np.isfinite(s) & (s > 0)):
+        raise ValueError("sigma must be finite and > 0 everywhere (the model's sigma has a floor)")
+    return s
+
+
 def _stats(r: np.ndarray) -> dict[str, Any]:
     return {
         "n": len(r),
@@ -93,11 +210,12 @@ def _stats(r: np.ndarray) -> dict[str, Any]:
     }
 
 
-def three_sigma(residuals: np.ndarray) -> ErrorBound:
+def three_sigma(residuals: np.ndarray, source: str = "validation") -> ErrorBound:
     """``d_i = 3 · std(r_i)`` (ddof=1), the paper's bound."""
     r = _check(residuals)
     stats = _stats(r)
-    return ErrorBound(kind="3sigma", d=tuple(3.0 * s for s in stats["std"]), alpha=None, **stats)
+    d = tuple(3.0 * s for s in stats["std"])
+    return ErrorBound(kind="3sigma", d=d, alpha=None, source=source, **stats)
 
 
 def conformal_rank(n: int, alpha: float) -> int:
@@ -113,47 +231,168 @@ def conformal_rank(n: int, alpha: float) -> int:
     return max(k, 1)
 
 
-def conformal(residuals: np.ndarray, alpha: float = 0.05) -> ErrorBound:
+def conformal_quantile(scores: np.ndarray, alpha: float) -> float:
+    """The split-conformal quantile: the ``ceil((n + 1)(1 - alpha))``-th smallest of ``n`` scores."""
+    s = np.asarray(scores, dtype=np.float64).reshape(-1)
+    k = conformal_rank(len(s), alpha)
+    return float(np.partition(s, k - 1)[k - 1])
+
+
+def conformal(residuals: np.ndarray, alpha: float = 0.05, source: str = "validation") -> ErrorBound:
     """Split-conformal box: per dimension the ``ceil((n+1)(1 - alpha/dims))``-th smallest ``|r_i|``."""
     r = _check(residuals)
     n, dims = r.shape
     k = conformal_rank(n, alpha / dims)
     d = np.sort(np.abs(r), axis=0)[k - 1]
-    return ErrorBound(kind="conformal", d=tuple(float(x) for x in d), alpha=float(alpha), **_stats(r))
+    return ErrorBound(
+        kind="conformal", d=tuple(float(x) for x in d), alpha=float(alpha), source=source, **_stats(r)
+    )
 
 
-def compute_bounds(residuals: np.ndarray, alpha: float = 0.05) -> dict[str, ErrorBound]:
-    """Both bounds; the conformal one is left out (with no error) only if n is too small for it."""
-    out = {"3sigma": three_sigma(residuals)}
-    try:
-        out["conformal"] = conformal(residuals, alpha)
-    except ValueError:
-        pass
+def normalised_scores(residuals: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """``R_j = max_i |r_ji| / σ_ji``, one score per transition, ``(n,)``."""
+    r = _check(residuals)
+    return np.max(np.abs(r) / _check_sigma(sigma, r), axis=1)
+
+
+def episode_scores(step_scores: np.ndarray, episodes: np.ndarray) -> np.ndarray:
+    """The max of ``step_scores`` over each episode id (ids in any order), ``(number of episodes,)``."""
+    ids = np.asarray(episodes).reshape(-1)
+    scores = np.asarray(step_scores, dtype=np.float64).reshape(-1)
+    if ids.shape != scores.shape:
+        raise ValueError(f"episodes must give one id per step: {ids.shape} ids for {scores.shape} scores")
+    _, inverse = np.unique(ids, return_inverse=True)
+    out = np.full(inverse.max() + 1, -np.inf)
+    np.maximum.at(out, inverse, scores)
     return out
 
 
+def local(
+    residuals: np.ndarray,
+    sigma: np.ndarray,
+    alpha: float = 0.05,
+    episodes: np.ndarray | None = None,
+    source: str = "validation",
+    model_hash: str | None = None,
+) -> ErrorBound:
+    """Locally adaptive conformal bound ``d(s, a) = q · σ(s, a)`` (see the module docstring).
+
+    ``residuals`` and ``sigma`` (the model's σ at the calibration pairs) are ``(n, dims)``. With
+    ``episodes`` (one id per transition) the kind is ``local_episode``: q over the episodes' max scores.
+    """
+    r = _check(residuals)
+    s = _check_sigma(sigma, r)
+    scores = normalised_scores(r, s)
+    n_episodes = None
+    if episodes is not None:
+        scores = episode_scores(scores, episodes)
+        n_episodes = len(scores)
+    try:
+        q = conformal_quantile(scores, alpha)
+    except ValueError as err:
+        what = "episodes" if episodes is not None else "transitions"
+        raise ValueError(f"{err} ({what}); collect more calibration {what} or raise alpha") from err
+    envelope = q * s.max(axis=0)
+    return ErrorBound(
+        kind="local" if episodes is None else "local_episode",
+        d=tuple(float(x) for x in envelope),
+        alpha=float(alpha),
+        source=source,
+        q=q,
+        n_episodes=n_episodes,
+        model_hash=model_hash,
+        **_stats(r),
+    )
+
+
+def compute_bounds(
+    residuals: np.ndarray,
+    alpha: float = 0.05,
+    sigma: np.ndarray | None = None,
+    episodes: np.ndarray | None = None,
+    source: str = "validation",
+    model_hash: str | None = None,
+) -> dict[str, ErrorBound]:
+    """Every kind the data allow: 3sigma always; conformal and local (with ``sigma``) and local_episode
+    (with ``sigma`` and ``episodes``) are left out, with no error, only where n is too small for alpha."""
+    out = {"3sigma": replace(three_sigma(residuals, source), model_hash=model_hash)}
+    try:
+        out["conformal"] = replace(conformal(residuals, alpha, source), model_hash=model_hash)
+    except ValueError:
+        pass
+    if sigma is not None:
+        for kind, ep in (("local", None), ("local_episode", episodes)):
+            if kind == "local_episode" and episodes is None:
+                continue
+            try:
+                out[kind] = local(residuals, sigma, alpha, ep, source, model_hash)
+            except ValueError as err:
+                if "needs at least" not in str(err):
+                    raise
+    return out
+
+
+def coverage(
+    bound_values: np.ndarray, residuals: np.ndarray, episodes: np.ndarray | None = None
+) -> dict[str, float]:
+    """How a bound covers held-out residuals: ``bound_values`` is ``d`` at each held-out pair (``.at``).
+
+    Returns ``steps`` (count), ``step_coverage`` (share of transitions with ``|r_i| <= d_i`` for every i),
+    ``max_ratio`` (the largest ``|r_i| / d_i``: > 1 where a step is not covered), and with ``episodes``
+    ``episodes`` (count) and ``episode_coverage`` (share of episodes with every step covered).
+    """
+    r = _check(residuals)
+    d = np.asarray(bound_values, dtype=np.float64)
+    if d.shape != r.shape:
+        raise ValueError(f"bound values must have the residuals' shape {r.shape}, got {d.shape}")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(np.abs(r) == 0, 0.0, np.abs(r) / d).max(axis=1)
+    ok = ratio <= 1.0
+    out: dict[str, float] = {
+        "steps": int(len(r)),
+        "step_coverage": float(ok.mean()),
+        "max_ratio": float(ratio.max()),
+    }
+    if episodes is not None:
+        worst = episode_scores(ratio, episodes)
+        out |= {"episodes": int(len(worst)), "episode_coverage": float(np.mean(worst <= 1.0))}
+    return out
+
+
+# -------------------------------------------------------------------- files
 def save(
     path: str | os.PathLike[str],
     bounds: dict[str, ErrorBound] | list[ErrorBound],
     env_id: str | None = None,
     state_names: tuple[str, ...] | None = None,
+    model_file: str | None = None,
+    model_hash: str | None = None,
+    extra: dict[str, Any] | None = None,
 ) -> Path:
-    """Write the bounds (keyed by kind) to one JSON file, atomically."""
-    items = bounds.values() if isinstance(bounds, dict) else bounds
-    payload = {
+    """Write the bounds (keyed by kind) to one JSON file, atomically.
+
+    ``model_file``: the model's file name relative to the bound file's folder (``load`` of a local kind
+    reads it); ``model_hash``: its ``weights_hash()``; ``extra``: further JSON-able facts (calibration
+    source, policy, seeds, coverage of other bounds ...) stored under their keys.
+    """
+    items = list(bounds.values() if isinstance(bounds, dict) else bounds)
+    payload: dict[str, Any] = {
         "format": BOUND_FORMAT,
+        "version": BOUND_VERSION,
         "env_id": env_id,
         "state_names": list(state_names) if state_names else None,
         "default": "3sigma",
-        "bounds": {b.kind: b.to_dict() for b in items},
+        "source": items[0].source if items else None,
+        "model_file": model_file,
+        "model_hash": model_hash,
     }
+    payload |= dict(extra or {})
+    payload["bounds"] = {b.kind: b.to_dict() for b in items}
     return atomic_write_json(path, payload)
 
 
-def load(path: str | os.PathLike[str], kind: str = "3sigma", env_id: str | None = None) -> ErrorBound:
-    """Read one bound from a file written by ``save``; ValueError if absent, corrupt or of another env."""
-    if kind not in KINDS:
-        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+def read_file(path: str | os.PathLike[str], env_id: str | None = None) -> dict[str, Any]:
+    """The raw JSON of a bound file, checked for format and env."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"error-bound file not found: {path}")
@@ -163,12 +402,46 @@ def load(path: str | os.PathLike[str], kind: str = "3sigma", env_id: str | None 
         raise ValueError(f"{path}: not valid JSON ({err})") from err
     if not isinstance(payload, dict) or payload.get("format") != BOUND_FORMAT:
         raise ValueError(f"{path}: not a SafeNav error-bound file")
+    if payload.get("version", 1) not in (1, BOUND_VERSION):
+        version = payload.get("version")
+        raise ValueError(f"{path}: error-bound file version {version}, expected {BOUND_VERSION}")
     if env_id is not None and payload.get("env_id") not in (None, env_id):
         raise ValueError(f"{path}: bound of {payload.get('env_id')!r}, not {env_id!r}")
+    return payload
+
+
+def load(
+    path: str | os.PathLike[str],
+    kind: str = "3sigma",
+    env_id: str | None = None,
+    model: ScaledModel | None = None,
+) -> ErrorBound:
+    """Read one bound from a file written by ``save``; ValueError if absent, corrupt or of another env.
+
+    A local kind comes back with its model attached (``bound.at`` works): ``model`` when given, else the
+    file's ``model_file`` loaded from beside the bound file. Either way the model's ``weights_hash()`` must
+    be the one recorded (ValueError otherwise); a given ``model`` is checked for the constant kinds too.
+    """
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+    path = Path(path)
+    payload = read_file(path, env_id)
     bounds = payload.get("bounds", {})
     if kind not in bounds:
         raise ValueError(f"{path}: no {kind!r} bound in the file (has {sorted(bounds)})")
     try:
-        return ErrorBound.from_dict(bounds[kind])
+        bound = ErrorBound.from_dict(bounds[kind])
     except (KeyError, TypeError, ValueError) as err:
         raise ValueError(f"{path}: corrupt {kind!r} bound ({err})") from err
+    expected = bound.model_hash or payload.get("model_hash")
+    if model is None and bound.is_local:
+        name = payload.get("model_file")
+        if not name:
+            raise ValueError(f"{path}: the {kind!r} bound names no model file: pass model=...")
+        from training.model import LearnedModel
+
+        model = LearnedModel.load(path.parent / name, env_id=payload.get("env_id") or env_id)
+    if model is None:
+        return bound
+    check_model(expected, model, what=f"{kind!r} bound in {path}")
+    return replace(bound, model=model)

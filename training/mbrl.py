@@ -75,12 +75,24 @@ class MBRLReport:
 def fit_and_save_model(
     data: TransitionData, folder: Path, config: ModelConfig, seed: int, alpha: float, progress: bool = False
 ) -> tuple[LearnedModel, dict[str, eb.ErrorBound], dict[str, Any]]:
-    """Train the model on ``data``; write model.pt, error_bound.json and model_report.json to ``folder``."""
+    """Train the model on ``data``; write model.pt, error_bound.json and model_report.json to ``folder``.
+
+    error_bound.json holds the 3sigma, conformal and local kinds calibrated on the validation split (its
+    σ from the model), names model.pt and records the model's ``weights_hash()``.
+    """
     model, report = train_model(data, config, seed=seed, progress=progress)
-    bounds = eb.compute_bounds(report.val_residuals, alpha)
+    model_hash = model.weights_hash()
+    bounds = eb.compute_bounds(report.val_residuals, alpha, sigma=report.val_sigma, model_hash=model_hash)
     geometry = env_spec(data.env_id).geometry
     model.save(folder / "model.pt")
-    eb.save(folder / "error_bound.json", bounds, env_id=data.env_id, state_names=geometry.state_names)
+    eb.save(
+        folder / "error_bound.json",
+        bounds,
+        env_id=data.env_id,
+        state_names=geometry.state_names,
+        model_file="model.pt",
+        model_hash=model_hash,
+    )
     summary = report.summary() | {"env_id": data.env_id, "samples": len(data), "seed": seed}
     atomic_write_json(folder / "model_report.json", summary)
     return model, bounds, summary

@@ -12,14 +12,28 @@ Network (``DynamicsMLP``):
 Training (``train_model``): an 80/20 seeded train/validation split; Adam on the mean squared error (of
 ``Δs / c`` per dimension, so that every dimension counts alike); early stopping on the validation loss,
 keeping the best weights. The validation residuals ``Δŝ - Δs`` are returned for the error bound.
+
+Ensemble (``ModelConfig.ensemble = E > 1``, PETS/MBPO style): E members, each trained as above on its own
+bootstrap resample of the training split (``bootstrap=True``) from its own initial weights, all sharing
+the normalisation of the training split, each early-stopped on the common validation split. The model
+the verifier uses is their mean, ``Δŝ = (1/E) Σ_k f̂_k(s, a)`` (still bounded by ``c``). The uncertainty
+scale per state dimension is
+
+    σ_i(s, a) = sqrt(spread_i(s, a)² + floor_i²),   spread_i = std_k f̂_k,i(s, a)  (over members, ddof=0)
+
+with ``floor_i = sigma_floor · std_i`` (the training-split residual std of the mean model), so σ > 0
+everywhere; for E = 1 the spread is 0 and σ is the constant floor. E = 1 trains exactly as before.
+One file (``model.pt``, ``torch.load(weights_only=True)``) holds all members.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +46,7 @@ from training.envs import KNOWN_ACTION_DIMS, KNOWN_GEOMETRIES, angle_dims_for
 from training.io import atomic_write
 
 MODEL_FORMAT = "safe-nav-dynamics-model"
-MODEL_VERSION = 1
+MODEL_VERSION = 2  # 2: an ensemble of members ("state_dicts") and sigma_floor; 1 still loads
 _PREDICT_CHUNK = 65536
 
 
@@ -92,6 +106,38 @@ class DynamicsMLP(nn.Module):
         return self.out_scale * self.forward_normalised(states, actions)
 
 
+class EnsembleMean(nn.Module):
+    """The mean of E ``DynamicsMLP`` members with a shared normalisation: ``(s, a) -> (1/E) Σ_k f̂_k``."""
+
+    def __init__(self, members: Sequence[DynamicsMLP]) -> None:
+        super().__init__()
+        if len(members) < 1:
+            raise ValueError("an ensemble needs at least one member")
+        first = members[0]
+        for m in members[1:]:
+            if (m.state_dim, m.action_dim, m.angle_dims, m.hidden) != (
+                first.state_dim,
+                first.action_dim,
+                first.angle_dims,
+                first.hidden,
+            ):
+                raise ValueError("ensemble members must have the same dimensions and hidden layers")
+        self.members = nn.ModuleList(members)
+        self.state_dim, self.action_dim = first.state_dim, first.action_dim
+        self.angle_dims, self.hidden = first.angle_dims, first.hidden
+
+    @property
+    def out_scale(self) -> torch.Tensor:
+        return self.members[0].out_scale
+
+    def stacked(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Every member's prediction, ``(E, M, n)``."""
+        return torch.stack([m(states, actions) for m in self.members])
+
+    def forward(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return self.stacked(states, actions).mean(dim=0)
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """How the model is built and trained.
@@ -102,6 +148,11 @@ class ModelConfig:
     (full batch, strong-Wolfe line search; one "epoch" is ``lbfgs_iter`` inner iterations, and
     ``lbfgs_patience`` replaces ``patience``): L-BFGS reaches a lower error on smooth small data sets in fewer
     seconds.
+    ``ensemble``: number of members E (1: a single model, as in the paper). ``bootstrap``: with E > 1, each
+    member trains on a bootstrap resample of the training split (else on the whole split, differing only
+    in its initial weights). ``member_epochs``: with E > 1, at most this many epochs per member (None:
+    ``epochs``), which bounds the cost to about E · member_epochs L-BFGS epochs. ``sigma_floor``: the
+    floor of σ as a share of the training residual std.
     """
 
     hidden: tuple[int, ...] = (64, 64)
@@ -118,6 +169,10 @@ class ModelConfig:
     weight_decay: float = 0.0
     lbfgs_iter: int = 20
     lbfgs_patience: int = 15
+    ensemble: int = 1
+    bootstrap: bool = True
+    member_epochs: int | None = 60
+    sigma_floor: float = 0.1
 
 
 @dataclass
@@ -133,32 +188,66 @@ class TrainReport:
     val_std: tuple[float, ...]
     val_max_abs: tuple[float, ...]
     seconds: float
+    cpu_seconds: float
     val_residuals: np.ndarray = field(repr=False)
     val_indices: np.ndarray = field(repr=False)
+    ensemble: int = 1
+    member_val_mse: tuple[float, ...] = ()
+    sigma_floor: tuple[float, ...] = ()
+    val_sigma: np.ndarray | None = field(default=None, repr=False)
 
     def summary(self) -> dict[str, Any]:
         d = asdict(self)
-        d.pop("val_residuals")
-        d.pop("val_indices")
+        for key in ("val_residuals", "val_indices", "val_sigma"):
+            d.pop(key)
         return d
 
 
 class LearnedModel:
-    """A trained ``DynamicsMLP`` with its env id and time step; a ``DynamicsModel`` for the verifier."""
+    """A trained ``DynamicsMLP`` or ensemble with its env id and time step; a ``DynamicsModel``.
 
-    def __init__(self, net: DynamicsMLP, env_id: str, dt: float, info: dict[str, Any] | None = None) -> None:
-        self.net = net.eval()
+    ``LearnedModel(net, env_id, dt)`` with one ``DynamicsMLP`` is a single model;
+    ``LearnedModel([net_1, ..., net_E], env_id, dt, sigma_floor=...)`` an ensemble whose ``predict`` is the
+    members' mean and whose ``sigma`` is their spread with a floor (see the module docstring).
+    ``sigma_floor`` (one value per state dimension, > 0) defaults to ``1e-6 · out_scale``.
+    """
+
+    def __init__(
+        self,
+        net: DynamicsMLP | Sequence[DynamicsMLP],
+        env_id: str,
+        dt: float,
+        info: dict[str, Any] | None = None,
+        sigma_floor: Sequence[float] | np.ndarray | None = None,
+    ) -> None:
+        members = [net] if isinstance(net, DynamicsMLP) else list(net)
+        if not members:
+            raise ValueError("LearnedModel needs at least one DynamicsMLP")
+        self.members: list[DynamicsMLP] = [m.eval() for m in members]
+        # ``net`` computes the prediction: the member itself for E = 1, the mean module for E > 1
+        self.net: nn.Module = self.members[0] if len(members) == 1 else EnsembleMean(self.members).eval()
         self.env_id = str(env_id)
         self.dt = float(dt)
         self.info: dict[str, Any] = dict(info or {})
+        if sigma_floor is None:
+            floor = 1e-6 * self.members[0].out_scale.detach().numpy().astype(np.float64)
+        else:
+            floor = np.asarray(sigma_floor, dtype=np.float64).reshape(-1)
+        if floor.shape != (self.state_dim,) or not np.all(np.isfinite(floor) & (floor > 0)):
+            raise ValueError(f"sigma_floor must be {self.state_dim} finite values > 0, got {floor}")
+        self.sigma_floor: np.ndarray = floor
 
     @property
     def state_dim(self) -> int:
-        return self.net.state_dim
+        return self.members[0].state_dim
 
     @property
     def action_dim(self) -> int:
-        return self.net.action_dim
+        return self.members[0].action_dim
+
+    @property
+    def ensemble_size(self) -> int:
+        return len(self.members)
 
     def _check(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         s = np.asarray(states, dtype=np.float32)
@@ -171,15 +260,33 @@ class LearnedModel:
             raise ValueError(f"{len(s)} states but {len(a)} actions")
         return s, a
 
-    def predict(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """Δŝ for a batch, ``(M, n)`` float64 (computed in float32, in chunks)."""
+    def predict_members(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """Every member's Δŝ, ``(E, M, n)`` float64 (computed in float32, in chunks)."""
         s, a = self._check(states, actions)
-        out = np.empty(s.shape, dtype=np.float64)
+        out = np.empty((len(self.members), *s.shape), dtype=np.float64)
         with torch.no_grad():
             for lo in range(0, len(s), _PREDICT_CHUNK):
                 hi = lo + _PREDICT_CHUNK
-                out[lo:hi] = self.net(torch.from_numpy(s[lo:hi]), torch.from_numpy(a[lo:hi])).numpy()
+                ts, ta = torch.from_numpy(s[lo:hi]), torch.from_numpy(a[lo:hi])
+                for k, member in enumerate(self.members):
+                    out[k, lo:hi] = member(ts, ta).numpy()
         return out
+
+    def predict(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """Δŝ for a batch, ``(M, n)`` float64: the single model, or the members' mean."""
+        if len(self.members) == 1:
+            return self.predict_members(states, actions)[0]
+        return self.predict_members(states, actions).mean(axis=0)
+
+    def predict_with_sigma(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(Δŝ, σ)``, both ``(M, n)``, from one pass over the members."""
+        preds = self.predict_members(states, actions)
+        spread = preds.std(axis=0) if len(self.members) > 1 else np.zeros(preds.shape[1:])
+        return preds.mean(axis=0), np.sqrt(spread**2 + self.sigma_floor**2)
+
+    def sigma(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """The uncertainty scale ``σ_i(s, a) = sqrt(std_k(f̂_k,i)² + floor_i²) > 0``, ``(M, n)``."""
+        return self.predict_with_sigma(states, actions)[1]
 
     def predict_torch(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Δŝ as a torch tensor (differentiable; float32)."""
@@ -188,8 +295,22 @@ class LearnedModel:
     def __call__(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         return self.predict(states, actions)
 
+    def weights_hash(self) -> str:
+        """SHA-256 (hex) of env id, dt, every member's weights and buffers, and the σ floor.
+
+        A bound file records it: a bound is only valid for the model it was calibrated with.
+        """
+        h = hashlib.sha256(f"{self.env_id}|{self.dt!r}|{len(self.members)}".encode())
+        for member in self.members:
+            for key, value in member.state_dict().items():
+                h.update(key.encode())
+                h.update(value.detach().to(torch.float64).contiguous().numpy().tobytes())
+        h.update(self.sigma_floor.astype(np.float64).tobytes())
+        return h.hexdigest()
+
     # ---------------------------------------------------------------- files
     def save(self, path: str | os.PathLike[str]) -> Path:
+        first = self.members[0]
         payload = {
             "format": MODEL_FORMAT,
             "version": MODEL_VERSION,
@@ -197,16 +318,20 @@ class LearnedModel:
             "dt": self.dt,
             "state_dim": self.state_dim,
             "action_dim": self.action_dim,
-            "angle_dims": list(self.net.angle_dims),
-            "hidden": list(self.net.hidden),
+            "angle_dims": list(first.angle_dims),
+            "hidden": list(first.hidden),
+            "ensemble": len(self.members),
+            "sigma_floor": [float(x) for x in self.sigma_floor],
             "info": _plain(self.info),
-            "state_dict": {k: v.detach().clone() for k, v in self.net.state_dict().items()},
+            "state_dicts": [
+                {k: v.detach().clone() for k, v in m.state_dict().items()} for m in self.members
+            ],
         }
         return atomic_write(path, lambda tmp: torch.save(payload, tmp))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str], env_id: str | None = None) -> LearnedModel:
-        """Load a model saved by ``save``; ``env_id`` given: it must be the model's env.
+        """Load a model saved by ``save`` (format 1 or 2); ``env_id`` given: it must be the model's env.
 
         Raises FileNotFoundError for a missing file and ValueError for a corrupt file, another format,
         another env, or dimensions that do not match the env or the weights.
@@ -222,16 +347,21 @@ class LearnedModel:
             ) from err
         if not isinstance(payload, dict) or payload.get("format") != MODEL_FORMAT:
             raise ValueError(f"{path}: not a SafeNav dynamics model (format tag missing or wrong)")
-        if payload.get("version") != MODEL_VERSION:
-            raise ValueError(
-                f"{path}: model format version {payload.get('version')}, expected {MODEL_VERSION}"
-            )
+        version = payload.get("version")
+        if version not in (1, MODEL_VERSION):
+            raise ValueError(f"{path}: model format version {version}, expected 1 or {MODEL_VERSION}")
         try:
             model_env = str(payload["env_id"])
             state_dim, action_dim = int(payload["state_dim"]), int(payload["action_dim"])
             dt = float(payload["dt"])
-            net = DynamicsMLP(state_dim, action_dim, tuple(payload["angle_dims"]), tuple(payload["hidden"]))
-            state_dict = payload["state_dict"]
+            angle_dims, hidden = tuple(payload["angle_dims"]), tuple(payload["hidden"])
+            if version == 1:
+                state_dicts, floor = [payload["state_dict"]], None
+            else:
+                state_dicts, floor = list(payload["state_dicts"]), payload.get("sigma_floor")
+                if len(state_dicts) != int(payload["ensemble"]) or not state_dicts:
+                    raise ValueError(f"{len(state_dicts)} members but ensemble {payload['ensemble']}")
+            nets = [DynamicsMLP(state_dim, action_dim, angle_dims, hidden) for _ in state_dicts]
         except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f"{path}: incomplete model file ({err})") from err
         if env_id is not None and env_id != model_env:
@@ -245,13 +375,17 @@ class LearnedModel:
                 raise ValueError(f"{path}: action_dim {action_dim} but {model_env} has {want} actions")
             if not math.isclose(dt, geometry.dt):
                 raise ValueError(f"{path}: dt {dt} but {model_env} has dt {geometry.dt}")
+        for net, state_dict in zip(nets, state_dicts, strict=True):
+            try:
+                net.load_state_dict(state_dict, strict=True)
+            except (RuntimeError, TypeError, AttributeError) as err:
+                raise ValueError(f"{path}: weights do not match the declared dimensions ({err})") from err
+            if not all(torch.isfinite(t).all() for t in net.state_dict().values()):
+                raise ValueError(f"{path}: weights contain NaN or Inf")
         try:
-            net.load_state_dict(state_dict, strict=True)
-        except (RuntimeError, TypeError, AttributeError) as err:
-            raise ValueError(f"{path}: weights do not match the declared dimensions ({err})") from err
-        if not all(torch.isfinite(t).all() for t in net.state_dict().values()):
-            raise ValueError(f"{path}: weights contain NaN or Inf")
-        return cls(net, model_env, dt, info=payload.get("info") or {})
+            return cls(nets, model_env, dt, info=payload.get("info") or {}, sigma_floor=floor)
+        except ValueError as err:
+            raise ValueError(f"{path}: {err}") from err
 
 
 def _plain(obj: Any) -> Any:
@@ -280,38 +414,23 @@ def split_indices(n: int, val_fraction: float, seed: int) -> tuple[np.ndarray, n
     return np.sort(perm[n_val:]), np.sort(perm[:n_val])
 
 
-def train_model(
-    data: TransitionData,
-    config: ModelConfig | None = None,
-    seed: int = 0,
-    progress: bool = False,
-    dt: float | None = None,
-) -> tuple[LearnedModel, TrainReport]:
-    """Fit a ``DynamicsMLP`` to ``data`` (see the module docstring); deterministic given ``seed``."""
-    config = config or ModelConfig()
-    start = time.perf_counter()
-    if dt is None:
-        geometry = KNOWN_GEOMETRIES.get(data.env_id)
-        if geometry is None:
-            raise ValueError(f"unknown env {data.env_id!r}: pass dt explicitly")
-        dt = geometry.dt
-    angle_dims = config.angle_dims if config.angle_dims is not None else angle_dims_for(data.env_id)
-    train_idx, val_idx = split_indices(len(data), config.val_fraction, seed)
+def _member_seed(seed: int, k: int) -> int:
+    """Seed of ensemble member ``k``: ``seed`` itself for member 0, an independent stream for the others."""
+    return seed if k == 0 else int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
 
-    s = torch.as_tensor(data.states, dtype=torch.float32)
-    a = torch.as_tensor(data.actions, dtype=torch.float32)
-    ds = torch.as_tensor(data.deltas, dtype=torch.float32)
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        net = DynamicsMLP(data.state_dim, data.action_dim, angle_dims, config.hidden)
-    ti, vi = torch.as_tensor(train_idx), torch.as_tensor(val_idx)
-    with torch.no_grad():
-        net.set_normalisation(net.features(s[ti], a[ti]), ds[ti], config.out_margin)
-    scale = net.out_scale
-    target = (ds / scale).clamp(-1.0, 1.0)
-    s_tr, a_tr, y_tr = s[ti], a[ti], target[ti]
-    s_va, a_va, y_va = s[vi], a[vi], target[vi]
 
+def _fit_member(
+    net: DynamicsMLP,
+    train: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    val: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    config: ModelConfig,
+    seed: int,
+    progress: bool,
+    desc: str,
+) -> tuple[int, int]:
+    """Train one member in place (best validation weights kept); returns (epochs run, best epoch)."""
+    s_tr, a_tr, y_tr = train
+    s_va, a_va, y_va = val
     if config.optimizer not in ("adam", "lbfgs"):
         raise ValueError(f"optimizer must be 'adam' or 'lbfgs', got {config.optimizer!r}")
     use_lbfgs = config.optimizer == "lbfgs"
@@ -328,11 +447,11 @@ def train_model(
     gamma = (config.lr_final / config.lr) ** (1.0 / max(1, config.epochs))
     sched = torch.optim.lr_scheduler.ExponentialLR(optim, gamma=1.0 if use_lbfgs else gamma)
     gen = torch.Generator().manual_seed(seed)
-    n_tr = len(train_idx)
+    n_tr = len(s_tr)
     batch = n_tr if (config.batch_size is None or use_lbfgs) else min(config.batch_size, n_tr)
     best_val, best_epoch, best_state = math.inf, -1, None
     epochs_run = 0
-    bar = _progress(config.epochs, progress, "train model")
+    bar = _progress(config.epochs, progress, desc)
     patience = config.lbfgs_patience if use_lbfgs else config.patience
 
     def full_batch_loss() -> torch.Tensor:
@@ -359,39 +478,113 @@ def train_model(
         epochs_run = epoch + 1
         net.eval()
         with torch.no_grad():
-            val = float(((net.forward_normalised(s_va, a_va) - y_va) ** 2).mean())
-        if val < best_val * (1.0 - config.min_delta):
-            best_val, best_epoch = val, epoch
+            val_loss = float(((net.forward_normalised(s_va, a_va) - y_va) ** 2).mean())
+        if val_loss < best_val * (1.0 - config.min_delta):
+            best_val, best_epoch = val_loss, epoch
             best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
         if bar is not None:
             bar.update(1)
             if epoch % 50 == 0:
-                bar.set_postfix(val=f"{val:.2e}")
-        if not math.isfinite(val) or epoch - best_epoch >= patience:
+                bar.set_postfix(val=f"{val_loss:.2e}")
+        if not math.isfinite(val_loss) or epoch - best_epoch >= patience:
             break
     if bar is not None:
         bar.close()
     assert best_state is not None
     net.load_state_dict(best_state)
     net.eval()
-    model = LearnedModel(
-        net, data.env_id, dt, info={"seed": seed, "n_samples": len(data), "config": asdict(config)}
-    )
+    return epochs_run, best_epoch
+
+
+def train_model(
+    data: TransitionData,
+    config: ModelConfig | None = None,
+    seed: int = 0,
+    progress: bool = False,
+    dt: float | None = None,
+) -> tuple[LearnedModel, TrainReport]:
+    """Fit a ``DynamicsMLP`` (or ``config.ensemble`` of them) to ``data``; deterministic given ``seed``.
+
+    Member ``k`` of an ensemble starts from its own seed (member 0 from ``seed``, so E = 1 is the single
+    model of before) and, with ``config.bootstrap``, trains on a bootstrap resample of the training split
+    (``n_train`` draws with replacement, seeded). ``TrainReport.epochs_run`` / ``best_epoch`` are sums over
+    the members; the validation numbers are those of the mean.
+    """
+    config = config or ModelConfig()
+    if config.ensemble < 1:
+        raise ValueError(f"ensemble must be >= 1, got {config.ensemble}")
+    if not config.sigma_floor > 0:
+        raise ValueError(f"sigma_floor must be > 0, got {config.sigma_floor}")
+    start, cpu_start = time.perf_counter(), time.process_time()
+    if dt is None:
+        geometry = KNOWN_GEOMETRIES.get(data.env_id)
+        if geometry is None:
+            raise ValueError(f"unknown env {data.env_id!r}: pass dt explicitly")
+        dt = geometry.dt
+    angle_dims = config.angle_dims if config.angle_dims is not None else angle_dims_for(data.env_id)
+    train_idx, val_idx = split_indices(len(data), config.val_fraction, seed)
+
+    s = torch.as_tensor(data.states, dtype=torch.float32)
+    a = torch.as_tensor(data.actions, dtype=torch.float32)
+    ds = torch.as_tensor(data.deltas, dtype=torch.float32)
+    ti, vi = torch.as_tensor(train_idx), torch.as_tensor(val_idx)
+    if config.optimizer not in ("adam", "lbfgs"):
+        raise ValueError(f"optimizer must be 'adam' or 'lbfgs', got {config.optimizer!r}")
+    members: list[DynamicsMLP] = []
+    for k in range(config.ensemble):
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(_member_seed(seed, k))
+            net = DynamicsMLP(data.state_dim, data.action_dim, angle_dims, config.hidden)
+        with torch.no_grad():  # the same normalisation for every member: that of the training split
+            net.set_normalisation(net.features(s[ti], a[ti]), ds[ti], config.out_margin)
+        members.append(net)
+    target = (ds / members[0].out_scale).clamp(-1.0, 1.0)
+    epochs_run = best_epoch = 0
+    n_tr = len(train_idx)
+    for k, net in enumerate(members):
+        rows, cfg = ti, config
+        if config.ensemble > 1:
+            if config.bootstrap:  # n_train draws with replacement from the training split
+                draw = np.random.default_rng(np.random.SeedSequence([seed, k, 1])).integers(0, n_tr, n_tr)
+                rows = ti[torch.as_tensor(draw)]
+            if config.member_epochs is not None:
+                cfg = replace(config, epochs=min(config.epochs, config.member_epochs))
+        desc = "train model" if config.ensemble == 1 else f"train member {k + 1}/{config.ensemble}"
+        train = (s[rows], a[rows], target[rows])
+        val = (s[vi], a[vi], target[vi])
+        run, best = _fit_member(net, train, val, cfg, _member_seed(seed, k), progress, desc)
+        epochs_run, best_epoch = epochs_run + run, best_epoch + best + 1
+
+    info = {"seed": seed, "n_samples": len(data), "config": asdict(config), "ensemble": config.ensemble}
+    model = LearnedModel(members, data.env_id, dt, info=info)
     pred_tr = model.predict(data.states[train_idx], data.actions[train_idx])
-    pred_va = model.predict(data.states[val_idx], data.actions[val_idx])
+    res_tr = pred_tr - data.deltas[train_idx]
+    # σ floor: a share of the training residual std (not the validation split's, which may calibrate)
+    tr_std = res_tr.std(axis=0, ddof=1) if len(res_tr) > 1 else np.abs(res_tr).max(axis=0)
+    model.sigma_floor = np.maximum(config.sigma_floor * tr_std, 1e-9 * model.members[0].out_scale.numpy())
+    pred_va, sigma_va = model.predict_with_sigma(data.states[val_idx], data.actions[val_idx])
     residuals = pred_va - data.deltas[val_idx]
+    member_mse: tuple[float, ...] = ()
+    if config.ensemble > 1:
+        each = model.predict_members(data.states[val_idx], data.actions[val_idx]) - data.deltas[val_idx]
+        member_mse = tuple(float(x) for x in np.mean(np.sum(each**2, axis=2), axis=1))
     report = TrainReport(
         n_train=len(train_idx),
         n_val=len(val_idx),
         epochs_run=epochs_run,
-        best_epoch=best_epoch + 1,
-        train_mse=float(np.mean(np.sum((pred_tr - data.deltas[train_idx]) ** 2, axis=1))),
+        best_epoch=best_epoch,
+        train_mse=float(np.mean(np.sum(res_tr**2, axis=1))),
         val_mse=float(np.mean(np.sum(residuals**2, axis=1))),
         val_std=tuple(float(x) for x in residuals.std(axis=0, ddof=1 if len(residuals) > 1 else 0)),
         val_max_abs=tuple(float(x) for x in np.abs(residuals).max(axis=0)),
         seconds=time.perf_counter() - start,
+        cpu_seconds=time.process_time() - cpu_start,
         val_residuals=residuals,
         val_indices=val_idx,
+        ensemble=config.ensemble,
+        member_val_mse=member_mse,
+        sigma_floor=tuple(float(x) for x in model.sigma_floor),
+        val_sigma=sigma_va,
     )
     model.info["train_report"] = report.summary()
     return model, report
