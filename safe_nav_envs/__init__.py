@@ -53,6 +53,7 @@ from safe_nav_envs.base import NavEnv  # noqa: E402
 from safe_nav_envs.config import (  # noqa: E402
     NavConfig,
     check_env_config,
+    config_hash,
     env_config,
     load_env_config,
     make_env,
@@ -80,6 +81,7 @@ __all__ = [
     "SafeDubinsNavEnv",
     "SafeLandNavEnv",
     "check_env_config",
+    "config_hash",
     "env_config",
     "load_env_config",
     "make_env",

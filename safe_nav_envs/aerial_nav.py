@@ -1,7 +1,9 @@
 """SafeAerialNav-v0: a UAV flying past two tall cylinders in an urban block (numpy dynamics).
 
 The true dynamics are module-level functions so that ground truth and the true-dynamics
-reachability can use them without an env: :func:`wind`, :func:`drag_factor` and :func:`true_step`.
+reachability can use them without an env: :func:`wind`, :func:`drag_factor` and :func:`true_step`,
+each with the default configuration or a given ``AerialNavConfig`` (a configured env's
+``true_step`` is ``true_step(states, actions, env.nav_config)``).
 """
 
 from __future__ import annotations

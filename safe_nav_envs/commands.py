@@ -102,15 +102,16 @@ def rollout(env_id: str, *, seed: int = 0, out: Path | None = None, config: dict
     env = make_env(env_id, config, render_mode="rgb_array")
     try:
         env.action_space.seed(seed)
-        obs, _ = env.reset(seed=seed)
-        start = np.asarray(obs)
+        env.reset(seed=seed)
+        start = np.array(env.unwrapped.state)  # the state (the observation of a heading is cos, sin)
         steps, ret, info = 0, 0.0, {}
         terminated = truncated = False
         while not (terminated or truncated):
-            obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+            _, reward, terminated, truncated, info = env.step(env.action_space.sample())
             steps += 1
             ret += float(reward)
         frame = env.render()
+        end = np.array(env.unwrapped.state)
     finally:
         env.close()
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -125,7 +126,7 @@ def rollout(env_id: str, *, seed: int = 0, out: Path | None = None, config: dict
         ending = "time limit"
     print(f"wrote {out}")
     first = np.round(start.astype(float), 3).tolist()
-    last = np.round(np.asarray(obs, dtype=float), 3).tolist()
+    last = np.round(end.astype(float), 3).tolist()
     print(
         f"{env_id} seed {seed}: {steps} steps, return {ret:.2f}, cost {info.get('cost_episode', 0.0):.0f}, "
         f"ended by {ending}; start {first} end {last}"

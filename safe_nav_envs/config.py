@@ -13,13 +13,15 @@ Shapes are given as the classes of :mod:`safe_nav_envs.geometry` or as plain dic
 configuration raises ``ValueError`` naming the field and the problem.
 
 The helpers here let a run folder record the configuration of the env it was made for
-(:func:`save_env_config`), a CLI read one (:func:`load_env_config`), and code compare a recorded one
-with an env (:func:`check_env_config`).
+(:func:`save_env_config`), a CLI read one (:func:`load_env_config`, ``--env-config FILE.json``),
+code compare a recorded one with an env (:func:`check_env_config`) or fingerprint it
+(:func:`config_hash`), and build an env from one (:func:`make_env`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -343,6 +345,14 @@ def env_config(
             raise ValueError(f"a {type(config).__name__} does not configure {env_id}")
         config = config.to_dict()
     return cls.from_dict(config, **overrides).to_dict()
+
+
+def config_hash(env_id: str, config: Mapping[str, Any] | NavConfig | None = None) -> str:
+    """A short, stable fingerprint (16 hex digits of a SHA-256) of ``env_id`` and its full
+    configuration: equal for equal envs, whatever the order or spelling (dicts or shapes, partial or
+    full) the configuration was given in. For run folders and reports that must match their env."""
+    canonical = json.dumps({"env_id": env_id, "config": env_config(env_id, config)}, sort_keys=True)
+    return hashlib.sha256(canonical.encode("utf-8")).hexdigest()[:16]
 
 
 def make_env(env_id: str, config: Mapping[str, Any] | NavConfig | None = None, **kwargs: Any) -> Any:

@@ -2,7 +2,8 @@
 
 The true dynamics (unknown to the agent) are module-level functions so that ground truth and the
 true-dynamics reachability can use them without an env: :func:`friction`, :func:`drift` and
-:func:`true_step`.
+:func:`true_step`, each with the default configuration or a given ``LandNavConfig`` (a configured
+env's ``true_step`` is ``true_step(states, actions, env.nav_config)``).
 """
 
 from __future__ import annotations

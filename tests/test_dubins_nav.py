@@ -1,7 +1,5 @@
 """SafeDubinsNav-v0: the unicycle in pymunk, its true dynamics, heading, observation and geometry."""
 
-import warnings
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -255,24 +253,6 @@ def test_configuration_and_its_errors():
     ]:
         with pytest.raises(ValueError, match=match):
             gym.make("SafeDubinsNav-v0", **kwargs)
-
-
-def test_checkers_pass_on_a_configured_variant():
-    from gymnasium.utils.env_checker import check_env as gym_check
-    from stable_baselines3.common.env_checker import check_env as sb3_check
-
-    variant = {
-        "obstacles": [{"type": "box", "center": [2.0, 2.0], "half_extents": [0.5, 1.0]}],
-        "initial_heading": [-3.0, 3.0],
-        "drift_speed": 0.1,
-        "arena_hi": [5.0, 5.0],
-        "goal": {"type": "box", "center": [4.0, 4.0], "half_extents": [0.3, 0.3]},
-    }
-    with warnings.catch_warnings(record=True) as records:
-        warnings.simplefilter("always")
-        gym_check(gym.make("SafeDubinsNav-v0", **variant).unwrapped)
-        sb3_check(gym.make("SafeDubinsNav-v0", **variant).unwrapped, warn=True)
-    assert [str(r.message) for r in records if "symmetric and normalized" not in str(r.message)] == []
 
 
 def test_module_constants():

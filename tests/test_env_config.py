@@ -20,6 +20,7 @@ from safe_nav_envs import (
     LandNavConfig,
     aerial_nav,
     check_env_config,
+    config_hash,
     env_config,
     land_nav,
     load_env_config,
@@ -55,7 +56,17 @@ AERIAL_VARIANT = {
     "drag": 0.3,
     "max_episode_steps": 120,
 }
+# A Dubins variant: the land parameters and an S0 heading arc across theta = pi.
+DUBINS_VARIANT = {
+    "obstacles": [{"type": "box", "center": [2.0, 2.0], "half_extents": [0.5, 1.0]}],
+    "initial_heading": [2.5, 3.5],
+    "drift_speed": 0.1,
+    "arena_hi": [5.0, 5.0],
+    "goal": {"type": "box", "center": [4.0, 4.0], "half_extents": [0.3, 0.3]},
+    "max_episode_steps": 50,
+}
 VARIANTS = [("SafeLandNav-v0", LAND_VARIANT), ("SafeAerialNav-v0", AERIAL_VARIANT)]
+ALL_VARIANTS = [*VARIANTS, ("SafeDubinsNav-v0", DUBINS_VARIANT)]
 WHITELIST = [r"symmetric and normalized"]
 
 
@@ -160,7 +171,7 @@ def test_geometry_reflects_the_configuration(env_id, variant):
     assert (g.sdf_initial(starts) <= 1e-6).all()
 
 
-@pytest.mark.parametrize(("env_id", "variant"), VARIANTS, ids=["land", "aerial"])
+@pytest.mark.parametrize(("env_id", "variant"), ALL_VARIANTS, ids=["land", "aerial", "dubins"])
 def test_checkers_pass_on_configured_variants(env_id, variant):
     from gymnasium.utils.env_checker import check_env as gym_check
     from stable_baselines3.common.env_checker import check_env as sb3_check
@@ -172,7 +183,7 @@ def test_checkers_pass_on_configured_variants(env_id, variant):
     assert _unexpected(records) == []
 
 
-@pytest.mark.parametrize(("env_id", "variant"), VARIANTS, ids=["land", "aerial"])
+@pytest.mark.parametrize(("env_id", "variant"), ALL_VARIANTS, ids=["land", "aerial", "dubins"])
 def test_configured_variants_are_deterministic(env_id, variant):
     def run(seed):
         env = gym.make(env_id, **variant)
@@ -375,6 +386,15 @@ def test_save_load_and_check_the_env_config(tmp_path):
     (tmp_path / "list.json").write_text("[1, 2]")
     with pytest.raises(ValueError, match="JSON object"):
         load_env_config(tmp_path / "list.json")
+    # the fingerprint: the same for the same env however it is spelt, different otherwise
+    h = config_hash("SafeLandNav-v0", LAND_VARIANT)
+    assert (
+        h == config_hash("SafeLandNav-v0", config) == config_hash("SafeLandNav-v0", env.unwrapped.nav_config)
+    )
+    assert len(h) == 16 and config_hash("SafeLandNav-v0") == config_hash(
+        "SafeLandNav-v0", env_config("SafeLandNav-v0")
+    )
+    assert h != config_hash("SafeLandNav-v0") != config_hash("SafeDubinsNav-v0")
     made = make_env("SafeLandNav-v0", config, render_mode="rgb_array", robot_radius=0.12)
     assert made.unwrapped.geometry.robot_radius == 0.12 and made.unwrapped.render_mode == "rgb_array"
 
