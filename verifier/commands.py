@@ -3,7 +3,13 @@
 Run folder layout (written by ``safe-nav collect / train-model / train-policy``, read here)::
 
     runs/<env>/<name>/data.npz  model.pt  error_bound.json  policy_ep100.zip ...
-    runs/<env>/<name>/verify_<policy>[_<bound>][_grid<N>][_<scheme>]/report.json  report.npz  *.png
+    runs/<env>/<name>/verify_<policy>_<fingerprint>[_<bound>][_grid<N>][_<scheme>]/
+        report.json  report.npz  *.png
+
+The folder name carries the policy file's stem and its behavioural fingerprint, so the reports of two
+policies (two checkpoints, or a file from elsewhere with the same name) never replace each other, and a
+folder is written whole (report, then figures) or replaced whole: stale figures never stay beside a new
+report.
 """
 
 from __future__ import annotations
@@ -39,9 +45,26 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     add_reproduce_command(subparsers)
 
 
+def _grid_option(text: str) -> int | str:
+    if text == "auto":
+        return "auto"
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--grid takes a number of nodes or 'auto', not {text!r}") from None
+    if value < 8:
+        raise argparse.ArgumentTypeError(f"--grid needs at least 8 nodes per dimension, got {value}")
+    return value
+
+
 def _add_verify_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bound", choices=("3sigma", "conformal"), default="3sigma", help="error bound kind")
-    p.add_argument("--grid", type=int, default=None, help="grid nodes per dimension (default 201 / 81)")
+    p.add_argument("--grid", type=_grid_option, default=None,
+                   help="grid nodes per dimension (default 201 / 81), or 'auto': refine 201 -> 301 -> 401 "
+                   "(2-D) or 81 -> 121 (3-D) until the verdict is conclusive")
+    p.add_argument("--trust-policy-file", action="store_true",
+                   help="load the policy with SB3's full loader, which runs code stored in the file")
+    p.add_argument("--progress", action="store_true", help="show the solver's progress bars")
     p.add_argument("--scheme", default="weno5", choices=("first", "eno2", "weno3", "weno5"))
     p.add_argument("--gt-starts", type=int, default=2000, help="ground-truth starts in S0 (0 to skip)")
     p.add_argument("--seed", type=int, default=0)
@@ -52,13 +75,16 @@ def verify_run(
     run: Path,
     policy_file: str | Path,
     bound_kind: str = "3sigma",
-    grid: int | None = None,
+    grid: int | str | None = None,
     scheme: str = "weno5",
     gt_starts: int = 2000,
     seed: int = 0,
     plots: bool = True,
+    trusted: bool = False,
+    progress: bool = False,
 ) -> tuple[SafetyReport, Path]:
-    """Verify one policy of a run folder; writes ``verify_<policy>/report.json`` (+ .npz, figures)."""
+    """Verify one policy of a run folder; writes ``verify_<policy>_<fingerprint>[...]/report.json``
+    (+ .npz, figures) beside the run's files (see the module docstring)."""
     import torch
 
     from training.envs import make_env
@@ -77,39 +103,80 @@ def verify_run(
     policy_path = Path(policy_file)
     if not policy_path.is_absolute() and not policy_path.exists():
         policy_path = run / policy_path
-    policy = load_policy(policy_path, env_id=model.env_id)
+    policy = load_policy(policy_path, env_id=model.env_id, trusted=trusted)
     bound = load_bound(run / "error_bound.json", kind=bound_kind, env_id=model.env_id)
     env = make_env(model.env_id)
     geometry = env.unwrapped.geometry
-    report = verify(env, model, policy, bound, grid=grid, scheme=scheme)
+    report = verify(env, model, policy, bound, grid=grid, scheme=scheme, progress=progress,
+                    rng=np.random.default_rng(seed))
     truth = None
     if gt_starts > 0:
         truth = ground_truth.evaluate(report, geometry, policy, model, env.unwrapped.true_step,
-                                      starts=gt_starts, rng=np.random.default_rng(seed))
-    # one folder per configuration, so verifying with other settings never overwrites a report
+                                      starts=gt_starts, rng=np.random.default_rng(seed),
+                                      process_actions=env.unwrapped.process_actions)
+    # one folder per policy and configuration, so verifying never overwrites another's report
     suffix = ("" if bound_kind == "3sigma" else f"_{bound_kind}") + ("" if grid is None else f"_grid{grid}")
     suffix += "" if scheme == "weno5" else f"_{scheme}"
-    out = run / f"verify_{policy_path.stem}{suffix}"
-    path = report.save(out / "report.json")
-    if plots:
-        from verifier.plots import write_report_figures
-
-        write_report_figures(report, geometry, out, *((truth.starts, truth.unsafe) if truth else ()))
+    out = run / f"verify_{policy_path.stem}_{report.fingerprints['policy'][:8]}{suffix}"
+    path = write_report_folder(out, report, geometry, truth if plots else None, plots)
     env.close()
     return report, path
+
+
+def write_report_folder(out: Path, report: SafetyReport, geometry, truth, plots: bool) -> Path:
+    """Write the report (and figures) into a fresh sibling folder, then swap it in for ``out``: a folder
+    holds one report and its own figures, never a mix of two runs."""
+    import shutil
+    import tempfile
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        report.save(tmp / "report.json")
+        if plots:
+            from verifier.plots import write_report_figures
+
+            write_report_figures(report, geometry, tmp, *((truth.starts, truth.unsafe) if truth else ()))
+        tmp.chmod(0o755)
+        if out.exists():
+            old = out.with_name(f".{out.name}.old")
+            shutil.rmtree(old, ignore_errors=True)
+            out.rename(old)
+            tmp.rename(out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out / "report.json"
 
 
 def format_report(report: SafetyReport) -> str:
     """A small text table of a report's answers."""
     rows = [
         ("verdict (augmented learnt model)", report.verdict),
-        ("FRT margin", f"{report.margin:.4f}"),
+        ("FRT margin / resolution band", f"{report.margin:.4f} / {report.resolution_band:.4f}"),
         ("FRT hits obstacles", ", ".join(map(str, report.hit_obstacles)) or "none"),
     ]
+    for reason in report.reasons:
+        rows.append(("  reason", reason))
+    cex = report.counterexample
+    if cex:
+        true = {True: "collides", False: "does not collide", None: "not checked"}[
+            cex.get("true_dynamics_collides")]
+        rows.append(("counterexample", f"start {[round(x, 3) for x in cex['start']]}, obstacle "
+                     f"{cex['obstacle']} at step {cex['collision_step']} ({cex['kind']}); true dynamics "
+                     f"from it: {true}"))
+    for check in report.self_checks:
+        rows.append((f"self-check {check['name']}", "passed" if check["passed"]
+                     else f"FAILED ({check['failed']} of {check['checked']})"))
     if report.frt_true:
         rows.append(("verdict (true dynamics FRT)", report.frt_true["verdict"]))
+    for step in report.refinement:
+        rows.append(("grid refinement", f"{step['grid']}: {step.get('verdict', step.get('skipped'))}"))
     rows += [
-        ("safe fraction of S0", f"{report.safe_fraction:.4f}"),
+        ("safe fraction of S0 (S_safe)", f"{report.safe_fraction:.4f}"),
         ("FRT and BRT agree", "yes" if report.consistent else "NO: " + "; ".join(report.notes)),
         (f"error bound ({report.bound_kind})", ", ".join(f"{x:.2e}" for x in report.error_bound)),
     ]
@@ -134,7 +201,8 @@ def format_report(report: SafetyReport) -> str:
 def cmd_verify(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     report, path = verify_run(args.run, args.policy, args.bound, args.grid, args.scheme, args.gt_starts,
-                              args.seed, not args.no_plots)
+                              args.seed, not args.no_plots, trusted=args.trust_policy_file,
+                              progress=args.progress)
     print(format_report(report))
     print(f"report: {path} ({time.perf_counter() - t0:.1f} s)")
     return 0
@@ -148,7 +216,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     run_pipeline(args.env, run, samples=args.samples, episodes=episodes, seed=args.seed)
     report, path = verify_run(run, f"policy_ep{max(episodes)}.zip", args.bound, args.grid, args.scheme,
-                              args.gt_starts, args.seed, not args.no_plots)
+                              args.gt_starts, args.seed, not args.no_plots, progress=args.progress)
     print(format_report(report))
     print(f"report: {path}; figures in {path.parent} ({time.perf_counter() - t0:.1f} s in all)")
     return 0

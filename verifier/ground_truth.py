@@ -21,7 +21,8 @@ import numpy as np
 
 from safe_nav_envs.geometry import Ball, Box, NavGeometry
 from training.interfaces import DynamicsModel, StatePolicy
-from verifier.closed_loop import TrueStep, policy_actions
+from verifier.closed_loop import ActionMap, ClosedLoop, TrueStep, policy_actions
+from verifier.rollouts import corner_signs, rollout
 
 SEGMENT_CHECKS = 4  # points checked along each step's straight segment for contact with C
 RESIDUAL_TOLERANCE = 1e-9  # rounding allowed when asking whether the bound covers the true residuals
@@ -86,6 +87,7 @@ def true_rollouts(
     steps: int | None = None,
     model: DynamicsModel | None = None,
     bound: np.ndarray | None = None,
+    process_actions: ActionMap | None = None,
 ) -> TrueRollouts:
     """Roll ``policy`` out under ``true_step`` from every start at once (see the module docstring).
 
@@ -109,6 +111,7 @@ def true_rollouts(
             break
         s = state[idx]
         a = policy_actions(policy, s)
+        a = a if process_actions is None else np.asarray(process_actions(a), dtype=np.float64)
         s_next = np.asarray(true_step(s, a), dtype=np.float64)
         hit = _touches(geometry, s, s_next)
         if model is not None:
@@ -157,24 +160,6 @@ def compare_with_claim(claimed_safe: np.ndarray, truly_unsafe: np.ndarray) -> di
     }
 
 
-def _corner_sequences(
-    n: int, count: int, steps: int, rng: np.random.Generator
-) -> np.ndarray:
-    """Sign patterns ``(count, steps, n)`` in {-1, +1}: constant corners, random per step, switching."""
-    corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * n, indexing="ij")).reshape(n, -1).T  # (2^n, n)
-    constant = np.repeat(corners[:, None, :], steps, axis=1)
-    n_rest = max(0, count - len(corners))
-    n_random = n_rest // 2
-    random = rng.choice([-1.0, 1.0], size=(n_random, steps, n))
-    switching = np.empty((n_rest - n_random, steps, n))
-    for j in range(len(switching)):  # bang-bang: hold a corner, switch at a few random times
-        switches = np.sort(rng.choice(np.arange(1, steps), size=min(3, steps - 1), replace=False))
-        pieces = np.split(np.arange(steps), switches)
-        for piece in pieces:
-            switching[j, piece] = corners[rng.integers(len(corners))]
-    return np.concatenate([constant, random, switching], axis=0)
-
-
 def adversarial_rollouts(
     geometry: NavGeometry,
     model: DynamicsModel,
@@ -185,15 +170,18 @@ def adversarial_rollouts(
     sequences: int = 12,
     steps: int | None = None,
     resolution: float = 0.0,
+    process_actions: ActionMap | None = None,
 ) -> dict[str, float | int]:
-    """Drive the augmented learnt model from each start with ``sequences`` corner disturbances.
+    """Drive the augmented learnt model from each start with corner disturbances (``verifier.rollouts``):
+    every constant corner, and ``sequences`` minus those split between random and switching ones.
 
     The rollouts are discrete-time (one env step each) while the tubes are computed in continuous time
     on a grid, so a rollout from a start near the edge of S_safe may graze C by a fraction of a grid
     cell. A *defect* is a start from which some rollout gets deeper into C than ``resolution`` (the
     grid spacing): beyond grid resolution. Returns the counts: starts checked, rollouts run,
     ``touching`` (starts with a rollout touching C at all), ``defects``, and the smallest signed
-    distance to C reached (negative: inside).
+    distance to C reached (negative: inside). Actions go through ``process_actions`` (the env's) and
+    states through the geometry's hard-bound clamp, as the verified closed loop does.
     """
     t0 = time.perf_counter()
     starts = np.asarray(starts, dtype=np.float64)
@@ -203,25 +191,21 @@ def adversarial_rollouts(
               "resolution": float(resolution), "min_distance_to_unsafe": float("inf"), "seconds": 0.0}
     if len(starts) == 0:
         return result
-    signs = _corner_sequences(geometry.dim, sequences, steps, rng)  # (K, steps, n)
+    n_corners = 2**geometry.dim
+    rest = max(0, sequences - n_corners)
+    seqs = corner_signs(geometry.dim, steps, rng, random=rest // 2, switching=rest - rest // 2)[1:]
+    signs = np.stack([seq for _, seq in seqs])
     k = len(signs)
-    state = np.repeat(starts, k, axis=0)  # start-major: rows j*k .. j*k+k-1 belong to start j
-    signs = np.tile(signs, (len(starts), 1, 1))
-    inside = np.ones(len(state), dtype=bool)  # a rollout that leaves the arena ends there, as its episode
-    min_dist = geometry.sdf_unsafe(state)
-    for t in range(steps):
-        idx = np.flatnonzero(inside)
-        if idx.size == 0:
-            break
-        s = state[idx]
-        a = policy_actions(policy, s)
-        s_next = s + np.asarray(model.predict(s, a), dtype=np.float64) + signs[idx, t] * d
-        min_dist[idx] = np.minimum(min_dist[idx], _min_distance(geometry, s, s_next))
-        state[idx] = s_next
-        inside[idx] = geometry.in_arena(s_next)
-    per_start = min_dist.reshape(len(starts), k).min(axis=1)
+    loop = ClosedLoop(model, policy, bound=lambda s, a: d, process=process_actions,
+                      clamp=geometry.clamp_states)
+    ro = rollout(loop, geometry, np.repeat(starts, k, axis=0), np.tile(signs, (len(starts), 1, 1)), steps)
+    # closest approach while the rollout stays in the arena (leaving it ends its episode)
+    b, k1, n = ro.states.shape
+    sd = geometry.sdf_unsafe(ro.states.reshape(-1, n)).reshape(b, k1)
+    sd = np.where(np.arange(k1)[None] <= np.minimum(ro.in_arena_until, k1 - 1)[:, None], sd, np.inf)
+    per_start = sd.min(axis=1).reshape(len(starts), k).min(axis=1)
     result.update(
-        rollouts=int(len(state)),
+        rollouts=int(b),
         touching=int((per_start <= 0.0).sum()),
         defects=int((per_start < -resolution).sum()),
         min_distance_to_unsafe=float(per_start.min()),
@@ -239,11 +223,14 @@ def evaluate(
     starts: int = 2000,
     rng: np.random.Generator | None = None,
     adversarial_sequences: int = 12,
+    process_actions: ActionMap | None = None,
 ) -> TrueRollouts | None:
     """Fill ``report.ground_truth`` and ``report.adversarial`` (a :class:`~verifier.verify.SafetyReport`).
 
     The claimed S_safe is ``report.is_safe_start`` (with its default margin). The true-dynamics part is
-    skipped when ``true_step`` is None. The ground-truth verdict is "unsafe" iff some start collides.
+    skipped when ``true_step`` is None. The ground-truth verdict is "unsafe" iff some start collides;
+    ``verdict_agrees`` iff the report's verdict is that same word (an "inconclusive" never agrees), and
+    ``false_safe_verdict`` iff the report says "safe" while some start collides (must never happen).
     Returns the true-dynamics rollouts (their starts and labels, for plots), or None.
     """
     rng = np.random.default_rng(0) if rng is None else rng
@@ -253,11 +240,13 @@ def evaluate(
     truth = None
     if true_step is not None:
         bound = np.asarray(report.error_bound)
-        truth = true_rollouts(geometry, true_step, policy, points, steps=steps, model=model, bound=bound)
+        truth = true_rollouts(geometry, true_step, policy, points, steps=steps, model=model, bound=bound,
+                              process_actions=process_actions)
         gt = compare_with_claim(claimed, truth.unsafe)
         gt.update(
             verdict="unsafe" if truth.unsafe.any() else "safe",
-            verdict_agrees=bool(truth.unsafe.any() == (report.verdict == "unsafe")),
+            verdict_agrees=report.verdict == ("unsafe" if truth.unsafe.any() else "safe"),
+            false_safe_verdict=bool(report.verdict == "safe" and truth.unsafe.any()),
             reached_goal_fraction=float(truth.reached_goal.mean()),
             max_true_residual=truth.max_residual.tolist(),
             bound_covers_residuals=bool(np.all(truth.max_residual <= bound + RESIDUAL_TOLERANCE)),
@@ -270,6 +259,7 @@ def evaluate(
     adv = adversarial_rollouts(
         geometry, model, policy, np.asarray(report.error_bound), points[claimed], rng,
         sequences=adversarial_sequences, steps=steps, resolution=float(np.max(report.grid.spacing)),
+        process_actions=process_actions,
     )
     report.adversarial = adv
     report.timings["adversarial"] = adv["seconds"]

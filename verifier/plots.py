@@ -81,7 +81,7 @@ def plot_brt(
         color = BRT_COLORS[i % len(BRT_COLORS)]
         _zero_contour(ax, report, name, color, linewidths=1.3)
         handles.append(Line2D([], [], color=color, label=f"BRT of obstacle {i + 1}"))
-    safe = (report.values["l_initial"] <= 0) & (report.values["brt_union"] > 0)
+    safe = report.safe_mask()  # the one S_safe: S0 outside the eroded union BRT
     if safe.any():
         ax.contourf(grid.axes[0], grid.axes[1], safe.T.astype(float), levels=[0.5, 1.5], colors=["tab:cyan"],
                     alpha=0.35)

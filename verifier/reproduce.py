@@ -295,6 +295,19 @@ def _geometry_and_true_step(env_id: str) -> tuple[Any, Any]:
         env.close()
 
 
+def _code_version(*packages: str) -> str:
+    """A hash of the sources of ``packages``: a stage's key changes when the code it runs changes."""
+    import hashlib
+
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for pkg in packages:
+        for path in sorted((root / pkg).rglob("*.py")):
+            h.update(str(path.relative_to(root)).encode())
+            h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def _data_stage(plan: EnvPlan, n: int, folder: Path, seeds: Seeds) -> Stage:
     from training.data import collect_random
 
@@ -379,24 +392,22 @@ def _verify_stage(plan: EnvPlan, n: int, k: int, folder: Path) -> Stage:
     from verifier.verify import verify
 
     model_dir = folder.parent
-    config = {"grid": plan.grid, "scheme": plan.scheme, "horizon": plan.horizon, "bound": plan.bound_kind}
+    config = {"grid": plan.grid, "scheme": plan.scheme, "horizon": plan.horizon, "bound": plan.bound_kind,
+              "code": _code_version("verifier", "safe_nav_envs")}
     inputs = [model_dir / "model.pt", model_dir / "error_bound.json", model_dir / checkpoint_name(k)]
 
     def run() -> dict[str, Any]:
-        geometry, true_step = _geometry_and_true_step(plan.env_id)
+        from training.envs import make_env
+
         model = LearnedModel.load(inputs[0], env_id=plan.env_id)
         bound = eb.load(inputs[1], kind=plan.bound_kind, env_id=plan.env_id)
         policy = load_policy(inputs[2], env_id=plan.env_id)
-        report = verify(
-            geometry,
-            model,
-            policy,
-            bound,
-            grid=plan.grid,
-            horizon=plan.horizon,
-            scheme=plan.scheme,
-            true_step=true_step,
-        )
+        env = make_env(plan.env_id)
+        try:  # the env itself: its action processing and hard state bounds are part of what is verified
+            report = verify(env, model, policy, bound, grid=plan.grid, horizon=plan.horizon,
+                            scheme=plan.scheme)
+        finally:
+            env.close()
         report.save(folder / "verification.json")
         return {
             "verdict": report.verdict,
@@ -427,6 +438,7 @@ def _ground_truth_stage(plan: EnvPlan, n: int, k: int, folder: Path, seeds: Seed
         "starts": plan.gt_starts,
         "seed": seeds.ground_truth,
         "adversarial_sequences": plan.adversarial_sequences,
+        "code": _code_version("verifier", "safe_nav_envs"),
     }
     inputs = [
         model_dir / "model.pt",
@@ -436,7 +448,11 @@ def _ground_truth_stage(plan: EnvPlan, n: int, k: int, folder: Path, seeds: Seed
     ]
 
     def run() -> dict[str, Any]:
-        geometry, true_step = _geometry_and_true_step(plan.env_id)
+        from training.envs import make_env
+
+        env = make_env(plan.env_id)
+        unwrapped = env.unwrapped
+        geometry, true_step, process = unwrapped.geometry, unwrapped.true_step, unwrapped.process_actions
         model = LearnedModel.load(inputs[0], env_id=plan.env_id)
         policy = load_policy(inputs[1], env_id=plan.env_id)
         report = SafetyReport.load(folder / "verification.json")
@@ -449,6 +465,7 @@ def _ground_truth_stage(plan: EnvPlan, n: int, k: int, folder: Path, seeds: Seed
             starts=plan.gt_starts,
             rng=np.random.default_rng(seeds.ground_truth),
             adversarial_sequences=plan.adversarial_sequences,
+            process_actions=process,
         )
         claimed = report.is_safe_start(truth.starts, geometry=geometry)
         np.savez_compressed(

@@ -2,10 +2,12 @@
 
 - ``table1_validation_std``: the validation std of the learnt model's one-step error per state
   dimension, one row per model (the paper's Table 1), with the 3 sigma and conformal bounds.
-- ``controllers``: one row per controller: the verdict over the augmented learnt model, over the true
-  dynamics (FRT of the true closed loop) and from the ground-truth rollouts, the obstacles the FRT
-  hits, the safe fraction of S0 and the ground-truth one, false-safe / false-unsafe rates, IoU, whether
-  the error bound covered the true one-step residuals, adversarial defects, and the time of each stage.
+- ``controllers``: one row per controller: the verdict ("safe", "unsafe" or "inconclusive", never
+  rounded to "safe") over the augmented learnt model, over the true dynamics (FRT of the true closed
+  loop) and from the ground-truth rollouts, the stored counterexample (obstacle and step), the
+  obstacles the FRT hits, the safe fraction of S0 and the ground-truth one, false-safe /
+  false-unsafe rates, IoU, whether the error bound covered the true one-step residuals, adversarial
+  defects, and the time of each stage.
 - ``stage_times``: every stage of the plan, its compute time and whether this run took it from cache.
 
 Every number is read from ``report.json`` / ``train_report.json`` / ``error_bound.json`` / the stamps;
@@ -32,6 +34,7 @@ CONTROLLER_COLUMNS = (
     ("verdict_true_frt", "verdict (true-dynamics FRT)"),
     ("verdict_ground_truth", "verdict (ground truth)"),
     ("agrees", "learnt = G.T."),
+    ("counterexample", "counterexample"),
     ("hit_obstacles", "FRT hits"),
     ("brt_unsafe_obstacles", "S0 in BRT of obstacle"),
     ("safe_fraction", "S_safe / S0"),
@@ -88,6 +91,7 @@ def controller_row(controller: Any) -> dict[str, Any]:
         "verdict_true_frt": frt_true.get("verdict"),
         "verdict_ground_truth": gt.get("verdict"),
         "agrees": gt.get("verdict_agrees"),
+        "counterexample": _counterexample_cell(report.get("counterexample")),
         "hit_obstacles": list(report.get("hit_obstacles", [])),
         "brt_unsafe_obstacles": [int(k) for k, v in brt.items() if k != "union" and v > 0],
         "safe_fraction": float(report["safe_fraction"]),
@@ -105,6 +109,13 @@ def controller_row(controller: Any) -> dict[str, Any]:
         "t_verify": t.get("verify"),
         "t_ground_truth": t.get("ground_truth"),
     }
+
+
+def _counterexample_cell(cex: dict[str, Any] | None) -> str:
+    """``obstacle@step`` of a stored counterexample, ``-`` when there is none."""
+    if not cex:
+        return "-"
+    return f"obst {cex['obstacle']} @ step {cex['collision_step']}"
 
 
 def markdown(columns: Sequence[tuple[str, str]], rows: Sequence[dict[str, Any]]) -> str:

@@ -1,0 +1,239 @@
+"""The three-valued verdict on hand-made closed loops whose answer is known by construction (no training).
+
+Every counterexample is replayed in the augmented model and, from its start, in the real env.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import safe_nav_envs  # noqa: F401  (registers the envs)
+from tests.test_verify import KinematicModel, segment_fraction
+from tests.test_verify_aerial import Kinematics3D
+from verifier.closed_loop import ClosedLoop
+from verifier.counterexample import Counterexample, replay
+from verifier.solver import GridTooLargeError
+from verifier.verify import SafetyReport, verify
+from verifier.wrapper import VerifiedPolicy
+
+verify_module = importlib.import_module("verifier.verify")  # the module, not the function it exports
+BOUND = (0.006, 0.005)  # the order of the 3-sigma bound of the `safe-nav run` model
+
+
+def land_env() -> gym.Env:
+    return gym.make("SafeLandNav-v0")
+
+
+def policy_of(heading_fn):
+    """A full-speed land policy with the heading ``heading_fn(x, y)``."""
+
+    def policy(states: np.ndarray) -> np.ndarray:
+        s = np.atleast_2d(states)
+        psi = heading_fn(s[:, 0], s[:, 1])
+        return np.stack([np.ones(len(s)), psi], axis=1)
+
+    return policy
+
+
+# Onto the corridor y = 3.3, then, past x = 3.6, straight down into obstacle 2 (top face y = 2.5).
+stream = policy_of(lambda x, y: np.where(x < 3.6, np.arctan2(2.0 * (3.3 - y), 1.0), -np.pi / 2))
+# North-east until x = 1, then east: unsafe iff y0 - x0 >= -0.6 (then y in [0.4, 2.6] along obstacle 2).
+switching = policy_of(lambda x, y: np.where(x < 1.0, np.pi / 4, 0.0))
+# South-east until x = 2, then east, far below obstacle 2 (y <= -1.0), out of the arena: safe.
+detour = policy_of(lambda x, y: np.where(x < 2.0, -np.pi / 4, 0.0))
+
+
+def real_episode_collides(env: gym.Env, policy, start, steps: int) -> bool:
+    obs, _ = env.reset(options={"initial_state": np.asarray(start, dtype=np.float64)})
+    state = np.asarray(start, dtype=np.float64)
+    for _ in range(steps):
+        obs, _, terminated, truncated, info = env.step(policy(state[None])[0].astype(np.float32))
+        state = np.asarray(env.unwrapped.state, dtype=np.float64)
+        if info["collision"]:
+            return True
+        if terminated or truncated:
+            return False
+    return False
+
+
+def assert_counterexample_replays(report: SafetyReport, env: gym.Env, model, policy, steps: int) -> None:
+    cex = Counterexample.from_dict(report.counterexample)
+    loop = ClosedLoop(model, policy, bound=lambda s, a: np.asarray(report.error_bound),
+                      process=env.unwrapped.process_actions, clamp=env.unwrapped.geometry.clamp_states)
+    traj = replay(cex, loop, env.unwrapped.geometry)
+    assert env.unwrapped.geometry.sdf_unsafe(traj[-1]) <= 0
+    assert cex.obstacle in (1, 2) and cex.collision_step <= steps
+    assert np.all(np.abs(np.asarray(cex.disturbance)) <= np.asarray(report.error_bound) + 1e-12)
+    assert cex.true_dynamics_collides == real_episode_collides(env, policy, cex.start, steps)
+
+
+@pytest.fixture(scope="module")
+def stream_report() -> SafetyReport:
+    return verify(land_env(), KinematicModel(), stream, BOUND)
+
+
+def test_a_thin_stream_that_collides_late_is_unsafe(stream_report: SafetyReport) -> None:
+    # the FRT collapses onto the corridor, thinner than a cell, and misses C numerically...
+    assert stream_report.margin > 0 and stream_report.hit_obstacles == []
+    # ... but that proves nothing: rollouts leave it, and a counterexample exists
+    assert stream_report.verdict == "unsafe" and not stream_report.safe
+    frt_check = next(c for c in stream_report.self_checks if c["name"] == "frt_contains_rollouts")
+    assert not frt_check["passed"] and frt_check["failures"][0]["state"][0] == pytest.approx(3.6, abs=0.2)
+    assert any(r.startswith("FRT thinner than the grid near") for r in stream_report.reasons)
+    assert stream_report.safe_fraction == 0.0
+    assert stream_report.frt_true["verdict"] == "unsafe"
+    assert_counterexample_replays(stream_report, land_env(), KinematicModel(), stream, 100)
+    assert stream_report.counterexample["true_dynamics_collides"] is True
+
+
+def test_the_stream_refuses_every_start(stream_report: SafetyReport) -> None:
+    env = VerifiedPolicy(land_env(), stream, report=stream_report)
+    with pytest.raises(Exception, match="S_safe is empty"):
+        env.reset(seed=0)
+
+
+def test_a_switching_controller_that_is_partly_safe() -> None:
+    env = land_env()
+    report = verify(env, KinematicModel(), switching, (0.001, 0.001), grid=161, horizon=6.0)
+    assert report.verdict == "unsafe" and report.counterexample["obstacle"] == 2
+    assert_counterexample_replays(report, env, KinematicModel(), switching, 60)
+    true_safe = segment_fraction(0.7, 0.6 / np.sqrt(2))  # the cap of S0 below y - x = -0.6
+    assert 0.0 < report.safe_fraction < true_safe
+    assert all(c["passed"] for c in report.self_checks if c["name"] == "brt_contains_colliding_starts")
+    # no start in S_safe collides in the real env (pymunk, friction patch and drift)
+    wrapped = VerifiedPolicy(land_env(), switching, report=report)
+    starts = [wrapped.reset(seed=i)[0].astype(np.float64) for i in range(40)]
+    assert all(s[1] - s[0] < -0.6 for s in starts)
+    assert not any(real_episode_collides(env, switching, s, 60) for s in starts)
+
+
+def test_a_safe_detour_is_safe() -> None:
+    env = land_env()
+    report = verify(env, KinematicModel(), detour, BOUND)
+    assert report.verdict == "safe", report.reasons
+    assert report.safe and report.reasons == [] and report.counterexample is None
+    assert report.margin > report.resolution_band > 0
+    assert report.safe_fraction == 1.0 and all(c["passed"] for c in report.self_checks)
+    starts = env.unwrapped.geometry.initial_set.sample(np.random.default_rng(1), 20)
+    assert not any(real_episode_collides(env, detour, s, 100) for s in starts)
+
+
+# A parallel flow that passes obstacle 2's inflated corner with 0.15 m to spare.
+grazing = policy_of(lambda x, y: np.full_like(x, -0.2))
+
+
+def test_a_grid_too_coarse_to_resolve_the_margin_is_inconclusive() -> None:
+    report = verify(land_env(), KinematicModel(), grazing, (0.0, 0.0), grid=41)
+    assert report.verdict == "inconclusive" and not report.safe
+    assert report.counterexample is None
+    assert any("resolution band" in r and "refine the grid" in r for r in report.reasons)
+    assert 0 < report.margin <= report.resolution_band
+
+
+def test_grid_auto_refines_until_conclusive(monkeypatch) -> None:
+    monkeypatch.setitem(verify_module.AUTO_RESOLUTIONS, 2, (41, 201))
+    report = verify(land_env(), KinematicModel(), grazing, (0.0, 0.0), grid="auto")
+    assert [s["grid"] for s in report.refinement] == [41, 201]
+    assert [s["verdict"] for s in report.refinement] == ["inconclusive", "safe"]
+    assert report.verdict == "safe" and report.grid_shape == [201, 201]
+    assert any("grid='auto' refined" in n for n in report.notes)
+
+
+def test_the_executed_actions_are_verified() -> None:
+    # the env clips v into [0, 1]: a policy commanding 5 m/s is the 1 m/s policy, as executed
+    fast = policy_of(lambda x, y: np.zeros_like(x))
+    fast_cmd = lambda s: fast(s) * np.array([5.0, 1.0])  # noqa: E731
+    a = verify(land_env(), KinematicModel(), fast, (0.0, 0.0), grid=61, horizon=3.0, with_true_dynamics=False)
+    b = verify(land_env(), KinematicModel(), fast_cmd, (0.0, 0.0), grid=61, horizon=3.0,
+               with_true_dynamics=False)
+    assert a.margin == b.margin
+    np.testing.assert_array_equal(a.values["frt_learnt"], b.values["frt_learnt"])
+    assert b.executed["actions"] == "env.process_actions"
+
+
+def test_same_inputs_give_the_same_report() -> None:
+    kw = dict(grid=61, horizon=4.0)
+    a = verify(land_env(), KinematicModel(), switching, BOUND, **kw)
+    b = verify(land_env(), KinematicModel(), switching, BOUND, **kw)
+    assert (a.verdict, a.margin, a.safe_fraction, a.counterexample) == (
+        b.verdict, b.margin, b.safe_fraction, b.counterexample)
+    for name in a.values:
+        np.testing.assert_array_equal(a.values[name], b.values[name])
+
+
+def test_a_policy_returning_nan_names_the_state() -> None:
+    def nan_far_east(states):
+        out = switching(states)
+        out[states[:, 0] > 6.0] = np.nan
+        return out
+
+    with pytest.raises(ValueError, match=r"policy returned .* non-finite rows .* at state \[6\."):
+        verify(land_env(), KinematicModel(), nan_far_east, BOUND, grid=61, horizon=2.0)
+
+
+def test_work_is_estimated_before_it_starts() -> None:
+    with pytest.raises(GridTooLargeError, match="would take about"):
+        verify(land_env(), KinematicModel(), switching, BOUND, grid=5000)
+    with pytest.raises(GridTooLargeError, match="would need about"):
+        verify(gym.make("SafeAerialNav-v0"), Kinematics3D(), lambda s: np.tile([1.0, 0.0, 0.0], (len(s), 1)),
+               (0.001,) * 3, grid=1000)
+
+
+def test_report_load_validates(tmp_path, stream_report: SafetyReport) -> None:
+    path = stream_report.save(tmp_path / "report.json")
+    assert SafetyReport.load(path).verdict == "unsafe"
+    npz = path.with_suffix(".npz")
+    blob = npz.read_bytes()
+    npz.write_bytes(blob[: len(blob) // 2])  # truncated
+    with pytest.raises(ValueError, match=str(npz)):
+        SafetyReport.load(path)
+    values = dict(stream_report.values)
+    del values["brt_union"]
+    np.savez(npz, **values)
+    with pytest.raises(ValueError, match="'brt_union' is missing"):
+        SafetyReport.load(path)
+    stream_report.save(path)
+    data = json.loads(path.read_text())
+    data["verdict"] = "totally-safe"
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="totally-safe.*not one of"):
+        SafetyReport.load(path)
+    data["verdict"] = "safe"
+    data["safe_fraction"] = "1.0"
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=f"{path}.*safe_fraction"):
+        SafetyReport.load(path)
+
+
+# ------------------------------------------------------------------------------------ aerial
+def dive_then_slide(target=(2.0, 4.0)):
+    """Pitch down at 0.5 rad towards cylinder 1: the ground stops the descent and the UAV slides along it."""
+
+    def policy(states: np.ndarray) -> np.ndarray:
+        d = np.asarray(target) - states[:, :2]
+        psi = np.arctan2(d[:, 1], d[:, 0])
+        return np.stack([np.ones(len(states)), psi, np.full(len(states), -0.5)], axis=1)
+
+    return policy
+
+
+def test_a_uav_that_dives_to_the_ground_and_slides_into_a_cylinder_is_unsafe() -> None:
+    env = gym.make("SafeAerialNav-v0")
+    policy = dive_then_slide()
+    report = verify(env, Kinematics3D(), policy, (0.002,) * 3, grid=41, horizon=8.0)
+    assert report.grid_lo[2] == 0.0  # no grid below the ground
+    assert report.verdict == "unsafe" and report.counterexample["obstacle"] == 1
+    # the counterexample slides along the ground: without the clamp it would pass under the cylinder
+    cex = Counterexample.from_dict(report.counterexample)
+    loop = ClosedLoop(Kinematics3D(), policy, bound=lambda s, a: np.full(3, 0.002),
+                      process=env.unwrapped.process_actions, clamp=env.unwrapped.geometry.clamp_states)
+    traj = replay(cex, loop, env.unwrapped.geometry)
+    assert traj[-1, 2] < 0.05 and traj[:, 2].min() >= 0.0
+    assert report.safe_fraction == 0.0
+    assert report.counterexample["true_dynamics_collides"] is True
+    assert real_episode_collides(env, policy, cex.start, 80)
