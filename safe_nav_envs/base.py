@@ -71,6 +71,21 @@ def _as_states(states: Any, dim: int) -> np.ndarray:
     return s
 
 
+def observation_from_state(geometry: NavGeometry, states: Any) -> np.ndarray:
+    """The SafeNav observation of states, batched: ``(..., n) -> (..., n_obs)`` float32 (a new array).
+
+    The position dimensions as they are, then ``cos theta, sin theta`` for each periodic dimension
+    theta of ``geometry`` (none in the land and aerial tasks: there the observation is the state;
+    SafeDubinsNav-v0: ``[x, y, cos theta, sin theta]``). A function of the geometry alone, so that an
+    env stepping a learnt model observes exactly as the simulated env does.
+    """
+    s = _as_states(states, geometry.dim)
+    parts = [s[..., list(geometry.position_dims)]]
+    for i in geometry.periodic_dims:
+        parts.append(np.stack([np.cos(s[..., i]), np.sin(s[..., i])], axis=-1))
+    return np.concatenate(parts, axis=-1).astype(np.float32)
+
+
 def check_actions(actions: Any, low: np.ndarray, high: np.ndarray) -> np.ndarray:
     """Validate a batch (or one) of actions and clip it into ``[low, high]``; float64 copy.
 
@@ -193,17 +208,9 @@ class NavEnv(gym.Env):
         return np.concatenate([lo, -trig]), np.concatenate([hi, trig])
 
     def observation_from_state(self, states: np.ndarray) -> np.ndarray:
-        """The observation of states, batched: ``(..., n) -> (..., n_obs)`` float32 (a new array).
-
-        The position dimensions as they are, then ``cos theta, sin theta`` for each periodic
-        dimension theta (none in the land and aerial tasks: there the observation is the state).
-        """
-        s = _as_states(states, self.geometry.dim)
-        g = self.geometry
-        parts = [s[..., list(g.position_dims)]]
-        for i in g.periodic_dims:
-            parts.append(np.stack([np.cos(s[..., i]), np.sin(s[..., i])], axis=-1))
-        return np.concatenate(parts, axis=-1).astype(np.float32)
+        """The observation of states, batched: ``(..., n) -> (..., n_obs)`` float32 (a new array);
+        see :func:`observation_from_state` (the positions, then cos and sin of each angle)."""
+        return observation_from_state(self.geometry, states)
 
     # ---------------------------------------------------------------- hooks for subclasses
     def _lower_bound_is_hard(self) -> np.ndarray:

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from safe_nav_envs import DUBINS_GEOMETRY, LAND_GEOMETRY, DubinsNavConfig, PoseSet, dubins_nav, land_nav
+from safe_nav_envs.base import observation_from_state
 from safe_nav_envs.dubins_nav import SafeDubinsNavEnv, true_step
 from tests.env_checks import assert_true_step_batched_and_pure
 
@@ -107,6 +108,7 @@ def test_observation_from_state_is_batched():
     )
     np.testing.assert_array_equal(obs, expected)
     np.testing.assert_array_equal(env.observation_from_state(s[0, 0]), expected[0, 0])
+    np.testing.assert_array_equal(observation_from_state(G, s), expected)  # the geometry alone suffices
     o, _ = env.reset(seed=0)
     np.testing.assert_array_equal(o, env.observation_from_state(env.state))
     with pytest.raises(ValueError, match="size 3"):
