@@ -134,18 +134,6 @@ def check_shape(shape: Shape, where: str, types: tuple[type, ...], dim: int) -> 
             raise ValueError(f"{where}.{name} must be positive (a size), got {value}")
 
 
-def bounding_box(shape: Shape) -> tuple[np.ndarray, np.ndarray]:
-    """Axis-aligned bounds ``(lo, hi)`` of a shape."""
-    if isinstance(shape, Ball):
-        c = np.asarray(shape.center, dtype=np.float64)
-        return c - shape.radius, c + shape.radius
-    if isinstance(shape, Box):
-        return shape.lo, shape.hi
-    cx, cy, z0 = shape.base_center
-    r = shape.radius
-    return np.array([cx - r, cy - r, z0]), np.array([cx + r, cy + r, z0 + shape.height])
-
-
 def shape_distance(a: Shape, b: Shape) -> float:
     """Euclidean distance between two shapes (0.0 where they intersect), exact for the pairs used:
     a ball and anything, two boxes, a box and a cylinder."""
@@ -257,7 +245,7 @@ class NavConfig:
         for name, what in (("initial_set", "S0"), ("goal", "the goal")):
             shape = values[name]
             check_shape(shape, name, (Ball, Box), dim)
-            s_lo, s_hi = bounding_box(shape)
+            s_lo, s_hi = shape.lo, shape.hi
             if not (np.all(s_lo >= lo) and np.all(s_hi <= hi)):
                 raise ValueError(
                     f"{name}: {what} (bounds {s_lo.tolist()} to {s_hi.tolist()}) is not inside the arena "

@@ -51,6 +51,15 @@ class Ball:
     def dim(self) -> int:
         return len(self.center)
 
+    @property
+    def lo(self) -> np.ndarray:
+        """Lower corner of the bounding box (every shape has ``lo`` and ``hi``)."""
+        return np.asarray(self.center, dtype=np.float64) - self.radius
+
+    @property
+    def hi(self) -> np.ndarray:
+        return np.asarray(self.center, dtype=np.float64) + self.radius
+
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         p = _as_points(points, self.dim)
         return np.linalg.norm(p - np.asarray(self.center), axis=-1) - self.radius
@@ -125,6 +134,17 @@ class Cylinder:
     def dim(self) -> int:
         return 3
 
+    @property
+    def lo(self) -> np.ndarray:
+        """Lower corner of the bounding box."""
+        cx, cy, z0 = self.base_center
+        return np.array([cx - self.radius, cy - self.radius, z0], dtype=np.float64)
+
+    @property
+    def hi(self) -> np.ndarray:
+        cx, cy, z0 = self.base_center
+        return np.array([cx + self.radius, cy + self.radius, z0 + self.height], dtype=np.float64)
+
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         # Exact SDF of a capped cylinder: d = (radial, axial) distances to the side and the caps.
         p = _as_points(points, 3)
@@ -171,6 +191,16 @@ class PoseSet:
     @property
     def all_headings(self) -> bool:
         return self.heading_hi - self.heading_lo >= 2.0 * np.pi
+
+    @property
+    def lo(self) -> np.ndarray:
+        """Lower corner of the bounding box; the heading bound is ``heading_lo`` as given (not
+        wrapped: an arc across pi has ``hi > pi``), ``-pi`` for every heading."""
+        return np.append(self.position.lo, -np.pi if self.all_headings else self.heading_lo)
+
+    @property
+    def hi(self) -> np.ndarray:
+        return np.append(self.position.hi, np.pi if self.all_headings else self.heading_hi)
 
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         p = _as_points(points, self.dim)

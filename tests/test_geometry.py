@@ -143,3 +143,17 @@ def test_workspace_and_wrap_without_periodic_dims_change_nothing():
         and ws.initial_set == LAND_GEOMETRY.initial_set
         and ws.obstacles == LAND_GEOMETRY.obstacles
     )
+
+
+def test_every_shape_has_a_bounding_box():
+    np.testing.assert_allclose(Ball((1.0, 2.0), 0.5).lo, [0.5, 1.5])
+    np.testing.assert_allclose(Ball((1.0, 2.0), 0.5).hi, [1.5, 2.5])
+    cyl = Cylinder((2.0, 4.0, 0.0), 0.5, 6.0)
+    np.testing.assert_allclose([cyl.lo, cyl.hi], [[1.5, 3.5, 0.0], [2.5, 4.5, 6.0]])
+    s0 = DUBINS_GEOMETRY.initial_set
+    np.testing.assert_allclose([s0.lo, s0.hi], [[-0.7, -0.7, -np.pi / 4], [0.7, 0.7, np.pi / 4]])
+    np.testing.assert_allclose(DUBINS_GEOMETRY.goal.lo, [5.5, 4.0, -np.pi])
+    rng = np.random.default_rng(0)
+    for shape in (Ball((1.0, 2.0), 0.5), Box((0.0, 0.0, 1.0), (1.0, 2.0, 0.5)), s0):
+        pts = shape.sample(rng, 500)
+        assert (pts >= shape.lo - 1e-12).all() and (pts <= shape.hi + 1e-12).all()
