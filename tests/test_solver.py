@@ -135,35 +135,102 @@ def test_torch_backend_matches_numba(scheme):
     assert b.backend == "torch" and a.steps == b.steps
     np.testing.assert_allclose(a.values, b.values, atol=1e-12)
     g3 = Grid.from_bounds((-2, -2, -2), (2, 2, 2), (13, 11, 9))
-
-    def f3(s):
-        return np.stack([1 - 0.5 * s[:, 1], 0.3 * s[:, 0], -0.4 * s[:, 2]], axis=1)
-
     kw3 = dict(disturbance=(0.1, 0.0, 0.05), scheme=scheme, dtype="float64")
     c = brt(g3, f3, disc((0.5, 0, 0), 0.8), 0.5, **kw3)
     d = brt(g3, f3, disc((0.5, 0, 0), 0.8), 0.5, backend="torch", **kw3)
     np.testing.assert_allclose(c.values, d.values, atol=1e-12)
 
 
-def test_parallel_stages_equal_serial(monkeypatch):
+G3 = Grid.from_bounds((-2, -2, -2), (2, 2, 2), (23, 21, 19))
+
+
+def f3(s):
+    return np.stack([1 - 0.5 * s[:, 1], 0.3 * s[:, 0], -0.4 * s[:, 2]], axis=1)
+
+
+@pytest.mark.parametrize("scheme", ["first", "eno2", "weno3", "weno5"])
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_parallel_stages_bitwise_equal_serial(scheme, dtype):
     numba = pytest.importorskip("numba")
     if numba.config.NUMBA_NUM_THREADS < 2:
         pytest.skip("numba has one thread")
-    kw = dict(disturbance=(0.1, 0.05), scheme="first", dtype="float64", save_times=[0.2])
+    kw = dict(disturbance=(0.1, 0.05), scheme=scheme, dtype=dtype, save_times=[0.2])
     one = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, threads=1, **kw)
     two = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, threads=2, **kw)
-    # (not bitwise: the serial and the parallel machine code may contract or vectorise differently)
-    np.testing.assert_allclose(one.values, two.values, atol=1e-12)
-    np.testing.assert_allclose(one.saved[0.2], two.saved[0.2], atol=1e-12)
-    # automatic mode: times serial and parallel runs and switches between them mid-solve
+    assert np.array_equal(one.values, two.values)
+    assert np.array_equal(one.saved[0.2], two.saved[0.2])
+    ball = dict(disturbance=Ball(0.1), scheme=scheme, dtype=dtype)
+    a = brt(G3, f3, disc((0.5, 0, 0), 0.8), 0.5, threads=1, **ball)
+    b = brt(G3, f3, disc((0.5, 0, 0), 0.8), 0.5, threads=2, **ball)
+    assert np.array_equal(a.values, b.values)
+
+
+def test_repeated_runs_identical_and_automatic_rule(monkeypatch):
     import verifier.solver as solver
 
+    kw = dict(disturbance=(0.1, 0.05), scheme="weno5", save_times=[0.2])
+    runs = [brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, **kw) for _ in range(2)]
+    assert np.array_equal(runs[0].values, runs[1].values)
+    # the automatic choice is a function of the problem size only
+    assert not solver.parallel_rule((61, 61), "weno5", 2)  # 61^2 * 2 * 6 = 44,652 < 200,000
+    assert solver.parallel_rule((201, 201), "weno5", 2) and not solver.parallel_rule((201, 201), "first", 2)
+    assert not solver.parallel_rule((201, 201), "weno5", 1)
+    # forced parallel in automatic mode, many short segments with a progress bar: still the same values
     monkeypatch.setattr(solver, "PARALLEL_MIN_WORK", 0)
+    monkeypatch.setattr(solver, "SEGMENT_WORK", 1)
     auto = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, progress=True, **kw)
-    np.testing.assert_allclose(one.values, auto.values, atol=1e-12)
-    np.testing.assert_allclose(one.saved[0.2], auto.saved[0.2], atol=1e-12)
+    assert np.array_equal(runs[0].values, auto.values)
+    assert np.array_equal(runs[0].saved[0.2], auto.saved[0.2])
     with pytest.raises(ValueError, match="threads"):
         brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, threads=0)
+
+
+def test_interrupt_between_segments_is_a_plain_keyboard_interrupt(monkeypatch):
+    import verifier.solver as solver
+
+    calls = []
+
+    def hook(k, n_steps):
+        calls.append(k)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(solver, "SEGMENT_WORK", 1)
+    monkeypatch.setattr(solver, "_segment_hook", hook)
+    with pytest.raises(KeyboardInterrupt) as err:
+        brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5)
+    assert err.value.__context__ is None and err.value.__cause__ is None
+    assert calls == [1, 2]
+    import signal
+
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is restored
+
+
+_SIGINT_SCRIPT = """
+import os, signal, sys, threading, time
+import numpy as np
+from verifier import Grid, brt
+g = Grid.from_bounds((-3.0, -3.0), (3.0, 3.0), (201, 201))
+f = np.stack([np.ones(g.shape), np.zeros(g.shape)], axis=-1)
+l0 = np.linalg.norm(g.points, axis=-1) - 0.5
+brt(g, f, l0, 0.05, scheme="first")  # compiled before the timer starts
+threading.Timer(0.5, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+try:
+    brt(g, f, l0, 300.0, scheme="first", threads=1)
+except KeyboardInterrupt as err:
+    print("INTERRUPTED", repr(err.__context__), repr(err.__cause__))
+    sys.exit(3)
+"""
+
+
+def test_sigint_during_compiled_loop_subprocess():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _SIGINT_SCRIPT], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 3, out.stderr[-3000:]
+    assert "INTERRUPTED None None" in out.stdout
+    assert "SystemError" not in out.stderr
 
 
 def test_torch_float32_and_progress_and_saves(capsys):

@@ -6,7 +6,8 @@ Every Runge-Kutta stage computes, for every grid node s (see ``verifier.hamilton
     dist(p) = sum_i delta_i |p_i| (box)  or  delta |p| (ball),       alpha_i = |F_i| + delta_i,
     out(s)  = a * base(s) + b * (u(s) + dt * rate(s))                (one Shu-Osher RK stage),
 
-in a single pass over the grid (one parallel region per stage, or a serial loop for small grids).
+in a single pass over the grid (one parallel region per stage, or a serial loop for small grids; both give
+bitwise equal results).
 Arrays are flat (C order); a grid "row" is a line along the last, contiguous axis, and every loop below
 runs along a row, so all memory access is unit-stride (vectorised) whatever the axis:
 
@@ -23,9 +24,10 @@ runs along a row, so all memory access is unit-stride (vectorised) whatever the 
 Ghost values follow ``verifier.boundary.ghost_value`` (extrapolate away from zero). Box and ball share one
 code path (box: dball = 0; ball: dbox = 0). The scheme is a compile-time constant (a numba literal), so each
 scheme is its own specialised, cached machine code. fastmath is on except for the no-NaN/no-Inf
-assumptions, which the finiteness check needs; error_model="numpy" removes Python's division-by-zero test,
-which would otherwise keep LLVM from vectorising the stencil loop. The time loop itself (:func:`_run`)
-is compiled too: no Python runs between stages, and nothing is allocated inside it.
+assumptions, which the finiteness check needs, and re-association (see ``_FASTMATH``);
+error_model="numpy" removes Python's division-by-zero test, which would otherwise keep LLVM from
+vectorising the stencil loop. The time loop itself (:func:`_run`) is compiled too: no Python runs between
+stages within a segment of steps, and nothing is allocated inside it.
 
 Cache note: numba's on-disk cache (cache=True) is invalidated by changes to *this* file only. After editing
 a formula in verifier/schemes/, boundary.py or hamiltonian.py, touch this file (or delete its
@@ -48,7 +50,11 @@ from verifier.schemes import SCHEME_IDS, SCHEMES
 
 __all__ = ["run_steps", "stage_arrays", "scratch_arrays"]
 
-_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+# No "reassoc": re-association is the one fast-math licence that LLVM applies differently in the serial
+# and the parallel (and in vectorised and scalar) loops of the same source, so without it both paths give
+# bitwise equal results (checked in tests/test_solver.py). "contract" (a*b+c fused) and "arcp" are local
+# rewrites of one expression, the same in any loop form.
+_FASTMATH = {"nsz", "arcp", "contract", "afn"}
 
 # error_model="numpy": x / 0 gives inf instead of raising, so no divisor test blocks vectorisation.
 _JIT = dict(fastmath=_FASTMATH, error_model="numpy", cache=True)

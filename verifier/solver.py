@@ -199,9 +199,13 @@ def brt(
         save_times: backward times tau in [0, horizon] at which to keep V(., -tau) in ``res.saved``.
         progress: show a tqdm progress bar.
         backend: "numba" (CPU default) or "torch" (default off the CPU; also runs on the CPU).
-        threads: numba backend only. None (default): automatic, a stage runs in parallel over numba's threads
-            when the grid is large enough and that is measured to be faster than one thread (re-measured
-            during the solve, so a busy machine falls back to one thread); 1: one thread; k > 1: k threads.
+        threads: numba backend only. None (default): automatic, the stages run in parallel over numba's
+            threads when the grid is large enough (:func:`parallel_rule`, a function of the grid size, the
+            dimension and the scheme only); 1: one thread; k > 1: k threads. The values do not depend on
+            it: serial and parallel runs are bitwise equal, and two runs of the same problem too.
+
+    A Ctrl-C (SIGINT) during the numba time loop stops the solve with a plain KeyboardInterrupt at the
+    end of the current segment (about 0.1 s of work).
     """
     if not isinstance(grid, Grid):
         raise ValueError(f"grid must be a verifier.Grid, got {type(grid).__name__}")
@@ -392,15 +396,88 @@ def _nonfinite_error(grid, count, first, tau, step):
 
 
 # Relative cost per node and axis of a stage for each scheme, and the work (nodes x axes x cost) above which
-# running a stage in parallel is considered at all: below it, one parallel region's start-up and barrier
-# (tens of microseconds, far more on a loaded machine) costs more than it saves.
+# a stage runs in parallel in automatic mode: below it, one parallel region's start-up and barrier (tens of
+# microseconds, far more on a loaded machine) costs more than it saves.
 _SCHEME_COST = {"first": 1.0, "eno2": 2.0, "weno3": 3.0, "weno5": 6.0}
 PARALLEL_MIN_WORK = 200_000
+# Node-stage updates per compiled segment of the time loop (about 0.1 s): the loop returns to Python between
+# segments, where a Ctrl-C is delivered and the progress bar moves. The results do not depend on it.
+SEGMENT_WORK = 1 << 24
+
+
+def parallel_rule(shape, scheme: str, n_threads: int) -> bool:
+    """Automatic mode (``threads=None``): whether the stages run in parallel, from the problem size only.
+
+    Parallel iff numba has more than one thread, the grid has at least two rows (lines along the last axis)
+    and the work per stage, nodes x dims x the scheme's relative cost (first 1, eno2 2, weno3 3, weno5 6),
+    is at least ``PARALLEL_MIN_WORK`` (200,000: e.g. weno5 from about 130^2 or 23^3 nodes, first order from
+    about 320^2). The choice never changes the result: serial and parallel stages are bitwise equal.
+    """
+    size = int(np.prod(shape))
+    rows = size // int(shape[-1])
+    work = size * len(shape) * _SCHEME_COST[scheme]
+    return n_threads > 1 and rows >= 2 and work >= PARALLEL_MIN_WORK
+
+
+def segment_steps(size: int, stages: int, n_steps: int, progress: bool) -> int:
+    """Steps per compiled segment: about ``SEGMENT_WORK`` node-stage updates (at most 1/100 of the solve
+    when a progress bar is shown), at least one."""
+    seg = max(1, SEGMENT_WORK // max(1, size * stages))
+    if progress:
+        seg = min(seg, max(1, n_steps // 100))
+    return seg
+
+
+def _segment_hook(k: int, n_steps: int) -> None:
+    """Called between compiled segments with the steps done so far (a test hook; does nothing)."""
+
+
+class _DeferredInterrupt:
+    """While active (main thread only), SIGINT sets a flag instead of raising inside compiled code; the
+    time loop checks it between segments and raises a plain KeyboardInterrupt there.
+
+    Raising from the signal handler while numba's compiled loop runs would surface, on return, as a
+    ``SystemError: ... returned a result with an exception set`` chained to the KeyboardInterrupt.
+    A SIGINT handler other than Python's default is left alone.
+    """
+
+    def __init__(self) -> None:
+        self.hit = False
+        self._previous = None
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+                self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def _handler(self, signum, frame) -> None:
+        self.hit = True
+
+    def check(self) -> None:
+        if self.hit:
+            self.hit = False
+            raise KeyboardInterrupt
+
+    def __exit__(self, *exc) -> None:
+        if self._previous is not None:
+            import signal
+
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
+        if self.hit and exc[0] is None:
+            raise KeyboardInterrupt
 
 
 def _run_numba(prob: _Problem, threads):
-    """The numba time loop, in segments; in automatic mode, serial and parallel runs are timed and compared
-    (a few steps each, again every few segments) and the faster goes on."""
+    """The numba time loop, in compiled segments of :func:`segment_steps` steps.
+
+    threads=None: :func:`parallel_rule` decides serial or parallel from the problem size; threads=k: k
+    numba threads (1 = serial). Serial and parallel give bitwise equal values.
+    """
     import numba
 
     from verifier._numba_kernels import run_steps, scratch_arrays, stage_arrays
@@ -426,65 +503,41 @@ def _run_numba(prob: _Problem, threads):
         save_flag[pos[float(t)]] = j + 1
 
     max_threads = numba.config.NUMBA_NUM_THREADS
-    n_threads = numba.get_num_threads() if threads is None else min(int(threads), max_threads)
-    work = grid.size * grid.ndim * _SCHEME_COST[prob.scheme.NAME]
-    can_par = n_threads > 1 and rows >= 2 and (threads is not None or work >= PARALLEL_MIN_WORK)
-    auto = threads is None and can_par
-    nchunks = int(min(rows, 4 * n_threads)) if can_par else 1
+    if threads is None:
+        n_threads = numba.get_num_threads()
+        parallel = parallel_rule(grid.shape, prob.scheme.NAME, n_threads)
+    else:
+        n_threads = min(int(threads), max_threads)
+        parallel = n_threads > 1 and rows >= 2
+    nchunks = int(min(rows, 4 * n_threads)) if parallel else 1
     scratch = scratch_arrays(grid.shape, prob.scheme.WIDTH, nchunks, dtype)
     n_steps = len(times) - 1
-    state = {"v": v, "u1": u1, "u2": u2}
-
-    def advance(k0, k1, parallel):
-        t0 = _time.perf_counter()
-        out = run_steps(prob.scheme.NAME, state["v"], state["u1"], state["u2"], field, dims, strides,
-                        inv_dx, a_ex, db, prob.dball, times, k0, k1, order, chk, save_flag, save_buf, scratch,
-                        parallel)
-        state["v"], state["u1"], state["u2"], failed = out
-        if failed >= 0:
-            m = int(np.flatnonzero(chk[:, 0])[0])
-            first = m * grid.shape[-1] + int(chk[m, 1])
-            raise _nonfinite_error(grid, int(chk[:, 0].sum()), first, times[failed + 1], failed + 1)
-        if prob.bar is not None:
-            prob.bar.update(k1 - k0)
-        return (_time.perf_counter() - t0) / max(k1 - k0, 1)
-
-    seg = max(1, n_steps // 100) if prob.bar is not None else n_steps
+    seg = segment_steps(v.size, order, n_steps, prob.bar is not None)
     previous = numba.get_num_threads()
-    if can_par:
+    if parallel:
         numba.set_num_threads(n_threads)
     try:
-        k = 0
-        if not auto:
+        with _DeferredInterrupt() as interrupt:
+            k = 0
             while k < n_steps:
                 k1 = min(n_steps, k + seg)
-                advance(k, k1, can_par)
+                v, u1, u2, failed = run_steps(prob.scheme.NAME, v, u1, u2, field, dims, strides, inv_dx, a_ex,
+                                              db, prob.dball, times, k, k1, order, chk, save_flag, save_buf,
+                                              scratch, parallel)
+                if failed >= 0:
+                    m = int(np.flatnonzero(chk[:, 0])[0])
+                    first = m * grid.shape[-1] + int(chk[m, 1])
+                    raise _nonfinite_error(grid, int(chk[:, 0].sum()), first, times[failed + 1], failed + 1)
+                if prob.bar is not None:
+                    prob.bar.update(k1 - k)
                 k = k1
-        else:
-            probe = max(1, min(3, n_steps // 60))
-            seg = max(probe, min(seg, n_steps // 10))
-            est = {}
-            for mode in (True, False, True):  # the first parallel probe also starts the thread pool
-                if k < n_steps:
-                    k1 = min(n_steps, k + probe)
-                    est[mode] = advance(k, k1, mode)
-                    k = k1
-            count = 0
-            while k < n_steps:
-                mode = min(est, key=est.get)
-                k1 = min(n_steps, k + seg)
-                est[mode] = advance(k, k1, mode)
-                k = k1
-                count += 1
-                if count % 3 == 0 and k < n_steps:  # re-measure the other mode: the machine's load changes
-                    k1 = min(n_steps, k + probe)
-                    est[not mode] = advance(k, k1, not mode)
-                    k = k1
+                interrupt.check()
+                _segment_hook(k, n_steps)
     finally:
         numba.set_num_threads(previous)
     for j, t in enumerate(save_list):
         prob.saved[float(t)] = save_buf[j].reshape(grid.shape).copy()
-    return state["v"].reshape(grid.shape).copy()
+    return v.reshape(grid.shape).copy()
 
 
 def _run_torch(prob: _Problem, device):
