@@ -207,7 +207,14 @@ def test_coverage_matches_hand_computation():
     d = np.array([[1.0, 1.0], [1.0, 2.0], [0.5, 0.5], [1.0, 1.0]])
     r = np.array([[0.5, -0.9], [1.5, 0.0], [0.1, 0.2], [0.0, 0.0]])
     c = eb.coverage(d, r, episodes=np.array([0, 0, 1, 1]))
-    assert c == {"steps": 4, "step_coverage": 0.75, "max_ratio": 1.5, "episodes": 2, "episode_coverage": 0.5}
+    assert c == {
+        "steps": 4,
+        "step_coverage": 0.75,
+        "max_ratio": 1.5,
+        "mean_d": [0.875, 1.125],
+        "episodes": 2,
+        "episode_coverage": 0.5,
+    }
 
 
 def test_local_bound_file_names_its_model_and_refuses_another(tmp_path):

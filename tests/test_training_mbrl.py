@@ -1,5 +1,6 @@
 """Algorithm 1 on a tiny budget, and the collect / train-model / train-policy commands."""
 
+import json
 import warnings
 from dataclasses import replace
 
@@ -25,7 +26,7 @@ def _quiet():
         yield
 
 
-def test_two_iterations_append_policy_data_and_retrain(tmp_path):
+def test_two_iterations_append_policy_data_and_retrain(tmp_path, capsys, monkeypatch):
     config = MBRLConfig(
         env_id=ENV,
         samples=120,
@@ -47,6 +48,38 @@ def test_two_iterations_append_policy_data_and_retrain(tmp_path):
     assert TransitionData.load(tmp_path / "iter1" / "data.npz").source == "random+policy"
     assert (tmp_path / "mbrl_report.json").is_file()
     assert report.final.samples == 180
+    # closed-loop calibration from the second iteration on, one bound file per checkpoint
+    assert not (tmp_path / "error_bound_policy_ep2.json").exists()
+    closed = tmp_path / "iter1" / "error_bound_policy_ep2.json"
+    assert report.iterations[0].closed_loop == {} and set(report.final.closed_loop) == {"policy_ep2"}
+    model = LearnedModel.load(tmp_path / "iter1" / "model.pt")
+    bound = eb.load(closed, "local_episode")  # finds iter1/model.pt by name and hash
+    assert bound.source == "closed-loop" and bound.coverage["episodes"] == 60
+    s = np.zeros((3, 2))
+    np.testing.assert_allclose(bound.at(s, np.zeros((3, 2))), bound.q * model.sigma(s, np.zeros((3, 2))))
+    # the calibrate command: S0 starts, a held-out split, coverage of error_bound.json's bounds beside it
+    from verifier.cli import main
+
+    args = ["calibrate", "--run", str(tmp_path / "iter1"), "--policy", "policy_ep2.zip", "--seed", "3"]
+    assert main([*args, "--episodes", "40", "--out", str(tmp_path / "b.json")]) == 0
+    out = capsys.readouterr().out
+    assert "28 episodes" in out and "12 held out" in out and "local_episode" in out and "held-out" in out
+    payload = json.loads((tmp_path / "b.json").read_text())
+    assert payload["model_file"] == "iter1/model.pt" and set(payload["bounds"]) == set(eb.KINDS)
+    assert set(payload["reference_coverage"]["coverage"]) == {"3sigma", "local"}  # 36 val: no conformal
+    with pytest.raises(SystemExit, match="needs at least"):
+        main([*args, "--episodes", "20", "--out", str(tmp_path / "c.json")])
+    # --report: starts only in the report's S_safe (here: a stand-in report, S_safe = the half x > 0)
+    from verifier.verify import SafetyReport
+
+    class HalfSafe:
+        def is_safe_start(self, states, geometry=None):
+            return states[:, 0] > 0
+
+    monkeypatch.setattr(SafetyReport, "load", classmethod(lambda cls, path: HalfSafe()))
+    assert main([*args, "--episodes", "40", "--report", "r.json", "--out", str(tmp_path / "d.json")]) == 0
+    assert "starts from S_safe of r.json" in capsys.readouterr().out
+    assert json.loads((tmp_path / "d.json").read_text())["calibration"]["starts"] == "S_safe of r.json"
 
 
 def test_cli_collect_train_model_train_policy(tmp_path, capsys, monkeypatch):

@@ -200,10 +200,75 @@ def cmd_train_policy(args: argparse.Namespace) -> int:
     return 130 if report.interrupted else 0
 
 
+# -------------------------------------------------------------------- calibrate
+def _coverage_line(kind: str, bound: Any) -> str:
+    c = bound.coverage or {}
+    nan = float("nan")
+    q = f" q={bound.q:.2f}" if bound.q is not None else ""
+    return (
+        f"  {kind:<13}{q} d_max {_fmt(bound.d)} mean d {_fmt(c.get('mean_d', []))} | held-out: steps "
+        f"{c.get('step_coverage', nan):.1%}, episodes {c.get('episode_coverage', nan):.1%}, "
+        f"max |r|/d {c.get('max_ratio', nan):.2f}"
+    )
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from training.calibration import CalibrationConfig, bound_file_for, calibrate_policy, save_result
+    from training.envs import make_env
+    from training.model import LearnedModel
+    from training.policy import load_policy
+
+    torch.set_num_threads(args.threads)
+    run = Path(args.run)
+    model_path = Path(args.model) if args.model else run / "model.pt"
+    if not model_path.is_file():
+        raise SystemExit(f"error: model file not found: {model_path} (train one: safe-nav train-model)")
+    model = LearnedModel.load(model_path)
+    policy_path = Path(args.policy)
+    if not policy_path.is_absolute() and not policy_path.exists():
+        policy_path = run / policy_path
+    policy = load_policy(policy_path, env_id=model.env_id)
+    env = make_env(model.env_id)
+    accept, starts_from = None, "S0"
+    if args.report:
+        from verifier.verify import SafetyReport  # the CLI sits on top of every package
+
+        report = SafetyReport.load(args.report)
+        geometry = env.unwrapped.geometry
+
+        def accept(states: np.ndarray) -> np.ndarray:
+            return report.is_safe_start(states, geometry=geometry)
+
+        starts_from = f"S_safe of {args.report}"
+    config = CalibrationConfig(episodes=args.episodes, holdout_fraction=args.holdout, alpha=args.alpha)
+    t0 = time.perf_counter()
+    try:
+        result = calibrate_policy(model, policy, env, np.random.default_rng(args.seed), config, accept)
+    except ValueError as err:
+        raise SystemExit(f"error: {err}") from err
+    finally:
+        env.close()
+    out = Path(args.out) if args.out else run / bound_file_for(policy_path)
+    extra = {"seed": args.seed, "alpha": args.alpha, "holdout_fraction": args.holdout, "starts": starts_from}
+    save_result(out, result, model, model_path, policy_path, extra, run / "error_bound.json")
+    s = result.summary()
+    print(
+        f"calibrate: {policy_path.name} on {model.env_id}, {s['calibration_episodes']} episodes "
+        f"({s['calibration_steps']} steps) for calibration, {s['holdout_episodes']} held out, starts from "
+        f"{starts_from}, outcomes {s['outcomes']} -> {out} | {time.perf_counter() - t0:.1f}s"
+    )
+    for kind, bound in result.bounds.items():
+        print(_coverage_line(kind, bound))
+    return 0
+
+
 # -------------------------------------------------------------------- mbrl
 def cmd_mbrl(args: argparse.Namespace) -> int:
     from training.agent import PolicyConfig
     from training.mbrl import MBRLConfig, run_mbrl
+    from training.model import ModelConfig
 
     torch.set_num_threads(args.threads)
     out = _out(args)
@@ -213,6 +278,8 @@ def cmd_mbrl(args: argparse.Namespace) -> int:
         iterations=args.iterations,
         policy_samples=args.policy_samples,
         seed=args.seed,
+        calibration_episodes=args.calibration_episodes,
+        model=ModelConfig(ensemble=args.ensemble),
         policy=replace(PolicyConfig(), episodes=args.episodes, threads=args.threads),
     )
     report = run_mbrl(config, out, progress=not args.no_progress)
@@ -226,6 +293,13 @@ def cmd_mbrl(args: argparse.Namespace) -> int:
             f"success {it.real_eval['success_rate']:.0%}, "
             f"collisions/episode {it.real_eval['collision_rate']:.2f}"
         )
+        for stem, cl in it.closed_loop.items():
+            cov = cl["coverage"].get("local_episode") or {}
+            print(
+                f"  closed-loop bound {cl['file']}: local_episode held-out coverage of steps "
+                f"{cov.get('step_coverage', float('nan')):.1%}, of episodes "
+                f"{cov.get('episode_coverage', float('nan')):.1%} ({stem})"
+            )
     return 0
 
 
@@ -304,12 +378,36 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--eval-starts", type=int, default=50, help="S0 starts for the final evaluation")
     p.set_defaults(func=cmd_train_policy)
 
+    p = subparsers.add_parser(
+        "calibrate", help="calibrate the error bound on a policy's closed-loop transitions in the real env"
+    )
+    p.add_argument("--run", required=True, help="run folder with model.pt (and error_bound.json)")
+    p.add_argument("--policy", required=True, help="policy zip (a path, or a name in the run folder)")
+    p.add_argument("--episodes", type=_positive, default=200, help="episodes from S0 (default 200)")
+    p.add_argument("--seed", type=int, default=0, help="seed of starts and split (default 0)")
+    p.add_argument("--alpha", type=float, default=0.05, help="conformal level (default 0.05)")
+    p.add_argument("--holdout", type=float, default=0.3, help="share of episodes held out (default 0.3)")
+    p.add_argument("--report", default=None, help="verifier report.json: start only in its S_safe")
+    p.add_argument("--model", default=None, help="model file (default <run>/model.pt)")
+    p.add_argument("--out", default=None, help="bound file (default <run>/error_bound_<policy stem>.json)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.set_defaults(func=cmd_calibrate)
+
     p = subparsers.add_parser("mbrl", help="Algorithm 1: data, model, policy, then k-1 policy-data rounds")
     _common(p, "random transitions of iteration 0 (default 1000)")
     p.add_argument("--iterations", type=int, default=1, help="model/policy rounds (default 1, the paper)")
     p.add_argument("--policy-samples", type=int, default=1000, help="policy transitions per further round")
     p.add_argument(
         "--episodes", type=_episodes, default=(100, 300, 600), help="checkpoints (default 100,300,600)"
+    )
+    p.add_argument(
+        "--ensemble", type=_positive, default=DEFAULT_ENSEMBLE, help=f"ensemble (default {DEFAULT_ENSEMBLE})"
+    )
+    p.add_argument(
+        "--calibration-episodes",
+        type=_positive,
+        default=200,
+        help="real-env episodes per checkpoint for the closed-loop bound, from iteration 1 on (default 200)",
     )
     p.set_defaults(func=cmd_mbrl)
 

@@ -89,7 +89,7 @@ class ErrorBound:
     q: float | None = None
     n_episodes: int | None = None
     model_hash: str | None = None
-    coverage: dict[str, float] | None = None
+    coverage: dict[str, Any] | None = None
     model: Any = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -334,11 +334,12 @@ def compute_bounds(
 
 def coverage(
     bound_values: np.ndarray, residuals: np.ndarray, episodes: np.ndarray | None = None
-) -> dict[str, float]:
+) -> dict[str, Any]:
     """How a bound covers held-out residuals: ``bound_values`` is ``d`` at each held-out pair (``.at``).
 
     Returns ``steps`` (count), ``step_coverage`` (share of transitions with ``|r_i| <= d_i`` for every i),
-    ``max_ratio`` (the largest ``|r_i| / d_i``: > 1 where a step is not covered), and with ``episodes``
+    ``max_ratio`` (the largest ``|r_i| / d_i``: > 1 where a step is not covered), ``mean_d`` (per dimension
+    the mean of d over the pairs: how tight the bound is there), and with ``episodes``
     ``episodes`` (count) and ``episode_coverage`` (share of episodes with every step covered).
     """
     r = _check(residuals)
@@ -348,10 +349,11 @@ def coverage(
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(np.abs(r) == 0, 0.0, np.abs(r) / d).max(axis=1)
     ok = ratio <= 1.0
-    out: dict[str, float] = {
+    out: dict[str, Any] = {
         "steps": int(len(r)),
         "step_coverage": float(ok.mean()),
         "max_ratio": float(ratio.max()),
+        "mean_d": [float(x) for x in d.mean(axis=0)],
     }
     if episodes is not None:
         worst = episode_scores(ratio, episodes)

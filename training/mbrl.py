@@ -6,10 +6,15 @@ current policy in the real env from S0, appends them (D(k) = D(k-1) ∪ ξ), rel
 retrains the policy from scratch on it. ``iterations=1`` is what the paper's experiments do (one model
 on random data, policies sampled after 100, 300 and 600 episodes).
 
+Error bounds: every iteration writes error_bound.json, calibrated on the model's validation split. From
+iteration ``closed_loop_from`` (default 1, the second) on, each policy checkpoint is also rolled out in
+the real env from S0 (``calibration_episodes`` fresh episodes, never added to the training data) and
+gets its closed-loop bound file ``error_bound_<checkpoint stem>.json`` (``training.calibration``).
+
 Files (``out_dir`` is a run folder, e.g. ``runs/SafeLandNav-v0/n1000-seed0``)::
 
     data.npz  model.pt  error_bound.json  model_report.json  policy_ep100.zip ...  policy_report.json
-    iter1/{data.npz, model.pt, ...}        # iteration 1, when iterations > 1; and so on
+    iter1/{data.npz, model.pt, ..., error_bound_policy_ep100.json ...}   # iteration 1, and so on
     mbrl_report.json
 """
 
@@ -21,15 +26,17 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from training import error_bound as eb
 from training.agent import PolicyConfig, evaluate_model, evaluate_real, initial_states, train_policy
+from training.calibration import CalibrationConfig, bound_file_for, calibrate_policy, save_result
 from training.data import TransitionData, collect_policy, collect_random
-from training.envs import env_spec
+from training.envs import env_spec, make_env
 from training.io import atomic_write_json
 from training.model import LearnedModel, ModelConfig, train_model
-from training.policy import SB3StatePolicy
+from training.policy import SB3StatePolicy, load_policy
 
 
 @dataclass(frozen=True)
@@ -42,6 +49,8 @@ class MBRLConfig:
     alpha: float = 0.05
     eval_starts: int = 50
     seed: int = 0
+    closed_loop_from: int | None = 1
+    calibration_episodes: int = 200
     model: ModelConfig = field(default_factory=ModelConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
 
@@ -60,6 +69,7 @@ class IterationReport:
     model_eval: dict[str, float]
     real_eval: dict[str, float]
     seconds: dict[str, float]
+    closed_loop: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
 @dataclass
@@ -98,6 +108,29 @@ def fit_and_save_model(
     return model, bounds, summary
 
 
+def calibrate_checkpoints(
+    model: LearnedModel, folder: Path, checkpoints: dict[int, str], config: MBRLConfig, seed: int
+) -> dict[str, dict[str, Any]]:
+    """Closed-loop bound files for every checkpoint; returns file name and held-out coverage per checkpoint.
+
+    The starts and the split come from their own generator (``seed`` and the checkpoint's episode count),
+    apart from the data collection's."""
+    out: dict[str, dict[str, Any]] = {}
+    calib = CalibrationConfig(episodes=config.calibration_episodes, alpha=config.alpha)
+    env = make_env(config.env_id)
+    try:
+        for episodes, path in sorted(checkpoints.items()):
+            policy = load_policy(path, env_id=config.env_id)
+            rng = np.random.default_rng(np.random.SeedSequence([seed, episodes, 2]))
+            result = calibrate_policy(model, policy, env, rng, calib)
+            name = bound_file_for(path)
+            save_result(folder / name, result, model, folder / "model.pt", path, {"seed": seed}, None)
+            out[Path(path).stem] = {"file": name, "coverage": result.summary()["coverage"]}
+    finally:
+        env.close()
+    return out
+
+
 def run_mbrl(config: MBRLConfig, out_dir: str | os.PathLike[str], progress: bool = False) -> MBRLReport:
     """Run Algorithm 1 (see the module docstring); returns the per-iteration report (also as JSON)."""
     if config.iterations < 1:
@@ -130,6 +163,10 @@ def run_mbrl(config: MBRLConfig, out_dir: str | os.PathLike[str], progress: bool
         agent, prep = train_policy(model, folder, config.policy, seed=seed_k, spec=spec, progress=progress)
         atomic_write_json(folder / "policy_report.json", asdict(prep))
         t3 = time.perf_counter()
+        closed_loop: dict[str, dict[str, Any]] = {}
+        if config.closed_loop_from is not None and k >= config.closed_loop_from:
+            closed_loop = calibrate_checkpoints(model, folder, prep.checkpoints, config, seed_k)
+        t4 = time.perf_counter()
         policy = SB3StatePolicy(agent, env_id=config.env_id)
         m_eval = evaluate_model(policy, model, starts, spec)
         r_eval = evaluate_real(policy, config.env_id, starts)
@@ -146,7 +183,8 @@ def run_mbrl(config: MBRLConfig, out_dir: str | os.PathLike[str], progress: bool
                 policy_episodes=prep.episodes,
                 model_eval=asdict(m_eval),
                 real_eval=asdict(r_eval),
-                seconds={"collect": t1 - t0, "model": t2 - t1, "policy": t3 - t2},
+                seconds={"collect": t1 - t0, "model": t2 - t1, "policy": t3 - t2, "calibrate": t4 - t3},
+                closed_loop=closed_loop,
             )
         )
         if prep.interrupted:

@@ -1,0 +1,315 @@
+"""Closed-loop calibration of the modeling-error bound on a controller's own transitions.
+
+A bound calibrated on the model's validation split (random actions over the arena) says nothing about the
+states and actions a trained controller visits: there the model may err more (distribution shift). This
+module rolls the controller out in the real environment and calibrates the bound on those transitions:
+
+1. ``sample_starts``: i.i.d. starts from S0 (optionally only those an ``accept`` test keeps, e.g. S_safe of
+   a previous verifier report).
+2. ``rollout``: all episodes stepped together with the env's batched ``true_step`` (equal to the simulator
+   in free space) and ``process_actions`` (the action clipping of ``step``); an episode stops after the step
+   that ends in a collision, in the goal or outside the arena, or at the time limit. That last transition
+   is kept: it is what the free-space model must predict to tell whether C is reached.
+3. ``calibrate``: split the episodes into calibration and held-out ones (whole episodes, seeded); the
+   residuals ``r = Δŝ - Δs`` and σ(s, a) of the calibration episodes give the four bound kinds
+   (``training.error_bound``: 3sigma, conformal, local, local_episode); each bound's coverage is measured
+   on the held-out episodes only (share of steps covered, share of whole episodes covered, largest
+   ``|r_i| / d_i``) and stored with it.
+
+Episodes are exchangeable when their starts are i.i.d. and the controller and the env are fixed: then
+``local_episode`` has ``P(every step of a fresh episode covered) >= 1 - alpha``. These transitions are
+never added to the model's training data (the rollouts are drawn here, with their own generator).
+Everything is a function of arrays and a ``numpy.random.Generator``; nothing global.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from training import error_bound as eb
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    """``episodes`` rolled out (calibration + held-out); ``holdout_fraction`` of them (at least one) are
+    kept for the coverage check only; ``max_steps`` None: the env's time limit."""
+
+    episodes: int = 200
+    holdout_fraction: float = 0.3
+    alpha: float = 0.05
+    max_steps: int | None = None
+
+
+@dataclass
+class Rollouts:
+    """Transitions of closed-loop episodes, flat: ``states``/``deltas`` (N, n), ``actions`` (N, m) as the env
+    executed them, ``episode`` (N,) the episode id (0 .. K-1), ``step`` (N,) the step in the episode.
+    ``starts`` (K, n); ``outcomes``: episodes ending in collision, goal, out_of_arena, time_limit."""
+
+    states: np.ndarray
+    actions: np.ndarray
+    deltas: np.ndarray
+    episode: np.ndarray
+    step: np.ndarray
+    starts: np.ndarray
+    outcomes: dict[str, int] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.states)
+
+    @property
+    def n_episodes(self) -> int:
+        return len(self.starts)
+
+    def select(self, episodes: np.ndarray) -> Rollouts:
+        """The transitions of the given episode ids, renumbered 0 .. len(episodes)-1 in the given order."""
+        ids = np.asarray(episodes, dtype=np.int64).reshape(-1)
+        new_id = np.full(self.n_episodes, -1, dtype=np.int64)
+        new_id[ids] = np.arange(len(ids))
+        keep = new_id[self.episode] >= 0
+        return Rollouts(
+            self.states[keep],
+            self.actions[keep],
+            self.deltas[keep],
+            new_id[self.episode[keep]],
+            self.step[keep],
+            self.starts[ids],
+        )
+
+
+def sample_starts(
+    geometry: Any,
+    rng: np.random.Generator,
+    count: int,
+    accept: Callable[[np.ndarray], np.ndarray] | None = None,
+    max_draws: int | None = None,
+) -> np.ndarray:
+    """``count`` i.i.d. starts from ``geometry.initial_set`` (S0); with ``accept`` ((M, n) -> (M,) bools) only
+    accepted ones (rejection sampling: i.i.d. from S0 restricted to the accepted part)."""
+    if count < 1:
+        raise ValueError(f"count must be >= 1, got {count}")
+    if accept is None:
+        return np.asarray(geometry.initial_set.sample(rng, count), dtype=np.float64)
+    limit = max_draws if max_draws is not None else 200 * count
+    out: list[np.ndarray] = []
+    have = drawn = 0
+    while have < count and drawn < limit:
+        batch = np.asarray(geometry.initial_set.sample(rng, 2 * count), dtype=np.float64)
+        drawn += len(batch)
+        kept = batch[np.asarray(accept(batch), dtype=bool)]
+        out.append(kept)
+        have += len(kept)
+    if have < count:
+        raise ValueError(
+            f"only {have} of {drawn} starts drawn from S0 were accepted ({count} needed): the accepted set "
+            "(S_safe?) is empty or tiny; calibrate from all of S0 instead (no report)"
+        )
+    return np.concatenate(out)[:count]
+
+
+def rollout(
+    policy: Callable[[np.ndarray], np.ndarray],
+    true_step: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    geometry: Any,
+    starts: np.ndarray,
+    max_steps: int,
+    process_actions: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> Rollouts:
+    """Run ``policy`` (batched ``StatePolicy``) from every start at once in the dynamics ``true_step``.
+
+    Per step and episode: ``a = process_actions(policy(s))``, ``s' = true_step(s, a)``; the episode ends
+    after the step where ``s'`` is in collision, in the goal or outside the arena, or after ``max_steps``.
+    """
+    s = np.array(starts, dtype=np.float64, ndmin=2)
+    if s.ndim != 2 or s.shape[1] != geometry.dim:
+        raise ValueError(f"starts must have shape (K, {geometry.dim}), got {s.shape}")
+    if max_steps < 1:
+        raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+    active = np.arange(len(s))
+    cols: dict[str, list[np.ndarray]] = {k: [] for k in ("states", "actions", "deltas", "episode", "step")}
+    outcomes = dict.fromkeys(("collision", "goal", "out_of_arena", "time_limit"), 0)
+    for t in range(max_steps):
+        states = s[active]
+        actions = np.asarray(policy(states), dtype=np.float64)
+        if process_actions is not None:
+            actions = np.asarray(process_actions(actions), dtype=np.float64)
+        nxt = np.asarray(true_step(states, actions), dtype=np.float64)
+        for key, value in (
+            ("states", states),
+            ("actions", actions),
+            ("deltas", nxt - states),
+            ("episode", active),
+            ("step", np.full(len(active), t)),
+        ):
+            cols[key].append(value)
+        collision = np.asarray(geometry.in_collision(nxt), dtype=bool)
+        out = ~np.asarray(geometry.in_arena(nxt), dtype=bool) & ~collision
+        goal = np.asarray(geometry.in_goal(nxt), dtype=bool) & ~collision & ~out
+        outcomes["collision"] += int(collision.sum())
+        outcomes["out_of_arena"] += int(out.sum())
+        outcomes["goal"] += int(goal.sum())
+        s[active] = nxt
+        active = active[~(collision | out | goal)]
+        if len(active) == 0:
+            break
+    outcomes["time_limit"] = int(len(active))
+    flat = {k: np.concatenate(v) for k, v in cols.items()}
+    order = np.lexsort((flat["step"], flat["episode"]))  # episode by episode, steps in order
+    return Rollouts(
+        flat["states"][order],
+        flat["actions"][order],
+        flat["deltas"][order],
+        flat["episode"][order].astype(np.int64),
+        flat["step"][order].astype(np.int64),
+        np.array(starts, dtype=np.float64, ndmin=2),
+        outcomes,
+    )
+
+
+def split_episodes(
+    n_episodes: int, holdout_fraction: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """A seeded split of ``range(n_episodes)`` into (calibration, held-out) ids; at least one held out."""
+    if not 0.0 < holdout_fraction < 1.0:
+        raise ValueError(f"holdout_fraction must be in (0, 1), got {holdout_fraction}")
+    if n_episodes < 2:
+        raise ValueError(f"need at least 2 episodes to keep some held out, got {n_episodes}")
+    perm = rng.permutation(n_episodes)
+    n_hold = min(max(1, int(round(holdout_fraction * n_episodes))), n_episodes - 1)
+    return np.sort(perm[n_hold:]), np.sort(perm[:n_hold])
+
+
+def _predict_sigma(model: Any, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    if hasattr(model, "predict_with_sigma"):
+        return model.predict_with_sigma(states, actions)
+    return model.predict(states, actions), model.sigma(states, actions)
+
+
+def measure(bound: eb.ErrorBound, model: Any, rollouts: Rollouts) -> dict[str, Any]:
+    """``eb.coverage`` of ``bound`` on ``rollouts`` (residuals of ``model``; σ from ``model`` if local)."""
+    pred = model.predict(rollouts.states, rollouts.actions)
+    values = (bound.with_model(model) if bound.is_local else bound).at(rollouts.states, rollouts.actions)
+    return eb.coverage(values, pred - rollouts.deltas, rollouts.episode)
+
+
+@dataclass
+class CalibrationResult:
+    """The bounds (kind -> ``ErrorBound`` with ``source="closed-loop"`` and its held-out ``coverage``), and
+    the calibration and held-out episodes."""
+
+    bounds: dict[str, eb.ErrorBound]
+    calibration: Rollouts = field(repr=False)
+    holdout: Rollouts = field(repr=False)
+    outcomes: dict[str, int] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "calibration_episodes": self.calibration.n_episodes,
+            "calibration_steps": len(self.calibration),
+            "holdout_episodes": self.holdout.n_episodes,
+            "holdout_steps": len(self.holdout),
+            "outcomes": dict(self.outcomes),
+            "coverage": {k: b.coverage for k, b in self.bounds.items()},
+        }
+
+
+def calibrate(
+    model: Any,
+    rollouts: Rollouts,
+    rng: np.random.Generator,
+    alpha: float = 0.05,
+    holdout_fraction: float = 0.3,
+) -> CalibrationResult:
+    """Bounds of every kind from the calibration episodes, coverage measured on the held-out ones.
+
+    ``model``: a ``DynamicsModel`` with ``sigma`` (and ``weights_hash``, recorded in the bounds). Raises
+    ValueError when there are too few calibration transitions or episodes for alpha (3sigma needs 2,
+    conformal ``ceil(n_dims / alpha) - 1``, local ``ceil(1 / alpha) - 1`` steps, local_episode as many
+    episodes).
+    """
+    cal_ids, hold_ids = split_episodes(rollouts.n_episodes, holdout_fraction, rng)
+    cal, hold = rollouts.select(cal_ids), rollouts.select(hold_ids)
+    pred, sigma = _predict_sigma(model, cal.states, cal.actions)
+    residuals = pred - cal.deltas
+    h = model.weights_hash() if hasattr(model, "weights_hash") else None
+    bounds = {
+        "3sigma": replace(eb.three_sigma(residuals, "closed-loop"), model_hash=h),
+        "conformal": replace(eb.conformal(residuals, alpha, "closed-loop"), model_hash=h),
+        "local": eb.local(residuals, sigma, alpha, None, "closed-loop", h),
+        "local_episode": eb.local(residuals, sigma, alpha, cal.episode, "closed-loop", h),
+    }
+    bounds = {k: replace(b, n_episodes=cal.n_episodes) for k, b in bounds.items()}
+    bounds = {k: replace(b, coverage=measure(b, model, hold)) for k, b in bounds.items()}
+    return CalibrationResult(bounds, cal, hold, dict(rollouts.outcomes))
+
+
+def calibrate_policy(
+    model: Any,
+    policy: Callable[[np.ndarray], np.ndarray],
+    env: Any,
+    rng: np.random.Generator,
+    config: CalibrationConfig | None = None,
+    accept_start: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> CalibrationResult:
+    """``sample_starts`` + ``rollout`` in ``env`` (a SafeNav env: its unwrapped ``geometry``, ``true_step``
+    and ``process_actions``) + ``calibrate``."""
+    config = config or CalibrationConfig()
+    unwrapped = getattr(env, "unwrapped", env)
+    geometry = unwrapped.geometry
+    starts = sample_starts(geometry, rng, config.episodes, accept_start)
+    steps = config.max_steps or int(geometry.max_episode_steps)
+    process = getattr(unwrapped, "process_actions", None)
+    rolls = rollout(policy, unwrapped.true_step, geometry, starts, steps, process)
+    return calibrate(model, rolls, rng, config.alpha, config.holdout_fraction)
+
+
+# -------------------------------------------------------------------- files
+def bound_file_for(policy_path: str | os.PathLike[str]) -> str:
+    """The closed-loop bound file of a policy: ``error_bound_<policy stem>.json``."""
+    return f"error_bound_{Path(policy_path).stem}.json"
+
+
+def save_result(
+    path: str | os.PathLike[str],
+    result: CalibrationResult,
+    model: Any,
+    model_path: str | os.PathLike[str],
+    policy_path: str | os.PathLike[str],
+    extra: dict[str, Any] | None = None,
+    reference: str | os.PathLike[str] | None = None,
+) -> Path:
+    """Write ``result`` as a bound file (``training.error_bound.save``) naming the model (relative path) and
+    its hash and the policy; ``extra`` goes into its "calibration" entry. With ``reference`` (a bound file
+    such as error_bound.json) the coverage of that file's bounds on the same held-out episodes is stored
+    too, under "reference_coverage" (kinds calibrated for another model are skipped)."""
+    from training.envs import KNOWN_GEOMETRIES
+
+    path = Path(path)
+    summary = result.summary()
+    summary.pop("coverage")  # stored with each bound
+    info: dict[str, Any] = {"policy_file": Path(policy_path).name, "calibration": summary | dict(extra or {})}
+    if reference is not None and Path(reference).is_file():
+        ref: dict[str, Any] = {}
+        for kind in eb.KINDS:
+            try:
+                bound = eb.load(reference, kind, env_id=model.env_id, model=model)
+            except ValueError:
+                continue
+            ref[kind] = measure(bound, model, result.holdout)
+        info["reference_coverage"] = {"file": Path(reference).name, "coverage": ref}
+    geometry = KNOWN_GEOMETRIES.get(model.env_id)
+    return eb.save(
+        path,
+        result.bounds,
+        env_id=model.env_id,
+        state_names=geometry.state_names if geometry is not None else None,
+        model_file=os.path.relpath(Path(model_path).resolve(), path.parent.resolve()),
+        model_hash=model.weights_hash(),
+        extra=info,
+    )
