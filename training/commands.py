@@ -143,7 +143,7 @@ def cmd_train_model(args: argparse.Namespace) -> int:
             else f", conformal: too few validation residuals for alpha={args.alpha:g}"
         )
         + (f", local q={loc.q:.2f} (max {_fmt(loc.d)})" if loc else "")
-        + f" | {summary['epochs_run']} epochs, {summary['seconds']:.1f}s"
+        + f" | {summary['epochs_run']} epochs, {summary['seconds']:.1f}s ({summary['cpu_seconds']:.1f}s CPU)"
     )
     return 0
 

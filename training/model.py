@@ -152,7 +152,8 @@ class ModelConfig:
     member trains on a bootstrap resample of the training split (else on the whole split, differing only
     in its initial weights). ``member_epochs``: with E > 1, at most this many epochs per member (None:
     ``epochs``), which bounds the cost to about E · member_epochs L-BFGS epochs. ``sigma_floor``: the
-    floor of σ as a share of the training residual std.
+    floor of σ as a share of the training residual std (0.3: on SafeLandNav closed-loop data it gave a
+    tighter per-episode local bound than 0.03 or 0.1 at the same held-out coverage).
     """
 
     hidden: tuple[int, ...] = (64, 64)
@@ -172,7 +173,7 @@ class ModelConfig:
     ensemble: int = 1
     bootstrap: bool = True
     member_epochs: int | None = 60
-    sigma_floor: float = 0.1
+    sigma_floor: float = 0.3
 
 
 @dataclass
