@@ -245,3 +245,10 @@ def test_local_bound_file_names_its_model_and_refuses_another(tmp_path):
         eb.load(path, "local")
     payload = json.loads(path.read_text())
     assert payload["model_file"] == "model.pt" and payload["bounds"]["local"]["q"] == bounds["local"].q
+
+
+def test_path_for_prefers_the_policy_s_closed_loop_file(tmp_path):
+    assert eb.path_for(tmp_path, "policy_ep600.zip") == tmp_path / "error_bound.json"
+    (tmp_path / "error_bound_policy_ep600.json").write_text("{}")
+    assert eb.path_for(tmp_path, tmp_path / "policy_ep600.zip") == tmp_path / "error_bound_policy_ep600.json"
+    assert eb.path_for(tmp_path) == tmp_path / "error_bound.json"

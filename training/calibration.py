@@ -270,9 +270,7 @@ def calibrate_policy(
 
 
 # -------------------------------------------------------------------- files
-def bound_file_for(policy_path: str | os.PathLike[str]) -> str:
-    """The closed-loop bound file of a policy: ``error_bound_<policy stem>.json``."""
-    return f"error_bound_{Path(policy_path).stem}.json"
+bound_file_for = eb.policy_bound_name  # error_bound_<policy stem>.json
 
 
 def save_result(

@@ -1,4 +1,4 @@
-"""``safe-nav collect | train-model | train-policy | mbrl``: the training commands of the CLI.
+"""``safe-nav collect | train-model | train-policy | calibrate | mbrl``: the training commands of the CLI.
 
 Run folder (``--out``, default ``runs/<env>/n<samples>-seed<seed>``)::
 
@@ -9,6 +9,9 @@ Run folder (``--out``, default ``runs/<env>/n<samples>-seed<seed>``)::
     model_report.json   validation MSE, std and max |residual| per dimension, epochs, seconds
     policy_ep100.zip    SB3 SAC checkpoints after 100, 300, 600 episodes in the learnt model (train-policy)
     policy_report.json  episodes, timesteps, seconds, returns; evaluation in the learnt model and the real env
+    error_bound_policy_ep600.json
+                        bounds calibrated on that policy's closed-loop transitions in the real env, all four
+                        kinds with their coverage on held-out episodes (calibrate; mbrl from iteration 1 on)
 
 Each command reuses what the folder already holds (train-policy trains a model first when model.pt is
 missing, train-model collects data first when data.npz is missing or too small).
@@ -311,10 +314,14 @@ def run_pipeline(
     seed: int = 0,
     threads: int | None = 1,
     progress: bool = True,
+    ensemble: int = 1,
 ) -> Any:
-    """collect + train-model + train-policy into ``run`` (one Algorithm-1 iteration); prints a summary."""
+    """collect + train-model + train-policy into ``run`` (one Algorithm-1 iteration); prints a summary.
+
+    ``ensemble``: model members (1, the paper's single model, by default; ``train-model`` defaults to 5)."""
     from training.agent import PolicyConfig
     from training.mbrl import MBRLConfig, run_mbrl
+    from training.model import ModelConfig
 
     if threads is not None:
         torch.set_num_threads(threads)
@@ -323,6 +330,7 @@ def run_pipeline(
         samples=samples,
         iterations=1,
         seed=seed,
+        model=ModelConfig(ensemble=ensemble),
         policy=replace(PolicyConfig(), episodes=tuple(episodes), threads=threads),
     )
     report = run_mbrl(config, run, progress=progress)

@@ -362,6 +362,22 @@ def coverage(
 
 
 # -------------------------------------------------------------------- files
+def policy_bound_name(policy_path: str | os.PathLike[str]) -> str:
+    """The closed-loop bound file of a policy: ``error_bound_<policy stem>.json``."""
+    return f"error_bound_{Path(policy_path).stem}.json"
+
+
+def path_for(run: str | os.PathLike[str], policy_path: str | os.PathLike[str] | None = None) -> Path:
+    """The bound file to verify a policy with: ``run/error_bound_<policy stem>.json`` (closed-loop, from
+    ``safe-nav calibrate``) when it exists, else ``run/error_bound.json`` (the validation split)."""
+    run = Path(run)
+    if policy_path is not None:
+        closed_loop = run / policy_bound_name(policy_path)
+        if closed_loop.is_file():
+            return closed_loop
+    return run / "error_bound.json"
+
+
 def save(
     path: str | os.PathLike[str],
     bounds: dict[str, ErrorBound] | list[ErrorBound],
