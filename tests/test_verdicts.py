@@ -117,14 +117,14 @@ def test_a_safe_detour_is_safe() -> None:
     report = verify(env, KinematicModel(), detour, BOUND)
     assert report.verdict == "safe", report.reasons
     assert report.safe and report.reasons == [] and report.counterexample is None
-    assert report.margin > report.resolution_band > 0
+    assert report.clearance > report.resolution_band > 0
     assert report.safe_fraction == 1.0 and all(c["passed"] for c in report.self_checks)
     starts = env.unwrapped.geometry.initial_set.sample(np.random.default_rng(1), 20)
     assert not any(real_episode_collides(env, detour, s, 100) for s in starts)
 
 
-# A parallel flow that passes obstacle 2's inflated corner with 0.15 m to spare.
-grazing = policy_of(lambda x, y: np.full_like(x, -0.2))
+# A parallel flow that passes obstacle 2's inflated corner with about 0.19 m to spare.
+grazing = policy_of(lambda x, y: np.full_like(x, -0.16))
 
 
 def test_a_grid_too_coarse_to_resolve_the_margin_is_inconclusive() -> None:
@@ -132,7 +132,7 @@ def test_a_grid_too_coarse_to_resolve_the_margin_is_inconclusive() -> None:
     assert report.verdict == "inconclusive" and not report.safe
     assert report.counterexample is None
     assert any("resolution band" in r and "refine the grid" in r for r in report.reasons)
-    assert 0 < report.margin <= report.resolution_band
+    assert 0 < report.clearance <= report.resolution_band
 
 
 def test_grid_auto_refines_until_conclusive(monkeypatch) -> None:

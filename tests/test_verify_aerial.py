@@ -86,7 +86,7 @@ def test_flying_away_is_safe() -> None:
     # a parallel flow away from both cylinders and out of the arena: the FRT only translates
     report = verify(GEOM, Kinematics3D(), fixed_heading(-3 * np.pi / 4, 0.2), (0.002, 0.002, 0.002),
                     grid=GRID, horizon=HORIZON, with_true_dynamics=False)
-    assert report.verdict == "safe" and report.margin > report.resolution_band, report.reasons
+    assert report.verdict == "safe" and report.clearance > report.resolution_band, report.reasons
     assert report.safe_fraction == 1.0
     starts = GEOM.initial_set.sample(np.random.default_rng(0), 50)
     interior = starts[GEOM.sdf_initial(starts) < -0.2]  # away from S0's faces: the margin cell is inside

@@ -156,7 +156,8 @@ def format_report(report: SafetyReport) -> str:
     """A small text table of a report's answers."""
     rows = [
         ("verdict (augmented learnt model)", report.verdict),
-        ("FRT margin / resolution band", f"{report.margin:.4f} / {report.resolution_band:.4f}"),
+        ("FRT margin", f"{report.margin:.4f}"),
+        ("FRT clearance / resolution band (m)", f"{report.clearance:.4f} / {report.resolution_band:.4f}"),
         ("FRT hits obstacles", ", ".join(map(str, report.hit_obstacles)) or "none"),
     ]
     for reason in report.reasons:

@@ -18,13 +18,17 @@ The verdict, as verification tools report it (proved / falsified / unknown):
 - ``"inconclusive"``: anything else; ``reasons`` says why and what to do, ``safe_fraction`` how much of
   S0 is still verified safe (S_safe).
 
-Resolution band. The margin ``min over nodes of max(W, l_C)`` is sampled at the grid nodes; between nodes
-the continuous minimum can be lower by at most ``L * |h|_2 / 2`` (half a cell diagonal times the
-Lipschitz constant ``L = max(1, max |grad W|)`` of ``max(W, l_C)``, ``|grad l_C| = 1`` for a signed
-distance, ``|grad W|`` measured by central differences near the closest approach), and the scheme's own
-error near kinks is of the order of one cell ``h_max``. So "safe" needs
+Resolution band. The tubes are sets resolved to a grid cell, so "safe" asks for room between the FRT and
+C, in metres: the *clearance* ``c = min over FRT nodes (W <= 0) of l_C``, the distance from the FRT's
+nodes to C (``l_C`` is a signed distance). Multilinear interpolation puts every point of the FRT within
+one cell diagonal ``|h|_2`` of an FRT node. The tube is of the continuous-time flow of ``F = f/dt``,
+while the env executes the discrete map ``s + f``; over one step the two part by about
+``dt^2 |DF F| / 2`` (the field's Jacobian ``DF`` by central differences on the grid), taken at its
+largest over the FRT nodes near the closest approach. So "safe" needs
 
-    margin > band = h_max + L * |h|_2 / 2.
+    c > band = |h|_2 + (dt^2 / 2) max |DF(s) F(s)|.
+
+(``margin = min over nodes of max(W, l_C)`` is reported too; ``margin <= 0`` means the FRT meets C.)
 
 Level sets: ``l_C`` and ``l_0`` are the signed distances to C and S0 (negative inside); the FRT is
 ``{W <= 0}`` and the BRT ``{V <= 0}`` (solver conventions in ``verifier.solver``). The closed loop is the
@@ -113,6 +117,7 @@ class SafetyReport:
     horizon: float
     dt: float
     safe_start_margin_cells: float = 1.0
+    clearance: float = 0.0
     resolution_band: float = 0.0
     reasons: list[str] = field(default_factory=list)
     counterexample: dict[str, Any] | None = None
@@ -334,16 +339,30 @@ def tube_check(tube: np.ndarray, geometry: NavGeometry, points: np.ndarray) -> T
     return TubeCheck(safe=not hits, margin=min(margins), hit_obstacles=hits)
 
 
-def resolution_band(grid: Grid, tube: np.ndarray, l_c: np.ndarray, margin: float) -> tuple[float, float]:
-    """``band = h_max + L |h|_2 / 2`` (module docstring) and the Lipschitz estimate ``L``."""
+def clearance(tube: np.ndarray, l_c: np.ndarray) -> float:
+    """``min over the tube's nodes of l_C``: how far, in metres, the tube's nodes keep from C."""
+    inside = tube <= 0
+    return float(l_c[inside].min()) if inside.any() else float("inf")
+
+
+def resolution_band(grid: Grid, field: np.ndarray, tube: np.ndarray, l_c: np.ndarray, dt: float
+                    ) -> tuple[float, float]:
+    """``band = |h|_2 + (dt^2 / 2) max |DF F|`` (module docstring) and that discretisation term.
+
+    The maximum is over the tube's nodes within ``clearance + 2 |h|_2 + dt max |F|`` of C.
+    """
     h = np.asarray(grid.spacing, dtype=np.float64)
-    both = np.maximum(tube, l_c)
-    near = both <= margin + float(np.linalg.norm(h))
-    grads = np.gradient(tube.astype(np.float64), *h)
-    grads = grads if isinstance(grads, list | tuple) else [grads]
-    slope = np.sqrt(sum(g**2 for g in grads))
-    lip = max(1.0, float(slope[near].max()) if near.any() else 1.0)
-    return float(h.max() + 0.5 * lip * np.linalg.norm(h)), lip
+    diag = float(np.linalg.norm(h))
+    speed = np.linalg.norm(field, axis=-1)
+    near = (tube <= 0) & (l_c <= clearance(tube, l_c) + 2 * diag + dt * float(speed.max()))
+    if not near.any():
+        return diag, 0.0
+    n = grid.ndim
+    dfdf = np.zeros(field.shape)
+    for j in range(n):  # (DF F)_i = sum_j dF_i/ds_j F_j
+        dfdf += np.gradient(field, h[j], axis=j) * field[..., j:j + 1]
+    gap = 0.5 * dt * dt * float(np.linalg.norm(dfdf, axis=-1)[near].max())
+    return diag + gap, gap
 
 
 def _versions() -> dict[str, str]:
@@ -605,7 +624,6 @@ def _verify_once(
     v_union = brt(grid, field_learnt, l_c, horizon, disturbance=delta, **solve).values
     timings["brt_union"] = time.perf_counter() - t0
     values["brt_union"] = v_union
-    del field_learnt
 
     report = SafetyReport(
         env_id=geometry.name, verdict="inconclusive", margin=check.margin, hit_obstacles=check.hit_obstacles,
@@ -632,12 +650,14 @@ def _verify_once(
                               report.is_safe_start(found.colliding_starts, geometry=geometry)
                               if len(found.colliding_starts) else np.zeros(0, bool))
     timings["self_checks"] = time.perf_counter() - t0
-    band, lip = resolution_band(grid, w_learnt, l_c, check.margin)
+    band, gap = resolution_band(grid, field_learnt, w_learnt, l_c, geometry.dt)
+    report.clearance = clearance(w_learnt, l_c)
     report.resolution_band = band
-    report.search = {**found.stats, "lipschitz_estimate": lip}
+    report.search = {**found.stats, "discretisation_gap": gap}
+    del field_learnt
     report.self_checks = [frt_ok.to_dict(), brt_ok.to_dict()]
     report.counterexample = None if found.counterexample is None else found.counterexample.to_dict()
-    report.verdict, report.reasons = judge(check, band, frt_ok, found.counterexample,
+    report.verdict, report.reasons = judge(check, report.clearance, band, frt_ok, found.counterexample,
                                            1.0 - report.safe_fraction, brt_ok)
 
     # -- the same analysis over the true dynamics (no disturbance, no BRT)
@@ -650,7 +670,6 @@ def _verify_once(
         t0 = time.perf_counter()
         w_true = frt(grid, field_true, l_0, horizon, disturbance=np.zeros(geometry.dim), **solve).values
         timings["frt_true"] = time.perf_counter() - t0
-        del field_true
         values["frt_true"] = w_true
         t0 = time.perf_counter()
         true_check = tube_check(w_true, geometry, grid.points)
@@ -658,10 +677,13 @@ def _verify_once(
                                        nominal_only=True)
         true_frt_ok = frt_containment(grid, eroded_values(w_true, 1), true_found.rollouts,
                                       true_found.kinds, geometry.dt)
-        true_band, _ = resolution_band(grid, w_true, l_c, true_check.margin)
-        verdict, reasons = judge(true_check, true_band, true_frt_ok, true_found.counterexample, None, None)
+        true_band, _ = resolution_band(grid, field_true, w_true, l_c, geometry.dt)
+        del field_true
+        true_clearance = clearance(w_true, l_c)
+        verdict, reasons = judge(true_check, true_clearance, true_band, true_frt_ok,
+                                 true_found.counterexample, None, None)
         timings["true_checks"] = time.perf_counter() - t0
-        report.frt_true = {"verdict": verdict, "margin": true_check.margin,
+        report.frt_true = {"verdict": verdict, "margin": true_check.margin, "clearance": true_clearance,
                            "hit_obstacles": true_check.hit_obstacles, "resolution_band": true_band,
                            "reasons": reasons, "self_check": true_frt_ok.to_dict(),
                            "colliding_starts": int(true_found.stats["colliding_rollouts"])}
@@ -703,9 +725,10 @@ def _search_starts(geometry, grid, v_union, in_s0, count, rng, sample_starts) ->
     return np.concatenate(starts, axis=0)
 
 
-def judge(check: TubeCheck, band: float, frt_ok, counterexample, unsafe_fraction: float | None,
-          brt_ok) -> tuple[str, list[str]]:
-    """The three-valued verdict and its reasons (module docstring); ``unsafe_fraction`` None: no BRT."""
+def judge(check: TubeCheck, gap: float, band: float, frt_ok, counterexample,
+          unsafe_fraction: float | None, brt_ok) -> tuple[str, list[str]]:
+    """The three-valued verdict and its reasons (module docstring); ``gap`` is the FRT's clearance from C,
+    ``unsafe_fraction`` None means no BRT was computed."""
     reasons: list[str] = []
     if counterexample is not None:
         c = counterexample
@@ -726,9 +749,9 @@ def judge(check: TubeCheck, band: float, frt_ok, counterexample, unsafe_fraction
         reasons.append(f"FRT meets C (obstacles {check.hit_obstacles}, margin {check.margin:.4g}) but no "
                        "counterexample was found: the tube may be conservative; refine the grid or tighten "
                        "the error bound")
-    elif check.margin <= band:
-        reasons.append(f"FRT margin {check.margin:.4g} is within the grid's resolution band {band:.4g}: "
-                       "refine the grid")
+    elif gap <= band:
+        reasons.append(f"FRT clearance {gap:.4g} m from C is within the grid's resolution band "
+                       f"{band:.4g} m: refine the grid")
     if unsafe_fraction is not None and unsafe_fraction > 0:
         reasons.append(f"S_unsafe = BRT n S0 covers {100 * unsafe_fraction:.1f} % of S0 but no "
                        "counterexample was found: the BRT may be conservative; refine the grid or tighten "
