@@ -5,13 +5,16 @@ if missing, or taken from ``--run``), then, timed:
 
 - ``verify``: the closed-loop field from the networks (one batched pass), the FRT over the augmented
   learnt model and over the true dynamics, the BRT of each obstacle and of their union (201x201 in
-  2-D, 81^3 in 3-D; WENO5 + TVD-RK3, float32);
+  2-D, 81^3 in 3-D; WENO5 + TVD-RK3, float32), the counterexample search (nominal, box-corner and
+  gradient-attack rollouts from S0) and the self-checks of both FRTs; ``added_s`` is the cost of the
+  search and the checks, the parts the three-valued verdict added;
 - ``ground_truth``: true-dynamics rollouts from 2000 starts in S0 and the adversarial rollouts.
 
 Prints one JSON line per env and stage (median and min over ``--repeats`` runs after a warm-up).
-Targets (issue 5): land verification under 5 s, aerial under 2 minutes, ground truth under 30 s.
+Targets: land verification under 5 s and aerial under 60 s with the search and the self-checks
+(issue 9), ground truth under 30 s.
 
-    python benchmarks/verify.py --env all
+    python benchmarks/verify.py --env all [--run DIR --policy policy_ep600.zip]
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ def ensure_run(env_id: str, run: Path) -> Path:
     return run
 
 
-def bench_env(env_id: str, run: Path, repeats: int, gt_starts: int) -> list[dict]:
+def bench_env(env_id: str, run: Path, repeats: int, gt_starts: int, policy_file: str) -> list[dict]:
     from training.envs import make_env
     from training.error_bound import load as load_bound
     from training.model import LearnedModel
@@ -45,7 +48,7 @@ def bench_env(env_id: str, run: Path, repeats: int, gt_starts: int) -> list[dict
     from verifier.verify import verify
 
     model = LearnedModel.load(run / "model.pt")
-    policy = load_policy(run / "policy_ep100.zip", env_id=env_id)
+    policy = load_policy(run / policy_file, env_id=env_id)
     bound = load_bound(run / "error_bound.json", kind="3sigma", env_id=env_id)
     env = make_env(env_id)
     geometry = env.unwrapped.geometry
@@ -60,13 +63,15 @@ def bench_env(env_id: str, run: Path, repeats: int, gt_starts: int) -> list[dict
         "env": env_id, "stage": "verify", "grid": report.grid_shape, "scheme": report.scheme,
         "horizon": report.horizon, "median_s": statistics.median(times), "min_s": min(times),
         "stages_s": {k: round(v, 3) for k, v in report.timings.items()}, "verdict": report.verdict,
-        "safe_fraction": report.safe_fraction,
+        "safe_fraction": report.safe_fraction, "reasons": report.reasons,
+        "added_s": {k: round(report.timings.get(k, 0.0), 3)
+                    for k in ("counterexample_search", "self_checks", "true_checks")},
     }]
     gt_times = []
     for i in range(repeats):
         t0 = time.perf_counter()
         ground_truth.evaluate(report, geometry, policy, model, env.unwrapped.true_step, starts=gt_starts,
-                              rng=np.random.default_rng(i))
+                              rng=np.random.default_rng(i), process_actions=env.unwrapped.process_actions)
         gt_times.append(time.perf_counter() - t0)
     rows.append({
         "env": env_id, "stage": "ground_truth", "starts": gt_starts,
@@ -83,14 +88,15 @@ def main() -> None:
     fmt = argparse.RawDescriptionHelpFormatter
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=fmt)
     parser.add_argument("--env", default="SafeLandNav-v0", choices=(*ENVS, "all"))
-    parser.add_argument("--run", type=Path, default=None, help="run folder with model.pt, policy_ep100.zip")
+    parser.add_argument("--run", type=Path, default=None, help="run folder with model.pt and the policy")
+    parser.add_argument("--policy", default="policy_ep100.zip", help="policy file in the run folder")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--gt-starts", type=int, default=2000)
     args = parser.parse_args()
     torch.set_num_threads(1)
     for env_id in ENVS if args.env == "all" else (args.env,):
         run = ensure_run(env_id, args.run or Path("runs") / "bench" / env_id)
-        for row in bench_env(env_id, run, args.repeats, args.gt_starts):
+        for row in bench_env(env_id, run, args.repeats, args.gt_starts, args.policy):
             print(json.dumps(row), flush=True)
 
 

@@ -58,7 +58,11 @@ def _grid_option(text: str) -> int | str:
 
 
 def _add_verify_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--bound", choices=("3sigma", "conformal"), default="3sigma", help="error bound kind")
+    p.add_argument("--bound", choices=("3sigma", "conformal", "local", "local_episode"), default="3sigma",
+                   help="error bound kind (local: q * sigma(s, a) of the model ensemble, per grid node)")
+    p.add_argument("--calibration", choices=("auto", "validation"), default="auto",
+                   help="auto: the policy's closed-loop bound file (safe-nav calibrate) when it exists, else "
+                   "the model's validation split (error_bound.json)")
     p.add_argument("--grid", type=_grid_option, default=None,
                    help="grid nodes per dimension (default 201 / 81), or 'auto': refine 201 -> 301 -> 401 "
                    "(2-D) or 81 -> 121 (3-D) until the verdict is conclusive")
@@ -82,6 +86,7 @@ def verify_run(
     plots: bool = True,
     trusted: bool = False,
     progress: bool = False,
+    calibration: str = "auto",
 ) -> tuple[SafetyReport, Path]:
     """Verify one policy of a run folder; writes ``verify_<policy>_<fingerprint>[...]/report.json``
     (+ .npz, figures) beside the run's files (see the module docstring)."""
@@ -104,7 +109,10 @@ def verify_run(
     if not policy_path.is_absolute() and not policy_path.exists():
         policy_path = run / policy_path
     policy = load_policy(policy_path, env_id=model.env_id, trusted=trusted)
-    bound = load_bound(run / "error_bound.json", kind=bound_kind, env_id=model.env_id)
+    from training.error_bound import path_for
+
+    bound_file = path_for(run, policy_path) if calibration == "auto" else run / "error_bound.json"
+    bound = load_bound(bound_file, kind=bound_kind, env_id=model.env_id, model=model)
     env = make_env(model.env_id)
     geometry = env.unwrapped.geometry
     report = verify(env, model, policy, bound, grid=grid, scheme=scheme, progress=progress,
@@ -113,9 +121,10 @@ def verify_run(
     if gt_starts > 0:
         truth = ground_truth.evaluate(report, geometry, policy, model, env.unwrapped.true_step,
                                       starts=gt_starts, rng=np.random.default_rng(seed),
-                                      process_actions=env.unwrapped.process_actions)
+                                      process_actions=env.unwrapped.process_actions, error_bound=bound)
     # one folder per policy and configuration, so verifying never overwrites another's report
     suffix = ("" if bound_kind == "3sigma" else f"_{bound_kind}") + ("" if grid is None else f"_grid{grid}")
+    suffix += "" if bound_file.name == "error_bound.json" else "_closedloop"
     suffix += "" if scheme == "weno5" else f"_{scheme}"
     out = run / f"verify_{policy_path.stem}_{report.fingerprints['policy'][:8]}{suffix}"
     path = write_report_folder(out, report, geometry, truth if plots else None, plots)
@@ -152,6 +161,9 @@ def write_report_folder(out: Path, report: SafetyReport, geometry, truth, plots:
     return out / "report.json"
 
 
+CALIBRATION_KEYS = ("source", "alpha", "n", "n_episodes", "q")
+
+
 def format_report(report: SafetyReport) -> str:
     """A small text table of a report's answers."""
     rows = [
@@ -179,7 +191,10 @@ def format_report(report: SafetyReport) -> str:
     rows += [
         ("safe fraction of S0 (S_safe)", f"{report.safe_fraction:.4f}"),
         ("FRT and BRT agree", "yes" if report.consistent else "NO: " + "; ".join(report.notes)),
-        (f"error bound ({report.bound_kind})", ", ".join(f"{x:.2e}" for x in report.error_bound)),
+        (f"error bound ({report.bound_kind})", ", ".join(f"{x:.2e}" for x in report.error_bound)
+         + (" (envelope of q sigma(s, a))" if report.bound.get("state_dependent") else "")),
+        ("bound calibration", ", ".join(f"{k} {report.bound[k]}" for k in CALIBRATION_KEYS
+                                        if report.bound.get(k) is not None) or "n/a"),
     ]
     gt = report.ground_truth
     if gt:
@@ -191,6 +206,11 @@ def format_report(report: SafetyReport) -> str:
             ("IoU of S_safe with ground truth", f"{gt['iou']:.4f}"),
             ("bound covers true residuals", "yes" if gt["bound_covers_residuals"] else "no"),
         ]
+        cov = gt.get("coverage")
+        if cov:
+            rows.append(("held-out coverage (G.T. episodes)",
+                         f"steps {cov['step_coverage']:.3f}, episodes {cov['episode_coverage']:.3f}, "
+                         f"max residual / bound {cov['max_ratio']:.2f}"))
     if report.adversarial:
         adv = report.adversarial
         rows.append(("adversarial defects", f"{adv['defects']} of {adv['starts']} safe starts"))
@@ -203,7 +223,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     report, path = verify_run(args.run, args.policy, args.bound, args.grid, args.scheme, args.gt_starts,
                               args.seed, not args.no_plots, trusted=args.trust_policy_file,
-                              progress=args.progress)
+                              progress=args.progress, calibration=args.calibration)
     print(format_report(report))
     print(f"report: {path} ({time.perf_counter() - t0:.1f} s)")
     return 0

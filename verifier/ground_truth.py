@@ -21,7 +21,7 @@ import numpy as np
 
 from safe_nav_envs.geometry import Ball, Box, NavGeometry
 from training.interfaces import DynamicsModel, StatePolicy
-from verifier.closed_loop import ActionMap, ClosedLoop, TrueStep, policy_actions
+from verifier.closed_loop import ActionMap, BoundMap, ClosedLoop, TrueStep, policy_actions
 from verifier.rollouts import corner_signs, rollout
 
 SEGMENT_CHECKS = 4  # points checked along each step's straight segment for contact with C
@@ -66,6 +66,8 @@ class TrueRollouts:
     residual_steps: int  # steps whose residual was measured (those without contact)
     exceeding_steps: int  # of those, the steps with some |residual_i| above the bound d_i (if given)
     seconds: float
+    max_ratio: float = float("nan")  # largest max_i |residual_i| / d_i(s, a) over the measured steps
+    episode_covered: np.ndarray | None = None  # per start: every measured step within the bound
 
 
 def _min_distance(geometry: NavGeometry, s: np.ndarray, s_next: np.ndarray) -> np.ndarray:
@@ -86,13 +88,15 @@ def true_rollouts(
     starts: np.ndarray,
     steps: int | None = None,
     model: DynamicsModel | None = None,
-    bound: np.ndarray | None = None,
+    bound: np.ndarray | BoundMap | None = None,
     process_actions: ActionMap | None = None,
 ) -> TrueRollouts:
     """Roll ``policy`` out under ``true_step`` from every start at once (see the module docstring).
 
     With ``model``, the one-step residuals ``true - model`` are measured along the way; with ``bound``
-    too, the steps where some residual exceeds it are counted.
+    too (a per-dimension ``d`` or a callable ``d(s, a) -> (M, n)``), the coverage is measured: the steps
+    where some residual exceeds it, the largest residual / bound, and per start whether every step of
+    its episode was covered.
     """
     t0 = time.perf_counter()
     starts = np.asarray(starts, dtype=np.float64)
@@ -105,6 +109,8 @@ def true_rollouts(
     reached = np.zeros(m, dtype=bool)
     max_res = np.zeros(geometry.dim) if model is not None else None
     res_steps = exceeding = 0
+    max_ratio = 0.0
+    covered = np.ones(m, dtype=bool)
     for t in range(steps):
         idx = np.flatnonzero(active)
         if idx.size == 0:
@@ -121,7 +127,13 @@ def true_rollouts(
                 max_res = np.maximum(max_res, np.abs(r).max(axis=0))
                 res_steps += int(free.sum())
                 if bound is not None:
-                    exceeding += int((np.abs(r) > bound + RESIDUAL_TOLERANCE).any(axis=1).sum())
+                    d = bound(s[free], a[free]) if callable(bound) else np.asarray(bound, dtype=np.float64)
+                    miss = (np.abs(r) > d + RESIDUAL_TOLERANCE).any(axis=1)
+                    exceeding += int(miss.sum())
+                    covered[idx[free][miss]] = False
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        ratio = np.where(np.abs(r) > 0, np.abs(r) / d, 0.0)
+                    max_ratio = max(max_ratio, float(ratio.max()))
         goal = geometry.in_goal(s_next) & ~hit
         out = ~geometry.in_arena(s_next) & ~hit
         state[idx] = s_next
@@ -130,7 +142,8 @@ def true_rollouts(
         reached[idx[goal]] = True
         active[idx[hit | goal | out]] = False
     return TrueRollouts(starts, unsafe, collision_step, reached, max_res, res_steps, exceeding,
-                        time.perf_counter() - t0)
+                        time.perf_counter() - t0, max_ratio if bound is not None else float("nan"),
+                        covered if bound is not None else None)
 
 
 def compare_with_claim(claimed_safe: np.ndarray, truly_unsafe: np.ndarray) -> dict[str, float | int]:
@@ -164,7 +177,7 @@ def adversarial_rollouts(
     geometry: NavGeometry,
     model: DynamicsModel,
     policy: StatePolicy,
-    bound: np.ndarray,
+    bound: np.ndarray | BoundMap,
     starts: np.ndarray,
     rng: np.random.Generator,
     sequences: int = 12,
@@ -186,7 +199,13 @@ def adversarial_rollouts(
     t0 = time.perf_counter()
     starts = np.asarray(starts, dtype=np.float64)
     steps = geometry.max_episode_steps if steps is None else int(steps)
-    d = np.asarray(bound, dtype=np.float64).reshape(1, -1)
+    if callable(bound):
+        bound_at = bound
+    else:
+        d = np.asarray(bound, dtype=np.float64).reshape(1, -1)
+
+        def bound_at(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+            return d
     result = {"starts": int(len(starts)), "rollouts": 0, "touching": 0, "defects": 0,
               "resolution": float(resolution), "min_distance_to_unsafe": float("inf"), "seconds": 0.0}
     if len(starts) == 0:
@@ -196,8 +215,7 @@ def adversarial_rollouts(
     seqs = corner_signs(geometry.dim, steps, rng, random=rest // 2, switching=rest - rest // 2)[1:]
     signs = np.stack([seq for _, seq in seqs])
     k = len(signs)
-    loop = ClosedLoop(model, policy, bound=lambda s, a: d, process=process_actions,
-                      clamp=geometry.clamp_states)
+    loop = ClosedLoop(model, policy, bound=bound_at, process=process_actions, clamp=geometry.clamp_states)
     ro = rollout(loop, geometry, np.repeat(starts, k, axis=0), np.tile(signs, (len(starts), 1, 1)), steps)
     # closest approach while the rollout stays in the arena (leaving it ends its episode)
     b, k1, n = ro.states.shape
@@ -224,6 +242,7 @@ def evaluate(
     rng: np.random.Generator | None = None,
     adversarial_sequences: int = 12,
     process_actions: ActionMap | None = None,
+    error_bound=None,
 ) -> TrueRollouts | None:
     """Fill ``report.ground_truth`` and ``report.adversarial`` (a :class:`~verifier.verify.SafetyReport`).
 
@@ -231,6 +250,10 @@ def evaluate(
     skipped when ``true_step`` is None. The ground-truth verdict is "unsafe" iff some start collides;
     ``verdict_agrees`` iff the report's verdict is that same word (an "inconclusive" never agrees), and
     ``false_safe_verdict`` iff the report says "safe" while some start collides (must never happen).
+    ``coverage`` is the bound measured on these held-out closed-loop episodes of the verified policy in
+    the real env (never used for calibration): the share of steps covered, of whole episodes covered,
+    and the largest residual / bound. Pass ``error_bound`` (the object given to ``verify``) for a
+    state-dependent bound; else the report's constant ``d`` is measured.
     Returns the true-dynamics rollouts (their starts and labels, for plots), or None.
     """
     rng = np.random.default_rng(0) if rng is None else rng
@@ -238,10 +261,12 @@ def evaluate(
     claimed = report.is_safe_start(points, geometry=geometry)
     steps = int(round(report.horizon / geometry.dt))
     truth = None
+    bound = np.asarray(report.error_bound)
+    local = error_bound is not None and bool(getattr(error_bound, "is_local", False))
+    bound_map = error_bound.at if local else None
     if true_step is not None:
-        bound = np.asarray(report.error_bound)
-        truth = true_rollouts(geometry, true_step, policy, points, steps=steps, model=model, bound=bound,
-                              process_actions=process_actions)
+        truth = true_rollouts(geometry, true_step, policy, points, steps=steps, model=model,
+                              bound=bound_map or bound, process_actions=process_actions)
         gt = compare_with_claim(claimed, truth.unsafe)
         gt.update(
             verdict="unsafe" if truth.unsafe.any() else "safe",
@@ -249,15 +274,24 @@ def evaluate(
             false_safe_verdict=bool(report.verdict == "safe" and truth.unsafe.any()),
             reached_goal_fraction=float(truth.reached_goal.mean()),
             max_true_residual=truth.max_residual.tolist(),
-            bound_covers_residuals=bool(np.all(truth.max_residual <= bound + RESIDUAL_TOLERANCE)),
+            bound_covers_residuals=bool(truth.exceeding_steps == 0),
             residual_steps_exceeding_bound=truth.exceeding_steps,
             residual_steps=truth.residual_steps,
+            coverage={
+                "steps": truth.residual_steps,
+                "step_coverage": 1.0 - truth.exceeding_steps / max(1, truth.residual_steps),
+                "episodes": int(len(points)),
+                "episode_coverage": float(truth.episode_covered.mean()),
+                "max_ratio": truth.max_ratio,
+                "bound_kind": report.bound_kind,
+                "data": "held-out: the ground-truth episodes of the verified policy in the real env",
+            },
             seconds=truth.seconds,
         )
         report.ground_truth = gt
         report.timings["ground_truth"] = truth.seconds
     adv = adversarial_rollouts(
-        geometry, model, policy, np.asarray(report.error_bound), points[claimed], rng,
+        geometry, model, policy, bound_map or bound, points[claimed], rng,
         sequences=adversarial_sequences, steps=steps, resolution=float(np.max(report.grid.spacing)),
         process_actions=process_actions,
     )

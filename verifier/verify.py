@@ -124,6 +124,7 @@ class SafetyReport:
     search: dict[str, Any] = field(default_factory=dict)
     self_checks: list[dict[str, Any]] = field(default_factory=list)
     fingerprints: dict[str, str] = field(default_factory=dict)
+    bound: dict[str, Any] = field(default_factory=dict)
     executed: dict[str, Any] = field(default_factory=dict)
     refinement: list[dict[str, Any]] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
@@ -329,6 +330,27 @@ def bound_values(error_bound: Any, dim: int) -> tuple[np.ndarray, str]:
     if np.any(~np.isfinite(d)) or np.any(d < 0):
         raise ValueError(f"error bound must be finite and non-negative, got {d.tolist()}")
     return d, kind
+
+
+def bound_summary(error_bound: Any, kind: str, d: np.ndarray, local: bool) -> dict[str, Any]:
+    """What the report states about the bound: kind, level, calibration source and size, and the coverage
+    measured on held-out transitions when the bound file has it (``training.error_bound``)."""
+    out: dict[str, Any] = {"kind": kind, "state_dependent": local,
+                           "d" if not local else "d_envelope": [float(x) for x in d]}
+    for name in ("alpha", "source", "n", "n_episodes", "q", "coverage"):
+        value = getattr(error_bound, name, None)
+        if value is not None:
+            out[name] = value
+    return out
+
+
+def _bound_values_for_print(error_bound: Any, geometry: NavGeometry, env: Any, d: np.ndarray,
+                            local: bool) -> np.ndarray:
+    """The bound's values for its fingerprint: ``d``, or ``d(s, a)`` at the fixed probe pairs."""
+    if not local or env.action_low is None:
+        return d
+    states = fp.probe_states(geometry)
+    return np.asarray(error_bound.at(states, fp.probe_actions(env.action_low, env.action_high, len(states))))
 
 
 def tube_check(tube: np.ndarray, geometry: NavGeometry, points: np.ndarray) -> TubeCheck:
@@ -576,9 +598,9 @@ def _verify_once(
     if not np.isfinite(horizon) or horizon <= 0:
         raise ValueError(f"horizon must be finite and > 0, got {horizon}")
     d, kind = bound_values(error_bound, geometry.dim)
-    delta = disturbance_from_bound(d, geometry.dt)
+    local = bool(getattr(error_bound, "is_local", False))
     hard = bool(np.isfinite(geometry.hard_lo).any() or np.isfinite(geometry.hard_hi).any())
-    loop = ClosedLoop(model, policy, bound=lambda s, a: d, process=env.process,
+    loop = ClosedLoop(model, policy, bound=error_bound.at if local else (lambda s, a: d), process=env.process,
                       clamp=geometry.clamp_states if hard else None)
     steps = int(round(horizon / geometry.dt))
 
@@ -596,6 +618,10 @@ def _verify_once(
     t0 = time.perf_counter()
     points = grid.points.reshape(-1, grid.ndim)
     field_learnt = _batched(loop.field, points).reshape(grid.points.shape)
+    if local:  # delta(s) = d(s, pi(s)) / dt per node, from the same executed actions as the field
+        delta = _batched(loop.bound_at, points).reshape(grid.points.shape) / geometry.dt
+    else:
+        delta = disturbance_from_bound(d, geometry.dt)
     timings["field_learnt"] = time.perf_counter() - t0
 
     l_0 = geometry.sdf_initial(grid.points)
@@ -629,7 +655,8 @@ def _verify_once(
         env_id=geometry.name, verdict="inconclusive", margin=check.margin, hit_obstacles=check.hit_obstacles,
         frt_true=None, brt_unsafe_fraction=fractions, safe_fraction=0.0,
         s0_measure=float(geometry.initial_set.volume()), safe_measure=0.0, consistent=True,
-        error_bound=d.tolist(), bound_kind=kind, disturbance=delta.tolist(),
+        error_bound=d.tolist(), bound_kind=kind,
+        disturbance=(delta.reshape(-1, geometry.dim).max(axis=0) if local else delta).tolist(),
         grid_lo=[float(a[0]) for a in grid.axes], grid_hi=[float(a[-1]) for a in grid.axes],
         grid_shape=list(grid.shape), scheme=scheme, horizon=horizon, dt=geometry.dt,
         safe_start_margin_cells=safe_start_margin_cells, values=values,
@@ -707,7 +734,9 @@ def _verify_once(
                        "state_clamp": [list(map(float, geometry.hard_lo)), list(map(float, geometry.hard_hi))]
                        if hard else None, "steps": steps, "estimated_seconds": round(seconds, 3),
                        "estimated_bytes": memory}
-    report.fingerprints = fingerprints_of(env_or_geometry, model, policy, (d, kind))
+    report.bound = bound_summary(error_bound, kind, d, local)
+    report.fingerprints = fingerprints_of(env_or_geometry, model, policy, (_bound_values_for_print(
+        error_bound, geometry, env, d, local), kind))
     timings["total"] = sum(timings.values())
     report.timings = timings
     report.versions = _versions()
