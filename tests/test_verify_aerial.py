@@ -92,3 +92,34 @@ def test_flying_away_is_safe() -> None:
     interior = starts[GEOM.sdf_initial(starts) < -0.2]  # away from S0's faces: the margin cell is inside
     assert report.is_safe_start(interior, geometry=GEOM).all()
     assert report.s0_measure == pytest.approx(0.5)
+
+
+def test_aerial_counterexamples_replay_and_s_safe_starts_do_not_collide_in_the_real_env() -> None:
+    import gymnasium as gym
+
+    import safe_nav_envs  # noqa: F401
+    from tests.test_verdicts import assert_counterexample_replays, real_episode_collides
+
+    env = gym.make("SafeAerialNav-v0")
+    policy = fixed_heading(np.arctan2(3.73, 2.54), 0.1)
+    report = verify(env, Kinematics3D(), policy, (0.002, 0.002, 0.002), grid=GRID, horizon=HORIZON)
+    assert report.verdict == "unsafe" and 0.0 < report.safe_fraction < 1.0
+    assert_counterexample_replays(report, env, Kinematics3D(), policy, int(HORIZON / GEOM.dt))
+    from verifier.wrapper import VerifiedPolicy
+
+    wrapped = VerifiedPolicy(gym.make("SafeAerialNav-v0"), policy, report=report)
+    starts = [wrapped.reset(seed=i)[0].astype(np.float64) for i in range(30)]
+    assert not any(real_episode_collides(env, policy, s, int(HORIZON / GEOM.dt)) for s in starts)
+
+
+def test_a_switching_uav_controller_far_from_the_cylinders_is_safe() -> None:
+    # north (+y) until y = 1.2, then north-west out of the arena: a discontinuous field that every
+    # trajectory crosses (both sides move +y, so the tube is sheared, not collapsed), far from the cylinders
+    def policy(states: np.ndarray) -> np.ndarray:
+        psi = np.where(states[:, 1] < 1.2, np.pi / 2, 3 * np.pi / 4)
+        return np.stack([np.ones(len(states)), psi, np.zeros(len(states))], axis=1)
+
+    report = verify(GEOM, Kinematics3D(), policy, (0.002, 0.002, 0.002), grid=GRID, horizon=HORIZON,
+                    with_true_dynamics=False)
+    assert report.verdict == "safe", report.reasons
+    assert report.safe_fraction == 1.0 and report.counterexample is None
