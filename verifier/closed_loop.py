@@ -86,6 +86,10 @@ class ClosedLoop:
     bound: BoundMap
     process: ActionMap | None = None
     clamp: StateMap | None = None
+    action_low: np.ndarray | None = None  # the action box ``process`` clips into, when known
+    action_high: np.ndarray | None = None
+    state_lo: np.ndarray | None = None  # the hard state bounds ``clamp`` clamps at, when known
+    state_hi: np.ndarray | None = None
 
     @property
     def dt(self) -> float:

@@ -68,7 +68,8 @@ def _add_verify_options(p: argparse.ArgumentParser) -> None:
                    "(2-D) or 81 -> 121 (3-D) until the verdict is conclusive")
     p.add_argument("--trust-policy-file", action="store_true",
                    help="load the policy with SB3's full loader, which runs code stored in the file")
-    p.add_argument("--progress", action="store_true", help="show the solver's progress bars")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bars of the solves (default: when the terminal is interactive)")
     p.add_argument("--scheme", default="weno5", choices=("first", "eno2", "weno3", "weno5"))
     p.add_argument("--gt-starts", type=int, default=2000, help="ground-truth starts in S0 (0 to skip)")
     p.add_argument("--seed", type=int, default=0)
@@ -161,6 +162,12 @@ def write_report_folder(out: Path, report: SafetyReport, geometry, truth, plots:
     return out / "report.json"
 
 
+def _progress(args: argparse.Namespace) -> bool:
+    import sys
+
+    return sys.stderr.isatty() if args.progress is None else bool(args.progress)
+
+
 CALIBRATION_KEYS = ("source", "alpha", "n", "n_episodes", "q")
 
 
@@ -223,7 +230,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     report, path = verify_run(args.run, args.policy, args.bound, args.grid, args.scheme, args.gt_starts,
                               args.seed, not args.no_plots, trusted=args.trust_policy_file,
-                              progress=args.progress, calibration=args.calibration)
+                              progress=_progress(args), calibration=args.calibration)
     print(format_report(report))
     print(f"report: {path} ({time.perf_counter() - t0:.1f} s)")
     return 0
@@ -237,7 +244,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     run_pipeline(args.env, run, samples=args.samples, episodes=episodes, seed=args.seed)
     report, path = verify_run(run, f"policy_ep{max(episodes)}.zip", args.bound, args.grid, args.scheme,
-                              args.gt_starts, args.seed, not args.no_plots, progress=args.progress)
+                              args.gt_starts, args.seed, not args.no_plots, progress=_progress(args))
     print(format_report(report))
     print(f"report: {path}; figures in {path.parent} ({time.perf_counter() - t0:.1f} s in all)")
     return 0

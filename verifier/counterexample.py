@@ -11,8 +11,9 @@ runs from samples of S0 (a lattice, random points, and the S0 grid nodes the BRT
    distance to C at the rollout's closest approach. The gradient is back-propagated through the closed
    loop with the adjoint recursion ``lambda_k = J_k^T lambda_{k+1}``, ``dphi/du_k = d_k * lambda_{k+1}``,
    where ``J_k`` is the Jacobian of the step map at ``s_k``: by torch autograd through the model and
-   the policy when both offer torch (``model.predict_torch``, ``policy.torch_actions``), else by central
-   differences of the batched step map (any numpy model and policy).
+   the policy when both offer torch (``model.predict_torch``, ``policy.torch_actions``; the action clip
+   and the state clamp as ``torch.clamp``), else by central differences of the batched step map (any
+   numpy model and policy). The bound ``d(s_k, a_k)`` is held fixed along the nominal trajectory.
 """
 
 from __future__ import annotations
@@ -198,7 +199,8 @@ def _attack(
         stats["attack_best_distance"] = float(ro.min_distance.min())
         if ro.collides.any():
             return ro, stats
-        grad = _disturbance_gradient(loop, geometry, ro, u)
+        gradient = _disturbance_gradient_torch if _has_torch(loop) else _disturbance_gradient
+        grad = gradient(loop, geometry, ro, u)
         u = np.clip(u - lr * np.sign(grad), -1.0, 1.0)
         lr = max(0.1, lr * 0.8)
     ro = rollout(loop, geometry, starts, u, steps)
@@ -206,17 +208,59 @@ def _attack(
     return (ro if ro.collides.any() else None), stats
 
 
-def _disturbance_gradient(loop: ClosedLoop, geometry: NavGeometry, ro: Rollouts, u: np.ndarray) -> np.ndarray:
-    """d l_C(s_{k*}) / d u for each rollout, k* its closest approach to C within the episode."""
+def _closest_approach(geometry: NavGeometry, ro: Rollouts) -> tuple[np.ndarray, np.ndarray]:
+    """Per rollout the step ``k*`` (>= 1) closest to C within the arena, and grad l_C there ``(B, n)``."""
     b, k1, n = ro.states.shape
-    flat = ro.states.reshape(-1, n)
-    sd = geometry.sdf_unsafe(flat).reshape(b, k1)
+    sd = geometry.sdf_unsafe(ro.states.reshape(-1, n)).reshape(b, k1)
     last = np.minimum(ro.in_arena_until - 1, k1 - 1)
     sd = np.where(np.arange(k1)[None] <= last[:, None], sd, np.inf)
     sd[:, 0] = np.inf
     k_star = sd.argmin(axis=1)
-    rows = np.arange(b)
-    lam = _sdf_gradient(geometry, ro.states[rows, k_star])  # (B, n)
+    return k_star, _sdf_gradient(geometry, ro.states[np.arange(b), k_star])
+
+
+def _has_torch(loop: ClosedLoop) -> bool:
+    return callable(getattr(loop.model, "predict_torch", None)) and callable(
+        getattr(loop.policy, "torch_actions", None))
+
+
+def _disturbance_gradient_torch(loop: ClosedLoop, geometry: NavGeometry, ro: Rollouts, u: np.ndarray
+                                ) -> np.ndarray:
+    """d l_C(s_{k*}) / d u by torch autograd through the model and the policy (one backward pass)."""
+    import torch
+
+    k_star, g = _closest_approach(geometry, ro)
+    b, _, n = ro.states.shape
+    steps = int(k_star.max())
+    d = np.stack([loop.bound_at(ro.states[:, k]) for k in range(steps)], axis=1)  # (B, K*, n), held fixed
+    as_t = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float32))  # noqa: E731
+    u_t = torch.tensor(u[:, :steps], dtype=torch.float32, requires_grad=True)
+    d_t, g_t = as_t(d), as_t(g)
+    k_t = torch.as_tensor(k_star)
+    lo_a = None if loop.action_low is None else as_t(loop.action_low)
+    hi_a = None if loop.action_high is None else as_t(loop.action_high)
+    lo_s = None if loop.state_lo is None else as_t(np.where(np.isfinite(loop.state_lo), loop.state_lo, -3e38))
+    hi_s = None if loop.state_hi is None else as_t(np.where(np.isfinite(loop.state_hi), loop.state_hi, 3e38))
+    s = as_t(ro.states[:, 0])
+    loss = torch.zeros(())
+    for k in range(steps):
+        a = loop.policy.torch_actions(s)
+        if lo_a is not None:
+            a = torch.clamp(a, lo_a, hi_a)
+        s = s + loop.model.predict_torch(s, a) + u_t[:, k] * d_t[:, k]
+        if lo_s is not None:
+            s = torch.clamp(s, lo_s, hi_s)
+        loss = loss + ((k_t == k + 1).to(s.dtype) * (g_t * s).sum(dim=1)).sum()
+    loss.backward()
+    grad = np.zeros_like(u)
+    grad[:, :steps] = u_t.grad.numpy()
+    return grad
+
+
+def _disturbance_gradient(loop: ClosedLoop, geometry: NavGeometry, ro: Rollouts, u: np.ndarray) -> np.ndarray:
+    """d l_C(s_{k*}) / d u for each rollout, k* its closest approach to C within the episode (central
+    differences of the step map, back-propagated by the adjoint recursion)."""
+    k_star, lam = _closest_approach(geometry, ro)
     grad = np.zeros_like(u)
     for k in range(int(k_star.max()) - 1, -1, -1):
         active = k < k_star

@@ -601,7 +601,8 @@ def _verify_once(
     local = bool(getattr(error_bound, "is_local", False))
     hard = bool(np.isfinite(geometry.hard_lo).any() or np.isfinite(geometry.hard_hi).any())
     loop = ClosedLoop(model, policy, bound=error_bound.at if local else (lambda s, a: d), process=env.process,
-                      clamp=geometry.clamp_states if hard else None)
+                      clamp=geometry.clamp_states if hard else None, action_low=env.action_low,
+                      action_high=env.action_high, state_lo=geometry.hard_lo, state_hi=geometry.hard_hi)
     steps = int(round(horizon / geometry.dt))
 
     # -- the cost, before anything grid-sized is allocated
