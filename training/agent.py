@@ -36,10 +36,10 @@ import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 
-from training.envs import EnvSpec, env_spec, make_env
+from training.envs import EnvSpec, config_of, make_env
 from training.interfaces import DynamicsModel, StatePolicy
 from training.io import atomic_write
-from training.model_env import LearnedModelVecEnv, StartSampler
+from training.model_env import LearnedModelVecEnv, StartSampler, resolve_spec
 from training.policy import SB3StatePolicy
 
 
@@ -158,11 +158,13 @@ def train_policy(
     start_sampler: StartSampler | None = None,
     progress: bool = False,
 ) -> tuple[SAC, PolicyReport]:
-    """Train SAC on the learnt model; checkpoints ``out_dir/policy_ep{N}.zip`` for N in config.episodes."""
+    """Train SAC on the learnt model; checkpoints ``out_dir/policy_ep{N}.zip`` for N in config.episodes.
+
+    ``spec`` None: the env the model was trained on (``env_spec(model.env_id, model.env_config)``)."""
     config = config or PolicyConfig()
     if config.threads is not None:
         torch.set_num_threads(config.threads)
-    spec = spec or env_spec(getattr(model, "env_id"))  # noqa: B009
+    spec = resolve_spec(model, spec)
     vec = LearnedModelVecEnv(model, config.n_envs, spec=spec, start_sampler=start_sampler, seed=seed)
     agent = make_agent(vec, config, seed)
     callback = EpisodeCheckpointCallback(config.episodes, out_dir, progress=progress)
@@ -210,9 +212,14 @@ class EvalReport:
         )
 
 
-def evaluate_real(policy: StatePolicy, env_id: str, starts: np.ndarray) -> EvalReport:
-    """Run ``policy`` in the real env from every start (one env per start, stepped in lockstep)."""
-    envs = [make_env(env_id) for _ in range(len(starts))]
+def evaluate_real(
+    policy: StatePolicy, env_id: str, starts: np.ndarray, env_config: Any = None
+) -> EvalReport:
+    """Run ``policy`` (a function of the env's state) in the real env ``env_id`` with the configuration
+    ``env_config`` (an env, an ``EnvSpec`` or a dict; None: the defaults) from every start (one env per
+    start, stepped in lockstep)."""
+    config = config_of(env_config)
+    envs = [make_env(env_id, config) for _ in range(len(starts))]
     try:
         for e, s in zip(envs, starts, strict=True):
             e.reset(options={"initial_state": s})
@@ -243,8 +250,8 @@ def evaluate_real(policy: StatePolicy, env_id: str, starts: np.ndarray) -> EvalR
 def evaluate_model(
     policy: StatePolicy, model: DynamicsModel, starts: np.ndarray, spec: EnvSpec | None = None
 ) -> EvalReport:
-    """Run ``policy`` in the learnt model from every start (batched)."""
-    spec = spec or env_spec(getattr(model, "env_id"))  # noqa: B009
+    """Run ``policy`` in the learnt model from every start (batched); ``spec`` None: the model's env."""
+    spec = resolve_spec(model, spec)
     vec = LearnedModelVecEnv(model, len(starts), spec=spec)
     vec.set_options([{"initial_state": s} for s in starts])
     obs = vec.reset()

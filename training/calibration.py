@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from training import error_bound as eb
+from training.envs import wrap_deltas
 
 
 @dataclass(frozen=True)
@@ -125,6 +126,7 @@ def rollout(
 
     Per step and episode: ``a = process_actions(policy(s))``, ``s' = true_step(s, a)``; the episode ends
     after the step where ``s'`` is in collision, in the goal or outside the arena, or after ``max_steps``.
+    The recorded delta of a periodic state dimension is wrapped (``training.envs.wrap_deltas``).
     """
     s = np.array(starts, dtype=np.float64, ndmin=2)
     if s.ndim != 2 or s.shape[1] != geometry.dim:
@@ -140,10 +142,13 @@ def rollout(
         if process_actions is not None:
             actions = np.asarray(process_actions(actions), dtype=np.float64)
         nxt = np.asarray(true_step(states, actions), dtype=np.float64)
+        delta = nxt - states
+        if getattr(geometry, "periodic_dims", ()):  # a heading's change wrapped, as training.data records it
+            delta = wrap_deltas(geometry, delta)
         for key, value in (
             ("states", states),
             ("actions", actions),
-            ("deltas", nxt - states),
+            ("deltas", delta),
             ("episode", active),
             ("step", np.full(len(active), t)),
         ):
@@ -286,7 +291,7 @@ def save_result(
     its hash and the policy; ``extra`` goes into its "calibration" entry. With ``reference`` (a bound file
     such as error_bound.json) the coverage of that file's bounds on the same held-out episodes is stored
     too, under "reference_coverage" (kinds calibrated for another model are skipped)."""
-    from training.envs import KNOWN_GEOMETRIES
+    from training.envs import config_fingerprint, env_spec
 
     path = Path(path)
     summary = result.summary()
@@ -301,7 +306,8 @@ def save_result(
                 continue
             ref[kind] = measure(bound, model, result.holdout)
         info["reference_coverage"] = {"file": Path(reference).name, "coverage": ref}
-    geometry = KNOWN_GEOMETRIES.get(model.env_id)
+    known = config_fingerprint(model.env_id) is not None
+    geometry = env_spec(model.env_id, getattr(model, "env_config", None)).geometry if known else None
     return eb.save(
         path,
         result.bounds,
@@ -310,4 +316,5 @@ def save_result(
         model_file=os.path.relpath(Path(model_path).resolve(), path.parent.resolve()),
         model_hash=model.weights_hash(),
         extra=info,
+        env_config_hash=getattr(model, "env_config_hash", None),
     )

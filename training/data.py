@@ -4,6 +4,12 @@
 (outside the inflated obstacles), not only from S0: the verifier queries the model on a grid over the
 whole arena, so that is where the model must have seen data. ``collect_policy`` runs a controller from
 the env's own start distribution (S0), for the model-based loop of Algorithm 1.
+
+States are the env's own (``env.unwrapped.state``, ``geometry.dim`` numbers: ``(x, y, theta)`` for
+SafeDubinsNav-v0), not its observations; the change of a periodic state dimension is recorded wrapped
+(``wrap_angle(theta' - theta)``: a small turn across the ±π seam is a small delta). Both collectors take the
+env's configuration (``config``, the keywords of ``gym.make``); the data records it (``env_config``, with
+its ``config_hash`` in the file) and ``load(..., env_config=)`` / ``append`` refuse data of another one.
 """
 
 from __future__ import annotations
@@ -17,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from training.envs import make_env
+from training.envs import check_config_hash, config_fingerprint, config_of, make_env, wrap_deltas
 from training.io import atomic_write
 
 DATA_FORMAT = "safe-nav-transitions"
@@ -30,7 +36,9 @@ class TransitionData:
     """Transitions of one env: ``states`` (N, n), ``actions`` (N, m), ``deltas`` = s' - s (N, n).
 
     ``counts``: samples, episodes, collisions, successes, out_of_arena, truncations; ``source``:
-    "random", "policy" or "+"-joined for appended sets.
+    "random", "policy" or "+"-joined for appended sets. ``env_config``: the configuration of the env the
+    transitions come from (a full dict; None: the default configuration, as in files of before
+    configurations); ``config_hash`` its fingerprint.
     """
 
     states: np.ndarray
@@ -40,8 +48,10 @@ class TransitionData:
     seed: int
     counts: dict[str, int] = field(default_factory=dict)
     source: str = "random"
+    env_config: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
+        self.env_config = config_of(self.env_config)
         self.states = np.asarray(self.states, dtype=np.float64)
         self.actions = np.asarray(self.actions, dtype=np.float64)
         self.deltas = np.asarray(self.deltas, dtype=np.float64)
@@ -73,7 +83,14 @@ class TransitionData:
 
     @property
     def next_states(self) -> np.ndarray:
+        """``states + deltas`` (a periodic dimension not wrapped back into its period)."""
         return self.states + self.deltas
+
+    @property
+    def config_hash(self) -> str | None:
+        """The env configuration's fingerprint (``safe_nav_envs.config_hash``; None for an env id that
+        is not a configurable SafeNav env)."""
+        return config_fingerprint(self.env_id, self.env_config)
 
     def subset(self, count: int) -> TransitionData:
         """The first ``count`` transitions (collection order), counts rescaled only in ``samples``."""
@@ -85,6 +102,7 @@ class TransitionData:
             self.seed,
             dict(self.counts),
             self.source,
+            self.env_config,
         )
 
     def append(self, other: TransitionData) -> TransitionData:
@@ -93,6 +111,7 @@ class TransitionData:
             raise ValueError(f"cannot append {other.env_id!r} data to {self.env_id!r} data")
         if (other.state_dim, other.action_dim) != (self.state_dim, self.action_dim):
             raise ValueError("cannot append data of other dimensions")
+        check_config_hash(other.config_hash, self.config_hash, "the appended data")
         counts = {k: self.counts.get(k, 0) + other.counts.get(k, 0) for k in _COUNT_KEYS}
         return TransitionData(
             np.concatenate([self.states, other.states]),
@@ -102,6 +121,7 @@ class TransitionData:
             self.seed,
             counts,
             f"{self.source}+{other.source}",
+            self.env_config,
         )
 
     # ---------------------------------------------------------------- files
@@ -113,6 +133,8 @@ class TransitionData:
             "seed": self.seed,
             "counts": self.counts,
             "source": self.source,
+            "env_config": self.env_config,
+            "env_config_hash": self.config_hash,
         }
 
         def write(tmp: Path) -> None:
@@ -134,8 +156,11 @@ class TransitionData:
         env_id: str | None = None,
         state_dim: int | None = None,
         action_dim: int | None = None,
+        env_config: Any = None,
     ) -> TransitionData:
-        """Load a file written by ``save``; ValueError on a corrupt file, wrong env or dimensions."""
+        """Load a file written by ``save``; ValueError on a corrupt file, wrong env or dimensions, or (with
+        ``env_config``: an env, an ``EnvSpec`` or a configuration dict) data of another env configuration
+        (a file without a recorded configuration is one of the default configuration)."""
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"data file not found: {path}")
@@ -157,6 +182,9 @@ class TransitionData:
                 raise ValueError(f"{path}: {name} has dtype {arrays[name].dtype}, expected floating point")
         if env_id is not None and meta.get("env_id") != env_id:
             raise ValueError(f"{path}: data of {meta.get('env_id')!r}, not {env_id!r}")
+        recorded = meta.get("env_config")
+        if recorded is not None and not isinstance(recorded, dict):
+            raise ValueError(f"{path}: corrupt metadata (env_config is not a dict)")
         try:
             data = cls(
                 arrays["states"],
@@ -166,9 +194,13 @@ class TransitionData:
                 int(meta["seed"]),
                 dict(meta.get("counts", {})),
                 str(meta.get("source", "random")),
+                recorded,
             )
         except ValueError as err:
             raise ValueError(f"{path}: {err}") from err
+        if env_config is not None:
+            expected = config_fingerprint(data.env_id, config_of(env_config))
+            check_config_hash(meta.get("env_config_hash") or data.config_hash, expected, f"data {path}")
         if state_dim is not None and data.state_dim != state_dim:
             raise ValueError(f"{path}: states have {data.state_dim} dims, expected {state_dim}")
         if action_dim is not None and data.action_dim != action_dim:
@@ -193,11 +225,13 @@ def sample_free_states(
 
 
 def _env_state(env: Any, obs: np.ndarray) -> np.ndarray:
-    """The env's exact (float64) state when it exposes one, else the observation."""
+    """The env's exact (float64) state (``env.unwrapped.state``, ``geometry.dim`` numbers) when it exposes
+    one, else the observation (an env without a separate state)."""
     state = getattr(env.unwrapped, "state", None)
+    geometry = getattr(env.unwrapped, "geometry", None)
     if state is not None:
         state = np.asarray(state, dtype=np.float64).reshape(-1)
-        if state.shape == np.shape(obs):
+        if state.shape == ((geometry.dim,) if geometry is not None else np.shape(obs)):
             return state.copy()
     return np.asarray(obs, dtype=np.float64).reshape(-1).copy()
 
@@ -211,6 +245,7 @@ def _progress(total: int, enabled: bool, desc: str):  # noqa: ANN202
 
 
 def _run_episodes(
+    env: Any,
     env_id: str,
     samples: int,
     seed: int,
@@ -223,7 +258,7 @@ def _run_episodes(
     if samples < 1:
         raise ValueError(f"samples must be >= 1, got {samples}")
     rng = np.random.default_rng(seed)
-    env = make_env(env_id)
+    geometry = getattr(env.unwrapped, "geometry", None)
     low, high = env.action_space.low, env.action_space.high  # type: ignore[attr-defined]
     states, actions, deltas = [], [], []
     counts = dict.fromkeys(_COUNT_KEYS, 0)
@@ -245,7 +280,7 @@ def _run_episodes(
                 s_next = _env_state(env, obs)
                 states.append(s)
                 actions.append(a)
-                deltas.append(s_next - s)
+                deltas.append(s_next - s if geometry is None else wrap_deltas(geometry, s_next - s))
                 if bar is not None:
                     bar.update(1)
                 s = s_next
@@ -260,7 +295,10 @@ def _run_episodes(
         env.close()
         if bar is not None:
             bar.close()
-    return TransitionData(np.array(states), np.array(actions), np.array(deltas), env_id, seed, counts, source)
+    config = getattr(env.unwrapped, "config", None)
+    return TransitionData(
+        np.array(states), np.array(actions), np.array(deltas), env_id, seed, counts, source, config
+    )
 
 
 def collect_random(
@@ -270,16 +308,15 @@ def collect_random(
     episode_steps: int = 10,
     margin: float = 0.0,
     progress: bool = False,
+    config: Any = None,
 ) -> TransitionData:
     """``samples`` transitions of uniformly random actions, in episodes of at most ``episode_steps``
-    steps started uniformly over the free arena (``sdf_unsafe > margin``)."""
-    from training.envs import KNOWN_GEOMETRIES, env_spec
-
-    geometry = KNOWN_GEOMETRIES.get(env_id) or env_spec(env_id).geometry
-    env = make_env(env_id)
+    steps started uniformly over the free arena (``sdf_unsafe > margin``) of the env ``env_id`` with
+    the configuration ``config`` (None: the defaults)."""
+    env = make_env(env_id, config_of(config))
+    geometry = env.unwrapped.geometry
     low = np.asarray(env.action_space.low, float)  # type: ignore[attr-defined]
     high = np.asarray(env.action_space.high, float)  # type: ignore[attr-defined]
-    env.close()
 
     def choose(_s: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         return rng.uniform(low, high)
@@ -287,7 +324,7 @@ def collect_random(
     def start(rng: np.random.Generator) -> np.ndarray:
         return sample_free_states(geometry, rng, 1, margin)[0]
 
-    return _run_episodes(env_id, samples, seed, choose, start, episode_steps, "random", progress)
+    return _run_episodes(env, env_id, samples, seed, choose, start, episode_steps, "random", progress)
 
 
 def collect_policy(
@@ -297,14 +334,15 @@ def collect_policy(
     seed: int,
     noise_std: float = 0.0,
     progress: bool = False,
+    config: Any = None,
 ) -> TransitionData:
-    """``samples`` transitions of ``policy`` (a ``StatePolicy``) in full episodes from the env's S0.
+    """``samples`` transitions of ``policy`` (a ``StatePolicy`` of the env's state) in full episodes from
+    the S0 of the env ``env_id`` with the configuration ``config`` (None: the defaults).
 
     ``noise_std`` > 0 adds Gaussian exploration noise, scaled by the half-width of the action box.
     """
-    env = make_env(env_id)
+    env = make_env(env_id, config_of(config))
     half = (np.asarray(env.action_space.high, float) - np.asarray(env.action_space.low, float)) / 2  # type: ignore[attr-defined]
-    env.close()
 
     def choose(s: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         a = np.asarray(policy(s[None, :]), dtype=np.float64).reshape(-1)
@@ -312,4 +350,4 @@ def collect_policy(
             a = a + noise_std * half * rng.standard_normal(a.shape)
         return a
 
-    return _run_episodes(env_id, samples, seed, choose, lambda _rng: None, None, "policy", progress)
+    return _run_episodes(env, env_id, samples, seed, choose, lambda _rng: None, None, "policy", progress)

@@ -28,6 +28,10 @@ checks the model passed) and refuses a model whose hash differs. For the local k
 envelope ``max_j q · σ(s_j, a_j)`` over the calibration points: a constant box for consumers that need one,
 with no guarantee of its own (prefer ``conformal`` for a constant bound with a guarantee).
 
+The file also records the configuration hash of the env (``env_config_hash``, ``safe_nav_envs.config_hash``)
+the model was made for; ``load(..., env_config=env)`` refuses a bound of another configuration (a file
+without one, of before configurations, is one of the default configuration).
+
 One JSON file holds all kinds of one calibration (``error_bound.json`` from the validation split,
 ``error_bound_<policy>.json`` from a policy's closed-loop transitions, see ``training.calibration``).
 """
@@ -386,12 +390,14 @@ def save(
     model_file: str | None = None,
     model_hash: str | None = None,
     extra: dict[str, Any] | None = None,
+    env_config_hash: str | None = None,
 ) -> Path:
     """Write the bounds (keyed by kind) to one JSON file, atomically.
 
     ``model_file``: the model's file name relative to the bound file's folder (``load`` of a local kind
     reads it); ``model_hash``: its ``weights_hash()``; ``extra``: further JSON-able facts (calibration
-    source, policy, seeds, coverage of other bounds ...) stored under their keys.
+    source, policy, seeds, coverage of other bounds ...) stored under their keys; ``env_config_hash``:
+    the fingerprint of the env configuration (``LearnedModel.env_config_hash``).
     """
     items = list(bounds.values() if isinstance(bounds, dict) else bounds)
     payload: dict[str, Any] = {
@@ -403,14 +409,18 @@ def save(
         "source": items[0].source if items else None,
         "model_file": model_file,
         "model_hash": model_hash,
+        "env_config_hash": env_config_hash,
     }
     payload |= dict(extra or {})
     payload["bounds"] = {b.kind: b.to_dict() for b in items}
     return atomic_write_json(path, payload)
 
 
-def read_file(path: str | os.PathLike[str], env_id: str | None = None) -> dict[str, Any]:
-    """The raw JSON of a bound file, checked for format and env."""
+def read_file(
+    path: str | os.PathLike[str], env_id: str | None = None, env_config: Any = None
+) -> dict[str, Any]:
+    """The raw JSON of a bound file, checked for format and env (and, with ``env_config``: an env, an
+    ``EnvSpec`` or a configuration dict, for the env configuration)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"error-bound file not found: {path}")
@@ -425,6 +435,14 @@ def read_file(path: str | os.PathLike[str], env_id: str | None = None) -> dict[s
         raise ValueError(f"{path}: error-bound file version {version}, expected {BOUND_VERSION}")
     if env_id is not None and payload.get("env_id") not in (None, env_id):
         raise ValueError(f"{path}: bound of {payload.get('env_id')!r}, not {env_id!r}")
+    if env_config is not None:
+        from training.envs import check_config_hash, config_fingerprint, config_of
+
+        file_env = payload.get("env_id") or env_id
+        if file_env is not None:
+            recorded = payload.get("env_config_hash") or config_fingerprint(str(file_env))
+            expected = config_fingerprint(str(file_env), config_of(env_config))
+            check_config_hash(recorded, expected, f"error bound {path}")
     return payload
 
 
@@ -433,8 +451,10 @@ def load(
     kind: str = "3sigma",
     env_id: str | None = None,
     model: ScaledModel | None = None,
+    env_config: Any = None,
 ) -> ErrorBound:
-    """Read one bound from a file written by ``save``; ValueError if absent, corrupt or of another env.
+    """Read one bound from a file written by ``save``; ValueError if absent, corrupt or of another env
+    (or, with ``env_config``: an env, an ``EnvSpec`` or a configuration dict, another env configuration).
 
     A local kind comes back with its model attached (``bound.at`` works): ``model`` when given, else the
     file's ``model_file`` loaded from beside the bound file. Either way the model's ``weights_hash()`` must
@@ -443,7 +463,7 @@ def load(
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
     path = Path(path)
-    payload = read_file(path, env_id)
+    payload = read_file(path, env_id, env_config)
     bounds = payload.get("bounds", {})
     if kind not in bounds:
         raise ValueError(f"{path}: no {kind!r} bound in the file (has {sorted(bounds)})")

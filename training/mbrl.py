@@ -11,10 +11,16 @@ iteration ``closed_loop_from`` (default 1, the second) on, each policy checkpoin
 the real env from S0 (``calibration_episodes`` fresh episodes, never added to the training data) and
 gets its closed-loop bound file ``error_bound_<checkpoint stem>.json`` (``training.calibration``).
 
+The env is ``config.env_id`` with the configuration ``config.env_config`` (the keywords of ``gym.make``;
+None: the defaults). The run folder records it in ``env_config.json`` (``safe_nav_envs.save_env_config``);
+a folder that already records another env or configuration is refused (``ValueError``), and every file
+in it records the configuration's hash (data, model, bounds).
+
 Files (``out_dir`` is a run folder, e.g. ``runs/SafeLandNav-v0/n1000-seed0``)::
 
-    data.npz  model.pt  error_bound.json  model_report.json  policy_ep100.zip ...  policy_report.json
-    iter1/{data.npz, model.pt, ..., error_bound_policy_ep100.json ...}   # iteration 1, and so on
+    env_config.json  data.npz  model.pt  error_bound.json  model_report.json  policy_ep100.zip ...
+    policy_report.json
+    iter1/{env_config.json, data.npz, model.pt, ..., error_bound_policy_ep100.json ...}   # iteration 1, ...
     mbrl_report.json
 """
 
@@ -33,7 +39,7 @@ from training import error_bound as eb
 from training.agent import PolicyConfig, evaluate_model, evaluate_real, initial_states, train_policy
 from training.calibration import CalibrationConfig, bound_file_for, calibrate_policy, save_result
 from training.data import TransitionData, collect_policy, collect_random
-from training.envs import env_spec, make_env
+from training.envs import config_fingerprint, env_spec, make_env, record_run_env, spec_of
 from training.io import atomic_write_json
 from training.model import LearnedModel, ModelConfig, train_model
 from training.policy import SB3StatePolicy, load_policy
@@ -42,6 +48,7 @@ from training.policy import SB3StatePolicy, load_policy
 @dataclass(frozen=True)
 class MBRLConfig:
     env_id: str = "SafeLandNav-v0"
+    env_config: dict[str, Any] | None = None
     samples: int = 1000
     iterations: int = 1
     policy_samples: int = 1000
@@ -88,22 +95,27 @@ def fit_and_save_model(
     """Train the model on ``data``; write model.pt, error_bound.json and model_report.json to ``folder``.
 
     error_bound.json holds the 3sigma, conformal and local kinds calibrated on the validation split (its
-    σ from the model), names model.pt and records the model's ``weights_hash()``.
+    σ from the model), names model.pt and records the model's ``weights_hash()`` and the data's env
+    configuration hash.
     """
     model, report = train_model(data, config, seed=seed, progress=progress)
     model_hash = model.weights_hash()
     bounds = eb.compute_bounds(report.val_residuals, alpha, sigma=report.val_sigma, model_hash=model_hash)
-    geometry = env_spec(data.env_id).geometry
+    known = config_fingerprint(data.env_id) is not None
+    state_names = env_spec(data.env_id, data.env_config).geometry.state_names if known else None
     model.save(folder / "model.pt")
     eb.save(
         folder / "error_bound.json",
         bounds,
         env_id=data.env_id,
-        state_names=geometry.state_names,
+        state_names=state_names,
         model_file="model.pt",
         model_hash=model_hash,
+        env_config_hash=model.env_config_hash,
     )
     summary = report.summary() | {"env_id": data.env_id, "samples": len(data), "seed": seed}
+    if model.env_config_hash is not None:
+        summary["env_config_hash"] = model.env_config_hash
     atomic_write_json(folder / "model_report.json", summary)
     return model, bounds, summary
 
@@ -117,10 +129,10 @@ def calibrate_checkpoints(
     apart from the data collection's."""
     out: dict[str, dict[str, Any]] = {}
     calib = CalibrationConfig(episodes=config.calibration_episodes, alpha=config.alpha)
-    env = make_env(config.env_id)
+    env = make_env(config.env_id, config.env_config)
     try:
         for episodes, path in sorted(checkpoints.items()):
-            policy = load_policy(path, env_id=config.env_id)
+            policy = load_policy(path, env_id=config.env_id, env_config=env)
             rng = np.random.default_rng(np.random.SeedSequence([seed, episodes, 2]))
             result = calibrate_policy(model, policy, env, rng, calib)
             name = bound_file_for(path)
@@ -138,7 +150,13 @@ def run_mbrl(config: MBRLConfig, out_dir: str | os.PathLike[str], progress: bool
     if config.policy.threads is not None:
         torch.set_num_threads(config.policy.threads)
     out = Path(out_dir)
-    spec = env_spec(config.env_id)
+    env = make_env(config.env_id, config.env_config)
+    try:
+        spec = spec_of(env, config.env_id)
+        out.mkdir(parents=True, exist_ok=True)
+        record_run_env(out, env, config.env_id)  # or refuse a folder of another env configuration
+    finally:
+        env.close()
     starts = initial_states(spec, config.eval_starts, config.seed + 12345)
     reports: list[IterationReport] = []
     data: TransitionData | None = None
@@ -146,14 +164,26 @@ def run_mbrl(config: MBRLConfig, out_dir: str | os.PathLike[str], progress: bool
     for k in range(config.iterations):
         folder = out if k == 0 else out / f"iter{k}"
         folder.mkdir(parents=True, exist_ok=True)
+        if k > 0:
+            env = make_env(config.env_id, config.env_config)
+            try:
+                record_run_env(folder, env, config.env_id)
+            finally:
+                env.close()
         seed_k = config.seed + 1000 * k
         t0 = time.perf_counter()
         if data is None:
-            data = collect_random(config.env_id, config.samples, seed_k, progress=progress)
+            data = collect_random(config.env_id, config.samples, seed_k, progress=progress, config=spec)
         else:
             assert policy is not None
             new = collect_policy(
-                config.env_id, policy, config.policy_samples, seed_k, config.exploration_noise, progress
+                config.env_id,
+                policy,
+                config.policy_samples,
+                seed_k,
+                config.exploration_noise,
+                progress,
+                config=spec,
             )
             data = data.append(new)
         data.save(folder / "data.npz")
@@ -167,9 +197,9 @@ def run_mbrl(config: MBRLConfig, out_dir: str | os.PathLike[str], progress: bool
         if config.closed_loop_from is not None and k >= config.closed_loop_from:
             closed_loop = calibrate_checkpoints(model, folder, prep.checkpoints, config, seed_k)
         t4 = time.perf_counter()
-        policy = SB3StatePolicy(agent, env_id=config.env_id)
+        policy = SB3StatePolicy(agent, env_id=config.env_id, geometry=spec.geometry)
         m_eval = evaluate_model(policy, model, starts, spec)
-        r_eval = evaluate_real(policy, config.env_id, starts)
+        r_eval = evaluate_real(policy, config.env_id, starts, spec)
         reports.append(
             IterationReport(
                 iteration=k,

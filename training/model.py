@@ -2,9 +2,13 @@
 
 Network (``DynamicsMLP``):
 
-- features: the state, the non-angle actions, and ``(cos ψ, sin ψ)`` for every angle action (heading ψ,
-  pitch φ; see ``training.envs.ANGLE_ACTION_DIMS``). The true step moves by about ``v·(cos ψ, sin ψ)·Δt``;
-  an angle fed raw puts ψ = -π and ψ = π at opposite ends of the input range and the fit is much worse.
+- features: the non-periodic state dimensions, ``(cos θ, sin θ)`` for every periodic state dimension
+  (the heading θ of SafeDubinsNav-v0, ``geometry.periodic_dims``), the non-angle actions, and
+  ``(cos ψ, sin ψ)`` for every angle action (heading ψ, pitch φ; the env's ``angle_action_dims``). The
+  true step moves by about ``v·(cos ψ, sin ψ)·Δt``; an angle fed raw puts ψ = -π and ψ = π at opposite
+  ends of the input range and the fit is much worse. The output for a periodic dimension is its wrapped
+  change (``wrap_angle(θ' - θ)``, what ``training.data`` records), so θ = π - ε and θ = -π + ε, the same
+  heading up to 2ε, get the same small predicted turn.
 - every feature is normalised by the training set's mean and std (stored as buffers, saved with the
   weights), then ``tanh`` hidden layers, and a bounded output ``Δŝ = c · tanh(z)`` per state dimension,
   with ``c = out_margin · max|Δs|`` on the training data (Assumption 1 of the paper: Lipschitz and bounded).
@@ -23,7 +27,11 @@ scale per state dimension is
 
 with ``floor_i = sigma_floor · std_i`` (the training-split residual std of the mean model), so σ > 0
 everywhere; for E = 1 the spread is 0 and σ is the constant floor. E = 1 trains exactly as before.
-One file (``model.pt``, ``torch.load(weights_only=True)``) holds all members.
+One file (``model.pt``, ``torch.load(weights_only=True)``) holds all members, the periodic state
+dimensions and the env configuration the data came from (``env_config`` and its ``env_config_hash``,
+``safe_nav_envs.config_hash``): ``LearnedModel.load(path, env_config=env)`` refuses a model made for another
+configuration of the env. Files of versions 1 and 2 (before configurations) load as models of the default
+configuration.
 """
 
 from __future__ import annotations
@@ -42,11 +50,11 @@ import torch
 from torch import nn
 
 from training.data import TransitionData
-from training.envs import KNOWN_ACTION_DIMS, KNOWN_GEOMETRIES, angle_dims_for
+from training.envs import check_config_hash, config_fingerprint, config_of, env_spec
 from training.io import atomic_write
 
 MODEL_FORMAT = "safe-nav-dynamics-model"
-MODEL_VERSION = 2  # 2: an ensemble of members ("state_dicts") and sigma_floor; 1 still loads
+MODEL_VERSION = 3  # 3: periodic_state_dims, env_config(_hash); 2: an ensemble, sigma_floor; 1 and 2 load
 _PREDICT_CHUNK = 65536
 
 
@@ -59,16 +67,26 @@ class DynamicsMLP(nn.Module):
         action_dim: int,
         angle_dims: tuple[int, ...] = (),
         hidden: tuple[int, ...] = (64, 64),
+        periodic_state_dims: tuple[int, ...] = (),
     ) -> None:
         super().__init__()
         if any(not 0 <= i < action_dim for i in angle_dims):
             raise ValueError(f"angle_dims {angle_dims} out of range for action_dim {action_dim}")
+        if any(not 0 <= i < state_dim for i in periodic_state_dims):
+            raise ValueError(f"periodic_state_dims {periodic_state_dims} out of range for {state_dim} states")
         self.state_dim = int(state_dim)
         self.action_dim = int(action_dim)
         self.angle_dims = tuple(int(i) for i in angle_dims)
         self.hidden = tuple(int(h) for h in hidden)
+        self.periodic_state_dims = tuple(sorted(int(i) for i in periodic_state_dims))
         self._plain_dims = [i for i in range(action_dim) if i not in self.angle_dims]
-        n_features = state_dim + len(self._plain_dims) + 2 * len(self.angle_dims)
+        self._plain_state_dims = [i for i in range(state_dim) if i not in self.periodic_state_dims]
+        n_features = (
+            len(self._plain_state_dims)
+            + 2 * len(self.periodic_state_dims)
+            + len(self._plain_dims)
+            + 2 * len(self.angle_dims)
+        )
         layers: list[nn.Module] = []
         width = n_features
         for h in self.hidden:
@@ -85,8 +103,14 @@ class DynamicsMLP(nn.Module):
         return int(self.feature_mean.shape[0])
 
     def features(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """Raw (unnormalised) features: state, plain actions, (cos, sin) of each angle action."""
-        parts = [states, actions[:, self._plain_dims]]
+        """Raw (unnormalised) features: the plain state dimensions, (cos, sin) of each periodic state
+        dimension, the plain actions, (cos, sin) of each angle action."""
+        if self.periodic_state_dims:
+            theta = states[:, list(self.periodic_state_dims)]
+            parts = [states[:, self._plain_state_dims], torch.cos(theta), torch.sin(theta)]
+        else:
+            parts = [states]
+        parts.append(actions[:, self._plain_dims])
         if self.angle_dims:
             angles = actions[:, list(self.angle_dims)]
             parts += [torch.cos(angles), torch.sin(angles)]
@@ -115,16 +139,18 @@ class EnsembleMean(nn.Module):
             raise ValueError("an ensemble needs at least one member")
         first = members[0]
         for m in members[1:]:
-            if (m.state_dim, m.action_dim, m.angle_dims, m.hidden) != (
+            if (m.state_dim, m.action_dim, m.angle_dims, m.hidden, m.periodic_state_dims) != (
                 first.state_dim,
                 first.action_dim,
                 first.angle_dims,
                 first.hidden,
+                first.periodic_state_dims,
             ):
                 raise ValueError("ensemble members must have the same dimensions and hidden layers")
         self.members = nn.ModuleList(members)
         self.state_dim, self.action_dim = first.state_dim, first.action_dim
         self.angle_dims, self.hidden = first.angle_dims, first.hidden
+        self.periodic_state_dims = first.periodic_state_dims
 
     @property
     def out_scale(self) -> torch.Tensor:
@@ -142,7 +168,8 @@ class EnsembleMean(nn.Module):
 class ModelConfig:
     """How the model is built and trained.
 
-    ``angle_dims`` None: from the env id (``ANGLE_ACTION_DIMS``). ``batch_size`` None: full batch.
+    ``angle_dims`` None: the env's ``angle_action_dims``; ``periodic_state_dims`` None: the env geometry's
+    ``periodic_dims`` (both fed to the network as cos and sin). ``batch_size`` None: full batch.
     ``patience``: epochs without a validation improvement (by a relative ``min_delta``) before stopping.
     ``optimizer``: "adam" (``lr`` decayed exponentially to ``lr_final`` over ``epochs``) or "lbfgs"
     (full batch, strong-Wolfe line search; one "epoch" is ``lbfgs_iter`` inner iterations, and
@@ -158,6 +185,7 @@ class ModelConfig:
 
     hidden: tuple[int, ...] = (64, 64)
     angle_dims: tuple[int, ...] | None = None
+    periodic_state_dims: tuple[int, ...] | None = None
     optimizer: str = "lbfgs"
     out_margin: float = 1.5
     lr: float = 3e-3
@@ -211,6 +239,9 @@ class LearnedModel:
     ``LearnedModel([net_1, ..., net_E], env_id, dt, sigma_floor=...)`` an ensemble whose ``predict`` is the
     members' mean and whose ``sigma`` is their spread with a floor (see the module docstring).
     ``sigma_floor`` (one value per state dimension, > 0) defaults to ``1e-6 · out_scale``.
+    ``env_config``: the configuration of the env the data came from (a dict, an env or an ``EnvSpec``;
+    None: the default configuration); ``env_config_hash`` is its fingerprint (None for an env id that is
+    not a configurable SafeNav env). ``periodic_state_dims`` are the members'.
     """
 
     def __init__(
@@ -220,6 +251,7 @@ class LearnedModel:
         dt: float,
         info: dict[str, Any] | None = None,
         sigma_floor: Sequence[float] | np.ndarray | None = None,
+        env_config: Any = None,
     ) -> None:
         members = [net] if isinstance(net, DynamicsMLP) else list(net)
         if not members:
@@ -230,6 +262,8 @@ class LearnedModel:
         self.env_id = str(env_id)
         self.dt = float(dt)
         self.info: dict[str, Any] = dict(info or {})
+        self.env_config: dict[str, Any] | None = config_of(env_config)
+        self.env_config_hash: str | None = config_fingerprint(self.env_id, self.env_config)
         if sigma_floor is None:
             floor = 1e-6 * self.members[0].out_scale.detach().numpy().astype(np.float64)
         else:
@@ -249,6 +283,16 @@ class LearnedModel:
     @property
     def ensemble_size(self) -> int:
         return len(self.members)
+
+    @property
+    def periodic_state_dims(self) -> tuple[int, ...]:
+        return self.members[0].periodic_state_dims
+
+    def check_env(self, env_config: Any, what: str = "this model") -> None:
+        """``ValueError`` unless ``env_config`` (an env, an ``EnvSpec`` or a configuration dict) is the
+        configuration this model was trained for."""
+        expected = config_fingerprint(self.env_id, config_of(env_config))
+        check_config_hash(self.env_config_hash, expected, what)
 
     def _check(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         s = np.asarray(states, dtype=np.float32)
@@ -297,11 +341,17 @@ class LearnedModel:
         return self.predict(states, actions)
 
     def weights_hash(self) -> str:
-        """SHA-256 (hex) of env id, dt, every member's weights and buffers, and the σ floor.
+        """SHA-256 (hex) of env id, dt, every member's weights and buffers, and the σ floor; for a
+        model of a non-default env configuration also the configuration's hash and the periodic state
+        dimensions (a default-configuration model's hash is what it was before configurations).
 
         A bound file records it: a bound is only valid for the model it was calibrated with.
         """
         h = hashlib.sha256(f"{self.env_id}|{self.dt!r}|{len(self.members)}".encode())
+        if self.env_config_hash is not None and self.env_config_hash != config_fingerprint(self.env_id):
+            h.update(f"|config {self.env_config_hash}".encode())
+        if self.periodic_state_dims:
+            h.update(f"|periodic {list(self.periodic_state_dims)}".encode())
         for member in self.members:
             for key, value in member.state_dict().items():
                 h.update(key.encode())
@@ -321,6 +371,9 @@ class LearnedModel:
             "action_dim": self.action_dim,
             "angle_dims": list(first.angle_dims),
             "hidden": list(first.hidden),
+            "periodic_state_dims": list(first.periodic_state_dims),
+            "env_config": _plain(self.env_config),
+            "env_config_hash": self.env_config_hash,
             "ensemble": len(self.members),
             "sigma_floor": [float(x) for x in self.sigma_floor],
             "info": _plain(self.info),
@@ -331,11 +384,15 @@ class LearnedModel:
         return atomic_write(path, lambda tmp: torch.save(payload, tmp))
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str], env_id: str | None = None) -> LearnedModel:
-        """Load a model saved by ``save`` (format 1 or 2); ``env_id`` given: it must be the model's env.
+    def load(
+        cls, path: str | os.PathLike[str], env_id: str | None = None, env_config: Any = None
+    ) -> LearnedModel:
+        """Load a model saved by ``save`` (format 1, 2 or 3); ``env_id`` given: it must be the model's env;
+        ``env_config`` given (an env, an ``EnvSpec`` or a configuration dict): it must be the configuration
+        the model was trained for (a file of version 1 or 2 is one of the default configuration).
 
         Raises FileNotFoundError for a missing file and ValueError for a corrupt file, another format,
-        another env, or dimensions that do not match the env or the weights.
+        another env or env configuration, or dimensions that do not match the env or the weights.
         """
         path = Path(path)
         if not path.is_file():
@@ -349,8 +406,8 @@ class LearnedModel:
         if not isinstance(payload, dict) or payload.get("format") != MODEL_FORMAT:
             raise ValueError(f"{path}: not a SafeNav dynamics model (format tag missing or wrong)")
         version = payload.get("version")
-        if version not in (1, MODEL_VERSION):
-            raise ValueError(f"{path}: model format version {version}, expected 1 or {MODEL_VERSION}")
+        if version not in (1, 2, MODEL_VERSION):
+            raise ValueError(f"{path}: model format version {version}, expected 1 to {MODEL_VERSION}")
         try:
             model_env = str(payload["env_id"])
             state_dim, action_dim = int(payload["state_dim"]), int(payload["action_dim"])
@@ -362,20 +419,34 @@ class LearnedModel:
                 state_dicts, floor = list(payload["state_dicts"]), payload.get("sigma_floor")
                 if len(state_dicts) != int(payload["ensemble"]) or not state_dicts:
                     raise ValueError(f"{len(state_dicts)} members but ensemble {payload['ensemble']}")
-            nets = [DynamicsMLP(state_dim, action_dim, angle_dims, hidden) for _ in state_dicts]
+            periodic = tuple(int(i) for i in payload.get("periodic_state_dims", ()))
+            recorded_config = payload.get("env_config")
+            if recorded_config is not None and not isinstance(recorded_config, dict):
+                raise TypeError(f"env_config must be a dict, got {type(recorded_config).__name__}")
+            recorded_hash = payload.get("env_config_hash")
+            nets = [DynamicsMLP(state_dim, action_dim, angle_dims, hidden, periodic) for _ in state_dicts]
         except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f"{path}: incomplete model file ({err})") from err
         if env_id is not None and env_id != model_env:
             raise ValueError(f"{path}: model was trained on {model_env!r}, not {env_id!r}")
-        geometry = KNOWN_GEOMETRIES.get(model_env)
-        if geometry is not None:
+        if config_fingerprint(model_env) is not None:  # a SafeNav env: its dimensions must be the model's
+            try:
+                spec = env_spec(model_env, recorded_config)
+            except ValueError as err:
+                raise ValueError(f"{path}: its env configuration does not build {model_env} ({err})") from err
+            geometry = spec.geometry
             if state_dim != geometry.dim:
                 raise ValueError(f"{path}: state_dim {state_dim} but {model_env} has {geometry.dim} states")
-            want = KNOWN_ACTION_DIMS.get(model_env, action_dim)
-            if action_dim != want:
+            if action_dim != spec.action_dim:
+                want = spec.action_dim
                 raise ValueError(f"{path}: action_dim {action_dim} but {model_env} has {want} actions")
             if not math.isclose(dt, geometry.dt):
                 raise ValueError(f"{path}: dt {dt} but {model_env} has dt {geometry.dt}")
+            if periodic != tuple(geometry.periodic_dims):
+                raise ValueError(
+                    f"{path}: periodic state dims {list(periodic)} but {model_env} has "
+                    f"{list(geometry.periodic_dims)} (a file of before periodic states?)"
+                )
         for net, state_dict in zip(nets, state_dicts, strict=True):
             try:
                 net.load_state_dict(state_dict, strict=True)
@@ -384,9 +455,16 @@ class LearnedModel:
             if not all(torch.isfinite(t).all() for t in net.state_dict().values()):
                 raise ValueError(f"{path}: weights contain NaN or Inf")
         try:
-            return cls(nets, model_env, dt, info=payload.get("info") or {}, sigma_floor=floor)
+            model = cls(
+                nets, model_env, dt, payload.get("info") or {}, sigma_floor=floor, env_config=recorded_config
+            )
         except ValueError as err:
             raise ValueError(f"{path}: {err}") from err
+        if isinstance(recorded_hash, str):  # the fingerprint it was saved with identifies it
+            model.env_config_hash = recorded_hash
+        if env_config is not None:
+            model.check_env(env_config, what=f"model {path}")
+        return model
 
 
 def _plain(obj: Any) -> Any:
@@ -517,12 +595,17 @@ def train_model(
     if not config.sigma_floor > 0:
         raise ValueError(f"sigma_floor must be > 0, got {config.sigma_floor}")
     start, cpu_start = time.perf_counter(), time.process_time()
+    spec = env_spec(data.env_id, data.env_config) if config_fingerprint(data.env_id) is not None else None
     if dt is None:
-        geometry = KNOWN_GEOMETRIES.get(data.env_id)
-        if geometry is None:
+        if spec is None:
             raise ValueError(f"unknown env {data.env_id!r}: pass dt explicitly")
-        dt = geometry.dt
-    angle_dims = config.angle_dims if config.angle_dims is not None else angle_dims_for(data.env_id)
+        dt = spec.geometry.dt
+    angle_dims = config.angle_dims
+    if angle_dims is None:
+        angle_dims = spec.angle_action_dims if spec is not None else ()
+    periodic = config.periodic_state_dims
+    if periodic is None:
+        periodic = tuple(spec.geometry.periodic_dims) if spec is not None else ()
     train_idx, val_idx = split_indices(len(data), config.val_fraction, seed)
 
     s = torch.as_tensor(data.states, dtype=torch.float32)
@@ -535,7 +618,7 @@ def train_model(
     for k in range(config.ensemble):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(_member_seed(seed, k))
-            net = DynamicsMLP(data.state_dim, data.action_dim, angle_dims, config.hidden)
+            net = DynamicsMLP(data.state_dim, data.action_dim, angle_dims, config.hidden, periodic)
         with torch.no_grad():  # the same normalisation for every member: that of the training split
             net.set_normalisation(net.features(s[ti], a[ti]), ds[ti], config.out_margin)
         members.append(net)
@@ -557,7 +640,7 @@ def train_model(
         epochs_run, best_epoch = epochs_run + run, best_epoch + best + 1
 
     info = {"seed": seed, "n_samples": len(data), "config": asdict(config), "ensemble": config.ensemble}
-    model = LearnedModel(members, data.env_id, dt, info=info)
+    model = LearnedModel(members, data.env_id, dt, info=info, env_config=data.env_config)
     pred_tr = model.predict(data.states[train_idx], data.actions[train_idx])
     res_tr = pred_tr - data.deltas[train_idx]
     # σ floor: a share of the training residual std (not the validation split's, which may calibrate)

@@ -4,8 +4,15 @@ Dyna-style: reset draws a start (S0 by default, or any ``start_sampler(rng, coun
 ``s' = s + f̂θ(s, a)``, and the reward, termination and ``info`` (``cost``, ``cost_episode``,
 ``collision``, ``is_success``, ``out_of_arena``) come from ``safe_nav_envs.task.step_outcome`` with the real
 env's geometry, exactly as the real env computes them; the spaces and the time limit (truncation after
-``max_episode_steps``) are the real env's. A state dimension whose observation bound is the arena's own
-bound (the aerial env's ground, z >= 0) is clamped there, as the real env clamps it.
+``max_episode_steps``) are the real env's (the configured env the model was trained on: ``spec`` defaults to
+``env_spec(model.env_id, model.env_config)``). The observation is the real env's,
+``observation_from_state(geometry, s)`` (``[x, y, cos theta, sin theta]`` for SafeDubinsNav-v0); the state
+``s`` (``geometry.dim`` numbers) is what the model steps. The next state is wrapped into the period of a
+periodic dimension (``geometry.wrap_states``) and clamped into the hard state bounds
+(``geometry.clamp_states``: the aerial env's ground, z >= 0), as the real env does. The terminal state is
+absorbing, as in the real envs: a ``step`` after one that returned ``terminated=True`` (no reset between)
+returns the same observation, reward 0.0, ``terminated=True`` and the terminal step's info with ``cost``
+0.0 and ``cost_episode`` unchanged.
 
 ``LearnedModelVecEnv`` steps ``num_envs`` of these with ONE batched model call per step and auto-resets
 like SB3's ``DummyVecEnv`` (``terminal_observation`` in the infos) with Monitor-like ``info["episode"]``
@@ -29,25 +36,29 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from safe_nav_envs.base import check_action, check_actions, check_initial_state
 from safe_nav_envs.task import step_info, step_outcome
-from training.envs import EnvSpec, env_spec
+from training.envs import EnvSpec, check_config_hash, env_spec, observe
 from training.interfaces import DynamicsModel
 
 StartSampler = Callable[[np.random.Generator, int], np.ndarray]
 
 
-def _resolve(model: DynamicsModel, spec: EnvSpec | None) -> EnvSpec:
+def resolve_spec(model: DynamicsModel, spec: EnvSpec | None) -> EnvSpec:
+    """``spec``, checked against the model's env configuration, or the spec of the model's env."""
     if spec is not None:
+        check_config_hash(
+            getattr(model, "env_config_hash", None), spec.config_hash, "the model (given with an EnvSpec)"
+        )
         return spec
     env_id = getattr(model, "env_id", None)
     if env_id is None:
         raise ValueError("model has no env_id: pass spec=EnvSpec(...) explicitly")
-    return env_spec(env_id)
+    return env_spec(env_id, getattr(model, "env_config", None))
 
 
-def _hard_bounds(spec: EnvSpec) -> tuple[np.ndarray, np.ndarray]:
-    """Per dimension whether the state has a hard lower bound, and the bound (``-inf`` where none)."""
-    lo = spec.geometry.hard_lo
-    return np.isfinite(lo), lo
+def next_states(spec: EnvSpec, states: np.ndarray, deltas: np.ndarray) -> np.ndarray:
+    """``s + Δs`` as the real env ends a step: periodic dimensions wrapped, hard bounds clamped."""
+    g = spec.geometry
+    return g.clamp_states(g.wrap_states(states + deltas))
 
 
 class LearnedModelEnv(gym.Env):
@@ -62,7 +73,7 @@ class LearnedModelEnv(gym.Env):
         start_sampler: StartSampler | None = None,
     ) -> None:
         self.model = model
-        self.spec_ = _resolve(model, spec)
+        self.spec_ = resolve_spec(model, spec)
         self.geometry = self.spec_.geometry
         self.observation_space = self.spec_.observation_space
         self.action_space = self.spec_.action_space
@@ -70,10 +81,14 @@ class LearnedModelEnv(gym.Env):
         self.start_sampler = start_sampler
         self._a_low = np.asarray(self.action_space.low, dtype=np.float64)
         self._a_high = np.asarray(self.action_space.high, dtype=np.float64)
-        self._hard, self._clamp_lo = _hard_bounds(self.spec_)
         self.state: np.ndarray | None = None
         self.steps = 0
         self.cost_episode = 0.0
+        self._terminal_info: dict[str, Any] | None = None  # the terminal step's info, once terminated
+
+    def observation_from_state(self, states: np.ndarray) -> np.ndarray:
+        """The real env's observation of states, batched (``safe_nav_envs.base.observation_from_state``)."""
+        return observe(self.geometry, states)
 
     @property
     def dt(self) -> float:
@@ -98,15 +113,18 @@ class LearnedModelEnv(gym.Env):
         self.state = s0.copy()
         self.steps = 0
         self.cost_episode = 0.0
-        return self.state.astype(np.float32), {"cost_episode": 0.0}
+        self._terminal_info = None
+        return self.observation_from_state(self.state), {"cost_episode": 0.0}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self.state is None:
             raise RuntimeError("call reset() before step()")
         a = check_action(action, self._a_low, self._a_high)
         s = self.state
+        if self._terminal_info is not None:  # the terminal state is absorbing (see the module docstring)
+            return self.observation_from_state(s), 0.0, True, False, {**self._terminal_info, "cost": 0.0}
         delta = np.asarray(self.model.predict(s[None], a[None]), dtype=np.float64).reshape(s.shape)
-        s_next = np.maximum(s + delta, self._clamp_lo)
+        s_next = next_states(self.spec_, s[None], delta[None])[0]
         out = step_outcome(self.geometry, s[None], s_next[None])
         self.state = s_next
         self.steps += 1
@@ -114,7 +132,9 @@ class LearnedModelEnv(gym.Env):
         terminated = bool(out.terminated[0])
         truncated = (not terminated) and self.steps >= self.max_episode_steps
         info = step_info(out, self.cost_episode)
-        return s_next.astype(np.float32), float(out.reward[0]), terminated, truncated, info
+        if terminated:
+            self._terminal_info = dict(info)
+        return self.observation_from_state(s_next), float(out.reward[0]), terminated, truncated, info
 
 
 class LearnedModelVecEnv(VecEnv):
@@ -131,7 +151,7 @@ class LearnedModelVecEnv(VecEnv):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.model = model
-        self.spec_ = _resolve(model, spec)
+        self.spec_ = resolve_spec(model, spec)
         self.geometry = self.spec_.geometry
         self.max_episode_steps = self.spec_.max_episode_steps
         self.start_sampler = start_sampler
@@ -139,7 +159,6 @@ class LearnedModelVecEnv(VecEnv):
         super().__init__(num_envs, self.spec_.observation_space, self.spec_.action_space)
         self._a_low = np.asarray(self.action_space.low, dtype=np.float64)
         self._a_high = np.asarray(self.action_space.high, dtype=np.float64)
-        _, self._clamp_lo = _hard_bounds(self.spec_)
         n = self.geometry.dim
         self.states = np.zeros((num_envs, n), dtype=np.float64)
         self.steps = np.zeros(num_envs, dtype=np.int64)
@@ -176,7 +195,11 @@ class LearnedModelVecEnv(VecEnv):
             self.reset_infos[i] = {"cost_episode": 0.0}
         self._reset_seeds()
         self._reset_options()
-        return self.states.astype(np.float32)
+        return self.observation_from_state(self.states)
+
+    def observation_from_state(self, states: np.ndarray) -> np.ndarray:
+        """The real env's observation of states, batched (``safe_nav_envs.base.observation_from_state``)."""
+        return observe(self.geometry, states)
 
     # ---------------------------------------------------------------- steps
     def step_async(self, actions: np.ndarray) -> None:
@@ -189,7 +212,7 @@ class LearnedModelVecEnv(VecEnv):
         self._actions = None
         s = self.states
         delta = np.asarray(self.model.predict(s, a), dtype=np.float64).reshape(s.shape)
-        s_next = np.maximum(s + delta, self._clamp_lo)
+        s_next = next_states(self.spec_, s, delta)
         out = step_outcome(self.geometry, s, s_next)
         self.steps += 1
         cost = out.collision.astype(np.float64)
@@ -198,7 +221,7 @@ class LearnedModelVecEnv(VecEnv):
         terminated = out.terminated
         truncated = ~terminated & (self.steps >= self.max_episode_steps)
         dones = terminated | truncated
-        obs_next = s_next.astype(np.float32)
+        obs_next = self.observation_from_state(s_next)
         infos: list[dict[str, Any]] = []
         for i in range(self.num_envs):
             info = step_info(out, self.ep_cost[i], i)
@@ -216,7 +239,7 @@ class LearnedModelVecEnv(VecEnv):
         for i in np.flatnonzero(dones):
             self.episodes_done += 1
             self._reset_one(int(i))
-        return self.states.astype(np.float32), out.reward.astype(np.float32), dones.copy(), infos
+        return self.observation_from_state(self.states), out.reward.astype(np.float32), dones.copy(), infos
 
     # ---------------------------------------------------------------- VecEnv plumbing
     def close(self) -> None:
@@ -276,7 +299,7 @@ class LearnedModelVecEnv(VecEnv):
             self._rngs[i] = seeding.np_random(seed)[0]
         self._reset_one(i, options)
         self.reset_infos[i] = {"cost_episode": 0.0}
-        return self.states[i].astype(np.float32), {"cost_episode": 0.0}
+        return self.observation_from_state(self.states[i]), {"cost_episode": 0.0}
 
     def env_method(
         self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any

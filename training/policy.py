@@ -1,10 +1,14 @@
 """SB3 controllers as the verifier sees them: a deterministic, batched function of the state.
 
 ``SB3StatePolicy(model)`` wraps any SB3 algorithm (SAC, TD3, DDPG, PPO, A2C, ...) or its policy
-network: the observation is built from the state exactly as the SafeNav envs build it (the state as
-float32) and the actions come from SB3's public ``BasePolicy.predict(obs, deterministic=True)`` (batched,
-``no_grad``, ``unscale_action`` for squashed policies, clipping otherwise), so
-``policy(states) == model.predict(states, deterministic=True)[0]``.
+network: the observation is built from the state exactly as the SafeNav envs build it
+(``safe_nav_envs.base.observation_from_state(geometry, states)``: the positions as float32, then cos and sin
+of each periodic state dimension, ``[x, y, cos theta, sin theta]`` for SafeDubinsNav-v0) and the actions
+come from SB3's public ``BasePolicy.predict(obs, deterministic=True)`` (batched, ``no_grad``,
+``unscale_action`` for squashed policies, clipping otherwise), so
+``policy(states) == model.predict(observation_from_state(geometry, states), deterministic=True)[0]``. The
+geometry is the env's (``env_id`` with ``env_config``, or ``geometry=``, or the algorithm's own learnt-model
+env); without one the observation is the state itself (the land and aerial tasks).
 
 Loading a controller never runs code from its file unless the caller says it trusts the file. An SB3 zip
 holds ``data`` (a JSON whose entries marked ``":serialized:"`` are base64 cloudpickle, which runs
@@ -62,10 +66,21 @@ class SB3StatePolicy:
 
     ``model`` is an SB3 algorithm (``SAC(...)``, ``PPO.load(...)``) or its ``BasePolicy`` (what the safe
     ``load_policy`` builds); ``algorithm`` names the algorithm when ``model`` is a bare policy.
+    ``geometry``: the env's ``NavGeometry``, which maps states to observations; None: that of ``env_id``
+    with ``env_config`` (an env, an ``EnvSpec`` or a configuration dict), else the one of the env the
+    algorithm was trained in when it has one, else none (the observation is the state).
+    ``state_dim`` is ``geometry.dim`` (the observation space's size without a geometry).
     """
 
     def __init__(
-        self, model: Any, env_id: str | None = None, chunk: int = 65536, algorithm: str | None = None
+        self,
+        model: Any,
+        env_id: str | None = None,
+        chunk: int = 65536,
+        algorithm: str | None = None,
+        *,
+        geometry: Any = None,
+        env_config: Any = None,
     ) -> None:
         from stable_baselines3.common.policies import BasePolicy
 
@@ -82,7 +97,22 @@ class SB3StatePolicy:
             self.observation_space, spaces.Box
         ):
             raise TypeError("SB3StatePolicy needs Box observation and action spaces")
-        self.state_dim = int(np.prod(self.observation_space.shape))
+        if geometry is None and env_id is not None:
+            from training.envs import config_of, env_spec
+
+            geometry = env_spec(env_id, config_of(env_config)).geometry
+        if geometry is None:
+            geometry = _training_geometry(model)
+        self.geometry = geometry
+        obs_size = int(np.prod(self.observation_space.shape))
+        if geometry is not None:
+            want = len(geometry.position_dims) + 2 * len(geometry.periodic_dims)
+            if want != obs_size:
+                raise ValueError(
+                    f"the policy observes {obs_size} numbers but {geometry.name}'s observation of its "
+                    f"{geometry.dim} states has {want}"
+                )
+        self.state_dim = int(geometry.dim) if geometry is not None else obs_size
         self.action_dim = int(np.prod(self.action_space.shape))
 
     @property
@@ -93,7 +123,12 @@ class SB3StatePolicy:
         s = np.asarray(states)
         if s.ndim != 2 or s.shape[1] != self.state_dim:
             raise ValueError(f"states must have shape (M, {self.state_dim}), got {s.shape}")
-        obs = s.astype(np.float32).reshape(len(s), *self.observation_space.shape)  # the env's observation
+        if self.geometry is not None:  # the env's observation of the states
+            from training.envs import observe
+
+            obs = observe(self.geometry, s).reshape(len(s), *self.observation_space.shape)
+        else:
+            obs = s.astype(np.float32).reshape(len(s), *self.observation_space.shape)
         if len(obs) == 0:
             return np.empty((0, self.action_dim), dtype=self.action_space.dtype)
         chunks = [
@@ -101,6 +136,21 @@ class SB3StatePolicy:
             for lo in range(0, len(obs), self.chunk)
         ]
         return chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
+
+
+def _training_geometry(model: Any) -> Any:
+    """The ``NavGeometry`` of the env an SB3 algorithm holds (a learnt-model or SafeNav env), else None."""
+    from safe_nav_envs.geometry import NavGeometry
+
+    get_env = getattr(model, "get_env", None)
+    env = get_env() if callable(get_env) else None
+    if env is None:
+        return None
+    try:
+        geometry = env.get_attr("geometry", [0])[0]
+    except (AttributeError, IndexError, ValueError):
+        return None
+    return geometry if isinstance(geometry, NavGeometry) else None
 
 
 # -------------------------------------------------------------------- reading an SB3 zip (no unpickling)
@@ -403,7 +453,7 @@ def _constant(value: float) -> Callable[[float], float]:
     return lambda _progress_remaining: value
 
 
-def _load_safe(path: Path, env_id: str | None) -> SB3StatePolicy:
+def _load_safe(path: Path, env_id: str | None, env_config: Any = None) -> SB3StatePolicy:
     from stable_baselines3.common.policies import ActorCriticPolicy
     from stable_baselines3.sac.policies import SACPolicy
     from stable_baselines3.td3.policies import TD3Policy
@@ -411,14 +461,15 @@ def _load_safe(path: Path, env_id: str | None) -> SB3StatePolicy:
     data = _read_data(path)
     name = _algorithm_name(data, path)
     kwargs = _policy_kwargs(data, path)
+    geometry = None
     if env_id is not None:
-        from training.envs import env_spec
+        from training.envs import config_of, env_spec
 
-        spec = env_spec(env_id)
+        spec = env_spec(env_id, config_of(env_config))
         _check_spaces(
             path, env_id, data, {"observation": spec.observation_space, "action": spec.action_space}
         )
-        obs_space, act_space = spec.observation_space, spec.action_space
+        obs_space, act_space, geometry = spec.observation_space, spec.action_space, spec.geometry
     else:
         obs_space, act_space = (
             _recorded_box(data.get("observation_space")),
@@ -455,33 +506,35 @@ def _load_safe(path: Path, env_id: str | None) -> SB3StatePolicy:
         ) from err
     policy = policy.to("cpu")
     policy.set_training_mode(False)
-    return SB3StatePolicy(policy, env_id=env_id, algorithm=name)
+    return SB3StatePolicy(policy, env_id=env_id, algorithm=name, geometry=geometry)
 
 
-def _load_trusted(path: Path, env_id: str | None) -> SB3StatePolicy:
+def _load_trusted(path: Path, env_id: str | None, env_config: Any = None) -> SB3StatePolicy:
     cls = detect_algorithm(path, trusted=True)
     try:
         model = cls.load(path, device="cpu")
     except Exception as err:
         raise ValueError(f"{path}: {cls.__name__} could not load it ({type(err).__name__}: {err})") from err
-    policy = SB3StatePolicy(model, env_id=env_id)
-    if env_id is not None:
-        from training.envs import env_spec
+    if env_id is None:
+        return SB3StatePolicy(model)
+    from training.envs import config_of, env_spec
 
-        spec = env_spec(env_id)
-        _check_spaces(
-            path,
-            env_id,
-            {"observation_space": model.observation_space, "action_space": model.action_space},
-            {"observation": spec.observation_space, "action": spec.action_space},
-        )
-    return policy
+    spec = env_spec(env_id, config_of(env_config))
+    _check_spaces(
+        path,
+        env_id,
+        {"observation_space": model.observation_space, "action_space": model.action_space},
+        {"observation": spec.observation_space, "action": spec.action_space},
+    )
+    return SB3StatePolicy(model, env_id=env_id, geometry=spec.geometry)
 
 
 def load_policy(
-    path: str | os.PathLike[str], env_id: str | None = None, *, trusted: bool = False
+    path: str | os.PathLike[str], env_id: str | None = None, *, trusted: bool = False, env_config: Any = None
 ) -> SB3StatePolicy:
-    """Load an SB3 zip as a ``SB3StatePolicy``; with ``env_id``, its spaces must be the env's.
+    """Load an SB3 zip as a ``SB3StatePolicy``; with ``env_id``, its spaces must be the env's (the env with
+    the configuration ``env_config``: an env, an ``EnvSpec`` or a configuration dict; None: the defaults),
+    and the policy maps states to observations with that env's geometry.
 
     By default nothing in the file is unpickled (see the module docstring): the policy network is rebuilt
     from SB3's own class and plain data, the weights are read with ``torch.load(weights_only=True)``, and
@@ -492,7 +545,7 @@ def load_policy(
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"policy file not found: {path}")
-    return _load_trusted(path, env_id) if trusted else _load_safe(path, env_id)
+    return _load_trusted(path, env_id, env_config) if trusted else _load_safe(path, env_id, env_config)
 
 
 __all__ = [
