@@ -28,6 +28,11 @@ ratio hj_wall / our_wall is printed.
     python benchmarks/solver.py                       # 201^2 and 61^3, weno5 and first
     python benchmarks/solver.py --vs-hj               # plus hj_reachability and the speed-up ratios
     python benchmarks/solver.py --case 101^3 --schemes weno5     # the memory check
+    python benchmarks/solver.py --per-node --case 201^2 --case 61^3   # per-node box vs constant box
+
+--per-node times, in one process and interleaved (best of --repeat after a warm-up, threads=1 and the
+automatic mode), the box |e_i| <= 0.1 given as a constant Box and as a per-node array (*grid.shape, n) of
+the same values (the results are bitwise equal), and a per-node box that varies, 0.05 + 0.05 |s_0| / 4.
 
 Measured (2 shared cores, Intel Xeon Sapphire Rapids VM, float32, `python benchmarks/solver.py --vs-hj`,
 one run; other jobs were running on the machine, load average 1-2, so absolute times vary by up to 2x):
@@ -180,6 +185,43 @@ def run_hj(ndim, n, scheme, dtype, repeat):
     }
 
 
+# --------------------------------------------------------------------------------------------- per-node
+def run_per_node(ndim, n, scheme, dtype, repeat):
+    """Constant box vs the same box per node vs a varying per-node box (see the module docstring)."""
+    from verifier import Box, brt
+
+    grid, _a, field, target, _exact = problem(ndim, n)
+    boxes = {
+        "constant": Box(DELTA),
+        "per_node_same": np.full((*grid.shape, ndim), DELTA),
+        "per_node_varying": np.broadcast_to(
+            (0.05 + 0.05 * np.abs(grid.points[..., :1]) / 4.0), (*grid.shape, ndim)
+        ).copy(),
+    }
+    rows = []
+    for threads in (1, None):
+        walls = {k: [] for k in boxes}
+        values = {}
+        for rep in range(repeat + 1):  # the first round warms up (compilation, page faults)
+            for name, dist in boxes.items():
+                t = time.perf_counter()
+                res = brt(grid, field, target, T, disturbance=dist, scheme=scheme, dtype=dtype,
+                          threads=threads)
+                if rep > 0:
+                    walls[name].append(time.perf_counter() - t)
+                values[name] = res.values
+        best = {k: min(v) for k, v in walls.items()}
+        rows.append({
+            "grid": "x".join(map(str, grid.shape)), "scheme": scheme, "dtype": dtype,
+            "threads": threads if threads else "auto", "steps": res.steps,
+            **{f"{k}_s": round(v, 4) for k, v in best.items()},
+            "ratio_same": round(best["per_node_same"] / best["constant"], 3),
+            "ratio_varying": round(best["per_node_varying"] / best["constant"], 3),
+            "bitwise_same": bool(np.array_equal(values["constant"], values["per_node_same"])),
+        })
+    return rows
+
+
 # --------------------------------------------------------------------------------------------- driver
 def _subprocess(kind, ndim, n, scheme, dtype, repeat):
     cmd = [sys.executable, __file__, "--_worker", kind, str(ndim), str(n), scheme, dtype, str(repeat)]
@@ -204,8 +246,15 @@ def main(argv=None):
     p.add_argument("--schemes", default="weno5,first")
     p.add_argument("--dtype", default="float32", choices=["float32", "float64"])
     p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--per-node", action="store_true", help="time per-node vs constant box disturbances")
     p.add_argument("--_worker", nargs=6, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.per_node:
+        for ndim, n in [_parse_case(c) for c in (args.case or ["201^2", "61^3"])]:
+            for scheme in args.schemes.split(","):
+                for row in run_per_node(ndim, n, scheme, args.dtype, args.repeat):
+                    print(json.dumps(row), flush=True)
+        return 0
     if args._worker:
         kind, ndim, n, scheme, dtype, repeat = args._worker
         fn = run_ours if kind == "ours" else run_hj

@@ -49,3 +49,34 @@ def test_interpolate_checks_shapes():
         g.interpolate(np.zeros((4, 3)), [[0.5, 0.5]])
     with pytest.raises(ValueError, match="states"):
         g.interpolate(np.zeros((3, 4)), [[0.5, 0.5, 0.5]])
+
+
+def test_periodic_axis_nodes_spacing_and_wrap():
+    g = Grid.from_bounds((0.0, -1.0), (2 * np.pi, 1.0), (8, 5), periodic_dims=0)
+    assert g.periodic_dims == (0,) and g.periodic.tolist() == [True, False]
+    np.testing.assert_allclose(g.spacing, [2 * np.pi / 8, 0.5])
+    np.testing.assert_allclose(g.axes[0], 2 * np.pi * np.arange(8) / 8)  # hi excluded
+    assert g.axes[1][-1] == 1.0
+    assert g != Grid.from_bounds((0.0, -1.0), (2 * np.pi, 1.0), (8, 5))
+    assert g == Grid.from_bounds((0.0, -1.0), (2 * np.pi, 1.0), (8, 5), periodic_dims=(0,))
+    # interpolation wraps: the cell between the last node and hi joins the last and the first node
+    v = np.cos(g.points[..., 0]) + g.points[..., 1]
+    s = np.array([[2 * np.pi - 0.1, 0.2], [-0.1, 0.2], [4 * np.pi - 0.1, 0.2]])
+    out = g.interpolate(v, s)
+    frac = (2 * np.pi - 0.1 - g.axes[0][-1]) / g.spacing[0]
+    assert out[0] == pytest.approx((1 - frac) * np.cos(g.axes[0][-1]) + frac * 1.0 + 0.2)
+    assert out[1] == pytest.approx(out[0]) and out[2] == pytest.approx(out[0])
+    assert g.contains([[100.0, 0.0], [0.0, 1.5]]).tolist() == [True, False]
+    np.testing.assert_array_equal(g.nearest_index([[2 * np.pi - 0.01, 3.0], [-0.8, -3.0]]), [[0, 4], [7, 0]])
+    with pytest.raises(ValueError, match="periodic_dims"):
+        Grid.from_bounds((0, 0), (1, 1), (3, 3), periodic_dims=2)
+
+
+def test_central_gradient_wraps_on_periodic_axes():
+    from verifier.grid import central_gradient
+
+    g = Grid.from_bounds((0.0, -1.0), (2 * np.pi, 1.0), (64, 41), periodic_dims=0)
+    v = np.sin(g.points[..., 0]) + g.points[..., 1] ** 2
+    grad = central_gradient(g, v)
+    np.testing.assert_allclose(grad[..., 0], np.cos(g.points[..., 0]), atol=2e-3)
+    np.testing.assert_allclose(grad[:, 1:-1, 1], 2 * g.points[:, 1:-1, 1], atol=1e-12)

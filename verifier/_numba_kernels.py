@@ -29,9 +29,15 @@ error_model="numpy" removes Python's division-by-zero test, which would otherwis
 vectorising the stencil loop. The time loop itself (:func:`_run`) is compiled too: no Python runs between
 stages within a segment of steps, and nothing is allocated inside it.
 
-Cache note: numba's on-disk cache (cache=True) is invalidated by changes to *this* file only. After editing
-a formula in verifier/schemes/, boundary.py or hamiltonian.py, touch this file (or delete its
-__pycache__/*.nbi/*.nbc) so the kernels are recompiled.
+Variants (a numba literal, see ``VARIANTS``): one field with a constant box or ball ("const"), one field
+with a per-node box ("node"), and a stack of K candidate fields with the control maximising ("max") or
+minimising ("min") p_bar . F_k (verifier.hamiltonian). On a periodic axis the ghost values are the nodes
+from the other end of the axis.
+
+Compilation is lazy: a solve compiles (or loads from the on-disk cache) only the :func:`_run` for its
+(scheme, dtype, parallel, variant). Cache note: numba's on-disk cache (cache=True) is invalidated by
+changes to *this* file only. After editing a formula in verifier/schemes/, boundary.py or hamiltonian.py,
+touch this file (or delete its __pycache__/*.nbi/*.nbc) so the kernels are recompiled.
 """
 
 from __future__ import annotations
@@ -45,10 +51,10 @@ from numba.extending import overload
 from numba.np import numpy_support
 
 from verifier.boundary import ghost_value
-from verifier.hamiltonian import lf_axis_terms
+from verifier.hamiltonian import lf_axis_terms, lf_dissipation
 from verifier.schemes import SCHEME_IDS, SCHEMES
 
-__all__ = ["run_steps", "stage_arrays", "scratch_arrays"]
+__all__ = ["run_steps", "stage_arrays", "scratch_arrays", "problem_tuple", "VARIANTS"]
 
 # No "reassoc": re-association is the one fast-math licence that LLVM applies differently in the serial
 # and the parallel (and in vectorised and scalar) loops of the same source, so without it both paths give
@@ -60,6 +66,7 @@ _FASTMATH = {"nsz", "arcp", "contract", "afn"}
 _JIT = dict(fastmath=_FASTMATH, error_model="numpy", cache=True)
 _ghost = njit(inline="always", **_JIT)(ghost_value)
 _lf = njit(inline="always", **_JIT)(lf_axis_terms)
+_lfd = njit(inline="always", **_JIT)(lf_dissipation)
 _ONE_SIDED = {SCHEME_IDS[name]: njit(inline="always", **_JIT)(m.one_sided) for name, m in SCHEMES.items()}
 _WIDTH = {SCHEME_IDS[name]: m.WIDTH for name, m in SCHEMES.items()}
 
@@ -118,30 +125,94 @@ def _pair_numba(scheme, src, b, ks, inv_dx):
     return impl
 
 
-@njit(inline="always", **_JIT)
-def _axis_terms(src, b0, ks, L, acc, acc2, field, fidx, inv_dx, ae, db, scheme):
-    """acc[j] += F p_bar + alpha (p+ - p-)/2 - db |p_bar|, acc2[j] += p_bar^2 over the row's columns j.
+# Hamiltonian variants (a numba literal, each its own machine code; see verifier.hamiltonian):
+#   0 "const": one field, a constant box (db) or ball;  1 "node": one field, a per-node box (dnode);
+#   2 "max" / 3 "min": a stack of K fields, the control maximising / minimising p_bar . F_k.
+VARIANTS = {"const": 0, "node": 1, "max": 2, "min": 3}
 
-    The stencil values of column j are src[b0 + j + k ks], k = 0..2W.
+
+def _half_widths(variant, ae, db, dnode, i):
+    """(alpha extra, half-width in H) at flat node-axis index i: (ae, db) or (dnode[i], dnode[i])."""
+    raise NotImplementedError
+
+
+@overload(_half_widths, prefer_literal=True, inline="always")
+def _half_widths_numba(variant, ae, db, dnode, i):
+    if not isinstance(variant, types.IntegerLiteral):
+        return None
+    if variant.literal_value == 1:
+
+        def impl(variant, ae, db, dnode, i):
+            d = dnode[i]
+            return d, d
+
+    else:
+
+        def impl(variant, ae, db, dnode, i):
+            return ae, db
+
+    return impl
+
+
+def _axis_terms(variant, src, b0, ks, L, acc, acc2, pb, field, fidx, inv_dx, ae, db, dnode, alpha, hd,
+                scheme):
+    """One axis's LF terms over a row's columns j (compiled only; see the overload).
+
+    The stencil values of column j are src[b0 + j + k ks], k = 0..2W; fidx is the flat offset of the row's
+    first node in a per-axis array (axis d: d * size + r0).
     """
-    # Unsigned indices: numba then skips the negative-index wraparound select, which would block
-    # vectorisation of this loop.
-    bu = np.uint64(b0)
-    ku = np.uint64(ks)
-    for j in range(L):
-        pm, pp = _pair(scheme, src, bu + np.uint64(j), ku, inv_dx)
-        f = field[fidx + j]
-        lin, pbar = _lf(f, abs(f) + ae, pm, pp)
-        acc[j] += lin - db * abs(pbar)
-        acc2[j] += pbar * pbar
+    raise NotImplementedError
+
+
+@overload(_axis_terms, prefer_literal=True, inline="always")
+def _axis_terms_numba(variant, src, b0, ks, L, acc, acc2, pb, field, fidx, inv_dx, ae, db, dnode, alpha, hd,
+                      scheme):
+    if not isinstance(variant, types.IntegerLiteral):
+        return None
+    kind = variant.literal_value
+    if kind <= 1:
+        # acc += F p_bar + alpha (p+ - p-)/2 - d |p_bar|, alpha = |F| + a;  acc2 += p_bar^2, with the
+        # constant (a, d) = (ae, db) ("const") or the node's own half-width a = d = delta(s) ("node").
+        def impl(variant, src, b0, ks, L, acc, acc2, pb, field, fidx, inv_dx, ae, db, dnode, alpha, hd,
+                 scheme):
+            # Unsigned indices: numba then skips the negative-index wraparound select, which would block
+            # vectorisation of this loop.
+            bu = np.uint64(b0)
+            ku = np.uint64(ks)
+            for j in range(L):
+                pm, pp = _pair(scheme, src, bu + np.uint64(j), ku, inv_dx)
+                f = field[fidx + j]
+                a, d = _half_widths(variant, ae, db, dnode, fidx + j)
+                lin, pbar = _lf(f, abs(f) + a, pm, pp)
+                acc[j] += lin - d * abs(pbar)
+                acc2[j] += pbar * pbar
+
+    else:
+        # Control stack: acc += alpha(s) (p+ - p-)/2 - hd(s) |p_bar| with alpha = max_k |F_k| + delta(s) and
+        # hd = +delta(s) ("max") or -delta(s) ("min"); p_bar kept in pb for the p_bar . F_k terms.
+        def impl(variant, src, b0, ks, L, acc, acc2, pb, field, fidx, inv_dx, ae, db, dnode, alpha, hd,
+                 scheme):
+            bu = np.uint64(b0)
+            ku = np.uint64(ks)
+            for j in range(L):
+                pm, pp = _pair(scheme, src, bu + np.uint64(j), ku, inv_dx)
+                diss, pbar = _lfd(alpha[fidx + j], pm, pp)
+                acc[j] += diss - hd[fidx + j] * abs(pbar)
+                acc2[j] += pbar * pbar
+                pb[j] = pbar
+
+    return impl
 
 
 @njit(inline="always", **_JIT)
-def _gather_rows(u, r0, S, i, N, L, W, vb):
-    """vb[k * L + j] = u at index i + k - W along an axis of stride S, length N (ghost rows outside)."""
+def _gather_rows(u, r0, S, i, N, L, W, vb, per):
+    """vb[k * L + j] = u at index i + k - W along an axis of stride S, length N (ghost rows outside; on a
+    periodic axis, ``per`` != 0, the rows from the other end)."""
     for k in range(2 * W + 1):
         e = i + k - W
         o = k * L
+        if per != 0 and (e < 0 or e >= N):
+            e = e + N if e < 0 else e - N
         if e >= 0 and e < N:
             off = r0 + (e - i) * S
             for j in range(L):
@@ -157,9 +228,9 @@ def _gather_rows(u, r0, S, i, N, L, W, vb):
 
 
 @njit(inline="always", **_JIT)
-def _rows(m_lo, m_hi, u, base, out, field, dims, strides, inv_dx, ae, db, dball, dt, ca, cb, chk,
-          vb, P, acc, acc2, W, scheme):
+def _rows(m_lo, m_hi, u, base, out, prob, dt, ca, cb, chk, vb, P, acc, acc2, pb, acck, W, scheme, variant):
     """One RK stage on the rows m_lo..m_hi-1 (see the module docstring)."""
+    field, dims, strides, inv_dx, ae, db, dball, periodic, dnode, alpha, hd, nf = prob
     n = dims.shape[0]
     L = dims[n - 1]
     size = u.shape[0]
@@ -170,14 +241,22 @@ def _rows(m_lo, m_hi, u, base, out, field, dims, strides, inv_dx, ae, db, dball,
         for j in range(L):
             acc[j] = zero
             acc2[j] = zero
+        if variant >= 2:
+            for j in range(nf * L):
+                acck[j] = zero
         for d in range(n):
             if d == n - 1:
                 # Last (contiguous) axis: padded copy of the row, stencil values P[j .. j + 2W].
                 for j in range(L):
                     P[W + j] = u[r0 + j]
-                for g in range(1, W + 1):
-                    P[W - g] = _ghost(u[r0], u[r0 + 1], g)
-                    P[W + L - 1 + g] = _ghost(u[r0 + L - 1], u[r0 + L - 2], g)
+                if periodic[d] != 0:
+                    for g in range(1, W + 1):
+                        P[W - g] = u[r0 + L - g]
+                        P[W + L - 1 + g] = u[r0 + g - 1]
+                else:
+                    for g in range(1, W + 1):
+                        P[W - g] = _ghost(u[r0], u[r0 + 1], g)
+                        P[W + L - 1 + g] = _ghost(u[r0 + L - 1], u[r0 + L - 2], g)
                 src, b0, ks = P, 0, 1
             else:
                 # Other axes: the neighbour rows at stride S, read in place for interior rows.
@@ -187,9 +266,28 @@ def _rows(m_lo, m_hi, u, base, out, field, dims, strides, inv_dx, ae, db, dball,
                 if i >= W and i < N - W:
                     src, b0, ks = u, r0 - W * S, S
                 else:
-                    _gather_rows(u, r0, S, i, N, L, W, vb)
+                    _gather_rows(u, r0, S, i, N, L, W, vb, periodic[d])
                     src, b0, ks = vb, 0, L
-            _axis_terms(src, b0, ks, L, acc, acc2, field, d * size + r0, inv_dx[d], ae[d], db[d], scheme)
+            _axis_terms(variant, src, b0, ks, L, acc, acc2, pb, field, d * size + r0, inv_dx[d], ae[d], db[d],
+                        dnode, alpha, hd, scheme)
+            if variant >= 2:
+                # p_bar_d F_k,d for every candidate k (field k, axis d at (k n + d) size).
+                for k in range(nf):
+                    fk = (k * n + d) * size + r0
+                    ok = k * L
+                    for j in range(L):
+                        acck[ok + j] += field[fk + j] * pb[j]
+        if variant >= 2:
+            # H = max_k (min_k) p_bar . F_k + the disturbance and dissipation terms already in acc.
+            for j in range(L):
+                best = acck[j]
+                for k in range(1, nf):
+                    x = acck[k * L + j]
+                    if variant == 3:
+                        best = x if x < best else best
+                    else:
+                        best = x if x > best else best
+                acc[j] += best
         # min{0, .}, the RK combination, the finiteness check.
         bad = 0
         for j in range(L):
@@ -208,11 +306,12 @@ def _rows(m_lo, m_hi, u, base, out, field, dims, strides, inv_dx, ae, db, dball,
 
 
 @njit(parallel=True, **_JIT)
-def _stage_parallel(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme):
+def _stage_parallel(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme, variant):
     """One stage, the rows split into as many chunks as scratch rows, run in parallel."""
     literally(scheme)
-    field, dims, strides, inv_dx, ae, db, dball = prob
-    vb, P, acc, acc2 = scratch
+    literally(variant)
+    dims = prob[1]
+    vb, P, acc, acc2, pb, acck = scratch
     L = dims[dims.shape[0] - 1]
     rows = u.shape[0] // L
     nchunks = P.shape[0]
@@ -220,45 +319,46 @@ def _stage_parallel(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme):
     for c in prange(nchunks):
         lo = c * per
         hi = min(rows, lo + per)
-        _rows(lo, hi, u, base, out, field, dims, strides, inv_dx, ae, db, dball, dt, ca, cb, chk,
-              vb[c], P[c], acc[c], acc2[c], W, scheme)
+        _rows(lo, hi, u, base, out, prob, dt, ca, cb, chk, vb[c], P[c], acc[c], acc2[c], pb[c], acck[c], W,
+              scheme, variant)
 
 
 @njit(**_JIT)
-def _stage_serial(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme):
+def _stage_serial(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme, variant):
     """One stage, all rows in this thread."""
     literally(scheme)
-    field, dims, strides, inv_dx, ae, db, dball = prob
-    vb, P, acc, acc2 = scratch
+    literally(variant)
+    dims = prob[1]
+    vb, P, acc, acc2, pb, acck = scratch
     L = dims[dims.shape[0] - 1]
-    _rows(0, u.shape[0] // L, u, base, out, field, dims, strides, inv_dx, ae, db, dball, dt, ca, cb, chk,
-          vb[0], P[0], acc[0], acc2[0], W, scheme)
+    _rows(0, u.shape[0] // L, u, base, out, prob, dt, ca, cb, chk, vb[0], P[0], acc[0], acc2[0], pb[0],
+          acck[0], W, scheme, variant)
 
 
-def _stage(parallel, u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme):
+def _stage(parallel, u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme, variant):
     """One RK stage, in parallel or not (a compile-time choice; see the overload)."""
     raise NotImplementedError
 
 
 @overload(_stage, prefer_literal=True, inline="always")
-def _stage_numba(parallel, u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme):
+def _stage_numba(parallel, u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme, variant):
     if not isinstance(parallel, types.BooleanLiteral):
         return None
     if parallel.literal_value:
 
-        def impl(parallel, u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme):
-            _stage_parallel(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme)
+        def impl(parallel, u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme, variant):
+            _stage_parallel(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme, variant)
 
     else:
 
-        def impl(parallel, u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme):
-            _stage_serial(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme)
+        def impl(parallel, u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme, variant):
+            _stage_serial(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme, variant)
 
     return impl
 
 
 @njit(error_model="numpy", cache=True)
-def _run(v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, W, parallel, scheme):
+def _run(v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, W, parallel, scheme, variant):
     """Steps k0..k1-1 of the schedule ``times``; returns (v, u1, u2, failed step or -1).
 
     Shu-Osher stages U_k = a V + b (U_{k-1} + dt L(U_{k-1})): order 1 (0, 1); order 2 (0, 1), (1/2, 1/2);
@@ -267,21 +367,23 @@ def _run(v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, 
     """
     literally(scheme)
     literally(parallel)
+    literally(variant)
     tp = v.dtype.type
     one, zero = tp(1.0), tp(0.0)
     for k in range(k0, k1):
         h = tp(times[k + 1] - times[k])
         if order == 1:
-            _stage(parallel, v, v, u1, prob, h, zero, one, chk, scratch, W, scheme)
+            _stage(parallel, v, v, u1, prob, h, zero, one, chk, scratch, W, scheme, variant)
             v, u1 = u1, v
         elif order == 2:
-            _stage(parallel, v, v, u1, prob, h, zero, one, chk, scratch, W, scheme)
-            _stage(parallel, u1, v, u2, prob, h, tp(0.5), tp(0.5), chk, scratch, W, scheme)
+            _stage(parallel, v, v, u1, prob, h, zero, one, chk, scratch, W, scheme, variant)
+            _stage(parallel, u1, v, u2, prob, h, tp(0.5), tp(0.5), chk, scratch, W, scheme, variant)
             v, u2 = u2, v
         else:
-            _stage(parallel, v, v, u1, prob, h, zero, one, chk, scratch, W, scheme)
-            _stage(parallel, u1, v, u2, prob, h, tp(0.75), tp(0.25), chk, scratch, W, scheme)
-            _stage(parallel, u2, v, u1, prob, h, tp(1.0 / 3.0), tp(2.0 / 3.0), chk, scratch, W, scheme)
+            _stage(parallel, v, v, u1, prob, h, zero, one, chk, scratch, W, scheme, variant)
+            _stage(parallel, u1, v, u2, prob, h, tp(0.75), tp(0.25), chk, scratch, W, scheme, variant)
+            third, two_thirds = tp(1.0 / 3.0), tp(2.0 / 3.0)
+            _stage(parallel, u2, v, u1, prob, h, third, two_thirds, chk, scratch, W, scheme, variant)
             v, u1 = u1, v
         failed = False
         for m in range(chk.shape[0]):
@@ -305,49 +407,69 @@ def stage_arrays(shape):
     return dims, strides
 
 
-def scratch_arrays(shape, width: int, nchunks: int, dtype):
-    """Per-chunk scratch rows: vb ((2W+1) L), P (L + 2W), acc (L), acc2 (L), each (nchunks, .)."""
+def scratch_arrays(shape, width: int, nchunks: int, dtype, nfields: int = 0):
+    """Per-chunk scratch rows, each (nchunks, .): vb ((2W+1) L), P (L + 2W), acc (L), acc2 (L), and for a
+    control stack of ``nfields`` candidates pb (L) and acck (nfields L) (empty otherwise)."""
     L = int(shape[-1])
+    extra = L if nfields > 0 else 0
     return (
         np.zeros((nchunks, (2 * width + 1) * L), dtype=dtype),
         np.zeros((nchunks, L + 2 * width), dtype=dtype),
         np.zeros((nchunks, L), dtype=dtype),
         np.zeros((nchunks, L), dtype=dtype),
+        np.zeros((nchunks, extra), dtype=dtype),
+        np.zeros((nchunks, nfields * extra), dtype=dtype),
     )
+
+
+def problem_tuple(field, dims, strides, inv_dx, ae, db, dball, periodic, dnode, alpha, hd, nfields):
+    """The kernels' problem tuple, every array in the solve dtype (integer metadata in int64).
+
+    field: flat (K n size) fields, candidate k and axis d at (k n + d) size; ae, db: per-axis alpha extra
+    and box half-width ("const"); dball: the ball radius (negated for "min"); periodic: (n,) 0/1;
+    dnode: flat (n size) per-node half-widths ("node"); alpha, hd: flat (n size) LF rates and signed
+    half-widths (control stacks). Arrays a variant does not use are empty.
+    """
+    tp = field.dtype.type
+    per = np.asarray(periodic, dtype=np.int64)
+    return (field, dims, strides, inv_dx, ae, db, tp(dball), per, dnode, alpha, hd, np.int64(nfields))
 
 
 _ENTRY: dict = {}
 
 
-def _entry_point(scheme_id: int, dtype, parallel: bool):
-    """The compiled :func:`_run` for one (scheme, dtype, parallel), called directly.
+def _entry_point(scheme_id: int, dtype, parallel: bool, variant: int):
+    """The compiled :func:`_run` for one (scheme, dtype, parallel, variant), called directly.
 
-    The scheme and the parallel flag are numba literals; going through the dispatcher would re-run its
-    literal resolution (slow) on every call, so the specialised machine code is looked up once and called
-    directly. Only the variants a run needs are compiled (and cached on disk).
+    The scheme, the parallel flag and the variant are numba literals; going through the dispatcher would
+    re-run its literal resolution (slow) on every call, so the specialised machine code is looked up once
+    and called directly. Only the variants a run needs are compiled (and cached on disk).
     """
-    key = (int(scheme_id), np.dtype(dtype).name, bool(parallel))
+    key = (int(scheme_id), np.dtype(dtype).name, bool(parallel), int(variant))
     fn = _ENTRY.get(key)
     if fn is not None:
         return fn
     shape = (3, 3)
     w = _WIDTH[key[0]]
     dims, strides = stage_arrays(shape)
-    tp = np.dtype(dtype).type
     z = np.zeros(9, dtype=dtype)
     vec = np.zeros(2, dtype=dtype)
-    prob = (np.zeros(18, dtype=dtype), dims, strides, vec, vec, vec, tp(0))
-    scratch = scratch_arrays(shape, w, 1, dtype)
+    flat = np.zeros(18, dtype=dtype)
+    per = np.zeros(2, dtype=np.int64)
+    prob = problem_tuple(flat, dims, strides, vec, vec, vec, 0.0, per, flat, flat, flat, 1)
+    scratch = scratch_arrays(shape, w, 1, dtype, 1)
     _run(z, z.copy(), z.copy(), prob, np.array([0.0, 1.0]), 0, 0, 1, np.zeros((3, 2), dtype=np.int64),
-         np.zeros(2, dtype=np.int64), np.zeros((1, 9), dtype=dtype), scratch, w, key[2], key[0])
+         np.zeros(2, dtype=np.int64), np.zeros((1, 9), dtype=dtype), scratch, w, key[2], key[0], key[3])
     want = numpy_support.from_dtype(np.dtype(dtype))
     for sig, cres in _run.overloads.items():
-        lit_p, lit_s = sig[-2], sig[-1]
+        lit_p, lit_s, lit_v = sig[-3], sig[-2], sig[-1]
         if (
             isinstance(lit_s, types.IntegerLiteral)
             and lit_s.literal_value == key[0]
             and isinstance(lit_p, types.BooleanLiteral)
             and lit_p.literal_value == key[2]
+            and isinstance(lit_v, types.IntegerLiteral)
+            and lit_v.literal_value == key[3]
             and sig[0].dtype == want
         ):
             _ENTRY[key] = cres.entry_point
@@ -355,11 +477,11 @@ def _entry_point(scheme_id: int, dtype, parallel: bool):
     raise RuntimeError(f"no compiled kernel for {key}")  # pragma: no cover
 
 
-def run_steps(scheme_name, v, u1, u2, field, dims, strides, inv_dx, ae, db, dball, times, k0, k1, order, chk,
-              save_flag, saved, scratch, parallel):
-    """Advance V over steps k0..k1-1 (see :func:`_run`); returns (v, u1, u2, failed step or -1)."""
+def run_steps(scheme_name, v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, parallel,
+              variant=0):
+    """Advance V over steps k0..k1-1 (see :func:`_run`; ``prob`` from :func:`problem_tuple`); returns
+    (v, u1, u2, failed step or -1)."""
     sid = SCHEME_IDS[scheme_name]
-    fn = _entry_point(sid, v.dtype, parallel)
-    prob = (field, dims, strides, inv_dx, ae, db, v.dtype.type(dball))
+    fn = _entry_point(sid, v.dtype, parallel, variant)
     return fn(v, u1, u2, prob, times, int(k0), int(k1), int(order), chk, save_flag, saved, tuple(scratch),
-              _WIDTH[sid], bool(parallel), sid)
+              _WIDTH[sid], bool(parallel), sid, int(variant))

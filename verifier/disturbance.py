@@ -7,6 +7,10 @@ Lax-Friedrichs dissipation bounds:
 * ``Ball(delta)``: E = {|e|_2 <= delta};    min_{e in E} p.e = -delta |p|_2;          alpha_i += delta
   (|e_i| <= delta on the ball, so the same per-axis bound as the box that contains it).
 
+* ``NodeBox(delta)``: a box per grid node, E(s) = {|e_i| <= delta_i(s)} with ``delta`` an array
+  ``(*grid.shape, n)`` (design.md sec. 7, local bounds): min_{e in E(s)} p.e = -sum_i delta_i(s) |p_i|,
+  alpha_i(s) += delta_i(s).
+
 The BRT of an unsafe target lets the disturbance *help* reach it, hence the minimum (design.md sec. 4).
 """
 
@@ -16,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Box", "Ball", "as_disturbance"]
+__all__ = ["Box", "Ball", "NodeBox", "as_disturbance"]
 
 
 def _check_nonneg(name: str, delta: np.ndarray) -> None:
@@ -75,12 +79,57 @@ class Ball:
         return -self.delta * np.linalg.norm(p, axis=-1)
 
 
-def as_disturbance(disturbance, ndim: int) -> Box | Ball:
-    """Normalise ``None``, a scalar, a per-axis sequence, a ``Box`` or a ``Ball`` to a checked set."""
+@dataclass(frozen=True, eq=False)
+class NodeBox:
+    """A box per grid node, {e : |e_i| <= delta[..., i]}; ``delta`` a float64 array ``(*grid.shape, n)``."""
+
+    delta: np.ndarray
+
+    def __post_init__(self) -> None:
+        d = np.asarray(self.delta, dtype=np.float64)
+        if d.ndim < 2:
+            raise ValueError(f"NodeBox half-widths must be an array (*grid.shape, n), got shape {d.shape}")
+        for what, bad in (("finite", ~np.isfinite(d)), (">= 0", d < 0)):
+            if bad.any():
+                first = tuple(int(i) for i in np.argwhere(bad)[0])
+                raise ValueError(
+                    f"per-node disturbance half-widths must be {what}: {int(bad.sum())} bad value(s), the "
+                    f"first {float(d[first])!r} at grid node {first[:-1]}, axis {first[-1]}"
+                )
+        d = d.copy()
+        d.flags.writeable = False
+        object.__setattr__(self, "delta", d)
+
+    def half_widths(self, ndim: int) -> np.ndarray:
+        """The per-node, per-axis half-widths delta_i(s), shape ``(*grid.shape, ndim)``."""
+        if self.delta.shape[-1] != ndim:
+            raise ValueError(
+                f"NodeBox has {self.delta.shape[-1]} half-widths per node but the grid has {ndim} dimensions"
+            )
+        return self.delta
+
+    def support(self, p: np.ndarray) -> np.ndarray:
+        """min_{e in E(s)} p.e for gradients ``p`` of shape (*grid.shape, n), one per node."""
+        return -np.sum(self.delta * np.abs(p), axis=-1)
+
+
+def as_disturbance(disturbance, ndim: int, shape=None) -> Box | Ball | NodeBox:
+    """Normalise ``None``, a scalar, a per-axis sequence, a ``Box``, a ``Ball``, or (with the grid
+    ``shape``) a per-node array ``(*shape, ndim)`` or ``NodeBox`` to a checked set."""
     if disturbance is None:
         return Box(0.0)
     if isinstance(disturbance, Ball):
         return disturbance
+    if isinstance(disturbance, NodeBox) or (
+        shape is not None and np.ndim(disturbance) >= 2 and not isinstance(disturbance, Box)
+    ):
+        node = disturbance if isinstance(disturbance, NodeBox) else NodeBox(disturbance)
+        want = (*tuple(shape), ndim) if shape is not None else node.delta.shape
+        if node.delta.shape != want:
+            raise ValueError(
+                f"per-node disturbance has shape {node.delta.shape}, expected (*grid.shape, n) = {want}"
+            )
+        return node
     if isinstance(disturbance, Box):
         box = disturbance
     else:

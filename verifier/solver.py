@@ -18,8 +18,25 @@ Equations (design.md sec. 4; the details of the numerical Hamiltonian are in ``v
     the BRT of the time-reversed system ds/dt = -F(s) - e (the same disturbance set), so
         frt(grid, F, l0, T) = brt(grid, -F, l0, T).
 
-Arrays in, arrays out: ``field`` is an array (*grid.shape, n) or a callable (M, n) -> (M, n) evaluated once
-on the grid points, ``target`` an array grid.shape or a callable (M, n) -> (M,).
+    Per-node box disturbance (design.md sec. 7): ``disturbance`` an array (*grid.shape, n) of half-widths
+    delta_i(s) >= 0: H = p . F(s) - sum_i delta_i(s) |p_i|, alpha_i(s) = |F_i(s)| + delta_i(s), and the
+    CFL step from max_s sum_i alpha_i(s) / dx_i.
+
+    Control among K candidate fields (design.md sec. 7): ``field`` a stack (K, *grid.shape, n) and
+        control="max" (avoid the target; the disturbance helps reach it, as in the BRT above):
+            H = max_k p . F_k(s) - sum_i delta_i |p_i|      (ball: - delta |p|)
+        control="min" (reach the target; the disturbance opposes reaching it, the paper's goal sign):
+            H = min_k p . F_k(s) + sum_i delta_i |p_i|      (ball: + delta |p|)
+    with alpha_i(s) = max_k |F_k,i(s)| + delta_i(s). The FRT of a stack reverses every field. The result's
+    ``control_index`` is the best candidate per node at the final time, argmax_k (argmin_k) of
+    grad V . F_k(s) with grad V the central differences of the final values (``verifier.grid``).
+
+    Periodic axes (``Grid.from_bounds(..., periodic_dims=...)``): the stencils take their ghost cells from
+    the other end of the axis.
+
+Arrays in, arrays out: ``field`` is an array (*grid.shape, n) (or a stack (K, *grid.shape, n)) or a callable
+(M, n) -> (M, n) (or (K, M, n)) evaluated once on the grid points, ``target`` an array grid.shape or a
+callable (M, n) -> (M,).
 """
 
 from __future__ import annotations
@@ -31,14 +48,16 @@ from dataclasses import field as dc_field
 
 import numpy as np
 
-from verifier.disturbance import Ball, Box, as_disturbance
-from verifier.grid import Grid
+from verifier.disturbance import Ball, Box, NodeBox, as_disturbance
+from verifier.grid import Grid, central_gradient
+from verifier.hamiltonian import best_control
 from verifier.schemes import get_scheme
 from verifier.time_integration import RK_STAGES, step_schedule
 
 __all__ = ["ReachResult", "brt", "frt", "NonFiniteValueError", "GridTooLargeError", "estimate_memory"]
 
 BACKENDS = ("numba", "torch")
+CONTROLS = (None, "max", "min")
 
 
 class NonFiniteValueError(ValueError, FloatingPointError):
@@ -58,6 +77,8 @@ class ReachResult:
     (V(s, -tau) after each step; tau_k - tau_{k-1} = dt except before a save time and at the end).
     saved: ``{tau: values}`` for every requested save time (and ``{}`` if none was asked).
     dt: the nominal CFL step.  kind: "brt" or "frt".
+    control: None, "max" or "min";  control_index: with a control, the best candidate field per node at
+    the final time (int array ``grid.shape``; see the module docstring), else None.
     """
 
     values: np.ndarray
@@ -69,9 +90,11 @@ class ReachResult:
     scheme: str = "weno5"
     kind: str = "brt"
     grid: Grid | None = None
-    disturbance: Box | Ball | None = None
+    disturbance: Box | Ball | NodeBox | None = None
     backend: str = "numba"
     wall_time: float = 0.0
+    control: str | None = None
+    control_index: np.ndarray | None = None
 
     @property
     def tube(self) -> np.ndarray:
@@ -94,23 +117,35 @@ def _first_bad(arr: np.ndarray, grid: Grid, what: str) -> None:
 
 
 def _field_array(grid: Grid, field) -> np.ndarray:
+    """F on the grid as float64 (*grid.shape, n), or a stack of candidates (K, *grid.shape, n)."""
     n, shape = grid.ndim, grid.shape
     if callable(field):
         pts = grid.points.reshape(-1, n)
         out = np.asarray(field(pts), dtype=np.float64)
-        if out.shape != (len(pts), n):
+        if out.shape == (len(pts), n):
+            out = out.reshape(*shape, n)
+        elif out.ndim == 3 and out.shape[1:] == (len(pts), n) and out.shape[0] >= 1:
+            out = out.reshape(out.shape[0], *shape, n)
+        else:
             raise ValueError(
-                f"field callable returned shape {out.shape} for {len(pts)} states; expected ({len(pts)}, {n})"
+                f"field callable returned shape {out.shape} for {len(pts)} states; expected "
+                f"({len(pts)}, {n}) (or (K, {len(pts)}, {n}) for a stack of K candidate fields)"
             )
-        out = out.reshape(*shape, n)
     else:
         out = np.asarray(field, dtype=np.float64)
-        if out.shape != (*shape, n):
+        if out.shape != (*shape, n) and not (out.ndim == n + 2 and out.shape[1:] == (*shape, n)):
             hint = ""
             if out.shape == (n, *shape):
                 hint = " (components first: use np.moveaxis(field, 0, -1))"
-            raise ValueError(f"field has shape {out.shape}, expected (*grid.shape, n) = {(*shape, n)}{hint}")
-    _first_bad(out, grid, "field")
+            raise ValueError(
+                f"field has shape {out.shape}, expected (*grid.shape, n) = {(*shape, n)} or a stack "
+                f"(K, *grid.shape, n){hint}"
+            )
+    if out.ndim == n + 2:
+        for k in range(out.shape[0]):
+            _first_bad(out[k], grid, f"field (candidate {k})")
+    else:
+        _first_bad(out, grid, "field")
     return out
 
 
@@ -144,20 +179,33 @@ def _available_memory() -> int:
         return 1 << 62
 
 
-def estimate_memory(shape, ndim: int, dtype="float32", n_saved: int = 0, callables: bool = True) -> int:
-    """Bytes the solve allocates for a grid of ``shape``: inputs in float64, working copies in ``dtype``."""
+def estimate_memory(shape, ndim: int, dtype="float32", n_saved: int = 0, callables: bool = True,
+                    n_fields: int = 1, per_node: bool = False, control: bool = False) -> int:
+    """Bytes the solve allocates for a grid of ``shape``: inputs in float64, working copies in ``dtype``.
+
+    ``n_fields`` candidate fields (a control stack), ``per_node``: a per-node disturbance array,
+    ``control``: the control path's LF-rate and half-width arrays and the control index.
+    """
     size = int(np.prod(shape, dtype=object))
     item = np.dtype(dtype).itemsize
-    per_node = (
+    k = max(1, int(n_fields))
+    node = (
         (ndim * 8 if callables else 0)  # grid.points
-        + ndim * 8  # field in float64 (input / negated copy)
-        + ndim * item  # field in the solve dtype
+        + k * ndim * 8  # field(s) in float64 (input / negated copy)
+        + k * ndim * item  # field(s) in the solve dtype
         + 8  # level set in float64
         + 3 * item  # V and two RK stage buffers
         + item  # the returned values
         + n_saved * item
     )
-    return size * per_node
+    if per_node:
+        node += ndim * 8 + ndim * item  # the half-widths in float64 and in the solve dtype
+    if control or per_node:
+        node += ndim * 8  # alpha_i(s) in float64 (the CFL step)
+    if control:
+        node += 2 * ndim * item  # alpha and the signed half-widths in the solve dtype
+        node += ndim * 8 + k * 8 + 8  # the final gradient, the K products, the index
+    return size * node
 
 
 def _fmt_bytes(b: float) -> str:
@@ -183,15 +231,18 @@ def brt(
     progress: bool = False,
     backend: str | None = None,
     threads: int | None = None,
+    control: str | None = None,
 ) -> ReachResult:
     """Backward reachable tube of the target {target <= 0} over ``horizon`` (see the module docstring).
 
     Args:
         grid: the :class:`Grid`.
-        field: F on the grid, array (*grid.shape, n), or a callable (M, n) -> (M, n) called once.
+        field: F on the grid, array (*grid.shape, n), or a callable (M, n) -> (M, n) called once; with a
+            ``control``, a stack of K candidate fields (K, *grid.shape, n) (or a callable -> (K, M, n)).
         target: level-set function of the target set (negative inside), array grid.shape or callable.
         horizon: T > 0.
-        disturbance: per-axis box half-widths (a sequence, a scalar, or ``Box``), or ``Ball(delta)``.
+        disturbance: per-axis box half-widths (a sequence, a scalar, or ``Box``), ``Ball(delta)``, or
+            per-node box half-widths, an array (*grid.shape, n) (or ``NodeBox``), finite and >= 0.
         scheme: "first" (+ Euler), "eno2" (+ RK2), "weno3" / "weno5" (+ TVD-RK3).
         cfl: CFL number in (0, 1]; dt = cfl / max_s sum_i alpha_i(s) / dx_i.
         dtype: "float32" or "float64" for the time loop.
@@ -203,6 +254,10 @@ def brt(
             threads when the grid is large enough (:func:`parallel_rule`, a function of the grid size, the
             dimension and the scheme only); 1: one thread; k > 1: k threads. The values do not depend on
             it: serial and parallel runs are bitwise equal, and two runs of the same problem too.
+
+        control: None (one field, no control), "max" (the control picks the candidate field that keeps away
+            from the target; the disturbance helps reach it) or "min" (the control steers into the target;
+            the disturbance opposes it); see the module docstring. Required for a stack of fields.
 
     A Ctrl-C (SIGINT) during the numba time loop stops the solve with a plain KeyboardInterrupt at the
     end of the current segment (about 0.1 s of work).
@@ -229,7 +284,9 @@ def brt(
         raise ValueError(f"dtype must be 'float32' or 'float64', got {dtype!r}") from None
     if dtype not in (np.float32, np.float64):
         raise ValueError(f"dtype must be 'float32' or 'float64', got {dtype}")
-    dist = as_disturbance(disturbance, n)
+    if control not in CONTROLS:
+        raise ValueError(f"control must be None, 'max' or 'min', got {control!r}")
+    dist = as_disturbance(disturbance, n, grid.shape)
     saves = [] if save_times is None else [float(s) for s in np.atleast_1d(np.asarray(save_times, float))]
     for s in saves:
         if not (0.0 <= s <= horizon) or not np.isfinite(s):
@@ -250,7 +307,9 @@ def brt(
             raise ValueError(f"device={dev!r} requested but torch sees no CUDA device")
 
     # Memory check before any large allocation.
-    need = estimate_memory(grid.shape, n, dtype, len(saves), callables=callable(field) or callable(target))
+    n_fields = int(np.shape(field)[0]) if (not callable(field) and np.ndim(field) == n + 2) else 1
+    need = estimate_memory(grid.shape, n, dtype, len(saves), callables=callable(field) or callable(target),
+                           n_fields=n_fields, per_node=isinstance(dist, NodeBox), control=control is not None)
     avail = _available_memory()
     if need > 0.9 * avail:
         raise GridTooLargeError(
@@ -261,7 +320,7 @@ def brt(
         import torch
 
         free, _total = torch.cuda.mem_get_info(torch.device(dev))
-        need_dev = grid.size * np.dtype(dtype).itemsize * (3 * n + 12)
+        need_dev = grid.size * np.dtype(dtype).itemsize * ((n_fields + 2) * n + 12)
         if need_dev > 0.9 * free:
             raise GridTooLargeError(
                 f"grid {grid.shape} would need about {_fmt_bytes(need_dev)} on {dev} but only "
@@ -269,8 +328,16 @@ def brt(
             )
 
     F = _field_array(grid, field)
+    if F.ndim == n + 2 and control is None:
+        raise ValueError(
+            f"field is a stack of {F.shape[0]} candidate fields: pass control='max' (avoid the target) or "
+            "control='min' (reach it)"
+        )
+    if control is not None and F.ndim == n + 1:
+        F = F[None]
     l0 = _level_set_array(grid, target, "target")
-    return _solve(grid, F, l0, horizon, dist, sch, cfl, dtype, dev, saves, progress, backend, threads, "brt")
+    return _solve(grid, F, l0, horizon, dist, sch, cfl, dtype, dev, saves, progress, backend, threads, "brt",
+                  control)
 
 
 def frt(
@@ -287,11 +354,14 @@ def frt(
     progress: bool = False,
     backend: str | None = None,
     threads: int | None = None,
+    control: str | None = None,
 ) -> ReachResult:
     """Forward reachable tube of {initial <= 0}: the BRT of the reversed field -F (same disturbance set).
 
     A state s is in the FRT over T iff some disturbed trajectory from the initial set reaches s within T;
-    reversing time, s -> initial set under ds/dt = -F(s) - e, and -E = E for a box or a ball.
+    reversing time, s -> initial set under ds/dt = -F(s) - e, and -E = E for a box, a ball or a per-node
+    box. With a stack of candidate fields every field is reversed (-F_k) and ``control`` keeps its meaning
+    for the reversed system.
     """
     if callable(field):
         fwd = field
@@ -316,16 +386,30 @@ def frt(
         progress=progress,
         backend=backend,
         threads=threads,
+        control=control,
     )
     res.kind = "frt"
     return res
 
 
+def lf_rates(field: np.ndarray, alpha_extra: np.ndarray, ndim: int) -> np.ndarray:
+    """alpha_i(s) = max_k |F_k,i(s)| + delta_i(s), float64 (*grid.shape, n); ``field`` one field
+    (*grid.shape, n) or a stack (K, *grid.shape, n), ``alpha_extra`` (n,) or per node (*grid.shape, n)."""
+    mag = np.abs(field) if field.ndim == ndim + 1 else np.abs(field).max(axis=0)
+    return mag + alpha_extra
+
+
 def cfl_time_step(field: np.ndarray, alpha_extra: np.ndarray, spacing: np.ndarray, cfl: float) -> float:
-    """dt = cfl / max_s sum_i alpha_i(s) / dx_i with alpha_i = |F_i(s)| + delta_i (float64)."""
-    rate = np.zeros(field.shape[:-1])
-    for i in range(field.shape[-1]):
-        rate += (np.abs(field[..., i]) + alpha_extra[i]) / spacing[i]
+    """dt = cfl / max_s sum_i alpha_i(s) / dx_i with alpha_i = max_k |F_k,i(s)| + delta_i(s) (float64).
+
+    ``field``: (*grid.shape, n) or a stack (K, *grid.shape, n); ``alpha_extra``: (n,) or (*grid.shape, n).
+    """
+    ndim = len(spacing)
+    mag = np.abs(field) if field.ndim == ndim + 1 else np.abs(field).max(axis=0)
+    per_node = np.ndim(alpha_extra) > 1
+    rate = np.zeros(mag.shape[:-1])
+    for i in range(ndim):
+        rate += (mag[..., i] + (alpha_extra[..., i] if per_node else alpha_extra[i])) / spacing[i]
     top = float(rate.max())
     return np.inf if top == 0.0 else cfl / top
 
@@ -335,21 +419,30 @@ class _Problem:
     """Everything a backend needs for the time loop (F and alpha are fixed: computed once here)."""
 
     grid: Grid
-    field: np.ndarray  # (*shape, n) float64
+    field: np.ndarray  # (*shape, n) float64, or a stack (K, *shape, n) with a control
     l0: np.ndarray  # grid.shape float64
     times: np.ndarray  # the step schedule, float64
     stages: tuple
     scheme: object  # the scheme module
-    alpha_extra: np.ndarray  # delta_i added to |F_i|
-    dbox: np.ndarray  # box half-widths in H (0 for a ball)
+    alpha_extra: np.ndarray  # delta_i added to |F_i|: (n,), or (*shape, n) per node
+    dbox: np.ndarray  # box half-widths in H (0 for a ball): (n,), or (*shape, n) per node
     dball: float  # ball radius in H (0 for a box)
     dtype: np.dtype
     saves: list
     saved: dict
     bar: object
+    control: str | None = None  # None, "max" or "min"
+
+    @property
+    def variant(self) -> str:
+        """The kernels' Hamiltonian variant: "const", "node" (per-node box), "max" or "min"."""
+        if self.control is not None:
+            return self.control
+        return "node" if np.ndim(self.dbox) > 1 else "const"
 
 
-def _solve(grid, F, l0, horizon, dist, sch, cfl, dtype, device, saves, progress, backend, threads, kind):
+def _solve(grid, F, l0, horizon, dist, sch, cfl, dtype, device, saves, progress, backend, threads, kind,
+           control=None):
     n = grid.ndim
     alpha_extra = dist.half_widths(n)
     if isinstance(dist, Ball):
@@ -369,7 +462,7 @@ def _solve(grid, F, l0, horizon, dist, sch, cfl, dtype, device, saves, progress,
 
         bar = tqdm(total=len(times) - 1, desc=f"{kind} {sch.NAME}", unit="step")
     prob = _Problem(grid, F, l0, times, RK_STAGES[sch.RK_ORDER], sch, alpha_extra, dbox, dball, dtype,
-                    saves, saved, bar)
+                    saves, saved, bar, control)
     t_start = _time.perf_counter()
     try:
         if backend == "numba":
@@ -380,9 +473,12 @@ def _solve(grid, F, l0, horizon, dist, sch, cfl, dtype, device, saves, progress,
         if bar is not None:
             bar.close()
     wall = _time.perf_counter() - t_start
+    index = None
+    if control is not None:
+        index = best_control(F, central_gradient(grid, values.astype(np.float64)), control)
     return ReachResult(values=values, steps=len(times) - 1, times=times, saved=saved, dt=float(dt),
                        horizon=horizon, scheme=sch.NAME, kind=kind, grid=grid, disturbance=dist,
-                       backend=backend, wall_time=wall)
+                       backend=backend, wall_time=wall, control=control, control_index=index)
 
 
 def _nonfinite_error(grid, count, first, tau, step):
@@ -472,6 +568,44 @@ class _DeferredInterrupt:
             raise KeyboardInterrupt
 
 
+def _per_axis_flat(a: np.ndarray, dtype) -> np.ndarray:
+    """(*shape, n) -> flat (n size) in ``dtype``, axis d at d * size (the kernels' layout)."""
+    return np.ascontiguousarray(np.moveaxis(a, -1, 0), dtype=dtype).reshape(-1)
+
+
+def _kernel_problem(prob: _Problem, dims, strides):
+    """The numba kernels' problem tuple for ``prob`` (see ``problem_tuple``) and the number of candidate
+    fields (0 without a control)."""
+    from verifier._numba_kernels import problem_tuple
+
+    grid, dtype, n = prob.grid, prob.dtype, prob.grid.ndim
+    inv_dx = (1.0 / grid.spacing).astype(dtype)
+    periodic = grid.periodic.astype(np.int64)
+    empty = np.zeros(0, dtype=dtype)
+    zeros = np.zeros(n, dtype=dtype)
+    variant = prob.variant
+    if variant == "const":
+        field = _per_axis_flat(prob.field, dtype)
+        a_ex = np.asarray(prob.alpha_extra, dtype=dtype)
+        db = np.asarray(prob.dbox, dtype=dtype)
+        tup = problem_tuple(field, dims, strides, inv_dx, a_ex, db, prob.dball, periodic, empty, empty, empty,
+                            1)
+        return tup, 0
+    if variant == "node":
+        field = _per_axis_flat(prob.field, dtype)
+        dnode = _per_axis_flat(prob.dbox, dtype)
+        tup = problem_tuple(field, dims, strides, inv_dx, zeros, zeros, 0.0, periodic, dnode, empty, empty, 1)
+        return tup, 0
+    # control stack: fields (K, n, size); alpha = max_k |F_k| + delta; hd = +delta ("max") / -delta ("min")
+    sign = 1.0 if variant == "max" else -1.0
+    k = prob.field.shape[0]
+    field = np.ascontiguousarray(np.moveaxis(prob.field, -1, 1), dtype=dtype).reshape(-1)
+    alpha = _per_axis_flat(lf_rates(prob.field, prob.alpha_extra, n), dtype)
+    hd = _per_axis_flat(sign * np.broadcast_to(prob.dbox, (*grid.shape, n)), dtype)
+    dball = sign * prob.dball
+    return problem_tuple(field, dims, strides, inv_dx, zeros, zeros, dball, periodic, empty, alpha, hd, k), k
+
+
 def _run_numba(prob: _Problem, threads):
     """The numba time loop, in compiled segments of :func:`segment_steps` steps.
 
@@ -480,14 +614,12 @@ def _run_numba(prob: _Problem, threads):
     """
     import numba
 
-    from verifier._numba_kernels import run_steps, scratch_arrays, stage_arrays
+    from verifier._numba_kernels import VARIANTS, run_steps, scratch_arrays, stage_arrays
 
     grid, dtype, times = prob.grid, prob.dtype, prob.times
     dims, strides = stage_arrays(grid.shape)
-    field = np.ascontiguousarray(np.moveaxis(prob.field, -1, 0), dtype=dtype).reshape(-1)
-    inv_dx = (1.0 / grid.spacing).astype(dtype)
-    a_ex = np.asarray(prob.alpha_extra, dtype=dtype)
-    db = np.asarray(prob.dbox, dtype=dtype)
+    kernel_prob, nfields = _kernel_problem(prob, dims, strides)
+    variant = VARIANTS[prob.variant]
     v = np.ascontiguousarray(prob.l0, dtype=dtype).reshape(-1).copy()
     u1 = np.empty_like(v)
     u2 = np.empty_like(v) if len(prob.stages) > 1 else u1[:0]
@@ -510,7 +642,7 @@ def _run_numba(prob: _Problem, threads):
         n_threads = min(int(threads), max_threads)
         parallel = n_threads > 1 and rows >= 2
     nchunks = int(min(rows, 4 * n_threads)) if parallel else 1
-    scratch = scratch_arrays(grid.shape, prob.scheme.WIDTH, nchunks, dtype)
+    scratch = scratch_arrays(grid.shape, prob.scheme.WIDTH, nchunks, dtype, nfields)
     n_steps = len(times) - 1
     seg = segment_steps(v.size, order, n_steps, prob.bar is not None)
     previous = numba.get_num_threads()
@@ -521,9 +653,8 @@ def _run_numba(prob: _Problem, threads):
             k = 0
             while k < n_steps:
                 k1 = min(n_steps, k + seg)
-                v, u1, u2, failed = run_steps(prob.scheme.NAME, v, u1, u2, field, dims, strides, inv_dx, a_ex,
-                                              db, prob.dball, times, k, k1, order, chk, save_flag, save_buf,
-                                              scratch, parallel)
+                v, u1, u2, failed = run_steps(prob.scheme.NAME, v, u1, u2, kernel_prob, times, k, k1, order,
+                                              chk, save_flag, save_buf, scratch, parallel, variant)
                 if failed >= 0:
                     m = int(np.flatnonzero(chk[:, 0])[0])
                     first = m * grid.shape[-1] + int(chk[m, 1])
@@ -545,7 +676,8 @@ def _run_torch(prob: _Problem, device):
 
     grid, times = prob.grid, prob.times
     stepper = TorchStepper(prob.field, prob.alpha_extra, prob.dbox, prob.dball, prob.dball > 0, prob.scheme,
-                           1.0 / grid.spacing, prob.dtype, device)
+                           1.0 / grid.spacing, prob.dtype, device, periodic=grid.periodic,
+                           control=prob.control)
     v = stepper.to_device(prob.l0.astype(prob.dtype))
     save_at = {float(s) for s in prob.saves}
     for k in range(len(times) - 1):
