@@ -1,7 +1,9 @@
 """``safe-nav collect | train-model | train-policy | calibrate | mbrl``: the training commands of the CLI.
 
-Run folder (``--out``, default ``runs/<env>/n<samples>-seed<seed>``)::
+Run folder (``--out``, default ``runs/<env>/n<samples>-seed<seed>``, with ``-cfg<hash>`` appended for an
+env configured by ``--env-config``)::
 
+    env_config.json     the env the folder was made for: {"env_id": ..., "config": {...}} (every command)
     data.npz            transitions (collect)
     model.pt            learnt dynamics model: an ensemble of --ensemble members, default 5 (train-model)
     error_bound.json    modeling-error bounds on the validation split: "3sigma" (default), "conformal",
@@ -15,6 +17,15 @@ Run folder (``--out``, default ``runs/<env>/n<samples>-seed<seed>``)::
 
 Each command reuses what the folder already holds (train-policy trains a model first when model.pt is
 missing, train-model collects data first when data.npz is missing or too small).
+
+The env is ``--env`` configured by ``--env-config FILE.json`` (``safe_nav_envs.load_env_config``: a plain
+dict of ``gym.make`` keywords, or a record ``{"env_id": ..., "config": {...}}`` whose env id is then the
+default of ``--env``); without it, the env's default configuration. A command writes the configuration to
+the run folder's ``env_config.json`` or, when the folder already has one, checks it: a folder made for
+another env or configuration is refused with a ``ValueError`` naming the fields that differ (every file in
+it is also checked on load: data, model and bounds record the configuration's hash).
+``safe-nav calibrate`` takes the env from its run folder (``training.envs.load_run_env``); an
+``--env-config`` given there must be the folder's.
 """
 
 from __future__ import annotations
@@ -31,14 +42,55 @@ DEFAULT_ENV = "SafeLandNav-v0"
 DEFAULT_ENSEMBLE = 5
 
 
+def resolve_env(args: argparse.Namespace) -> None:
+    """Set ``args.env`` (``--env``, else the env id of the ``--env-config`` file, else the default) and
+    ``args.env_config`` (the full configuration from ``--env-config``, or None: the defaults)."""
+    from safe_nav_envs.config import env_config, load_env_config
+
+    path = getattr(args, "env_config_file", None)
+    config = None
+    if path:
+        file_env, config = load_env_config(path, getattr(args, "env", None))
+        args.env = getattr(args, "env", None) or file_env or DEFAULT_ENV
+        try:
+            config = env_config(args.env, config)
+        except ValueError as err:
+            raise ValueError(f"{path}: {err}") from err
+    elif getattr(args, "env", None) is None:
+        args.env = DEFAULT_ENV
+    args.env_config = config
+
+
 def default_out(args: argparse.Namespace) -> Path:
-    return Path("runs") / args.env / f"n{args.samples}-seed{args.seed}"
+    from training.envs import config_fingerprint
+
+    name = f"n{args.samples}-seed{args.seed}"
+    config = getattr(args, "env_config", None)
+    if config is not None:
+        h = config_fingerprint(args.env, config)
+        if h is not None and h != config_fingerprint(args.env):
+            name += f"-cfg{h[:8]}"
+    return Path("runs") / args.env / name
 
 
 def _out(args: argparse.Namespace) -> Path:
+    """The run folder, created, with ``env_config.json`` written or checked (``record_run_env``)."""
+    from training.envs import make_env, record_run_env
+
+    resolve_env(args)
     out = Path(args.out) if args.out else default_out(args)
     out.mkdir(parents=True, exist_ok=True)
+    env = make_env(args.env, args.env_config)
+    try:
+        record_run_env(out, env, args.env)
+    finally:
+        env.close()
     return out
+
+
+def _expected_config(args: argparse.Namespace) -> dict[str, Any]:
+    """The configuration files in the run folder must have been made for (``{}``: the defaults)."""
+    return dict(args.env_config or {})
 
 
 def _episodes(text: str) -> tuple[int, ...]:
@@ -63,8 +115,22 @@ def _positive(text: str) -> int:
     return value
 
 
+def _env_config_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--env-config",
+        dest="env_config_file",
+        metavar="FILE.json",
+        default=None,
+        help="env configuration (gym.make keywords as JSON, or an env_config.json record; default: the "
+        "env's defaults)",
+    )
+
+
 def _common(p: argparse.ArgumentParser, samples_help: str) -> None:
-    p.add_argument("--env", default=DEFAULT_ENV, help=f"environment id (default {DEFAULT_ENV})")
+    p.add_argument(
+        "--env", default=None, help=f"environment id (default {DEFAULT_ENV}, or the --env-config file's)"
+    )
+    _env_config_option(p)
     p.add_argument("--samples", type=int, default=1000, help=samples_help)
     p.add_argument("--seed", type=int, default=0, help="seed of data, split, weights and policy (default 0)")
     p.add_argument("--out", default=None, help="run folder (default runs/<env>/n<samples>-seed<seed>)")
@@ -88,11 +154,19 @@ def cmd_collect(args: argparse.Namespace) -> int:
     if args.policy:
         from training.policy import load_policy
 
-        policy = load_policy(args.policy, args.env)
-        data = collect_policy(args.env, policy, args.samples, args.seed, args.noise, not args.no_progress)
+        policy = load_policy(args.policy, args.env, env_config=args.env_config)
+        progress = not args.no_progress
+        data = collect_policy(
+            args.env, policy, args.samples, args.seed, args.noise, progress, config=args.env_config
+        )
     else:
         data = collect_random(
-            args.env, args.samples, args.seed, args.episode_steps, progress=not args.no_progress
+            args.env,
+            args.samples,
+            args.seed,
+            args.episode_steps,
+            progress=not args.no_progress,
+            config=args.env_config,
         )
     path = data.save(out / "data.npz")
     c = data.counts
@@ -110,14 +184,16 @@ def _load_or_collect(args: argparse.Namespace, out: Path) -> Any:
 
     path = Path(args.data) if getattr(args, "data", None) else out / "data.npz"
     if path.is_file():
-        data = TransitionData.load(path, env_id=args.env)
+        data = TransitionData.load(path, env_id=args.env, env_config=_expected_config(args))
         if len(data) >= args.samples:
             return data.subset(args.samples) if len(data) > args.samples else data
         if getattr(args, "data", None):
             raise SystemExit(
                 f"error: {path} holds {len(data)} transitions, fewer than --samples {args.samples}"
             )
-    data = collect_random(args.env, args.samples, args.seed, progress=not args.no_progress)
+    data = collect_random(
+        args.env, args.samples, args.seed, progress=not args.no_progress, config=args.env_config
+    )
     data.save(out / "data.npz")
     return data
 
@@ -175,18 +251,18 @@ def cmd_train_policy(args: argparse.Namespace) -> int:
     out = _out(args)
     model_path = Path(args.model) if args.model else out / "model.pt"
     if model_path.is_file():
-        model = LearnedModel.load(model_path, env_id=args.env)
+        model = LearnedModel.load(model_path, env_id=args.env, env_config=_expected_config(args))
     elif args.model:
         raise SystemExit(f"error: model file not found: {model_path}")
     else:
         model, _, _ = _train_model(args, out)
-    spec = env_spec(args.env)
+    spec = env_spec(args.env, args.env_config)
     config = replace(ag.PolicyConfig(), episodes=args.episodes, n_envs=args.n_envs, threads=args.threads)
     agent, report = ag.train_policy(model, out, config, args.seed, spec=spec, progress=not args.no_progress)
-    policy = SB3StatePolicy(agent, env_id=args.env)
+    policy = SB3StatePolicy(agent, env_id=args.env, geometry=spec.geometry)
     starts = ag.initial_states(spec, args.eval_starts, args.seed + 12345)
     m_eval = ag.evaluate_model(policy, model, starts, spec)
-    r_eval = ag.evaluate_real(policy, args.env, starts)
+    r_eval = ag.evaluate_real(policy, args.env, starts, spec)
     from training.io import atomic_write_json
 
     atomic_write_json(
@@ -218,8 +294,9 @@ def _coverage_line(kind: str, bound: Any) -> str:
 def cmd_calibrate(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from safe_nav_envs.config import check_env_config, load_env_config
     from training.calibration import CalibrationConfig, bound_file_for, calibrate_policy, save_result
-    from training.envs import make_env
+    from training.envs import load_run_env, make_env, run_env_record
     from training.model import LearnedModel
     from training.policy import load_policy
 
@@ -229,11 +306,27 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if not model_path.is_file():
         raise SystemExit(f"error: model file not found: {model_path} (train one: safe-nav train-model)")
     model = LearnedModel.load(model_path)
-    policy_path = Path(args.policy)
-    if not policy_path.is_absolute() and not policy_path.exists():
-        policy_path = run / policy_path
-    policy = load_policy(policy_path, env_id=model.env_id)
-    env = make_env(model.env_id)
+    if args.env_config_file:  # must be the run folder's configuration (when it records one)
+        env_id, config = load_env_config(args.env_config_file, model.env_id)
+        env = make_env(env_id or model.env_id, config)
+        recorded = run_env_record(run)
+        if recorded is not None:
+            try:
+                check_env_config(recorded, env, what=f"run folder {run}")
+            except ValueError:
+                env.close()
+                raise
+    else:
+        env = load_run_env(run, env_id=model.env_id)
+    try:
+        model.check_env(env, what=f"model {model_path}")
+        policy_path = Path(args.policy)
+        if not policy_path.is_absolute() and not policy_path.exists():
+            policy_path = run / policy_path
+        policy = load_policy(policy_path, env_id=model.env_id, env_config=env)
+    except BaseException:
+        env.close()
+        raise
     accept, starts_from = None, "S0"
     if args.report:
         from verifier.verify import SafetyReport  # the CLI sits on top of every package
@@ -277,6 +370,7 @@ def cmd_mbrl(args: argparse.Namespace) -> int:
     out = _out(args)
     config = MBRLConfig(
         env_id=args.env,
+        env_config=args.env_config,
         samples=args.samples,
         iterations=args.iterations,
         policy_samples=args.policy_samples,
@@ -315,10 +409,13 @@ def run_pipeline(
     threads: int | None = 1,
     progress: bool = True,
     ensemble: int = 1,
+    env_config: dict[str, Any] | None = None,
 ) -> Any:
     """collect + train-model + train-policy into ``run`` (one Algorithm-1 iteration); prints a summary.
 
-    ``ensemble``: model members (1, the paper's single model, by default; ``train-model`` defaults to 5)."""
+    ``ensemble``: model members (1, the paper's single model, by default; ``train-model`` defaults to 5).
+    ``env_config``: the env's configuration (``gym.make`` keywords; None: the defaults), recorded in
+    ``run/env_config.json`` (a run folder of another configuration is refused with a ``ValueError``)."""
     from training.agent import PolicyConfig
     from training.mbrl import MBRLConfig, run_mbrl
     from training.model import ModelConfig
@@ -327,6 +424,7 @@ def run_pipeline(
         torch.set_num_threads(threads)
     config = MBRLConfig(
         env_id=env_id,
+        env_config=None if env_config is None else dict(env_config),
         samples=samples,
         iterations=1,
         seed=seed,
@@ -399,6 +497,7 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default=None, help="model file (default <run>/model.pt)")
     p.add_argument("--out", default=None, help="bound file (default <run>/error_bound_<policy stem>.json)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    _env_config_option(p)
     p.set_defaults(func=cmd_calibrate)
 
     p = subparsers.add_parser("mbrl", help="Algorithm 1: data, model, policy, then k-1 policy-data rounds")
