@@ -276,3 +276,28 @@ def test_per_node_bound_from_at() -> None:
     left, right = (x <= -0.2) & (x >= -1.8), (x >= 0.05) & (x <= 1.5)
     np.testing.assert_allclose(rep.v_star[left], l_wall(x + 0.05)[left], atol=3e-3)
     np.testing.assert_allclose(rep.v_star[right], l_wall(x + 0.15)[right], atol=3e-3)
+
+
+def test_cli_safe_set_writes_the_report_and_figures(tmp_path, capsys) -> None:
+    from training.error_bound import load as load_bound
+    from training.model import LearnedModel
+    from verifier.cli import main
+
+    run = tmp_path / "run"
+    assert main(["train-model", "--env", "SafeLandNav-v0", "--samples", "200", "--out", str(run), "--hidden",
+                 "16", "--ensemble", "1", "--no-progress"]) == 0
+    model = LearnedModel.load(run / "model.pt")
+    env = gym.make("SafeLandNav-v0")
+    report = verify(env, model, heading(0.0), load_bound(run / "error_bound.json"), grid=31, horizon=1.0,
+                    with_true_dynamics=False)
+    report.save(tmp_path / "report.json")
+    capsys.readouterr()
+    assert main(["safe-set", "--run", str(run), "--horizon", "1.0", "--report",
+                 str(tmp_path / "report.json")]) == 0
+    out = capsys.readouterr().out
+    assert "S* n S0 share of S0" in out and "coverage of S_safe(pi)" in out
+    star = SafeSetReport.load(run / "safe_set" / "safe_set.json")
+    assert star.grid_shape == [31, 31]  # the report's grid
+    assert star.env_id == "SafeLandNav-v0" and star.bound_kind == "3sigma"
+    assert (run / "safe_set" / "value.png").is_file() and (run / "safe_set" / "safe_sets_s0.png").is_file()
+    assert 0.0 <= coverage(report, star) <= 1.0

@@ -1,12 +1,55 @@
-"""SafeNav verifier: grids, the level-set solver, reachable tubes, verdicts and the safe-start wrapper."""
+"""SafeNav verifier: grids, the level-set solver, reachable tubes, verdicts and the safe-start wrapper.
 
-from verifier.disturbance import Ball, Box
-from verifier.grid import Grid
-from verifier.solver import ReachResult, brt, frt
-from verifier.verify import SafetyReport, verify
-from verifier.wrapper import EmptySafeSetError, VerifiedPolicy
+The public names below are imported on first use (PEP 562), so that importing a submodule, or running
+``safe-nav --help``, does not load numba, torch or Gymnasium.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+# public name -> the module that defines it
+_EXPORTS = {
+    "Ball": "verifier.disturbance",
+    "Box": "verifier.disturbance",
+    "Grid": "verifier.grid",
+    "ReachResult": "verifier.solver",
+    "brt": "verifier.solver",
+    "frt": "verifier.solver",
+    "SafetyReport": "verifier.verify",
+    "verify": "verifier.verify",
+    "EmptySafeSetError": "verifier.wrapper",
+    "VerifiedPolicy": "verifier.wrapper",
+    "SafeSetReport": "verifier.safe_set",
+    "safe_set": "verifier.safe_set",
+    "SafetyShield": "verifier.shield",
+}
 
 __all__ = [
     "Grid", "brt", "frt", "Box", "Ball", "ReachResult",
     "verify", "SafetyReport", "VerifiedPolicy", "EmptySafeSetError",
+    "safe_set", "SafeSetReport", "SafetyShield",
 ]
+
+if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
+    from verifier.disturbance import Ball, Box
+    from verifier.grid import Grid
+    from verifier.safe_set import SafeSetReport, safe_set
+    from verifier.shield import SafetyShield
+    from verifier.solver import ReachResult, brt, frt
+    from verifier.verify import SafetyReport, verify
+    from verifier.wrapper import EmptySafeSetError, VerifiedPolicy
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'verifier' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

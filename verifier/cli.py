@@ -15,6 +15,7 @@ COMMAND_MODULES = (
     "safe_nav_envs.commands",  # envs
     "training.commands",  # collect, train-model, train-policy
     "verifier.commands",  # verify, run, reproduce
+    "verifier.safe_set_commands",  # safe-set
 )
 
 
