@@ -17,10 +17,12 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from verifier.verify import SafetyReport
+if TYPE_CHECKING:
+    from verifier.verify import SafetyReport
 
 
 def add_commands(subparsers: argparse._SubParsersAction) -> None:
