@@ -301,3 +301,15 @@ def test_cli_safe_set_writes_the_report_and_figures(tmp_path, capsys) -> None:
     assert star.env_id == "SafeLandNav-v0" and star.bound_kind == "3sigma"
     assert (run / "safe_set" / "value.png").is_file() and (run / "safe_set" / "safe_sets_s0.png").is_file()
     assert 0.0 <= coverage(report, star) <= 1.0
+
+
+def test_aerial_safe_set_and_its_figure(tmp_path) -> None:
+    from training.analytic import NominalModel
+    from verifier.safe_set_plots import write_safe_set_figures
+
+    env = gym.make("SafeAerialNav-v0")
+    rep = safe_set(env, NominalModel(env_id="SafeAerialNav-v0"), (0.005, 0.005, 0.005), grid=17, horizon=1.0)
+    assert len(rep.actions) == 97 and rep.grid_lo[2] == 0.0  # the grid starts at the ground
+    assert rep.s0_fraction == 1.0 and 0.0 < rep.s_star_fraction < 1.0
+    (path,) = write_safe_set_figures(rep, env.unwrapped.geometry, tmp_path)
+    assert path.name == "s_star_3d.png" and path.stat().st_size > 0
