@@ -295,6 +295,12 @@ def test_run_folder_records_its_env_and_refuses_another(tmp_path, monkeypatch):
     assert load_run_env(old).unwrapped.geometry == env_spec(DUBINS).geometry
     with pytest.raises(ValueError, match="says which env"):
         load_run_env(tmp_path / "empty")
+    # an old folder of default-configuration files is not taken over by another configuration
+    with pytest.raises(ValueError, match="another env configuration"):
+        record_run_env(old, make_env(DUBINS, {"robot_radius": 0.12}))
+    assert not (old / "env_config.json").exists()
+    record_run_env(old, make_env(DUBINS))  # its own configuration: recorded now
+    assert load_run_env(old).unwrapped.config == make_env(DUBINS).unwrapped.config
     # record_run_env on a fresh folder writes, on a matching one accepts
     assert record_run_env(tmp_path / "fresh", make_env(DUBINS)).is_file()
     record_run_env(tmp_path / "fresh", gym.make(DUBINS))

@@ -82,3 +82,34 @@ def test_bad_files_and_mismatches_raise(tmp_path):
         data.append(
             TransitionData(np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3)), "SafeAerialNav-v0", 0)
         )
+
+
+def test_env_config_is_recorded_and_old_files_are_of_the_default_configuration(tmp_path):
+    import json
+
+    from training.envs import make_env
+
+    data = collect_random(ENV, 20, seed=0)
+    assert data.env_config == make_env(ENV).unwrapped.config
+    TransitionData.load(data.save(tmp_path / "data.npz"), env_config={})
+    with np.load(tmp_path / "data.npz") as z:
+        meta = json.loads(str(z["meta"]))
+    assert meta["env_config_hash"] == data.config_hash and meta["env_config"] == data.env_config
+    old_meta = {k: v for k, v in meta.items() if k not in ("env_config", "env_config_hash")}
+    np.savez(tmp_path / "old.npz", states=data.states, actions=data.actions, deltas=data.deltas,
+             meta=np.array(json.dumps(old_meta)))
+    old = TransitionData.load(tmp_path / "old.npz", env_config={})
+    assert old.env_config is None and old.config_hash == data.config_hash
+    old.append(data)
+    with pytest.raises(ValueError, match="another env configuration"):
+        TransitionData.load(tmp_path / "old.npz", env_config={"robot_radius": 0.15})
+
+
+def test_dubins_states_not_observations_and_free_poses():
+    from safe_nav_envs import DUBINS_GEOMETRY
+
+    data = collect_random("SafeDubinsNav-v0", 40, seed=0)
+    assert data.states.shape == (40, 3) and data.deltas.shape == (40, 3)
+    poses = sample_free_states(DUBINS_GEOMETRY, np.random.default_rng(0), 500)
+    assert poses.shape == (500, 3) and np.all(DUBINS_GEOMETRY.sdf_unsafe(poses) > 0)
+    assert poses[:, 2].min() < -3.0 and poses[:, 2].max() > 3.0

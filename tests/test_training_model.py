@@ -176,3 +176,20 @@ def test_single_model_is_unchanged_and_old_files_load(fitted, tmp_path):
     old = LearnedModel.load(tmp_path / "v1.pt")
     np.testing.assert_array_equal(old.predict(s, a), model.predict(s, a))
     assert old.ensemble_size == 1 and np.all(old.sigma(s, a) > 0)
+
+
+def test_version_2_files_are_models_of_the_default_configuration(fitted, tmp_path):
+    model, _ = fitted
+    assert model.periodic_state_dims == () and model.env_config is None
+    payload = torch.load(model.save(tmp_path / "model.pt"), weights_only=True)
+    assert payload["version"] == 3 and payload["periodic_state_dims"] == []
+    new_keys = ("periodic_state_dims", "env_config", "env_config_hash")
+    v2 = {k: v for k, v in payload.items() if k not in new_keys}
+    torch.save(v2 | {"version": 2}, tmp_path / "v2.pt")
+    old = LearnedModel.load(tmp_path / "v2.pt", env_config={})  # the defaults: accepted
+    assert old.weights_hash() == model.weights_hash() and old.env_config_hash == model.env_config_hash
+    with pytest.raises(ValueError, match="another env configuration"):
+        LearnedModel.load(tmp_path / "v2.pt", env_config={"robot_radius": 0.15})
+    with pytest.raises(ValueError, match="periodic state dims"):  # a land model is no Dubins model
+        torch.save(payload | {"env_id": "SafeDubinsNav-v0", "state_dim": 3}, tmp_path / "d.pt")
+        LearnedModel.load(tmp_path / "d.pt")

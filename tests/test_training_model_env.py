@@ -2,6 +2,7 @@
 
 import warnings
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
@@ -119,3 +120,17 @@ def test_vec_env_attributes_and_methods_honour_indices(spec):
     with pytest.raises(ValueError, match="method 'close'"):
         vec.env_method("close", indices=[1])
     assert vec.env_method("close") == [None, None, None]
+
+
+def test_terminal_state_is_absorbing_as_in_the_real_env(spec):
+    env = LearnedModelEnv(NominalModel(), spec)
+    real = gym.make(ENV).unwrapped
+    for e in (env, real):
+        e.reset(options={"initial_state": [2.85, 1.5]})  # 5 cm left of obstacle 2 (inflated)
+    first = [e.step(np.array([1.0, 0.0], np.float32)) for e in (env, real)]
+    again = [e.step(np.array([0.5, 1.0], np.float32)) for e in (env, real)]
+    for (obs, _, term, _, info), (obs2, r2, term2, trunc2, info2) in zip(first, again, strict=True):
+        assert term and info["collision"]
+        np.testing.assert_array_equal(obs2, obs)
+        assert (r2, term2, trunc2, info2["cost"], info2["cost_episode"]) == (0.0, True, False, 0.0, 1.0)
+    assert sorted(again[0][4]) == sorted(again[1][4])

@@ -196,7 +196,9 @@ def run_env_record(run_dir: str | os.PathLike[str]) -> dict[str, Any] | None:
 def record_run_env(run_dir: str | os.PathLike[str], env: gym.Env, env_id: str | None = None) -> Path:
     """Write ``run_dir/env_config.json`` for ``env`` (``safe_nav_envs.save_env_config``, atomically); when
     the folder already records an env, check it instead: ``ValueError`` if the env id or any
-    configuration field differs (a run folder holds the files of one env configuration only)."""
+    configuration field differs (a run folder holds the files of one env configuration only). An old
+    folder without the record but with a data.npz or model.pt is checked against what those files
+    record (the default configuration when they record none) before the record is written."""
     from safe_nav_envs.config import check_env_config, save_env_config
     from training.io import atomic_write
 
@@ -210,27 +212,45 @@ def record_run_env(run_dir: str | os.PathLike[str], env: gym.Env, env_id: str | 
         check_env_config(recorded, env, what=f"run folder {run} ({path.name})")
         return path
     config = config_of(env)
+    for name, (file_env, file_hash) in _files_env(run).items():
+        if file_env != env_id:
+            raise ValueError(f"run folder {run}: its {name} is of {file_env!r}, not {env_id!r}")
+        check_config_hash(
+            file_hash or config_fingerprint(file_env), config_fingerprint(env_id, config), f"{run / name}"
+        )
     return atomic_write(path, lambda tmp: save_env_config(tmp, env_id, config))
 
 
-def _run_env_id(run: Path) -> str | None:
-    """The env id of an old run folder without env_config.json: from model.pt, else data.npz."""
+def _files_env(run: Path) -> dict[str, tuple[str, str | None]]:
+    """``{file name: (env id, env config hash or None)}`` of the run folder's model.pt and data.npz, as they
+    record them (files that cannot be read are left out: loading them reports the problem)."""
+    out: dict[str, tuple[str, str | None]] = {}
     model = run / "model.pt"
     if model.is_file():
         import torch
 
         try:
             payload = torch.load(model, map_location="cpu", weights_only=True)
-            return str(payload["env_id"])
-        except Exception:  # noqa: BLE001 (an unreadable model: try the data)
+            out["model.pt"] = (str(payload["env_id"]), payload.get("env_config_hash"))
+        except Exception:  # noqa: BLE001, S110 (an unreadable model: LearnedModel.load says why)
             pass
     data = run / "data.npz"
     if data.is_file():
         try:
             with np.load(data, allow_pickle=False) as z:
-                return str(json.loads(str(z["meta"]))["env_id"])
-        except Exception:  # noqa: BLE001
+                meta = json.loads(str(z["meta"]))
+            out["data.npz"] = (str(meta["env_id"]), meta.get("env_config_hash"))
+        except Exception:  # noqa: BLE001, S110 (TransitionData.load says why)
             pass
+    return out
+
+
+def _run_env_id(run: Path) -> str | None:
+    """The env id of an old run folder without env_config.json: from model.pt, else data.npz."""
+    files = _files_env(run)
+    for name in ("model.pt", "data.npz"):
+        if name in files:
+            return files[name][0]
     return None
 
 
