@@ -130,3 +130,15 @@ def test_evaluation_in_the_model_and_the_real_env(spec):
     assert real.episodes == learnt.episodes == 3
     assert learnt.collision_rate == pytest.approx(1 / 3)  # (2, 1.5) runs into obstacle 2
     assert real.collision_rate >= 1 / 3
+
+
+def test_state_policy_observes_states_through_the_env_geometry(spec):
+    from safe_nav_envs import DUBINS_GEOMETRY
+
+    model = SAC("MlpPolicy", LearnedModelEnv(NominalModel(), spec), seed=0, device="cpu")
+    with pytest.raises(ValueError, match="observes 2 numbers"):
+        SB3StatePolicy(model, geometry=DUBINS_GEOMETRY)  # a land controller is no Dubins controller
+    policy = SB3StatePolicy(model, env_id=ENV)
+    assert policy.geometry == spec.geometry and policy.state_dim == 2
+    s = np.array([[0.1, 0.2], [1.0, -1.0]])
+    np.testing.assert_array_equal(policy(s), model.predict(s.astype(np.float32), deterministic=True)[0])
