@@ -321,3 +321,31 @@ def test_cli_dubins_train_policy_and_calibrate(tmp_path, monkeypatch, capsys):
     bound = eb.load(run / "error_bound_policy_ep2.json", "local_episode")
     assert bound.dim == 3 and bound.model.periodic_state_dims == (2,)
     assert eb.read_file(run / "error_bound_policy_ep2.json")["env_config_hash"] == config_fingerprint(DUBINS)
+
+
+def test_mbrl_on_a_configured_layout_records_it_everywhere(tmp_path):
+    from training.mbrl import MBRLConfig, run_mbrl
+
+    config = MBRLConfig(
+        env_id=LAND,
+        env_config=LAYOUT,
+        samples=120,
+        iterations=2,
+        policy_samples=60,
+        eval_starts=2,
+        calibration_episodes=40,
+        model=ModelConfig(hidden=(16,), epochs=5),
+        policy=TINY_POLICY,
+    )
+    report = run_mbrl(config, tmp_path)
+    want = safe_nav_envs.config_hash(LAND, LAYOUT)
+    for folder in (tmp_path, tmp_path / "iter1"):
+        assert load_run_env(folder).unwrapped.config == safe_nav_envs.env_config(LAND, LAYOUT)
+        assert TransitionData.load(folder / "data.npz").config_hash == want
+        assert LearnedModel.load(folder / "model.pt").env_config_hash == want
+        assert eb.read_file(folder / "error_bound.json")["env_config_hash"] == want
+    closed = eb.read_file(tmp_path / "iter1" / "error_bound_policy_ep2.json", env_config=LAYOUT)
+    assert closed["env_config_hash"] == want
+    assert report.final.samples == 180 and report.final.real_eval["mean_length"] <= 60
+    with pytest.raises(ValueError, match="another configuration"):
+        run_mbrl(MBRLConfig(env_id=LAND, samples=120), tmp_path)
