@@ -90,6 +90,7 @@ class ClosedLoop:
     action_high: np.ndarray | None = None
     state_lo: np.ndarray | None = None  # the hard state bounds ``clamp`` clamps at, when known
     state_hi: np.ndarray | None = None
+    wrap: StateMap | None = None  # wraps periodic state dimensions (a heading) into their period
 
     @property
     def dt(self) -> float:
@@ -113,12 +114,20 @@ class ClosedLoop:
         nxt = self.nominal_next(states)
         if disturbance is not None:
             nxt = nxt + disturbance
-        return nxt if self.clamp is None else np.asarray(self.clamp(nxt), dtype=np.float64)
+        return self.settle(nxt)
+
+    def settle(self, states: np.ndarray) -> np.ndarray:
+        """The env's state processing after a step: the hard-bound clamp, then the periodic wrap."""
+        out = states if self.clamp is None else np.asarray(self.clamp(states), dtype=np.float64)
+        return out if self.wrap is None else np.asarray(self.wrap(out), dtype=np.float64)
 
     def field(self, states: np.ndarray) -> np.ndarray:
-        """F(s) = (clamp(s + f_theta(s, a)) - s) / dt: the executed step as a continuous-time field."""
+        """F(s) = (clamp(s + f_theta(s, a)) - s) / dt: the executed step as a continuous-time field (the
+        difference taken before any periodic wrap, so a heading crossing +-pi does not jump)."""
         states = np.asarray(states, dtype=np.float64)
-        return (self.step(states) - states) / self.dt
+        nxt = self.nominal_next(states)
+        nxt = nxt if self.clamp is None else np.asarray(self.clamp(nxt), dtype=np.float64)
+        return (nxt - states) / self.dt
 
     def bound_at(self, states: np.ndarray, actions: np.ndarray | None = None) -> np.ndarray:
         """The error bound d at each ``(s, process(pi(s)))``, ``(M, n)``, checked finite and >= 0."""
@@ -128,3 +137,12 @@ class ClosedLoop:
         if np.any(~np.isfinite(d)) or np.any(d < 0):
             raise ValueError("the error bound must be finite and non-negative at every state")
         return np.array(d)
+
+
+def periodic_difference(a: np.ndarray, b: np.ndarray, periodic_dims, lo, hi) -> np.ndarray:
+    """``a - b`` with each periodic dimension wrapped into ``[-period/2, period/2)``."""
+    d = np.array(a, dtype=np.float64) - b
+    for i in periodic_dims:
+        period = float(hi[i]) - float(lo[i])
+        d[..., i] = np.mod(d[..., i] + period / 2, period) - period / 2
+    return d

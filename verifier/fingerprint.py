@@ -37,7 +37,7 @@ def probe_states(geometry: NavGeometry) -> np.ndarray:
     lo, hi = np.asarray(geometry.arena_lo, float), np.asarray(geometry.arena_hi, float)
     box = lo + (hi - lo) * rng.random((PROBE_STATES // 2, geometry.dim))
     s0 = geometry.initial_set.sample(rng, PROBE_STATES - len(box))
-    return geometry.clamp_states(np.concatenate([box, s0]))
+    return geometry.wrap_states(geometry.clamp_states(np.concatenate([box, s0])))
 
 
 def policy_fingerprint(policy: Any, geometry: NavGeometry) -> str:

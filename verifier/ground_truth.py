@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from safe_nav_envs.geometry import Ball, Box, NavGeometry
+from safe_nav_envs.geometry import NavGeometry
 from training.interfaces import DynamicsModel, StatePolicy
 from verifier.closed_loop import ActionMap, BoundMap, ClosedLoop, TrueStep, policy_actions
 from verifier.rollouts import corner_signs, rollout
@@ -33,12 +33,7 @@ def sample_starts(geometry: NavGeometry, count: int, rng: np.random.Generator) -
     if count < 2:
         raise ValueError(f"need at least 2 ground-truth starts, got {count}")
     s0 = geometry.initial_set
-    if isinstance(s0, Ball):
-        lo, hi = np.asarray(s0.center) - s0.radius, np.asarray(s0.center) + s0.radius
-    elif isinstance(s0, Box):
-        lo, hi = s0.lo, s0.hi
-    else:  # pragma: no cover - NavGeometry only uses these two
-        raise TypeError(f"unsupported S0 shape {type(s0).__name__}")
+    lo, hi = np.asarray(s0.lo, dtype=np.float64), np.asarray(s0.hi, dtype=np.float64)  # its bounding box
     n = geometry.dim
     lattice_target = count // 2
     fill = s0.volume() / np.prod(hi - lo)  # share of the bounding box inside S0
@@ -51,7 +46,7 @@ def sample_starts(geometry: NavGeometry, count: int, rng: np.random.Generator) -
             break
         per_axis -= 1
     random = s0.sample(rng, count - len(lattice))
-    return np.concatenate([lattice, random], axis=0)
+    return geometry.wrap_states(np.concatenate([lattice, random], axis=0))
 
 
 @dataclass

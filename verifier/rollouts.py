@@ -59,8 +59,7 @@ def rollout(
         a = loop.actions(s)
         if signs is not None:
             dist[:, k] = np.clip(signs[:, k], -1.0, 1.0) * loop.bound_at(s, a)
-        nxt = loop.nominal_next(s, a) + dist[:, k]
-        s = nxt if loop.clamp is None else np.asarray(loop.clamp(nxt), dtype=np.float64)
+        s = loop.settle(loop.nominal_next(s, a) + dist[:, k])
         states[:, k + 1] = s
     return label(geometry, states, dist)
 

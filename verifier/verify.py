@@ -56,7 +56,7 @@ from training.interfaces import DynamicsModel, StatePolicy
 from training.io import atomic_write, atomic_write_text
 from verifier import counterexample as cex_search
 from verifier import fingerprint as fp
-from verifier.closed_loop import ClosedLoop, TrueStep, disturbance_from_bound
+from verifier.closed_loop import ClosedLoop, TrueStep, disturbance_from_bound, periodic_difference
 from verifier.grid import Grid
 from verifier.self_checks import brt_completeness, frt_containment
 from verifier.solver import GridTooLargeError, brt, estimate_memory, frt
@@ -117,6 +117,7 @@ class SafetyReport:
     horizon: float
     dt: float
     safe_start_margin_cells: float = 1.0
+    grid_periodic: list[int] = field(default_factory=list)  # periodic axes (hi excluded on those)
     clearance: float = 0.0
     resolution_band: float = 0.0
     reasons: list[str] = field(default_factory=list)
@@ -148,7 +149,8 @@ class SafetyReport:
 
     @property
     def grid(self) -> Grid:
-        return Grid.from_bounds(lo=self.grid_lo, hi=self.grid_hi, shape=tuple(self.grid_shape))
+        return Grid.from_bounds(lo=self.grid_lo, hi=self.grid_hi, shape=tuple(self.grid_shape),
+                                periodic_dims=tuple(self.grid_periodic))
 
     @property
     def s_safe_trusted(self) -> bool:
@@ -297,18 +299,26 @@ def default_grid(geometry: NavGeometry, resolution: int | Sequence[int] | None =
     if len(shape) != n or min(shape) < 8:
         raise ValueError(f"grid resolution must give {n} sizes of at least 8, got {shape}")
     lo, hi = np.asarray(geometry.arena_lo, float), np.asarray(geometry.arena_hi, float)
-    hard_lo, hard_hi = np.isfinite(geometry.hard_lo), np.isfinite(geometry.hard_hi)
-    lo = np.where(hard_lo, np.maximum(lo, geometry.hard_lo), lo)
-    hi = np.where(hard_hi, np.minimum(hi, geometry.hard_hi), hi)
+    periodic = np.zeros(n, dtype=bool)
+    periodic[list(geometry.periodic_dims)] = True
+    hard_lo, hard_hi = np.isfinite(geometry.hard_lo) | periodic, np.isfinite(geometry.hard_hi) | periodic
+    lo = np.where(np.isfinite(geometry.hard_lo), np.maximum(lo, geometry.hard_lo), lo)
+    hi = np.where(np.isfinite(geometry.hard_hi), np.minimum(hi, geometry.hard_hi), hi)
     m_lo = np.where(hard_lo, 0, GRID_MARGIN_CELLS)
     m_hi = np.where(hard_hi, 0, GRID_MARGIN_CELLS)
-    h = (hi - lo) / (np.asarray(shape) - 1 - m_lo - m_hi)
-    return Grid.from_bounds(lo=lo - m_lo * h, hi=hi + m_hi * h, shape=shape)
+    # a periodic axis (a heading) is its period [lo, hi) with N nodes, hi excluded
+    cells = np.asarray(shape) - np.where(periodic, 0, 1) - m_lo - m_hi
+    h = (hi - lo) / cells
+    return Grid.from_bounds(lo=lo - m_lo * h, hi=hi + m_hi * h, shape=shape,
+                            periodic_dims=tuple(geometry.periodic_dims))
 
 
 def check_grid_bounds(grid: Grid, geometry: NavGeometry) -> None:
     """A grid must not extend past the env's hard state bounds (states the env can never reach)."""
     tol = 1e-9
+    if tuple(grid.periodic_dims) != tuple(geometry.periodic_dims):
+        raise ValueError(f"the grid's periodic axes {list(grid.periodic_dims)} differ from the env's "
+                         f"{list(geometry.periodic_dims)} (a heading axis must be periodic)")
     for k, (a, b) in enumerate(zip(grid.lo, grid.hi, strict=True)):
         if a < geometry.hard_lo[k] - tol or b > geometry.hard_hi[k] + tol:
             raise ValueError(
@@ -467,13 +477,16 @@ def _batched(fn, points: np.ndarray) -> np.ndarray:
 
 
 class _TrueModel:
-    """The true one-step map as a ``DynamicsModel``, for rollouts of the true closed loop."""
+    """The true one-step map as a ``DynamicsModel``, for rollouts of the true closed loop (the change of
+    a periodic dimension taken the short way round)."""
 
-    def __init__(self, true_step: TrueStep, dt: float) -> None:
-        self._step, self.dt = true_step, dt
+    def __init__(self, true_step: TrueStep, geometry: NavGeometry) -> None:
+        self._step, self.dt, self._geometry = true_step, geometry.dt, geometry
 
     def predict(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        return np.asarray(self._step(states, actions), dtype=np.float64) - states
+        g = self._geometry
+        nxt = np.asarray(self._step(states, actions), dtype=np.float64)
+        return periodic_difference(nxt, states, g.periodic_dims, g.arena_lo, g.arena_hi)
 
 
 def verify(
@@ -602,7 +615,8 @@ def _verify_once(
     hard = bool(np.isfinite(geometry.hard_lo).any() or np.isfinite(geometry.hard_hi).any())
     loop = ClosedLoop(model, policy, bound=error_bound.at if local else (lambda s, a: d), process=env.process,
                       clamp=geometry.clamp_states if hard else None, action_low=env.action_low,
-                      action_high=env.action_high, state_lo=geometry.hard_lo, state_hi=geometry.hard_hi)
+                      action_high=env.action_high, state_lo=geometry.hard_lo, state_hi=geometry.hard_hi,
+                      wrap=geometry.wrap_states if geometry.periodic_dims else None)
     steps = int(round(horizon / geometry.dt))
 
     # -- the cost, before anything grid-sized is allocated
@@ -658,8 +672,9 @@ def _verify_once(
         s0_measure=float(geometry.initial_set.volume()), safe_measure=0.0, consistent=True,
         error_bound=d.tolist(), bound_kind=kind,
         disturbance=(delta.reshape(-1, geometry.dim).max(axis=0) if local else delta).tolist(),
-        grid_lo=[float(a[0]) for a in grid.axes], grid_hi=[float(a[-1]) for a in grid.axes],
-        grid_shape=list(grid.shape), scheme=scheme, horizon=horizon, dt=geometry.dt,
+        grid_lo=[float(x) for x in grid.lo], grid_hi=[float(x) for x in grid.hi],
+        grid_shape=list(grid.shape), grid_periodic=[int(i) for i in grid.periodic_dims], scheme=scheme,
+        horizon=horizon, dt=geometry.dt,
         safe_start_margin_cells=safe_start_margin_cells, values=values,
     )
     safe_nodes = report.safe_mask()
@@ -690,8 +705,9 @@ def _verify_once(
 
     # -- the same analysis over the true dynamics (no disturbance, no BRT)
     if with_true_dynamics and true_step is not None:
-        true_loop = ClosedLoop(_TrueModel(true_step, geometry.dt), policy,
-                               bound=lambda s, a: np.zeros_like(s), process=env.process)
+        true_loop = ClosedLoop(_TrueModel(true_step, geometry), policy,
+                               bound=lambda s, a: np.zeros_like(s), process=env.process,
+                               wrap=geometry.wrap_states if geometry.periodic_dims else None)
         t0 = time.perf_counter()
         field_true = _batched(true_loop.field, points).reshape(grid.points.shape)
         timings["field_true"] = time.perf_counter() - t0
