@@ -172,9 +172,10 @@ def test_repeated_runs_identical_and_automatic_rule(monkeypatch):
     runs = [brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, **kw) for _ in range(2)]
     assert np.array_equal(runs[0].values, runs[1].values)
     # the automatic choice is a function of the problem size only
-    assert not solver.parallel_rule((61, 61), "weno5", 2)  # 61^2 * 2 * 6 = 44,652 < 200,000
-    assert solver.parallel_rule((201, 201), "weno5", 2) and not solver.parallel_rule((201, 201), "first", 2)
-    assert not solver.parallel_rule((201, 201), "weno5", 1)
+    assert not solver.parallel_rule((201, 201), "weno5", 2)  # 201^2 * 2 * 6 = 484,812 < 5e6
+    assert solver.parallel_rule((101, 101, 101), "weno5", 2)  # 18.5e6
+    assert not solver.parallel_rule((101, 101, 101), "first", 2)  # 3.1e6
+    assert not solver.parallel_rule((101, 101, 101), "weno5", 1)
     # forced parallel in automatic mode, many short segments with a progress bar: still the same values
     monkeypatch.setattr(solver, "PARALLEL_MIN_WORK", 0)
     monkeypatch.setattr(solver, "SEGMENT_WORK", 1)

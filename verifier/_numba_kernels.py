@@ -35,9 +35,9 @@ minimising ("min") p_bar . F_k (verifier.hamiltonian). On a periodic axis the gh
 from the other end of the axis.
 
 Compilation is lazy: a solve compiles (or loads from the on-disk cache) only the :func:`_run` for its
-(scheme, dtype, parallel, variant). Cache note: numba's on-disk cache (cache=True) is invalidated by
-changes to *this* file only. After editing a formula in verifier/schemes/, boundary.py or hamiltonian.py,
-touch this file (or delete its __pycache__/*.nbi/*.nbc) so the kernels are recompiled.
+(scheme, dtype, parallel, variant). The cache (``verifier._numba_cache``) is invalidated when any kernel
+source file changes (this file, the schemes, boundary.py, hamiltonian.py, _numba_compat.py), not only
+this one as numba's own cache=True would.
 """
 
 from __future__ import annotations
@@ -50,6 +50,7 @@ from numba.core import types
 from numba.extending import overload
 from numba.np import numpy_support
 
+from verifier._numba_cache import use_kernel_cache
 from verifier.boundary import ghost_value
 from verifier.hamiltonian import lf_axis_terms, lf_dissipation
 from verifier.schemes import SCHEME_IDS, SCHEMES
@@ -63,7 +64,9 @@ __all__ = ["run_steps", "stage_arrays", "scratch_arrays", "problem_tuple", "VARI
 _FASTMATH = {"nsz", "arcp", "contract", "afn"}
 
 # error_model="numpy": x / 0 gives inf instead of raising, so no divisor test blocks vectorisation.
-_JIT = dict(fastmath=_FASTMATH, error_model="numpy", cache=True)
+# cache=False: the dispatchers that are compiled on their own get the kernel-sources cache instead
+# (use_kernel_cache); the inline="always" helpers are inlined into them.
+_JIT = dict(fastmath=_FASTMATH, error_model="numpy", cache=False)
 _ghost = njit(inline="always", **_JIT)(ghost_value)
 _lf = njit(inline="always", **_JIT)(lf_axis_terms)
 _lfd = njit(inline="always", **_JIT)(lf_dissipation)
@@ -198,8 +201,9 @@ def _axis_terms_numba(variant, src, b0, ks, L, acc, acc2, pb, field, fidx, inv_d
                 pm, pp = _pair(scheme, src, bu + np.uint64(j), ku, inv_dx)
                 diss, pbar = _lfd(alpha[fidx + j], pm, pp)
                 acc[j] += diss - hd[fidx + j] * abs(pbar)
-                acc2[j] += pbar * pbar
                 pb[j] = pbar
+            # (p_bar^2 is added by the caller: one more stored array here would exceed the number of
+            # run-time alias checks LLVM's vectoriser accepts, and this loop would stay scalar)
 
     return impl
 
@@ -271,7 +275,9 @@ def _rows(m_lo, m_hi, u, base, out, prob, dt, ca, cb, chk, vb, P, acc, acc2, pb,
             _axis_terms(variant, src, b0, ks, L, acc, acc2, pb, field, d * size + r0, inv_dx[d], ae[d], db[d],
                         dnode, alpha, hd, scheme)
             if variant >= 2:
-                # p_bar_d F_k,d for every candidate k (field k, axis d at (k n + d) size).
+                # |p_bar|^2, and p_bar_d F_k,d for every candidate k (field k, axis d at (k n + d) size).
+                for j in range(L):
+                    acc2[j] += pb[j] * pb[j]
                 for k in range(nf):
                     fk = (k * n + d) * size + r0
                     ok = k * L
@@ -305,6 +311,7 @@ def _rows(m_lo, m_hi, u, base, out, prob, dt, ca, cb, chk, vb, P, acc, acc2, pb,
                     break
 
 
+@use_kernel_cache
 @njit(parallel=True, **_JIT)
 def _stage_parallel(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme, variant):
     """One stage, the rows split into as many chunks as scratch rows, run in parallel."""
@@ -323,6 +330,7 @@ def _stage_parallel(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme, var
               scheme, variant)
 
 
+@use_kernel_cache
 @njit(**_JIT)
 def _stage_serial(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme, variant):
     """One stage, all rows in this thread."""
@@ -357,7 +365,8 @@ def _stage_numba(parallel, u, base, out, prob, dt, ca, cb, chk, scratch, W, sche
     return impl
 
 
-@njit(error_model="numpy", cache=True)
+@use_kernel_cache
+@njit(error_model="numpy")
 def _run(v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, W, parallel, scheme, variant):
     """Steps k0..k1-1 of the schedule ``times``; returns (v, u1, u2, failed step or -1).
 

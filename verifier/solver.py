@@ -492,10 +492,12 @@ def _nonfinite_error(grid, count, first, tau, step):
 
 
 # Relative cost per node and axis of a stage for each scheme, and the work (nodes x axes x cost) above which
-# a stage runs in parallel in automatic mode: below it, one parallel region's start-up and barrier (tens of
-# microseconds, far more on a loaded machine) costs more than it saves.
+# a stage runs in parallel in automatic mode. One parallel region's start-up and barrier costs tens of
+# microseconds on a quiet machine and milliseconds on a loaded one (threads waiting for a core): below
+# about 5 ms of serial work per stage (5e6 units, e.g. weno5 on 61^3 takes about 3 ms) one thread is
+# faster or as fast, and never hurt by the load.
 _SCHEME_COST = {"first": 1.0, "eno2": 2.0, "weno3": 3.0, "weno5": 6.0}
-PARALLEL_MIN_WORK = 200_000
+PARALLEL_MIN_WORK = 5_000_000
 # Node-stage updates per compiled segment of the time loop (about 0.1 s): the loop returns to Python between
 # segments, where a Ctrl-C is delivered and the progress bar moves. The results do not depend on it.
 SEGMENT_WORK = 1 << 24
@@ -506,8 +508,9 @@ def parallel_rule(shape, scheme: str, n_threads: int) -> bool:
 
     Parallel iff numba has more than one thread, the grid has at least two rows (lines along the last axis)
     and the work per stage, nodes x dims x the scheme's relative cost (first 1, eno2 2, weno3 3, weno5 6),
-    is at least ``PARALLEL_MIN_WORK`` (200,000: e.g. weno5 from about 130^2 or 23^3 nodes, first order from
-    about 320^2). The choice never changes the result: serial and parallel stages are bitwise equal.
+    is at least ``PARALLEL_MIN_WORK`` (5,000,000: weno5 from about 65^3 or 650^2 nodes, first order from
+    about 120^3 or 1600^2). The choice never changes the result: serial and parallel stages are bitwise
+    equal. Pass ``threads`` to choose yourself.
     """
     size = int(np.prod(shape))
     rows = size // int(shape[-1])

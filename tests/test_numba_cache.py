@@ -1,0 +1,76 @@
+"""The kernels' on-disk cache follows every kernel source file, not only _numba_kernels.py (issue 13).
+
+In a temporary copy of the verifier package (own __pycache__, own NUMBA_CACHE_DIR), a fresh subprocess
+solves a small first-order problem; then the first-order scheme's formula is changed (p = D -> p = D / 2)
+and a fresh subprocess solves again: the values must change (numba's own cache=True would have reloaded
+the stale machine code, since _numba_kernels.py did not change). A third run without an edit loads from
+the cache and reproduces the second.
+"""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import verifier
+
+_SCRIPT = """
+import json, sys
+import numpy as np
+from verifier.grid import Grid
+from verifier.solver import brt
+import verifier._numba_kernels as k
+assert k.__file__.startswith(sys.argv[1]), k.__file__
+g = Grid.from_bounds((-2.0,), (2.0,), (41,))
+res = brt(g, np.ones((41, 1)), np.abs(g.points[:, 0]) - 0.5, 0.5, scheme="first", dtype="float64", threads=1)
+print(json.dumps([float(x) for x in res.values]))
+"""
+
+
+def _copy_package(tmp: Path) -> Path:
+    src = Path(verifier.__file__).resolve().parent
+    dst = tmp / "verifier"
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
+    # a minimal package __init__: the kernels need only grid, solver and their formula modules
+    (dst / "__init__.py").write_text('"""Temporary copy of the verifier package for the cache test."""\n')
+    return dst
+
+
+def _solve(tmp: Path) -> list:
+    env = dict(os.environ, PYTHONPATH=str(tmp), NUMBA_CACHE_DIR=str(tmp / "numba_cache"))
+    out = subprocess.run([sys.executable, "-c", _SCRIPT, str(tmp)], capture_output=True, text=True, env=env,
+                         cwd=tmp, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_editing_a_scheme_file_recompiles_the_kernels(tmp_path):
+    pkg = _copy_package(tmp_path)
+    before = _solve(tmp_path)
+    assert list((tmp_path / "numba_cache").rglob("*_run*.nbi")), "nothing was cached"
+    scheme = pkg / "schemes" / "first.py"
+    text = scheme.read_text()
+    assert "    return v1\n" in text
+    scheme.write_text(text.replace("    return v1\n", "    return v1 * 0.5\n"))
+    after = _solve(tmp_path)
+    assert after != before  # half the upwind slope: a different tube
+    again = _solve(tmp_path)
+    assert again == after
+
+
+def test_source_hash_covers_every_kernel_source(tmp_path):
+    from verifier._numba_cache import kernel_source_hash
+
+    pkg = _copy_package(tmp_path)
+    base = kernel_source_hash(pkg)
+    for rel in ("schemes/weno5.py", "boundary.py", "hamiltonian.py", "_numba_compat.py", "_numba_kernels.py"):
+        path = pkg / rel
+        text = path.read_text()
+        path.write_text(text + "\n# edit\n")
+        assert kernel_source_hash(pkg) != base, rel
+        path.write_text(text)
+        assert kernel_source_hash(pkg) == base
+    (pkg / "grid.py").write_text((pkg / "grid.py").read_text() + "\n# not a kernel source\n")
+    assert kernel_source_hash(pkg) == base

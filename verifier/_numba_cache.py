@@ -1,0 +1,95 @@
+"""numba's on-disk cache for the solver kernels, invalidated when ANY file they compile from changes.
+
+numba's ``cache=True`` stamps a cached function's index with a hash of the one file that defines it, so an
+edit to a formula in ``verifier/schemes/``, ``boundary.py``, ``hamiltonian.py`` or ``_numba_compat.py``
+(all inlined into the kernels of ``_numba_kernels.py``) would leave stale machine code in use. Here each
+kernel dispatcher gets its own cache object (per function: nothing process-global such as NUMBA_CACHE_DIR
+or numba's list of locator classes is changed) whose locator returns, as the source stamp, one SHA-256
+over the contents of every kernel source file (:data:`KERNEL_SOURCES`, sorted by path). numba compares
+that stamp with the one saved in the index file when it loads the index: any difference discards the
+index, the kernels are compiled again and the index is rewritten with the new stamp.
+
+The cache lives where numba would put it: under ``NUMBA_CACHE_DIR`` when that is set, else in the
+package's ``__pycache__``; entries are named as numba names them (module.qualname-line).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+from numba.core import config
+from numba.core.caching import CompileResultCacheImpl, FunctionCache, _CacheLocator
+
+__all__ = ["KERNEL_SOURCES", "kernel_source_hash", "use_kernel_cache"]
+
+_PACKAGE = Path(__file__).resolve().parent
+
+# Every file whose code ends up in the compiled kernels (relative to the verifier package).
+KERNEL_SOURCES: tuple[str, ...] = (
+    "_numba_kernels.py",
+    "_numba_compat.py",
+    "_numba_cache.py",
+    "boundary.py",
+    "hamiltonian.py",
+    "schemes/*.py",
+)
+
+
+def kernel_source_hash(root: Path = _PACKAGE) -> str:
+    """SHA-256 (hex) over the relative path and the bytes of every kernel source file under ``root``."""
+    files = sorted({p for pattern in KERNEL_SOURCES for p in root.glob(pattern)})
+    digest = hashlib.sha256()
+    for path in files:
+        digest.update(path.relative_to(root).as_posix().encode() + b"\0")
+        digest.update(path.read_bytes())
+        digest.update(b"\0")
+    return digest.hexdigest()
+
+
+class _KernelSourcesLocator(_CacheLocator):
+    """numba cache locator: numba's usual directory, the stamp of all kernel sources (see module doc)."""
+
+    def __init__(self, py_func, py_file):
+        self._py_file = py_file
+        self._lineno = py_func.__code__.co_firstlineno
+        if config.CACHE_DIR:
+            self._cache_path = os.path.join(config.CACHE_DIR, self.get_suitable_cache_subpath(py_file))
+        else:
+            self._cache_path = os.path.join(os.path.dirname(py_file), "__pycache__")
+
+    def get_cache_path(self) -> str:
+        return self._cache_path
+
+    def get_source_stamp(self) -> str:
+        return kernel_source_hash()
+
+    def get_disambiguator(self) -> str:
+        return str(self._lineno)
+
+    @classmethod
+    def from_function(cls, py_func, py_file):
+        self = cls(py_func, py_file)
+        try:
+            self.ensure_cache_path()
+        except OSError:  # not writable: numba then compiles without a cache
+            return None
+        return self
+
+
+class _KernelCacheImpl(CompileResultCacheImpl):
+    _locator_classes = [_KernelSourcesLocator]
+
+
+class _KernelFunctionCache(FunctionCache):
+    _impl_class = _KernelCacheImpl
+
+
+def use_kernel_cache(dispatcher):
+    """Give a numba dispatcher (compiled with ``cache=False``) the kernel-sources cache; returns it."""
+    try:
+        dispatcher._cache = _KernelFunctionCache(dispatcher.py_func)
+    except RuntimeError:  # no usable cache directory: stay uncached
+        pass
+    return dispatcher
