@@ -34,6 +34,8 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
 
     p = subparsers.add_parser("run", help="the whole pipeline: collect, train model and policy, verify, plot")
     p.add_argument("env", help="environment id, e.g. SafeLandNav-v0")
+    p.add_argument("--env-config", dest="env_config_file", metavar="FILE.json", default=None,
+                   help="env configuration (gym.make keywords as JSON, or an env_config.json record)")
     p.add_argument("--samples", type=int, default=1000, help="random transitions for the model")
     p.add_argument("--episodes", default="100,300,600", help="policy checkpoints (episodes in the model)")
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<env>/default)")
@@ -95,8 +97,9 @@ def verify_run(
     (+ .npz, figures) beside the run's files (see the module docstring)."""
     import torch
 
-    from training.envs import make_env
+    from training.envs import load_run_env
     from training.error_bound import load as load_bound
+    from training.error_bound import path_for
     from training.model import LearnedModel
     from training.policy import load_policy
     from verifier import ground_truth
@@ -107,16 +110,14 @@ def verify_run(
     model_path = run / "model.pt"
     if not model_path.is_file():
         raise FileNotFoundError(f"{model_path} not found: train a model first (safe-nav train-model)")
-    model = LearnedModel.load(model_path)
+    env = load_run_env(run)  # the run's own env configuration (env_config.json), the defaults for old runs
+    model = LearnedModel.load(model_path, env_config=env)
     policy_path = Path(policy_file)
     if not policy_path.is_absolute() and not policy_path.exists():
         policy_path = run / policy_path
-    policy = load_policy(policy_path, env_id=model.env_id, trusted=trusted)
-    from training.error_bound import path_for
-
+    policy = load_policy(policy_path, env_id=model.env_id, trusted=trusted, env_config=env)
     bound_file = path_for(run, policy_path) if calibration == "auto" else run / "error_bound.json"
-    bound = load_bound(bound_file, kind=bound_kind, env_id=model.env_id, model=model)
-    env = make_env(model.env_id)
+    bound = load_bound(bound_file, kind=bound_kind, env_id=model.env_id, model=model, env_config=env)
     geometry = env.unwrapped.geometry
     report = verify(env, model, policy, bound, grid=grid, scheme=scheme, progress=progress,
                     rng=np.random.default_rng(seed))
@@ -239,12 +240,16 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from training.commands import run_pipeline
+    from training.commands import resolve_env, run_pipeline
+    from training.envs import config_fingerprint
 
+    resolve_env(args)
     episodes = tuple(int(e) for e in str(args.episodes).split(",") if e.strip())
-    run = args.out or Path("runs") / args.env / "default"
+    tag = config_fingerprint(args.env, args.env_config) if args.env_config is not None else None
+    run = args.out or Path("runs") / args.env / ("default" if not tag else f"default-cfg{tag[:8]}")
     t0 = time.perf_counter()
-    run_pipeline(args.env, run, samples=args.samples, episodes=episodes, seed=args.seed)
+    run_pipeline(args.env, run, samples=args.samples, episodes=episodes, seed=args.seed,
+                 env_config=args.env_config)
     report, path = verify_run(run, f"policy_ep{max(episodes)}.zip", args.bound, args.grid, args.scheme,
                               args.gt_starts, args.seed, not args.no_plots, progress=_progress(args))
     print(format_report(report))

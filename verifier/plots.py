@@ -145,6 +145,66 @@ def figure_3d(
     return fig
 
 
+HEADING_SLICES = (-np.pi / 4, 0.0, np.pi / 4, np.pi / 2)
+
+
+def plot_heading_slice(ax: Any, report: SafetyReport, geometry: NavGeometry, heading: float) -> None:
+    """A state with a periodic heading (x, y, theta): the (x, y) slice of the FRTs, the union BRT and S_safe
+    at ``heading``, by interpolation of the value functions on the grid."""
+    grid = report.grid
+    plane = geometry.workspace()
+    draw_geometry(ax, plane, labels=False)
+    xs, ys = grid.axes[0], grid.axes[1]
+    pts = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
+    pts = np.concatenate([pts, np.full((len(pts), 1), heading)], axis=1)
+    handles = []
+    styles = {"frt_learnt": ("FRT, augmented learnt model", FRT_COLORS["frt_learnt"], "-"),
+              "frt_true": ("FRT, true dynamics", FRT_COLORS["frt_true"], "--"),
+              "brt_union": ("BRT of C", "tab:purple", "-")}
+    for name, (label, color, style) in styles.items():
+        if name not in report.values:
+            continue
+        v = grid.interpolate(report.values[name], pts).reshape(len(xs), len(ys))
+        if v.min() <= 0:
+            ax.contour(xs, ys, v.T, levels=[0.0], colors=[color], linestyles=style, linewidths=1.3)
+        handles.append(Line2D([], [], color=color, linestyle=style, label=label))
+    safe = report.is_safe_start(pts, geometry=geometry).reshape(len(xs), len(ys))
+    if safe.any():
+        ax.contourf(xs, ys, safe.T.astype(float), levels=[0.5, 1.5], colors=["tab:cyan"], alpha=0.4)
+    handles.append(Line2D([], [], color="tab:cyan", linewidth=6, alpha=0.4, label="S_safe"))
+    ax.legend(handles=handles, loc="upper left", fontsize=6)
+    ax.set_title(f"heading {np.degrees(heading):.0f} deg", fontsize=9)
+
+
+def figure_heading_slices(report: SafetyReport, geometry: NavGeometry,
+                          headings: Sequence[float] = HEADING_SLICES) -> Figure:
+    """One (x, y) panel per heading (see :func:`plot_heading_slice`)."""
+    fig = Figure(figsize=(4.6 * len(headings), 4.4))
+    for ax, heading in zip(fig.subplots(1, len(headings)), headings, strict=True):
+        plot_heading_slice(ax, report, geometry, heading)
+    return fig
+
+
+def figure_state_isosurface(report: SafetyReport, names: Sequence[str], title: str = "") -> Figure:
+    """The tubes as isosurfaces in the state space itself (x, y, theta), from two viewpoints."""
+    fig = Figure(figsize=(8.4, 4.2))
+    colors = {**FRT_COLORS, "brt_union": "tab:purple"}
+    grid = report.grid
+    for j, (elev, azim) in enumerate(VIEWS[:2]):
+        ax = fig.add_subplot(1, 2, j + 1, projection="3d")
+        for name in names:
+            plot_isosurface(ax, report, name, colors.get(name, "tab:purple"))
+        ax.set_xlim(grid.lo[0], grid.hi[0])
+        ax.set_ylim(grid.lo[1], grid.hi[1])
+        ax.set_zlim(grid.lo[2], grid.hi[2])
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+        ax.set_zlabel("theta")
+        ax.view_init(elev=elev, azim=azim)
+        ax.set_title(f"{title} (elev {elev:.0f}, azim {azim:.0f})", fontsize=8)
+    return fig
+
+
 def write_report_figures(
     report: SafetyReport,
     geometry: NavGeometry,
@@ -155,7 +215,11 @@ def write_report_figures(
     """All figures of one verification as PNGs in ``out_dir``; returns their paths."""
     out = Path(out_dir)
     paths = []
-    if geometry.dim == 2:
+    if geometry.periodic_dims:  # a heading: slices at a few headings, and isosurfaces in (x, y, theta)
+        paths.append(save_figure(figure_heading_slices(report, geometry), out / "verification.png"))
+        paths.append(save_figure(figure_state_isosurface(report, ["frt_learnt"], "FRT"), out / "frt_3d.png"))
+        paths.append(save_figure(figure_state_isosurface(report, ["brt_union"], "BRT"), out / "brt_3d.png"))
+    elif geometry.dim == 2:
         fig = Figure(figsize=(15, 4.6))
         axes = fig.subplots(1, 3)
         plot_environment(axes[0], geometry)

@@ -42,7 +42,8 @@ import numpy as np
 
 LAND = "SafeLandNav-v0"
 AERIAL = "SafeAerialNav-v0"
-ENV_IDS = (LAND, AERIAL)
+DUBINS = "SafeDubinsNav-v0"
+ENV_IDS = (LAND, AERIAL, DUBINS)
 STAMP_VERSION = 1
 
 
@@ -103,6 +104,11 @@ def default_plan(env_id: str, quick: bool = False) -> EnvPlan:
                 policy_learning_starts=300,
             )
         return EnvPlan(AERIAL, samples=(1000,), episodes=(600,), grid=81, gt_starts=2000)
+    if env_id == DUBINS:
+        if quick:
+            return EnvPlan(DUBINS, samples=(300,), episodes=(10,), grid=31, gt_starts=300, model_epochs=60,
+                           policy_learning_starts=300)
+        return EnvPlan(DUBINS, samples=(1000,), episodes=(600,), grid=81, gt_starts=2000)
     raise ValueError(f"unknown env {env_id!r}; choose from {ENV_IDS}")
 
 
@@ -580,7 +586,33 @@ def write_aerial_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[st
     return written
 
 
+def write_dubins_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[str]:
+    """Per controller: (x, y) slices of the tubes and S_safe at a few headings, and the isosurfaces of
+    the FRT and the BRT in (x, y, theta)."""
+    from verifier.plots import figure_heading_slices, figure_state_isosurface, save_figure
+    from verifier.verify import SafetyReport
+
+    geometry, _ = _geometry_and_true_step(plan.env_id)
+    written = []
+    for n in plan.samples:
+        for k in plan.episodes:
+            report = SafetyReport.load(env_dir / f"model_{n}" / f"verify_ep{k}" / "report.json")
+            suffix = "" if len(plan.samples) * len(plan.episodes) == 1 else f"_model{n}_ep{k}"
+            save_figure(figure_heading_slices(report, geometry), out_dir / f"slices{suffix}.png")
+            save_figure(figure_state_isosurface(report, ["frt_learnt"], f"FRT ({report.verdict})"),
+                        out_dir / f"frt_3d{suffix}.png")
+            brt_title = f"BRT (S_safe {report.safe_fraction:.2f})"
+            save_figure(figure_state_isosurface(report, ["brt_union"], brt_title),
+                        out_dir / f"brt_3d{suffix}.png")
+            written += [f"slices{suffix}.png", f"frt_3d{suffix}.png", f"brt_3d{suffix}.png"]
+    return written
+
+
 def _figure_names(plan: EnvPlan) -> list[str]:
+    if plan.env_id == DUBINS:
+        single = len(plan.samples) * len(plan.episodes) == 1
+        return [f"{kind}{'' if single else f'_model{n}_ep{k}'}.png" for n in plan.samples
+                for k in plan.episodes for kind in ("slices", "frt_3d", "brt_3d")]
     if plan.env_id == AERIAL or len(plan.samples) == 0:
         single = len(plan.samples) * len(plan.episodes) == 1
         names = ["environment.png"]
@@ -609,7 +641,7 @@ def _make_figures_stage(plan: EnvPlan, env_dir: Path) -> Stage:
         for k in plan.episodes:
             v = env_dir / f"model_{n}" / f"verify_ep{k}"
             inputs += [v / "report.json", v / "report.npz", v / "ground_truth.npz"]
-    writer = write_aerial_figures if plan.env_id == AERIAL else write_land_figures
+    writer = {AERIAL: write_aerial_figures, DUBINS: write_dubins_figures}.get(plan.env_id, write_land_figures)
     config = {
         "env_id": plan.env_id,
         "samples": plan.samples,
