@@ -237,3 +237,21 @@ def test_a_uav_that_dives_to_the_ground_and_slides_into_a_cylinder_is_unsafe() -
     assert report.safe_fraction == 0.0
     assert report.counterexample["true_dynamics_collides"] is True
     assert real_episode_collides(env, policy, cex.start, 80)
+
+
+def test_a_configured_layout_changes_the_verdict_as_expected() -> None:
+    east = policy_of(lambda x, y: np.zeros_like(x))
+    west = policy_of(lambda x, y: np.full_like(x, np.pi))
+    kw = dict(grid=101, horizon=5.0)
+    assert verify(land_env(), KinematicModel(), east, BOUND, **kw).verdict == "unsafe"  # obstacle 2 ahead
+    assert verify(land_env(), KinematicModel(), west, BOUND, **kw).verdict == "safe"
+    obstacles = [{"type": "box", "center": [1.5, 4.5], "half_extents": [0.75, 0.5]},
+                 {"type": "box", "center": [4.0, 3.6], "half_extents": [1.0, 1.0]}]  # obstacle 2 moved up
+    raised = gym.make("SafeLandNav-v0", obstacles=obstacles)
+    report = verify(raised, KinematicModel(), east, BOUND, **kw)
+    assert report.verdict == "safe" and report.safe_fraction == 1.0, report.reasons
+    wall = gym.make("SafeLandNav-v0", obstacles=[*obstacles, {"type": "box", "center": [-1.2, 0.0],
+                                                              "half_extents": [0.2, 1.0]}])
+    report = verify(wall, KinematicModel(), west, BOUND, **kw)  # a wall moved into the westward path
+    assert report.verdict == "unsafe" and report.counterexample["obstacle"] == 3
+    assert report.safe_fraction == 0.0
