@@ -11,6 +11,22 @@ shared machine, wall seconds depend on the load, printed beside), peak RSS and t
 The land problem is the nominal kinematic model with a 0.035 m bound per step; the aerial one the nominal
 3-D kinematics with 0.02 m. From the 3-D timings (cost ~ nodes x steps x K, steps ~ N) the script
 extrapolates the largest N^3 grid per K that fits in 5 minutes.
+
+Measured on the project machine (2 shared cores, load average 5 to 9 from other jobs; "CPU" is the
+process's CPU seconds over both threads, wall / CPU):
+
+    land   201^2  K = 33 (speeds {0, .5, 1})   816 steps   36.1 s / 21.5 CPU s   peak RSS 408 MiB
+    land   201^2  K = 17 (speeds {0, 1})       816 steps    6.1 s /  3.0 CPU s   peak RSS 379 MiB
+    aerial  51^3  K = 97                       259 steps   98.2 s / 65.3 CPU s   peak RSS 1118 MiB
+    aerial  51^3  K = 49 (speeds {0, 1})       259 steps   46.7 s / 31.2 CPU s   peak RSS  754 MiB
+    aerial  81^3  K = 49 (speeds {0, 1})       439 steps  328.8 s / 220 CPU s    peak RSS 1898 MiB
+
+(the interpreter with torch and numba is 370 MiB of each RSS). Under 5 minutes at that load: K = 97 up to
+about 67^3 (about 2.1 GB), K = 49 up to about 79^3 (1.8 GB); the default aerial grid 81^3 with K = 49
+takes 220 CPU seconds, under 5 minutes on two idle cores. K = 33 at 201^2 misses the 20 s target in wall
+time on the loaded machine (36 s), its 21.5 CPU seconds make about 11 s on two idle cores; K = 17 (the
+speeds {0, 1}: for a model linear in v, v = 0.5 is a convex combination of 0 and 1 and adds nothing to
+max_k p . F_k) is 6x faster: the 33 float32 fields (10.7 MB) no longer fit the cache, 17 (5.5 MB) do.
 """
 
 from __future__ import annotations

@@ -16,6 +16,24 @@ time limit neither at the goal nor in collision; ``still_steps``: the share of s
 than 1 mm).
 
     python benchmarks/shield.py [--starts 200] [--grid 201] [--run /tmp/runs/land --policy policy_ep600.zip]
+
+Measured (200 starts, grid 201^2, K = 33, nominal model with d = 0.035 m, default threshold 0.112 m):
+
+    controller    shield                 collisions  goal   interventions/step  frozen episodes
+    go-to-goal    none                   196/200     2.0 %  -                   -
+    go-to-goal    max (design.md)          0/200    75.5 %  0.121               49
+    go-to-goal    nearest                  0/200   100.0 %  0.116                0
+    go-to-goal    max, threshold 0         0/200    95.0 %  0.097               10
+    go-to-goal    nearest, threshold 0     0/200   100.0 %  0.088                0
+    straight-in   none                   200/200     0 %    -                   -
+    straight-in   any of the four          0/200     0 %    0.37 (max), 0.72 (nearest)   200 (held at C)
+    SAC ep600     none                     0/200   100.0 %  -                    0
+    SAC ep600     learnt model (3sigma)    0/200   100.0 %  0.000                0
+    SAC ep600     nominal model            0/200   100.0 %  0.005                0
+
+"frozen": the time limit ends the episode neither at the goal nor in collision; the shield never stops the
+robot (no step with motion under 1 mm): with the "max" fallback it backs off straight away from C and
+the controller steers back, a chattering at the boundary of S* near obstacle 2's corner.
 """
 
 from __future__ import annotations

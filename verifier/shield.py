@@ -17,8 +17,10 @@ decreases), so the threshold is a length. The default,
     threshold = |h|_2 + |d|_2,
 
 is one cell diagonal (the grid's resolution) plus the per-step model error bound d (the true next state
-lies within the box of half-widths d around s', and V* changes by at most about |d|_2 over it):
-``benchmarks/shield.py`` measures collisions and goal rates for it and for 0.
+lies within the box of half-widths d around s', and V* changes by at most about |d|_2 over it).
+Measured (``benchmarks/shield.py``, land, 201^2, d = 0.035 m: threshold 0.112 m; 200 starts): no
+collision with it nor with 0, for a go-to-goal and a straight-into-the-obstacle controller; the default
+costs goal rate with the "max" fallback (75.5 % against 95 % at 0), none with "nearest" (100 % both).
 
 Fail closed: a reset at an explicit ``options["initial_state"]`` outside S* (V_ <= 0 there) raises
 ``ValueError``; a reset without one draws the start from ``S0 n S*`` (rejection sampling with the env's
