@@ -313,3 +313,20 @@ def test_aerial_safe_set_and_its_figure(tmp_path) -> None:
     assert rep.s0_fraction == 1.0 and 0.0 < rep.s_star_fraction < 1.0
     (path,) = write_safe_set_figures(rep, env.unwrapped.geometry, tmp_path)
     assert path.name == "s_star_3d.png" and path.stat().st_size > 0
+
+
+def test_dubins_heading_is_a_periodic_axis(tmp_path) -> None:
+    from training.analytic import NominalModel
+    from verifier.shield import SafetyShield
+
+    env = gym.make("SafeDubinsNav-v0")
+    model = NominalModel(env_id="SafeDubinsNav-v0")
+    rep = safe_set(env, model, (0.01, 0.01, 0.01), grid=(31, 31, 12), horizon=1.0)
+    assert rep.periodic_dims == [2] and rep.grid_lo[2] == pytest.approx(-np.pi)
+    assert rep.grid_hi[2] == pytest.approx(np.pi) and len(rep.actions) == 9
+    back = SafeSetReport.load(rep.save(tmp_path / "dubins.json"))
+    assert back.grid == rep.grid and back.grid.periodic_dims == (2,)
+    shield = SafetyShield(env, None, safe_set=rep, model=model)
+    s = np.array([[0.0, 0.0, np.pi - 1e-3], [0.0, 0.0, -np.pi + 1e-3]])  # the same heading across the seam
+    v = shield.value(s)
+    assert v[0] == pytest.approx(v[1], abs=1e-2) and v.min() > 0
