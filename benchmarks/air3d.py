@@ -25,10 +25,17 @@ backwards_reachable_tube postprocessor.
 
 Compared: tube nodes (V <= 0) of each, sign agreement on all nodes and outside a 2-cell band around hj's
 zero level (nodes with a sign change within 2 cells in every axis, wrapping in psi), max |V_ours - V_hj|,
-and wall times (best of --repeat after a warm-up run that compiles) in the same process. Prints a JSON line
-and a Markdown table.
+and wall and CPU times (best of --repeat after a warm-up run that compiles) in the same process, the two
+solvers alternating. Prints a JSON line and a Markdown table.
 
     python benchmarks/air3d.py [--repeat 3] [--threads N]
+
+Measured (2 shared cores, Intel Xeon Sapphire Rapids VM, load average 6-8 from other jobs, float32,
+`python benchmarks/air3d.py --repeat 3`, our automatic mode = one thread at this size):
+
+    ours 3.05 s wall / 2.70 s CPU, hj_reachability 0.7.0 10.71 s wall / 10.34 s CPU: 3.5x (3.8x in CPU);
+    364 steps; tube 26460 nodes both; sign agreement 100 % on all 102000 nodes (28120 in hj's 2-cell band);
+    max |V_ours - V_hj| = 3.4e-3. Another run (load about 10): 3.36 s vs 11.40 s (3.4x).
 """
 
 from __future__ import annotations
@@ -139,17 +146,20 @@ def main(argv=None) -> int:
     solve_hj = hj_solver(args.dtype)
     solve_hj()  # jit compilation
     ours = solve_ours(args.dtype, args.threads)  # numba compilation (or the on-disk cache)
-    walls_hj, walls_ours = [], []
+    walls_hj, walls_ours, cpu_hj, cpu_ours = [], [], [], []
     for _ in range(args.repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         theirs = solve_hj()
         walls_hj.append(time.perf_counter() - t)
-        t = time.perf_counter()
+        cpu_hj.append(time.process_time() - c)
+        t, c = time.perf_counter(), time.process_time()
         ours = solve_ours(args.dtype, args.threads)
         walls_ours.append(time.perf_counter() - t)
+        cpu_ours.append(time.process_time() - c)
     row = {
         "grid": "x".join(map(str, SHAPE)), "dtype": args.dtype, "steps_ours": ours.steps,
         "wall_ours_s": round(min(walls_ours), 3), "wall_hj_s": round(min(walls_hj), 3),
+        "cpu_ours_s": round(min(cpu_ours), 3), "cpu_hj_s": round(min(cpu_hj), 3),
         "speedup": round(min(walls_hj) / min(walls_ours), 2), **compare(ours.values, theirs),
     }
     print(json.dumps(row))
@@ -161,7 +171,9 @@ def main(argv=None) -> int:
     print(f"| sign agreement, all nodes | {100 * row['sign_agreement']:.3f} % | |")
     print(f"| sign agreement outside the 2-cell band | {100 * row['sign_agreement_outside_band']:.3f} % | |")
     print(f"| max abs V difference | {row['max_abs_diff']:.2e} | |")
-    print(f"| speed-up | {row['speedup']:.1f}x | |")
+    cpu = f"{row['cpu_ours_s']:.3f} s | {row['cpu_hj_s']:.3f} s"
+    print(f"| CPU time, all threads (best of {args.repeat}) | {cpu} |")
+    print(f"| speed-up (wall) | {row['speedup']:.1f}x | |")
     return 0
 
 

@@ -33,6 +33,13 @@ ratio hj_wall / our_wall is printed.
 --per-node times, in one process and interleaved (best of --repeat after a warm-up, threads=1 and the
 automatic mode), the box |e_i| <= 0.1 given as a constant Box and as a per-node array (*grid.shape, n) of
 the same values (the results are bitwise equal), and a per-node box that varies, 0.05 + 0.05 |s_0| / 4.
+Measured (same machine, load average 7-11, float32, --repeat 3; per-node / constant wall time):
+
+    201^2 weno5 (547 steps):  0.82 / 0.81 s (1.02x same values, 1.01x varying)
+    61^3  weno5 (246 steps):  4.18 / 4.00 s (1.05x, 1.03x) with one thread; 3.05 / 2.96 s (1.03x) automatic
+    201^2 first:              0.105 / 0.073 s (1.44x, 1.22x);  61^3 first: 0.289 / 0.243 s (1.19x, 1.22x)
+
+(first order is memory bound: the per-node half-widths are one more array read per axis.)
 
 Measured (2 shared cores, Intel Xeon Sapphire Rapids VM, float32, `python benchmarks/solver.py --vs-hj`,
 one run; other jobs were running on the machine, load average 1-2, so absolute times vary by up to 2x):
