@@ -264,3 +264,13 @@ def test_control_bad_inputs():
     bad[1, 4, 5, 0] = np.inf
     with pytest.raises(ValueError, match=r"field \(candidate 1\) contains 1 non-finite.*\(4, 5, 0\)"):
         brt(GRID, bad, TARGET, 0.5, control="max")
+
+
+def test_memory_estimate_counts_per_node_and_control_arrays():
+    from verifier.solver import estimate_memory
+
+    base = estimate_memory((101, 101), 2, "float32", callables=False)
+    node = estimate_memory((101, 101), 2, "float32", callables=False, per_node=True)
+    ctrl = estimate_memory((101, 101), 2, "float32", callables=False, n_fields=3, control=True)
+    assert node - base == 101 * 101 * (2 * 8 + 2 * 4 + 2 * 8)
+    assert ctrl > node > base
