@@ -10,7 +10,8 @@ that stamp with the one saved in the index file when it loads the index: any dif
 index, the kernels are compiled again and the index is rewritten with the new stamp.
 
 The cache lives where numba would put it: under ``NUMBA_CACHE_DIR`` when that is set, else in the
-package's ``__pycache__``; entries are named as numba names them (module.qualname-line).
+package's ``__pycache__`` (or, when that is not writable, ``~/.cache/safenav-numba``); entries are named
+as numba names them (module.qualname-line).
 """
 
 from __future__ import annotations
@@ -51,13 +52,10 @@ def kernel_source_hash(root: Path = _PACKAGE) -> str:
 class _KernelSourcesLocator(_CacheLocator):
     """numba cache locator: numba's usual directory, the stamp of all kernel sources (see module doc)."""
 
-    def __init__(self, py_func, py_file):
+    def __init__(self, py_func, py_file, cache_path: str):
         self._py_file = py_file
         self._lineno = py_func.__code__.co_firstlineno
-        if config.CACHE_DIR:
-            self._cache_path = os.path.join(config.CACHE_DIR, self.get_suitable_cache_subpath(py_file))
-        else:
-            self._cache_path = os.path.join(os.path.dirname(py_file), "__pycache__")
+        self._cache_path = cache_path
 
     def get_cache_path(self) -> str:
         return self._cache_path
@@ -70,12 +68,22 @@ class _KernelSourcesLocator(_CacheLocator):
 
     @classmethod
     def from_function(cls, py_func, py_file):
-        self = cls(py_func, py_file)
-        try:
-            self.ensure_cache_path()
-        except OSError:  # not writable: numba then compiles without a cache
-            return None
-        return self
+        """The first writable of: NUMBA_CACHE_DIR (when set), the package's __pycache__, a per-user
+        directory (~/.cache/safenav-numba); None (no cache) if none is writable."""
+        sub = cls.get_suitable_cache_subpath(py_file)
+        if config.CACHE_DIR:
+            candidates = [os.path.join(config.CACHE_DIR, sub)]
+        else:
+            user = os.path.join(os.path.expanduser("~"), ".cache", "safenav-numba", sub)
+            candidates = [os.path.join(os.path.dirname(py_file), "__pycache__"), user]
+        for path in candidates:
+            self = cls(py_func, py_file, path)
+            try:
+                self.ensure_cache_path()
+            except OSError:
+                continue
+            return self
+        return None
 
 
 class _KernelCacheImpl(CompileResultCacheImpl):
