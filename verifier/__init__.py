@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 _EXPORTS = {
     "Ball": "verifier.disturbance",
     "Box": "verifier.disturbance",
+    "NodeBox": "verifier.disturbance",
     "Grid": "verifier.grid",
     "ReachResult": "verifier.solver",
     "brt": "verifier.solver",
@@ -27,13 +28,13 @@ _EXPORTS = {
 }
 
 __all__ = [
-    "Grid", "brt", "frt", "Box", "Ball", "ReachResult",
+    "Grid", "brt", "frt", "Box", "Ball", "NodeBox", "ReachResult",
     "verify", "SafetyReport", "VerifiedPolicy", "EmptySafeSetError",
     "safe_set", "SafeSetReport", "SafetyShield",
 ]
 
 if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
-    from verifier.disturbance import Ball, Box
+    from verifier.disturbance import Ball, Box, NodeBox
     from verifier.grid import Grid
     from verifier.safe_set import SafeSetReport, safe_set
     from verifier.shield import SafetyShield

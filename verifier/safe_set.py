@@ -30,7 +30,6 @@ import copy
 import json
 import os
 import time
-import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -50,6 +49,7 @@ from verifier.verify import (
     check_grid_bounds,
     default_grid,
     fingerprints_of,
+    read_report_files,
 )
 
 SAFE_SET_VERSION = 1
@@ -280,24 +280,8 @@ class SafeSetReport:
         """Read a report and its arrays, validating every field and array (no pickle is ever loaded);
         every error names the file."""
         path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-            raise ValueError(f"cannot read safe-set report {path}: {err}") from err
-        if not isinstance(data, dict) or data.get("report_version") != SAFE_SET_VERSION:
-            raise ValueError(f"{path} is not a SafeNav safe-set report of version {SAFE_SET_VERSION}")
-        _validate_fields(data, path)
+        report, values = read_report_files(cls, path, "safe-set report", SAFE_SET_VERSION, _validate_fields)
         npz = path.with_suffix(".npz")
-        try:
-            with np.load(npz, allow_pickle=False) as z:
-                values = {k: np.asarray(z[k]) for k in z.files}
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as err:
-            raise ValueError(f"cannot read the safe-set arrays {npz}: {err}") from err
-        known = set(cls.__dataclass_fields__) - {"values"}
-        try:
-            report = cls(**{k: v for k, v in data.items() if k in known})
-        except TypeError as err:
-            raise ValueError(f"{path}: {err}") from err
         _validate_arrays(values, tuple(report.grid_shape), len(report.actions), npz)
         report.values = values
         return report

@@ -214,24 +214,8 @@ class SafetyReport:
         """Read a report and its value functions, validating every field and array (no pickle is ever
         loaded); every error names the file."""
         path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-            raise ValueError(f"cannot read safety report {path}: {err}") from err
-        if not isinstance(data, dict) or data.get("report_version") != REPORT_VERSION:
-            raise ValueError(f"{path} is not a SafeNav safety report of version {REPORT_VERSION}")
-        _validate_fields(data, path)
+        report, values = read_report_files(cls, path, "safety report", REPORT_VERSION, _validate_fields)
         npz = path.with_suffix(".npz")
-        try:
-            with np.load(npz, allow_pickle=False) as z:
-                values = {k: np.asarray(z[k]) for k in z.files}
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as err:
-            raise ValueError(f"cannot read the value functions {npz}: {err}") from err
-        known = set(cls.__dataclass_fields__) - {"values", "_eroded"}
-        try:
-            report = cls(**{k: v for k, v in data.items() if k in known})
-        except TypeError as err:
-            raise ValueError(f"{path}: {err}") from err
         shape = tuple(report.grid_shape)
         required = ["l_initial", "l_unsafe", "frt_learnt", "brt_union"]
         required += [f"brt_obstacle{k}" for k in report.brt_unsafe_fraction if k != "union"]
@@ -247,6 +231,30 @@ class SafetyReport:
                 raise ValueError(f"{npz}: array {name!r} contains non-finite values")
         report.values = values
         return report
+
+
+def read_report_files(cls: type, path: Path, what: str, version: int, validate) -> tuple[Any, dict]:
+    """A report dataclass from ``path`` (JSON, checked by ``validate(data, path)``) and its arrays from the
+    ``.npz`` beside it, read without pickle; every error is a ``ValueError`` naming the file."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"cannot read {what} {path}: {err}") from err
+    if not isinstance(data, dict) or data.get("report_version") != version:
+        raise ValueError(f"{path} is not a SafeNav {what} of version {version}")
+    validate(data, path)
+    npz = path.with_suffix(".npz")
+    try:
+        with np.load(npz, allow_pickle=False) as z:
+            values = {k: np.asarray(z[k]) for k in z.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as err:
+        raise ValueError(f"cannot read the arrays of {path}: {npz}: {err}") from err
+    known = {f.name for f in fields(cls) if f.init} - {"values"}
+    try:
+        report = cls(**{k: v for k, v in data.items() if k in known})
+    except TypeError as err:
+        raise ValueError(f"{path}: {err}") from err
+    return report, values
 
 
 _FIELD_TYPES: dict[str, tuple[type, ...]] = {
