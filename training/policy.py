@@ -137,6 +137,24 @@ class SB3StatePolicy:
         ]
         return chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
 
+    def torch_actions(self, states: torch.Tensor) -> torch.Tensor:
+        """``pi(states)`` as a differentiable torch function, ``(M, n) -> (M, m)`` float32: the same
+        observation, network and unscaling (squashed policies) or clipping (others) as ``__call__``, so a
+        verifier can back-propagate through the controller (its gradient attack)."""
+        s = states.to(torch.float32)
+        if self.geometry is not None and self.geometry.periodic_dims:  # observation_from_state, in torch
+            g = self.geometry
+            parts = [s[:, list(g.position_dims)]]
+            parts += [torch.stack([torch.cos(s[:, i]), torch.sin(s[:, i])], dim=1) for i in g.periodic_dims]
+            s = torch.cat(parts, dim=1)
+        actions = self.policy._predict(s.reshape(len(s), *self.observation_space.shape), deterministic=True)
+        actions = actions.reshape(len(s), self.action_dim)
+        low = torch.as_tensor(self.action_space.low, dtype=torch.float32)
+        high = torch.as_tensor(self.action_space.high, dtype=torch.float32)
+        if self.policy.squash_output:
+            return low + 0.5 * (actions + 1.0) * (high - low)
+        return torch.clamp(actions, low, high)
+
 
 def _training_geometry(model: Any) -> Any:
     """The ``NavGeometry`` of the env an SB3 algorithm holds (a learnt-model or SafeNav env), else None."""

@@ -28,7 +28,7 @@ from verifier.closed_loop import ClosedLoop, TrueStep
 from verifier.rollouts import Rollouts, corner_signs, label, rollout
 
 FD_STEP = 1e-5  # central-difference step (m) for the Jacobians of the step map and of l_C
-ATTACK_ITERATIONS = 12
+ATTACK_ITERATIONS = 6  # sign-gradient steps 0.5, 0.4, 0.32, ...: enough to cross the box
 ATTACK_CANDIDATES = 16
 
 
