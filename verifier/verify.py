@@ -189,7 +189,7 @@ class SafetyReport:
         """The union BRT's values lowered to their minimum over ``margin_cells`` cells (cached)."""
         k = self.safe_start_margin_cells if margin_cells is None else float(margin_cells)
         if k not in self._eroded:
-            self._eroded[k] = eroded_values(self.values["brt_union"], k)
+            self._eroded[k] = eroded_values(self.values["brt_union"], k, self.grid_periodic)
         return self._eroded[k]
 
     def safe_mask(self) -> np.ndarray:
@@ -287,14 +287,16 @@ def _validate_fields(data: dict[str, Any], path: Path) -> None:
             raise ValueError(f"{path}: {err}") from err
 
 
-def eroded_values(values: np.ndarray, margin_cells: float) -> np.ndarray:
-    """``values`` lowered to their minimum over a ``(2k+1)^n`` neighbourhood, ``k = ceil(margin_cells)``."""
+def eroded_values(values: np.ndarray, margin_cells: float, periodic_dims: Sequence[int] = ()) -> np.ndarray:
+    """``values`` lowered to their minimum over a ``(2k+1)^n`` neighbourhood, ``k = ceil(margin_cells)``
+    (wrapping around on the ``periodic_dims`` axes, clamped at the edges of the others)."""
     k = int(np.ceil(margin_cells))
     if k <= 0:
         return values
     from scipy.ndimage import minimum_filter
 
-    return minimum_filter(values, size=2 * k + 1, mode="nearest")
+    modes = ["wrap" if i in periodic_dims else "nearest" for i in range(values.ndim)]
+    return minimum_filter(values, size=2 * k + 1, mode=modes)
 
 
 def default_grid(geometry: NavGeometry, resolution: int | Sequence[int] | None = None) -> Grid:
@@ -668,7 +670,8 @@ def _verify_once(
         v = brt(grid, field_learnt, l_i, horizon, disturbance=delta, **solve).values
         timings[f"brt_obstacle{i + 1}"] = time.perf_counter() - t0
         values[f"brt_obstacle{i + 1}"] = v
-        fractions[str(i + 1)] = float((in_s0 & (eroded_values(v, safe_start_margin_cells) <= 0)).sum() / n_s0)
+        eroded = eroded_values(v, safe_start_margin_cells, grid.periodic_dims)
+        fractions[str(i + 1)] = float((in_s0 & (eroded <= 0)).sum() / n_s0)
     t0 = time.perf_counter()
     v_union = brt(grid, field_learnt, l_c, horizon, disturbance=delta, **solve).values
     timings["brt_union"] = time.perf_counter() - t0
@@ -696,7 +699,8 @@ def _verify_once(
     found = cex_search.search(loop, geometry, starts, steps, rng, true_step=true_step)
     timings["counterexample_search"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    frt_ok = frt_containment(grid, eroded_values(w_learnt, 1), found.rollouts, found.kinds, geometry.dt)
+    w_eroded = eroded_values(w_learnt, 1, grid.periodic_dims)
+    frt_ok = frt_containment(grid, w_eroded, found.rollouts, found.kinds, geometry.dt)
     brt_ok = brt_completeness(found.colliding_starts,
                               report.is_safe_start(found.colliding_starts, geometry=geometry)
                               if len(found.colliding_starts) else np.zeros(0, bool))
@@ -727,7 +731,7 @@ def _verify_once(
         true_check = tube_check(w_true, geometry, grid.points)
         true_found = cex_search.search(true_loop, geometry, starts, steps, rng, attack=False,
                                        nominal_only=True)
-        true_frt_ok = frt_containment(grid, eroded_values(w_true, 1), true_found.rollouts,
+        true_frt_ok = frt_containment(grid, eroded_values(w_true, 1, grid.periodic_dims), true_found.rollouts,
                                       true_found.kinds, geometry.dt)
         true_band, _ = resolution_band(grid, field_true, w_true, l_c, geometry.dt)
         del field_true
