@@ -174,3 +174,19 @@ def test_cli_arguments() -> None:
     assert args.env == LAND and args.quick and args.out == Path("x")
     with pytest.raises(SystemExit):
         parser.parse_args(["reproduce", "--env", "Nope-v0"])
+
+
+def test_a_configured_env_reproduces_into_its_own_folder(tmp_path) -> None:
+    from training.envs import config_fingerprint
+
+    layout = {"obstacles": [{"type": "box", "center": [1.5, 4.5], "half_extents": [0.75, 0.5]},
+                            {"type": "box", "center": [4.0, 3.6], "half_extents": [1.0, 1.0]}]}
+    config = ReproduceConfig.create([LAND], quick=True, out=tmp_path, progress=False)
+    plan = replace(config.plans[0], samples=(300,), episodes=(10,), env_config=layout)
+    result = reproduce(replace(config, plans=(plan,)))
+    folder = f"{LAND}-cfg{config_fingerprint(LAND, layout)[:8]}"
+    assert plan.folder_name == folder and not (tmp_path / LAND).exists()
+    report = SafetyReport.load(tmp_path / folder / "model_300" / "verify_ep10" / "report.json")
+    assert report.env_id == LAND and report.fingerprints["env"]
+    rows = [tables.controller_row(c) for c in result.controllers]
+    assert [r["env"] for r in rows] == [folder]

@@ -76,6 +76,20 @@ class EnvPlan:
     policy_n_envs: int | None = None
     policy_learning_starts: int | None = None
     adversarial_sequences: int = 12
+    env_config: dict[str, Any] | None = None  # gym.make keywords of a configured env (None: the defaults)
+
+    @property
+    def folder_name(self) -> str:
+        """``<env_id>``, or ``<env_id>-cfg<hash>`` for a configured env (its own stages and tables)."""
+        from training.envs import config_fingerprint
+
+        tag = None if self.env_config is None else config_fingerprint(self.env_id, self.env_config)
+        return self.env_id if not tag else f"{self.env_id}-cfg{tag[:8]}"
+
+    def make_env(self) -> Any:
+        from training.envs import make_env
+
+        return make_env(self.env_id, self.env_config)
 
 
 def default_plan(env_id: str, quick: bool = False) -> EnvPlan:
@@ -291,10 +305,8 @@ def _policy_config(plan: EnvPlan) -> Any:
     return cfg
 
 
-def _geometry_and_true_step(env_id: str) -> tuple[Any, Any]:
-    from training.envs import make_env
-
-    env = make_env(env_id)
+def _geometry_and_true_step(plan: EnvPlan) -> tuple[Any, Any]:
+    env = plan.make_env()
     try:
         return env.unwrapped.geometry, env.unwrapped.true_step
     finally:
@@ -322,14 +334,16 @@ def _data_stage(plan: EnvPlan, n: int, folder: Path, seeds: Seeds) -> Stage:
         "samples": n,
         "seed": seeds.data,
         "episode_steps": plan.collect_episode_steps,
+        **({} if plan.env_config is None else {"env_config": plan.env_config}),
     }
 
     def run() -> dict[str, Any]:
-        data = collect_random(plan.env_id, n, seed=seeds.data, episode_steps=plan.collect_episode_steps)
+        data = collect_random(plan.env_id, n, seed=seeds.data, episode_steps=plan.collect_episode_steps,
+                              config=plan.env_config)
         data.save(folder / "data.npz")
         return {"counts": data.counts}
 
-    return Stage(f"{plan.env_id}/model_{n}/data", folder, config, [], ["data.npz"], run)
+    return Stage(f"{plan.folder_name}/model_{n}/data", folder, config, [], ["data.npz"], run)
 
 
 def _model_stage(plan: EnvPlan, n: int, folder: Path, seeds: Seeds) -> Stage:
@@ -341,18 +355,19 @@ def _model_stage(plan: EnvPlan, n: int, folder: Path, seeds: Seeds) -> Stage:
     config = {"model": asdict(mcfg), "seed": seeds.model, "alpha": plan.alpha}
 
     def run() -> dict[str, Any]:
-        data = TransitionData.load(folder / "data.npz", env_id=plan.env_id)
+        data = TransitionData.load(folder / "data.npz", env_id=plan.env_id, env_config=plan.env_config)
         model, report = train_model(data, mcfg, seed=seeds.model)
         model.save(folder / "model.pt")
         bounds = eb.compute_bounds(report.val_residuals, alpha=plan.alpha)
-        geometry, _ = _geometry_and_true_step(plan.env_id)
-        eb.save(folder / "error_bound.json", bounds, env_id=plan.env_id, state_names=geometry.state_names)
+        geometry, _ = _geometry_and_true_step(plan)
+        eb.save(folder / "error_bound.json", bounds, env_id=plan.env_id, state_names=geometry.state_names,
+                env_config_hash=model.env_config_hash)
         summary = report.summary()
         write_json(folder / "train_report.json", summary)
         return {"val_std": summary["val_std"], "val_mse": summary["val_mse"]}
 
     return Stage(
-        f"{plan.env_id}/model_{n}/model",
+        f"{plan.folder_name}/model_{n}/model",
         folder,
         config,
         [folder / "data.npz"],
@@ -370,7 +385,7 @@ def _policy_stage(plan: EnvPlan, n: int, folder: Path, seeds: Seeds) -> Stage:
     outputs = [checkpoint_name(k) for k in plan.episodes] + ["policy_report.json"]
 
     def run() -> dict[str, Any]:
-        model = LearnedModel.load(folder / "model.pt", env_id=plan.env_id)
+        model = LearnedModel.load(folder / "model.pt", env_id=plan.env_id, env_config=plan.env_config)
         _, report = train_policy(model, folder, pcfg, seed=seeds.policy)
         if report.interrupted:
             raise KeyboardInterrupt
@@ -387,7 +402,7 @@ def _policy_stage(plan: EnvPlan, n: int, folder: Path, seeds: Seeds) -> Stage:
             )
         }
 
-    return Stage(f"{plan.env_id}/model_{n}/policy", folder, config, [folder / "model.pt"], outputs, run)
+    return Stage(f"{plan.folder_name}/model_{n}/policy", folder, config, [folder / "model.pt"], outputs, run)
 
 
 def _verify_stage(plan: EnvPlan, n: int, k: int, folder: Path) -> Stage:
@@ -403,12 +418,10 @@ def _verify_stage(plan: EnvPlan, n: int, k: int, folder: Path) -> Stage:
     inputs = [model_dir / "model.pt", model_dir / "error_bound.json", model_dir / checkpoint_name(k)]
 
     def run() -> dict[str, Any]:
-        from training.envs import make_env
-
-        model = LearnedModel.load(inputs[0], env_id=plan.env_id)
-        bound = eb.load(inputs[1], kind=plan.bound_kind, env_id=plan.env_id)
-        policy = load_policy(inputs[2], env_id=plan.env_id)
-        env = make_env(plan.env_id)
+        env = plan.make_env()
+        model = LearnedModel.load(inputs[0], env_id=plan.env_id, env_config=env)
+        bound = eb.load(inputs[1], kind=plan.bound_kind, env_id=plan.env_id, env_config=env)
+        policy = load_policy(inputs[2], env_id=plan.env_id, env_config=env)
         try:  # the env itself: its action processing and hard state bounds are part of what is verified
             report = verify(env, model, policy, bound, grid=plan.grid, horizon=plan.horizon,
                             scheme=plan.scheme)
@@ -423,7 +436,7 @@ def _verify_stage(plan: EnvPlan, n: int, k: int, folder: Path) -> Stage:
         }
 
     return Stage(
-        f"{plan.env_id}/model_{n}/verify_ep{k}",
+        f"{plan.folder_name}/model_{n}/verify_ep{k}",
         folder,
         config,
         inputs,
@@ -454,13 +467,11 @@ def _ground_truth_stage(plan: EnvPlan, n: int, k: int, folder: Path, seeds: Seed
     ]
 
     def run() -> dict[str, Any]:
-        from training.envs import make_env
-
-        env = make_env(plan.env_id)
+        env = plan.make_env()
         unwrapped = env.unwrapped
         geometry, true_step, process = unwrapped.geometry, unwrapped.true_step, unwrapped.process_actions
-        model = LearnedModel.load(inputs[0], env_id=plan.env_id)
-        policy = load_policy(inputs[1], env_id=plan.env_id)
+        model = LearnedModel.load(inputs[0], env_id=plan.env_id, env_config=env)
+        policy = load_policy(inputs[1], env_id=plan.env_id, env_config=env)
         report = SafetyReport.load(folder / "verification.json")
         truth = gt_evaluate(
             report,
@@ -481,7 +492,7 @@ def _ground_truth_stage(plan: EnvPlan, n: int, k: int, folder: Path, seeds: Seed
         return {"ground_truth": report.ground_truth, "adversarial": report.adversarial}
 
     return Stage(
-        f"{plan.env_id}/model_{n}/ground_truth_ep{k}",
+        f"{plan.folder_name}/model_{n}/ground_truth_ep{k}",
         folder,
         config,
         inputs,
@@ -503,7 +514,7 @@ def write_land_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[str]
     from verifier.plots import plot_brt, plot_environment, plot_frt, save_figure, zoom_on_initial_set
     from verifier.verify import SafetyReport
 
-    geometry, _ = _geometry_and_true_step(plan.env_id)
+    geometry, _ = _geometry_and_true_step(plan)
     written = []
     fig = Figure(figsize=(5.5, 5))
     plot_environment(fig.subplots(), geometry)
@@ -559,7 +570,7 @@ def write_aerial_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[st
     from verifier.plots import figure_3d, plot_environment, save_figure
     from verifier.verify import SafetyReport
 
-    geometry, _ = _geometry_and_true_step(plan.env_id)
+    geometry, _ = _geometry_and_true_step(plan)
     fig = Figure(figsize=(5.5, 5))
     plot_environment(fig.add_subplot(projection="3d"), geometry)
     save_figure(fig, out_dir / "environment.png")
@@ -592,7 +603,7 @@ def write_dubins_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[st
     from verifier.plots import figure_heading_slices, figure_state_isosurface, save_figure
     from verifier.verify import SafetyReport
 
-    geometry, _ = _geometry_and_true_step(plan.env_id)
+    geometry, _ = _geometry_and_true_step(plan)
     written = []
     for n in plan.samples:
         for k in plan.episodes:
@@ -652,7 +663,7 @@ def _make_figures_stage(plan: EnvPlan, env_dir: Path) -> Stage:
     def run() -> dict[str, Any]:
         return {"figures": writer(plan, env_dir, folder)}
 
-    return Stage(f"{plan.env_id}/figures", folder, config, inputs, _figure_names(plan), run)
+    return Stage(f"{plan.folder_name}/figures", folder, config, inputs, _figure_names(plan), run)
 
 
 # ------------------------------------------------------------------------------------------- plan
@@ -660,7 +671,7 @@ def build_stages(config: ReproduceConfig) -> list[Stage]:
     """Every stage of the plan, in an order where each stage's inputs come before it."""
     stages: list[Stage] = []
     for plan in config.plans:
-        env_dir = Path(config.out) / plan.env_id
+        env_dir = Path(config.out) / plan.folder_name
         for n in plan.samples:
             model_dir = env_dir / f"model_{n}"
             stages.append(_data_stage(plan, n, model_dir, config.seeds))
@@ -710,33 +721,33 @@ def reproduce(config: ReproduceConfig) -> ReproduceResult:
     models: dict[str, dict[int, dict[str, Any]]] = {}
     figures: list[Path] = []
     for plan in config.plans:
-        env_dir = out / plan.env_id
-        models[plan.env_id] = {}
+        env_dir = out / plan.folder_name
+        models[plan.folder_name] = {}
         for n in plan.samples:
             mdir = env_dir / f"model_{n}"
-            models[plan.env_id][n] = {
+            models[plan.folder_name][n] = {
                 "train_report": json.loads((mdir / "train_report.json").read_text()),
                 "error_bound": json.loads((mdir / "error_bound.json").read_text()),
                 "policy_report": json.loads((mdir / "policy_report.json").read_text()),
-                "seconds": {
-                    s: stamps[f"{plan.env_id}/model_{n}/{s}"]["seconds"] for s in ("data", "model", "policy")
-                },
+                "seconds": {s: stamps[f"{plan.folder_name}/model_{n}/{s}"]["seconds"]
+                            for s in ("data", "model", "policy")},
             }
             for k in plan.episodes:
                 vdir = mdir / f"verify_ep{k}"
                 controllers.append(
                     ControllerResult(
-                        plan.env_id,
+                        plan.folder_name,
                         n,
                         k,
                         vdir / "report.json",
                         vdir / "ground_truth.npz",
                         {
-                            "data": stamps[f"{plan.env_id}/model_{n}/data"]["seconds"],
-                            "model": stamps[f"{plan.env_id}/model_{n}/model"]["seconds"],
-                            "policy": stamps[f"{plan.env_id}/model_{n}/policy"]["seconds"],
-                            "verify": stamps[f"{plan.env_id}/model_{n}/verify_ep{k}"]["seconds"],
-                            "ground_truth": stamps[f"{plan.env_id}/model_{n}/ground_truth_ep{k}"]["seconds"],
+                            "data": stamps[f"{plan.folder_name}/model_{n}/data"]["seconds"],
+                            "model": stamps[f"{plan.folder_name}/model_{n}/model"]["seconds"],
+                            "policy": stamps[f"{plan.folder_name}/model_{n}/policy"]["seconds"],
+                            "verify": stamps[f"{plan.folder_name}/model_{n}/verify_ep{k}"]["seconds"],
+                            "ground_truth":
+                                stamps[f"{plan.folder_name}/model_{n}/ground_truth_ep{k}"]["seconds"],
                         },
                     )
                 )
@@ -802,6 +813,9 @@ def add_reproduce_command(subparsers: argparse._SubParsersAction) -> argparse.Ar
     )
     parser.add_argument("--env", choices=(*ENV_IDS, "all"), default="all", help="which env (default all)")
     parser.add_argument("--quick", action="store_true", help="small sizes for CI (about a minute per env)")
+    parser.add_argument("--env-config", dest="env_config_file", metavar="FILE.json", default=None,
+                        help="reproduce on a configured env (gym.make keywords as JSON, or an "
+                        "env_config.json record; needs one --env); its stages go to <out>/<env>-cfg<hash>/")
     parser.add_argument("--out", type=Path, default=Path("results"), help="run folder (default results/)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar, one line per stage")
     parser.set_defaults(func=run_reproduce)
@@ -813,6 +827,13 @@ def run_reproduce(args: argparse.Namespace) -> int:
     config = ReproduceConfig.create(
         envs, quick=args.quick, out=args.out, progress=not getattr(args, "no_progress", False)
     )
+    if getattr(args, "env_config_file", None):
+        from safe_nav_envs.config import env_config, load_env_config
+
+        if args.env == "all":
+            raise ValueError("--env-config needs one --env (the env the configuration is for)")
+        _, cfg = load_env_config(args.env_config_file, args.env)
+        config = replace(config, plans=(replace(config.plans[0], env_config=env_config(args.env, cfg)),))
     result = reproduce(config)
     from verifier import tables
 

@@ -84,7 +84,7 @@ def controller_row(controller: Any) -> dict[str, Any]:
     brt = report.get("brt_unsafe_fraction", {})
     t = controller.stage_seconds
     return {
-        "env": report["env_id"],
+        "env": controller.env_id,  # the plan's folder name: <env>-cfg<hash> for a configured env
         "samples": int(controller.samples),
         "episodes": int(controller.episodes),
         "verdict_learnt": report["verdict"],
