@@ -165,6 +165,12 @@ def write_report_folder(out: Path, report: SafetyReport, geometry, truth, plots:
     return out / "report.json"
 
 
+def _agreement(report: SafetyReport, gt: dict) -> str:
+    if gt["verdict_agrees"]:
+        return " (agrees)"
+    return " (the verifier could not conclude)" if not report.conclusive else " (DIFFERS)"
+
+
 def _progress(args: argparse.Namespace) -> bool:
     import sys
 
@@ -209,7 +215,7 @@ def format_report(report: SafetyReport) -> str:
     gt = report.ground_truth
     if gt:
         rows += [
-            ("ground-truth verdict", gt["verdict"] + (" (agrees)" if gt["verdict_agrees"] else " (DIFFERS)")),
+            ("ground-truth verdict", gt["verdict"] + _agreement(report, gt)),
             ("ground-truth safe fraction", f"{gt['true_safe_fraction']:.4f}"),
             ("false-safe rate", f"{gt['false_safe_rate']:.4f} ({gt['false_safe']} of {gt['starts']})"),
             ("conservatism (false unsafe)", f"{gt['conservatism']:.4f}"),
