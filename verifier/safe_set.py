@@ -46,7 +46,7 @@ from verifier.verify import (
     FIELD_CHUNK,
     _versions,
     bound_values,
-    check_grid_bounds,
+    check_problem,
     default_grid,
     fingerprints_of,
     read_report_files,
@@ -373,18 +373,9 @@ def safe_set(
     geometry = getattr(unwrapped, "geometry", None)
     if not isinstance(geometry, NavGeometry):
         raise TypeError("safe_set() needs a SafeNav env (whose unwrapped env has a NavGeometry .geometry)")
-    if abs(float(model.dt) - geometry.dt) > 1e-12:
-        raise ValueError(f"model dt {model.dt} differs from the env's dt {geometry.dt}")
     timings: dict[str, float] = {}
     lattice = _checked_actions(env, action_lattice(env) if actions is None else actions)
-    if not isinstance(grid, Grid):
-        grid = safe_set_grid(geometry, grid)
-    if grid.ndim != geometry.dim:
-        raise ValueError(f"grid has {grid.ndim} dimensions, the env's state has {geometry.dim}")
-    check_grid_bounds(grid, geometry)
-    horizon = geometry.horizon if horizon is None else float(horizon)
-    if not np.isfinite(horizon) or horizon <= 0:
-        raise ValueError(f"horizon must be finite and > 0, got {horizon}")
+    grid, horizon = check_problem(geometry, model, grid, horizon, make_grid=safe_set_grid)
     d, kind = bound_values(error_bound, geometry.dim)
     n, k = grid.ndim, len(lattice)
 

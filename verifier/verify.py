@@ -338,6 +338,25 @@ def check_grid_bounds(grid: Grid, geometry: NavGeometry) -> None:
             )
 
 
+def check_problem(geometry: NavGeometry, model: DynamicsModel, grid: Any, horizon: float | None,
+                  make_grid: Any = None) -> tuple[Grid, float]:
+    """The checks of every reachability computation on a learnt model: the model's dt is the env's, the
+    grid (built by ``make_grid(geometry, resolution)``, default :func:`default_grid`, unless a ``Grid`` is
+    given) has the state's dimensions and stays within the hard state bounds, and the horizon (default
+    the env's time limit) is finite and positive. Returns the grid and the horizon."""
+    if abs(float(model.dt) - geometry.dt) > 1e-12:
+        raise ValueError(f"model dt {model.dt} differs from the env's dt {geometry.dt}")
+    if not isinstance(grid, Grid):
+        grid = (make_grid or default_grid)(geometry, grid)
+    if grid.ndim != geometry.dim:
+        raise ValueError(f"grid has {grid.ndim} dimensions, the env's state has {geometry.dim}")
+    check_grid_bounds(grid, geometry)
+    horizon = geometry.horizon if horizon is None else float(horizon)
+    if not np.isfinite(horizon) or horizon <= 0:
+        raise ValueError(f"horizon must be finite and > 0, got {horizon}")
+    return grid, horizon
+
+
 def bound_values(error_bound: Any, dim: int) -> tuple[np.ndarray, str]:
     """The per-dimension bound d and its kind from an ``ErrorBound`` or a plain sequence."""
     kind = str(getattr(error_bound, "kind", "given"))
@@ -610,16 +629,7 @@ def _verify_once(
     timings: dict[str, float] = {}
     if policy is None or not callable(policy):
         raise TypeError(f"policy must be a callable (M, n) -> (M, m), got {type(policy).__name__}")
-    if abs(float(model.dt) - geometry.dt) > 1e-12:
-        raise ValueError(f"model dt {model.dt} differs from the env's dt {geometry.dt}")
-    if not isinstance(grid, Grid):
-        grid = default_grid(geometry, grid)
-    if grid.ndim != geometry.dim:
-        raise ValueError(f"grid has {grid.ndim} dimensions, the env's state has {geometry.dim}")
-    check_grid_bounds(grid, geometry)
-    horizon = geometry.horizon if horizon is None else float(horizon)
-    if not np.isfinite(horizon) or horizon <= 0:
-        raise ValueError(f"horizon must be finite and > 0, got {horizon}")
+    grid, horizon = check_problem(geometry, model, grid, horizon)
     d, kind = bound_values(error_bound, geometry.dim)
     local = bool(getattr(error_bound, "is_local", False))
     hard = bool(np.isfinite(geometry.hard_lo).any() or np.isfinite(geometry.hard_hi).any())
