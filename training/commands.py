@@ -36,11 +36,16 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
-import torch
-
 DEFAULT_ENV = "SafeLandNav-v0"
 DEFAULT_ENSEMBLE = 5
 
+
+
+def _set_threads(threads: int) -> None:
+    """torch's thread count (torch is imported here, not at import time: ``safe-nav --help`` stays fast)."""
+    import torch
+
+    torch.set_num_threads(threads)
 
 def resolve_env(args: argparse.Namespace) -> None:
     """Set ``args.env`` (``--env``, else the env id of the ``--env-config`` file, else the default) and
@@ -148,7 +153,7 @@ def _fmt(values: Any) -> str:
 def cmd_collect(args: argparse.Namespace) -> int:
     from training.data import collect_policy, collect_random
 
-    torch.set_num_threads(args.threads)
+    _set_threads(args.threads)
     out = _out(args)
     t0 = time.perf_counter()
     if args.policy:
@@ -208,7 +213,7 @@ def _train_model(args: argparse.Namespace, out: Path) -> tuple[Any, dict[str, An
 
 
 def cmd_train_model(args: argparse.Namespace) -> int:
-    torch.set_num_threads(args.threads)
+    _set_threads(args.threads)
     out = _out(args)
     _, bounds, summary = _train_model(args, out)
     conf, loc = bounds.get("conformal"), bounds.get("local")
@@ -247,7 +252,7 @@ def cmd_train_policy(args: argparse.Namespace) -> int:
     from training.model import LearnedModel
     from training.policy import SB3StatePolicy
 
-    torch.set_num_threads(args.threads)
+    _set_threads(args.threads)
     out = _out(args)
     model_path = Path(args.model) if args.model else out / "model.pt"
     if model_path.is_file():
@@ -300,7 +305,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from training.model import LearnedModel
     from training.policy import load_policy
 
-    torch.set_num_threads(args.threads)
+    _set_threads(args.threads)
     run = Path(args.run)
     model_path = Path(args.model) if args.model else run / "model.pt"
     if not model_path.is_file():
@@ -366,7 +371,7 @@ def cmd_mbrl(args: argparse.Namespace) -> int:
     from training.mbrl import MBRLConfig, run_mbrl
     from training.model import ModelConfig
 
-    torch.set_num_threads(args.threads)
+    _set_threads(args.threads)
     out = _out(args)
     config = MBRLConfig(
         env_id=args.env,
@@ -421,7 +426,7 @@ def run_pipeline(
     from training.model import ModelConfig
 
     if threads is not None:
-        torch.set_num_threads(threads)
+        _set_threads(threads)
     config = MBRLConfig(
         env_id=env_id,
         env_config=None if env_config is None else dict(env_config),
