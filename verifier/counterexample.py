@@ -25,7 +25,8 @@ import numpy as np
 
 from safe_nav_envs.geometry import NavGeometry
 from verifier.closed_loop import ClosedLoop, TrueStep
-from verifier.rollouts import Rollouts, corner_signs, label, rollout
+from verifier.ground_truth import true_rollouts
+from verifier.rollouts import Rollouts, corner_signs, rollout
 
 FD_STEP = 1e-5  # central-difference step (m) for the Jacobians of the step map and of l_C
 ATTACK_ITERATIONS = 6  # sign-gradient steps 0.5, 0.4, 0.32, ...: enough to cross the box
@@ -157,14 +158,11 @@ def search(
 def true_rollout_collides(
     loop: ClosedLoop, geometry: NavGeometry, true_step: TrueStep, start: list[float], steps: int
 ) -> bool:
-    """Whether the policy's true-dynamics episode from ``start`` touches C (goal and arena end it)."""
-    s = np.asarray(start, dtype=np.float64)[None]
-    traj = [s[0]]
-    for _ in range(steps):
-        s = np.asarray(true_step(s, loop.actions(s)), dtype=np.float64)
-        traj.append(s[0])
-    ro = label(geometry, np.array(traj)[None], np.zeros((1, steps, geometry.dim)))
-    return bool(ro.collides[0])
+    """Whether the policy's true-dynamics episode from ``start`` touches C, labelled exactly as the ground
+    truth labels its starts (``verifier.ground_truth.true_rollouts``: goal and arena end the episode)."""
+    starts = np.asarray([start], dtype=np.float64)
+    truth = true_rollouts(geometry, true_step, loop.policy, starts, steps=steps, process_actions=loop.process)
+    return bool(truth.unsafe[0])
 
 
 # ------------------------------------------------------------------------------------ the attack

@@ -58,6 +58,7 @@ from verifier import counterexample as cex_search
 from verifier import fingerprint as fp
 from verifier.closed_loop import ClosedLoop, TrueStep, disturbance_from_bound, periodic_difference
 from verifier.grid import Grid
+from verifier.ground_truth import sample_starts
 from verifier.self_checks import brt_completeness, frt_containment
 from verifier.solver import GridTooLargeError, brt, estimate_memory, frt
 
@@ -619,7 +620,6 @@ def _verify_once(
     max_seconds: float | None,
     max_memory: int | None,
 ) -> SafetyReport:
-    from verifier.ground_truth import sample_starts
     from verifier.solver import _available_memory, _fmt_bytes
 
     env = _env_of(env_or_geometry)
@@ -705,7 +705,7 @@ def _verify_once(
 
     # -- counterexample search and self-checks (rollouts of the same augmented closed loop)
     t0 = time.perf_counter()
-    starts = _search_starts(geometry, grid, v_union, in_s0, search_starts, rng, sample_starts)
+    starts = _search_starts(geometry, grid, v_union, in_s0, search_starts, rng)
     found = cex_search.search(loop, geometry, starts, steps, rng, true_step=true_step)
     timings["counterexample_search"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -782,7 +782,7 @@ def _verify_once(
     return report
 
 
-def _search_starts(geometry, grid, v_union, in_s0, count, rng, sample_starts) -> np.ndarray:
+def _search_starts(geometry, grid, v_union, in_s0, count, rng) -> np.ndarray:
     """S0 samples plus the S0 grid nodes deepest in the BRT (the likeliest counterexamples)."""
     starts = [sample_starts(geometry, max(2, count), rng)]
     inside = np.flatnonzero((in_s0 & (v_union <= 0)).reshape(-1))
