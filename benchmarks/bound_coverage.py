@@ -15,7 +15,6 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
 import torch
 
 
@@ -32,28 +31,23 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
 
+    from safe_nav import check_ground_truth, load_run, verify_policy
     from training.data import collect_policy
-    from training.envs import make_env
     from training.error_bound import conformal
-    from training.error_bound import load as load_bound
-    from training.model import LearnedModel
-    from training.policy import load_policy
-    from verifier.ground_truth import evaluate
-    from verifier.verify import verify
 
-    model = LearnedModel.load(args.run / "model.pt")
-    policy = load_policy(args.run / args.policy, env_id=model.env_id)
-    env = make_env(model.env_id)
-    data = collect_policy(model.env_id, policy, args.samples, seed=args.seed, noise_std=args.noise)
+    run = load_run(args.run)
+    model = run.model
+    policy = run.policy(args.policy)
+    data = collect_policy(model.env_id, policy, args.samples, seed=args.seed, noise_std=args.noise,
+                          config=run.env.unwrapped.config)
     residuals = model.predict(data.states, data.actions) - data.deltas
     bounds = {
-        "3sigma (validation split)": load_bound(args.run / "error_bound.json", "3sigma", model.env_id),
+        "3sigma (validation split)": run.bound("3sigma", calibration="validation"),
         f"conformal (policy transitions, n={len(data)})": conformal(residuals, args.alpha),
     }
     for name, bound in bounds.items():
-        report = verify(env, model, policy, bound)
-        evaluate(report, env.unwrapped.geometry, policy, model, env.unwrapped.true_step,
-                 starts=args.gt_starts, rng=np.random.default_rng(0))
+        report = verify_policy(run, policy, bound)
+        check_ground_truth(run, report, policy, bound, starts=args.gt_starts, seed=0)
         gt = report.ground_truth
         print(json.dumps({
             "bound": name, "d": [round(x, 5) for x in bound.d], "verdict": report.verdict,
@@ -62,7 +56,7 @@ def main() -> None:
             "ground_truth_safe_fraction": gt["true_safe_fraction"], "false_safe": gt["false_safe"],
             "steps_above_bound": f"{gt['residual_steps_exceeding_bound']}/{gt['residual_steps']}",
         }), flush=True)
-    env.close()
+    run.close()
 
 
 if __name__ == "__main__":

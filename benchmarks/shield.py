@@ -154,16 +154,14 @@ def main() -> None:
     rows += compare("straight-in", lambda: make_env(env_id), towards((4.0, 1.5)), starts, shields)
 
     if args.run is not None:
-        from training.error_bound import load as load_bound
-        from training.model import LearnedModel
-        from training.policy import load_policy
+        from safe_nav import load_run
 
-        learnt = LearnedModel.load(args.run / "model.pt")
-        bound = load_bound(args.run / "error_bound.json", kind=args.bound_kind, env_id=learnt.env_id,
-                           model=learnt)
-        policy = load_policy(args.run / args.policy, env_id=learnt.env_id)
+        run = load_run(args.run)
+        learnt = run.model
+        bound = run.bound(args.bound_kind, calibration="validation")
+        policy = run.policy(args.policy)
         t0 = time.perf_counter()
-        star_l = safe_set(make_env(env_id), learnt, bound, grid=args.grid)
+        star_l = safe_set(run.env, learnt, bound, grid=args.grid)
         seconds = round(time.perf_counter() - t0, 2)
         print(json.dumps({"safe_set": f"learnt ({args.bound_kind})", "seconds": seconds,
                           "s0_fraction": star_l.s0_fraction, "d": star_l.error_bound}))
@@ -176,7 +174,7 @@ def main() -> None:
         sac_starts = uniform_starts(learnt_shield, args.starts, np.random.default_rng(args.seed + 1))
         rows += compare(f"trained ({args.policy})", lambda: make_env(env_id), policy, sac_starts, sac_shields)
     if args.out is not None:
-        from training.io import atomic_write_json
+        from safe_nav_core.io import atomic_write_json
 
         atomic_write_json(args.out, rows)
 

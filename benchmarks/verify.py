@@ -25,39 +25,31 @@ import statistics
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 ENVS = ("SafeLandNav-v0", "SafeAerialNav-v0")
 
 
 def ensure_run(env_id: str, run: Path) -> Path:
-    from training.commands import run_pipeline
+    from safe_nav import run_pipeline
 
     if not (run / "model.pt").is_file() or not (run / "policy_ep100.zip").is_file():
         run_pipeline(env_id, run, samples=1000, episodes=(100,), seed=0, progress=False)
     return run
 
 
-def bench_env(env_id: str, run: Path, repeats: int, gt_starts: int, policy_file: str) -> list[dict]:
-    from training.envs import make_env
-    from training.error_bound import load as load_bound
-    from training.model import LearnedModel
-    from training.policy import load_policy
-    from verifier import ground_truth
-    from verifier.verify import verify
+def bench_env(env_id: str, run_dir: Path, repeats: int, gt_starts: int, policy_file: str) -> list[dict]:
+    from safe_nav import check_ground_truth, load_run, verify_policy
 
-    model = LearnedModel.load(run / "model.pt")
-    policy = load_policy(run / policy_file, env_id=env_id)
-    bound = load_bound(run / "error_bound.json", kind="3sigma", env_id=env_id)
-    env = make_env(env_id)
-    geometry = env.unwrapped.geometry
+    run = load_run(run_dir, env_id=env_id)
+    policy = run.policy(policy_file)
+    bound = run.bound("3sigma", calibration="validation")
 
-    verify(env, model, policy, bound, grid=21)  # warm-up: compiles the kernels
+    verify_policy(run, policy, bound, grid=21)  # warm-up: compiles the kernels
     times, report = [], None
     for _ in range(repeats):
         t0 = time.perf_counter()
-        report = verify(env, model, policy, bound)
+        report = verify_policy(run, policy, bound)
         times.append(time.perf_counter() - t0)
     rows = [{
         "env": env_id, "stage": "verify", "grid": report.grid_shape, "scheme": report.scheme,
@@ -70,8 +62,7 @@ def bench_env(env_id: str, run: Path, repeats: int, gt_starts: int, policy_file:
     gt_times = []
     for i in range(repeats):
         t0 = time.perf_counter()
-        ground_truth.evaluate(report, geometry, policy, model, env.unwrapped.true_step, starts=gt_starts,
-                              rng=np.random.default_rng(i), process_actions=env.unwrapped.process_actions)
+        check_ground_truth(run, report, policy, starts=gt_starts, seed=i)
         gt_times.append(time.perf_counter() - t0)
     rows.append({
         "env": env_id, "stage": "ground_truth", "starts": gt_starts,
@@ -80,7 +71,7 @@ def bench_env(env_id: str, run: Path, repeats: int, gt_starts: int, policy_file:
         "adversarial_s": round(report.timings["adversarial"], 3),
         "adversarial_rollouts": report.adversarial["rollouts"],
     })
-    env.close()
+    run.close()
     return rows
 
 

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import json
 
-import pytest
-
-from verifier.cli import main
+from safe_nav.cli import main
 from verifier.verify import SafetyReport
 
 
@@ -42,6 +40,5 @@ def test_run_then_verify_with_other_settings(tmp_path, capsys) -> None:
     assert (folder / "verification.png").is_file()
 
 
-def test_verify_without_a_model_says_what_to_do(tmp_path) -> None:
-    with pytest.raises(FileNotFoundError, match="train a model first"):
-        main(["verify", "--run", str(tmp_path), "--policy", "policy_ep600.zip"])
+def test_verify_without_a_model_says_what_to_do(tmp_path, cli_error) -> None:
+    cli_error(["verify", "--run", str(tmp_path), "--policy", "policy_ep600.zip"], "train a model first")

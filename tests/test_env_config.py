@@ -399,8 +399,8 @@ def test_save_load_and_check_the_env_config(tmp_path):
     assert made.unwrapped.geometry.robot_radius == 0.12 and made.unwrapped.render_mode == "rgb_array"
 
 
-def test_cli_rollout_with_env_config(tmp_path, capsys):
-    from verifier.cli import main
+def test_cli_rollout_with_env_config(tmp_path, capsys, cli_error):
+    from safe_nav.cli import main
 
     path = tmp_path / "cfg.json"
     path.write_text(
@@ -414,8 +414,8 @@ def test_cli_rollout_with_env_config(tmp_path, capsys):
     shown = json.loads(capsys.readouterr().out)
     assert shown["max_episode_steps"] == 5 and shown["initial_set"]["radius"] == 0.3
     path.write_text(json.dumps({"robot_radius": "x"}))
-    assert main(["envs", "--rollout", "SafeLandNav-v0", "--env-config", str(path)]) == 2
-    assert "robot_radius must be a number" in capsys.readouterr().out
+    cli_error(["envs", "--rollout", "SafeLandNav-v0", "--env-config", str(path)],
+              "robot_radius must be a number")
 
 
 def test_angle_action_dims_and_names():

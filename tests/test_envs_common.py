@@ -363,7 +363,7 @@ def test_short_ppo_run(env_id):
 
 
 def test_cli_lists_envs(capsys):
-    from verifier.cli import main
+    from safe_nav.cli import main
 
     assert main(["envs"]) == 0
     out = capsys.readouterr().out
@@ -376,7 +376,7 @@ def test_cli_lists_envs(capsys):
 def test_cli_rollout_writes_png(env_id, tmp_path, capsys):
     from matplotlib.image import imread
 
-    from verifier.cli import main
+    from safe_nav.cli import main
 
     out = tmp_path / "sub" / "episode.png"
     assert main(["envs", "--rollout", env_id, "--seed", "1", "--out", str(out)]) == 0
@@ -386,11 +386,8 @@ def test_cli_rollout_writes_png(env_id, tmp_path, capsys):
     assert image.ndim == 3 and image.shape[0] > 100
 
 
-def test_cli_rollout_unknown_env(capsys):
-    from verifier.cli import main
-
-    assert main(["envs", "--rollout", "CartPole-v1"]) == 2
-    assert "unknown environment" in capsys.readouterr().out
+def test_cli_rollout_unknown_env(cli_error):
+    cli_error(["envs", "--rollout", "CartPole-v1"], "unknown environment 'CartPole-v1'; choose one of")
 
 
 def _ending_start(env_id, ending):

@@ -15,15 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from verifier import tables
-from verifier.reproduce import (
-    LAND,
-    ReproduceConfig,
-    ReproduceResult,
-    add_reproduce_command,
-    default_plan,
-    reproduce,
-)
+from safe_nav.commands.reproduce import add_commands
+from safe_nav.reproduce import LAND, ReproduceConfig, ReproduceResult, default_plan, reproduce, tables
 from verifier.verify import SafetyReport
 
 
@@ -43,7 +36,7 @@ def test_every_artefact_is_written(quick_run: tuple[ReproduceResult, float]) -> 
     assert not result.all_cached
     for n in plan.samples:
         model_dir = out / LAND / f"model_{n}"
-        for name in ("data.npz", "model.pt", "error_bound.json", "train_report.json", "policy_report.json"):
+        for name in ("data.npz", "model.pt", "error_bound.json", "model_report.json", "policy_report.json"):
             assert (model_dir / name).is_file(), name
         for k in plan.episodes:
             assert (model_dir / f"policy_ep{k}.zip").is_file()
@@ -134,7 +127,7 @@ def test_tables_agree_with_reports(quick_run: tuple[ReproduceResult, float]) -> 
         assert cells[3] == report.verdict and cells[5] == gt["verdict"]
     t1 = tables.read_csv(out / "tables" / "table1_validation_std.csv")
     for row in t1:
-        train = json.loads((out / LAND / f"model_{row['samples']}" / "train_report.json").read_text())
+        train = json.loads((out / LAND / f"model_{row['samples']}" / "model_report.json").read_text())
         assert float(row["std_x"]) == train["val_std"][0] and float(row["std_y"]) == train["val_std"][1]
         bound = json.loads((out / LAND / f"model_{row['samples']}" / "error_bound.json").read_text())
         assert float(row["3sigma_x"]) == bound["bounds"]["3sigma"]["d"][0]
@@ -167,7 +160,7 @@ def test_a_change_redoes_only_the_stages_downstream(quick_run: tuple[ReproduceRe
 
 def test_cli_arguments() -> None:
     parser = argparse.ArgumentParser()
-    add_reproduce_command(parser.add_subparsers(dest="command"))
+    add_commands(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["reproduce"])
     assert args.env == "all" and not args.quick and args.out == Path("results") and callable(args.func)
     args = parser.parse_args(["reproduce", "--env", LAND, "--quick", "--out", "x"])

@@ -279,9 +279,9 @@ def test_per_node_bound_from_at() -> None:
 
 
 def test_cli_safe_set_writes_the_report_and_figures(tmp_path, capsys) -> None:
+    from safe_nav.cli import main
     from training.error_bound import load as load_bound
     from training.model import LearnedModel
-    from verifier.cli import main
 
     run = tmp_path / "run"
     assert main(["train-model", "--env", "SafeLandNav-v0", "--samples", "200", "--out", str(run), "--hidden",

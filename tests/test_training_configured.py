@@ -258,9 +258,9 @@ def test_nominal_unicycle_and_calibration_rollouts_wrap_the_heading():
 
 
 # -------------------------------------------------------------------- run folders and the CLI
-def test_run_folder_records_its_env_and_refuses_another(tmp_path, monkeypatch):
+def test_run_folder_records_its_env_and_refuses_another(tmp_path, monkeypatch, cli_error):
     import training.agent as ag
-    from verifier.cli import main
+    from safe_nav.cli import main
 
     monkeypatch.setattr(ag, "PolicyConfig", lambda: TINY_POLICY)
     cfg = tmp_path / "layout.json"
@@ -276,14 +276,11 @@ def test_run_folder_records_its_env_and_refuses_another(tmp_path, monkeypatch):
                  "--hidden", "16", "--ensemble", "2", *common]) == 0
     LearnedModel.load(run / "model.pt", env_config=env_spec(LAND, LAYOUT))
     # another configuration, or none (the defaults), or another env: refused before anything is written
-    with pytest.raises(ValueError, match="robot_radius"):
-        main(["train-model", "--env", LAND, "--samples", "120", *common])
+    cli_error(["train-model", "--env", LAND, "--samples", "120", *common], "robot_radius")
     other = tmp_path / "other.json"
     other.write_text(json.dumps({**LAYOUT, "robot_radius": 0.12}))
-    with pytest.raises(ValueError, match="another configuration"):
-        main(["train-policy", "--env", LAND, "--env-config", str(other), *common])
-    with pytest.raises(ValueError, match="SafeDubinsNav-v0"):
-        main(["collect", "--env", DUBINS, "--samples", "20", *common])
+    cli_error(["train-policy", "--env", LAND, "--env-config", str(other), *common], "another configuration")
+    cli_error(["collect", "--env", DUBINS, "--samples", "20", *common], "SafeDubinsNav-v0")
     # load_run_env rebuilds the configured env; calibrate takes it from the folder
     env = load_run_env(run)
     assert env.unwrapped.config == record["config"] and env.unwrapped.geometry.robot_radius == 0.15
@@ -308,7 +305,7 @@ def test_run_folder_records_its_env_and_refuses_another(tmp_path, monkeypatch):
 
 def test_cli_dubins_train_policy_and_calibrate(tmp_path, monkeypatch, capsys):
     import training.agent as ag
-    from verifier.cli import main
+    from safe_nav.cli import main
 
     monkeypatch.setattr(ag, "PolicyConfig", lambda: TINY_POLICY)
     run = tmp_path / "run"

@@ -26,7 +26,7 @@ def _quiet():
         yield
 
 
-def test_two_iterations_append_policy_data_and_retrain(tmp_path, capsys, monkeypatch):
+def test_two_iterations_append_policy_data_and_retrain(tmp_path, capsys, monkeypatch, cli_error):
     config = MBRLConfig(
         env_id=ENV,
         samples=120,
@@ -58,7 +58,7 @@ def test_two_iterations_append_policy_data_and_retrain(tmp_path, capsys, monkeyp
     s = np.zeros((3, 2))
     np.testing.assert_allclose(bound.at(s, np.zeros((3, 2))), bound.q * model.sigma(s, np.zeros((3, 2))))
     # the calibrate command: S0 starts, a held-out split, coverage of error_bound.json's bounds beside it
-    from verifier.cli import main
+    from safe_nav.cli import main
 
     args = ["calibrate", "--run", str(tmp_path / "iter1"), "--policy", "policy_ep2.zip", "--seed", "3"]
     assert main([*args, "--episodes", "40", "--out", str(tmp_path / "b.json")]) == 0
@@ -67,8 +67,7 @@ def test_two_iterations_append_policy_data_and_retrain(tmp_path, capsys, monkeyp
     payload = json.loads((tmp_path / "b.json").read_text())
     assert payload["model_file"] == "iter1/model.pt" and set(payload["bounds"]) == set(eb.KINDS)
     assert set(payload["reference_coverage"]["coverage"]) == {"3sigma", "local"}  # 36 val: no conformal
-    with pytest.raises(SystemExit, match="needs at least"):
-        main([*args, "--episodes", "20", "--out", str(tmp_path / "c.json")])
+    cli_error([*args, "--episodes", "20", "--out", str(tmp_path / "c.json")], "needs at least")
     # --report: starts only in the report's S_safe (here: a stand-in report, S_safe = the half x > 0)
     from verifier.verify import SafetyReport
 
@@ -84,7 +83,7 @@ def test_two_iterations_append_policy_data_and_retrain(tmp_path, capsys, monkeyp
 
 def test_cli_collect_train_model_train_policy(tmp_path, capsys, monkeypatch):
     import training.agent as ag
-    from verifier.cli import build_parser, main
+    from safe_nav.cli import build_parser, main
 
     monkeypatch.setattr(ag, "PolicyConfig", lambda: replace(TINY_POLICY))
     parser = build_parser()

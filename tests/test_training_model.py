@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
+from safe_nav_core.interfaces import DynamicsModel
 from training.data import TransitionData
-from training.interfaces import DynamicsModel
 from training.model import DynamicsMLP, LearnedModel, ModelConfig, train_model
 
 ENV = "SafeLandNav-v0"

@@ -8,10 +8,10 @@ import pytest
 import torch
 from stable_baselines3 import PPO, SAC, TD3
 
+from safe_nav_core.interfaces import StatePolicy
 from training.agent import PolicyConfig, checkpoint_name, evaluate_model, evaluate_real, train_policy
 from training.analytic import NominalModel
 from training.envs import env_spec
-from training.interfaces import StatePolicy
 from training.model_env import LearnedModelEnv, LearnedModelVecEnv
 from training.policy import SB3StatePolicy, detect_algorithm, load_policy
 

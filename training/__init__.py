@@ -1,20 +1,107 @@
 """Model-based RL for SafeNav: what produces the learnt model f̂θ, its error bound d and the policy π.
 
-Modules (imported on demand; nothing is imported here, so ``safe-nav --help`` stays fast):
+Modules (one concept each; the public names below are imported on first use, PEP 562, so that
+``safe-nav --help`` loads neither torch nor SB3):
 
-- ``interfaces``: the ``StatePolicy`` and ``DynamicsModel`` protocols the verifier relies on;
 - ``envs``: ``make_env(env_id, config)``, ``env_spec`` (geometry, spaces, time limit, configuration and its
   hash, action facts, all read from the env), ``load_run_env`` / ``record_run_env`` (a run folder's
   ``env_config.json``), ``wrap_deltas``;
 - ``data``: ``collect_random``, ``collect_policy``, ``TransitionData`` (``data.npz``);
 - ``model``: ``DynamicsMLP``, ``LearnedModel`` (``model.pt``), ``train_model``, ``ModelConfig``;
-- ``error_bound``: ``three_sigma``, ``conformal``, ``ErrorBound`` (``error_bound.json``);
+- ``error_bound``: ``three_sigma``, ``conformal``, ``local``, ``ErrorBound`` (``error_bound.json``);
+- ``calibration``: closed-loop calibration of the bound on a policy's own transitions;
 - ``model_env``: ``LearnedModelEnv`` (Gymnasium) and ``LearnedModelVecEnv`` (SB3, batched);
-- ``policy``: ``SB3StatePolicy``, ``load_policy`` (any SB3 zip -> ``StatePolicy``);
+- ``policy``: ``SB3StatePolicy``, ``load_policy`` (any SB3 zip -> ``StatePolicy``, unpickling nothing);
 - ``agent``: ``train_policy`` (SAC, ``policy_ep{N}.zip`` checkpoints), ``evaluate_real``, ``evaluate_model``;
 - ``mbrl``: ``run_mbrl`` (Algorithm 1 of the paper);
-- ``commands``: the ``collect``, ``train-model``, ``train-policy`` and ``mbrl`` CLI commands;
 - ``analytic``: ``NominalModel``, a kinematic ``DynamicsModel`` for tests and baselines (unicycle for
-  SafeDubinsNav-v0);
-- ``io``: atomic file writes.
+  SafeDubinsNav-v0).
+
+The protocols the verifier relies on (``StatePolicy``, ``DynamicsModel``) and the atomic writes live in
+``safe_nav_core``; the CLI commands in the application package ``safe_nav``.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+# public name -> the module that defines it
+_EXPORTS = {
+    "make_env": "training.envs",
+    "env_spec": "training.envs",
+    "load_run_env": "training.envs",
+    "TransitionData": "training.data",
+    "collect_random": "training.data",
+    "collect_policy": "training.data",
+    "LearnedModel": "training.model",
+    "ModelConfig": "training.model",
+    "train_model": "training.model",
+    "ErrorBound": "training.error_bound",
+    "load_bound": "training.error_bound",
+    "CalibrationConfig": "training.calibration",
+    "calibrate_policy": "training.calibration",
+    "LearnedModelEnv": "training.model_env",
+    "LearnedModelVecEnv": "training.model_env",
+    "SB3StatePolicy": "training.policy",
+    "PolicyLoadRefused": "training.policy",
+    "load_policy": "training.policy",
+    "PolicyConfig": "training.agent",
+    "train_policy": "training.agent",
+    "MBRLConfig": "training.mbrl",
+    "run_mbrl": "training.mbrl",
+    "NominalModel": "training.analytic",
+}
+_ALIASES = {"load_bound": "load"}  # exported name -> the name in its module
+
+__all__ = [
+    "CalibrationConfig",
+    "ErrorBound",
+    "LearnedModel",
+    "LearnedModelEnv",
+    "LearnedModelVecEnv",
+    "MBRLConfig",
+    "ModelConfig",
+    "NominalModel",
+    "PolicyConfig",
+    "PolicyLoadRefused",
+    "SB3StatePolicy",
+    "TransitionData",
+    "calibrate_policy",
+    "collect_policy",
+    "collect_random",
+    "env_spec",
+    "load_bound",
+    "load_policy",
+    "load_run_env",
+    "make_env",
+    "run_mbrl",
+    "train_model",
+    "train_policy",
+]
+
+if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
+    from training.agent import PolicyConfig, train_policy
+    from training.analytic import NominalModel
+    from training.calibration import CalibrationConfig, calibrate_policy
+    from training.data import TransitionData, collect_policy, collect_random
+    from training.envs import env_spec, load_run_env, make_env
+    from training.error_bound import ErrorBound
+    from training.error_bound import load as load_bound
+    from training.mbrl import MBRLConfig, run_mbrl
+    from training.model import LearnedModel, ModelConfig, train_model
+    from training.model_env import LearnedModelEnv, LearnedModelVecEnv
+    from training.policy import PolicyLoadRefused, SB3StatePolicy, load_policy
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'training' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), _ALIASES.get(name, name))
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -36,9 +36,9 @@ import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 
+from safe_nav_core.interfaces import DynamicsModel, StatePolicy
+from safe_nav_core.io import atomic_write
 from training.envs import EnvSpec, config_of, make_env
-from training.interfaces import DynamicsModel, StatePolicy
-from training.io import atomic_write
 from training.model_env import LearnedModelVecEnv, StartSampler, resolve_spec
 from training.policy import SB3StatePolicy
 

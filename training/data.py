@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from safe_nav_core.io import atomic_write
 from training.envs import check_config_hash, config_fingerprint, config_of, make_env, wrap_deltas
-from training.io import atomic_write
 
 DATA_FORMAT = "safe-nav-transitions"
 DATA_VERSION = 1

@@ -199,8 +199,8 @@ def record_run_env(run_dir: str | os.PathLike[str], env: gym.Env, env_id: str | 
     configuration field differs (a run folder holds the files of one env configuration only). An old
     folder without the record but with a data.npz or model.pt is checked against what those files
     record (the default configuration when they record none) before the record is written."""
+    from safe_nav_core.io import atomic_write
     from safe_nav_envs.config import check_env_config, save_env_config
-    from training.io import atomic_write
 
     run = Path(run_dir)
     path = run / RUN_ENV_CONFIG

@@ -47,7 +47,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from training.io import atomic_write_json
+from safe_nav_core.io import atomic_write_json
 
 CONSTANT_KINDS = ("3sigma", "conformal")
 LOCAL_KINDS = ("local", "local_episode")

@@ -35,12 +35,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from safe_nav_core.io import atomic_write_json
 from training import error_bound as eb
 from training.agent import PolicyConfig, evaluate_model, evaluate_real, initial_states, train_policy
 from training.calibration import CalibrationConfig, bound_file_for, calibrate_policy, save_result
 from training.data import TransitionData, collect_policy, collect_random
 from training.envs import config_fingerprint, env_spec, make_env, record_run_env, spec_of
-from training.io import atomic_write_json
 from training.model import LearnedModel, ModelConfig, train_model
 from training.policy import SB3StatePolicy, load_policy
 

@@ -49,9 +49,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from safe_nav_core.io import atomic_write
 from training.data import TransitionData
 from training.envs import check_config_hash, config_fingerprint, config_of, env_spec
-from training.io import atomic_write
 
 MODEL_FORMAT = "safe-nav-dynamics-model"
 MODEL_VERSION = 3  # 3: periodic_state_dims, env_config(_hash); 2: an ensemble, sigma_floor; 1 and 2 load

@@ -34,10 +34,10 @@ import numpy as np
 from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
+from safe_nav_core.interfaces import DynamicsModel
 from safe_nav_envs.base import check_action, check_actions, check_initial_state
 from safe_nav_envs.task import step_info, step_outcome
 from training.envs import EnvSpec, check_config_hash, env_spec, observe
-from training.interfaces import DynamicsModel
 
 StartSampler = Callable[[np.random.Generator, int], np.ndarray]
 

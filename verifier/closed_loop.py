@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from training.interfaces import DynamicsModel, StatePolicy
+from safe_nav_core.interfaces import DynamicsModel, StatePolicy
 
 TrueStep = Callable[[np.ndarray, np.ndarray], np.ndarray]
 ActionMap = Callable[[np.ndarray], np.ndarray]

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from safe_nav_core.interfaces import DynamicsModel, StatePolicy
 from safe_nav_envs.geometry import NavGeometry
-from training.interfaces import DynamicsModel, StatePolicy
 from verifier.closed_loop import ActionMap, BoundMap, ClosedLoop, TrueStep, policy_actions
 from verifier.rollouts import corner_signs, rollout
 

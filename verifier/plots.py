@@ -17,9 +17,9 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from safe_nav_core.io import atomic_write
 from safe_nav_envs.geometry import NavGeometry
 from safe_nav_envs.rendering import draw_geometry, draw_geometry_3d
-from training.io import atomic_write
 from verifier.verify import SafetyReport
 
 FRT_COLORS = {"frt_learnt": "tab:blue", "frt_true": "tab:orange"}

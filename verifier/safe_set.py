@@ -37,9 +37,9 @@ from typing import Any
 
 import numpy as np
 
+from safe_nav_core.interfaces import DynamicsModel
+from safe_nav_core.io import atomic_write, atomic_write_text
 from safe_nav_envs.geometry import NavGeometry
-from training.interfaces import DynamicsModel
-from training.io import atomic_write, atomic_write_text
 from verifier.grid import Grid
 from verifier.solver import GridTooLargeError, brt, estimate_memory
 from verifier.verify import (

@@ -40,8 +40,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from safe_nav_core.interfaces import DynamicsModel, StatePolicy
 from safe_nav_envs.base import check_initial_state
-from training.interfaces import DynamicsModel, StatePolicy
 from verifier.safe_set import SafeSetReport, safe_set
 from verifier.verify import fingerprints_of
 

@@ -51,9 +51,9 @@ from typing import Any
 
 import numpy as np
 
+from safe_nav_core.interfaces import DynamicsModel, StatePolicy
+from safe_nav_core.io import atomic_write, atomic_write_text
 from safe_nav_envs.geometry import NavGeometry
-from training.interfaces import DynamicsModel, StatePolicy
-from training.io import atomic_write, atomic_write_text
 from verifier import counterexample as cex_search
 from verifier import fingerprint as fp
 from verifier.closed_loop import ClosedLoop, TrueStep, disturbance_from_bound, periodic_difference

@@ -12,7 +12,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from training.interfaces import DynamicsModel, StatePolicy
+from safe_nav_core.interfaces import DynamicsModel, StatePolicy
 from verifier.verify import SafetyReport, fingerprints_of, verify
 
 REJECTION_TRIES = 256  # S0 samples tried per reset before falling back to the safe grid nodes

@@ -2,6 +2,10 @@
 
 An interrupted run (Ctrl-C, a crash, a full disk) therefore never leaves a half-written model, data
 set or checkpoint behind: the target is either the old complete file or the new complete file.
+
+``tempfile`` creates its files with mode 0600 and its folders with 0700, whatever the umask; the files
+and folders written here get the modes a plain ``open()`` / ``mkdir()`` would give them (0666 / 0777
+less the user's umask), so artefacts shared with a team stay readable by it.
 """
 
 from __future__ import annotations
@@ -13,6 +17,21 @@ import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
+
+
+def current_umask() -> int:
+    """The process's umask (read by setting it and putting it straight back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def new_dir(parent: str | os.PathLike[str], prefix: str) -> Path:
+    """A fresh, empty folder in ``parent`` (created) with the mode ``mkdir`` gives: 0777 less the umask."""
+    Path(parent).mkdir(parents=True, exist_ok=True)
+    path = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
+    path.chmod(0o777 & ~current_umask())
+    return path
 
 
 @contextlib.contextmanager
@@ -32,6 +51,8 @@ def atomic_path(path: str | os.PathLike[str], suffix: str | None = None) -> Iter
     tmp = Path(tmp_name)
     try:
         yield tmp
+        if tmp.exists():
+            os.chmod(tmp, 0o666 & ~current_umask())
         os.replace(tmp, target)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

@@ -10,7 +10,7 @@
   defects, and the time of each stage.
 - ``stage_times``: every stage of the plan, its compute time and whether this run took it from cache.
 
-Every number is read from ``report.json`` / ``train_report.json`` / ``error_bound.json`` / the stamps;
+Every number is read from ``report.json`` / ``model_report.json`` / ``error_bound.json`` / the stamps;
 nothing is typed in by hand. ``read_csv`` reads a table back (for the consistency test).
 """
 
@@ -24,7 +24,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from training.io import atomic_write_text
+from safe_nav_core.io import atomic_write_text
 
 CONTROLLER_COLUMNS = (
     ("env", "env"),
@@ -158,17 +158,17 @@ def table1_rows(models: dict[str, dict[int, dict[str, Any]]]) -> tuple[list[tupl
     for env_id, by_samples in models.items():
         for n, info in sorted(by_samples.items()):
             bounds = info["error_bound"]
-            dims = bounds.get("state_names") or [f"s{i}" for i in range(len(info["train_report"]["val_std"]))]
+            dims = bounds.get("state_names") or [f"s{i}" for i in range(len(info["model_report"]["val_std"]))]
             row: dict[str, Any] = {
                 "env": env_id,
                 "samples": int(n),
-                "n_val": info["train_report"]["n_val"],
-                "val_mse": info["train_report"]["val_mse"],
+                "n_val": info["model_report"]["n_val"],
+                "val_mse": info["model_report"]["val_mse"],
             }
             for i, name in enumerate(dims):
                 if name not in names:
                     names.append(name)
-                row[f"std_{name}"] = float(info["train_report"]["val_std"][i])
+                row[f"std_{name}"] = float(info["model_report"]["val_std"][i])
                 for kind in ("3sigma", "conformal"):
                     b = bounds["bounds"].get(kind)
                     row[f"{kind}_{name}"] = float(b["d"][i]) if b else None
@@ -209,6 +209,15 @@ def write_tables(
         tables.append(("stage_times", list(STAGE_COLUMNS), stage_rows))
     paths = []
     for name, cols, trows in tables:
-        paths.append(atomic_write_text(out / f"{name}.md", markdown(cols, trows) + "\n"))
-        paths.append(atomic_write_text(out / f"{name}.csv", csv_text(cols, trows)))
+        paths += write_table(out / name, trows, cols)
     return paths
+
+
+def write_table(stem: Path, rows: Sequence[dict[str, Any]], columns: Sequence[tuple[str, str]]
+                ) -> tuple[Path, Path]:
+    """``<stem>.csv`` and ``<stem>.md`` of ``rows`` (each written atomically)."""
+    stem = Path(stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    csv_path = atomic_write_text(stem.with_name(stem.name + ".csv"), csv_text(columns, rows))
+    md_path = atomic_write_text(stem.with_name(stem.name + ".md"), markdown(columns, rows) + "\n")
+    return csv_path, md_path

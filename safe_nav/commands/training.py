@@ -36,9 +36,21 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
-DEFAULT_ENV = "SafeLandNav-v0"
-DEFAULT_ENSEMBLE = 5
+from safe_nav.options import (
+    DEFAULT_ENV,
+    add_env_config,
+    add_episodes,
+    add_parser,
+    add_progress,
+    add_seed,
+    add_threads,
+    positive_int,
+    probability,
+    progress_of,
+    resolve_env,
+)
 
+DEFAULT_ENSEMBLE = 5
 
 
 def _set_threads(threads: int) -> None:
@@ -46,24 +58,6 @@ def _set_threads(threads: int) -> None:
     import torch
 
     torch.set_num_threads(threads)
-
-def resolve_env(args: argparse.Namespace) -> None:
-    """Set ``args.env`` (``--env``, else the env id of the ``--env-config`` file, else the default) and
-    ``args.env_config`` (the full configuration from ``--env-config``, or None: the defaults)."""
-    from safe_nav_envs.config import env_config, load_env_config
-
-    path = getattr(args, "env_config_file", None)
-    config = None
-    if path:
-        file_env, config = load_env_config(path, getattr(args, "env", None))
-        args.env = getattr(args, "env", None) or file_env or DEFAULT_ENV
-        try:
-            config = env_config(args.env, config)
-        except ValueError as err:
-            raise ValueError(f"{path}: {err}") from err
-    elif getattr(args, "env", None) is None:
-        args.env = DEFAULT_ENV
-    args.env_config = config
 
 
 def default_out(args: argparse.Namespace) -> Path:
@@ -78,13 +72,14 @@ def default_out(args: argparse.Namespace) -> Path:
     return Path("runs") / args.env / name
 
 
-def _out(args: argparse.Namespace) -> Path:
-    """The run folder, created, with ``env_config.json`` written or checked (``record_run_env``)."""
+def make_run_folder(args: argparse.Namespace, out: Path) -> Path:
+    """Create ``out`` (noted in ``args.created_dirs`` when new: the CLI removes it again if the command
+    fails before writing anything into it) and write or check its ``env_config.json``."""
     from training.envs import make_env, record_run_env
 
-    resolve_env(args)
-    out = Path(args.out) if args.out else default_out(args)
-    out.mkdir(parents=True, exist_ok=True)
+    if not out.exists():
+        out.mkdir(parents=True)
+        getattr(args, "created_dirs", []).append(out)
     env = make_env(args.env, args.env_config)
     try:
         record_run_env(out, env, args.env)
@@ -93,60 +88,33 @@ def _out(args: argparse.Namespace) -> Path:
     return out
 
 
+def _out(args: argparse.Namespace) -> Path:
+    """The run folder of a training command, created, with ``env_config.json`` written or checked."""
+    resolve_env(args)
+    return make_run_folder(args, Path(args.out) if args.out else default_out(args))
+
+
 def _expected_config(args: argparse.Namespace) -> dict[str, Any]:
     """The configuration files in the run folder must have been made for (``{}``: the defaults)."""
     return dict(args.env_config or {})
 
 
-def _episodes(text: str) -> tuple[int, ...]:
-    try:
-        values = tuple(int(x) for x in text.split(",") if x.strip())
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(
-            f"--episodes must be comma-separated integers, got {text!r}"
-        ) from err
-    if not values or min(values) < 1:
-        raise argparse.ArgumentTypeError(f"--episodes must be positive integers, got {text!r}")
-    return values
-
-
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from err
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
-
-
-def _env_config_option(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--env-config",
-        dest="env_config_file",
-        metavar="FILE.json",
-        default=None,
-        help="env configuration (gym.make keywords as JSON, or an env_config.json record; default: the "
-        "env's defaults)",
-    )
-
-
 def _common(p: argparse.ArgumentParser, samples_help: str) -> None:
-    p.add_argument(
-        "--env", default=None, help=f"environment id (default {DEFAULT_ENV}, or the --env-config file's)"
-    )
-    _env_config_option(p)
-    p.add_argument("--samples", type=int, default=1000, help=samples_help)
-    p.add_argument("--seed", type=int, default=0, help="seed of data, split, weights and policy (default 0)")
-    p.add_argument("--out", default=None, help="run folder (default runs/<env>/n<samples>-seed<seed>)")
-    p.add_argument(
-        "--threads", type=int, default=1, help="torch threads (default 1: fastest on shared cores)"
-    )
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--env", default=None, help=f"environment id (none: the --env-config file's, else "
+                   f"{DEFAULT_ENV})")
+    add_env_config(p)
+    p.add_argument("--samples", type=positive_int, default=1000, help=samples_help)
+    add_seed(p, "seed of data, split, weights and policy")
+    p.add_argument("--out", type=Path, default=None,
+                   help="run folder (none: runs/<env>/n<samples>-seed<seed>)")
+    add_threads(p)
+    add_progress(p)
 
 
 def _fmt(values: Any) -> str:
-    return "[" + ", ".join(f"{float(v):.2e}" for v in values) + "]"
+    from safe_nav.runs import fmt_vector
+
+    return fmt_vector(values)
 
 
 # -------------------------------------------------------------------- collect
@@ -160,7 +128,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
         from training.policy import load_policy
 
         policy = load_policy(args.policy, args.env, env_config=args.env_config)
-        progress = not args.no_progress
+        progress = progress_of(args)
         data = collect_policy(
             args.env, policy, args.samples, args.seed, args.noise, progress, config=args.env_config
         )
@@ -170,7 +138,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
             args.samples,
             args.seed,
             args.episode_steps,
-            progress=not args.no_progress,
+            progress=progress_of(args),
             config=args.env_config,
         )
     path = data.save(out / "data.npz")
@@ -193,11 +161,10 @@ def _load_or_collect(args: argparse.Namespace, out: Path) -> Any:
         if len(data) >= args.samples:
             return data.subset(args.samples) if len(data) > args.samples else data
         if getattr(args, "data", None):
-            raise SystemExit(
-                f"error: {path} holds {len(data)} transitions, fewer than --samples {args.samples}"
-            )
+            raise ValueError(f"{path} holds {len(data)} transitions, fewer than --samples {args.samples}: "
+                             "collect more (safe-nav collect) or lower --samples")
     data = collect_random(
-        args.env, args.samples, args.seed, progress=not args.no_progress, config=args.env_config
+        args.env, args.samples, args.seed, progress=progress_of(args), config=args.env_config
     )
     data.save(out / "data.npz")
     return data
@@ -209,7 +176,7 @@ def _train_model(args: argparse.Namespace, out: Path) -> tuple[Any, dict[str, An
 
     data = _load_or_collect(args, out)
     config = ModelConfig(optimizer=args.optimizer, hidden=tuple(args.hidden), ensemble=args.ensemble)
-    return fit_and_save_model(data, out, config, args.seed, args.alpha, progress=not args.no_progress)
+    return fit_and_save_model(data, out, config, args.seed, args.alpha, progress=progress_of(args))
 
 
 def cmd_train_model(args: argparse.Namespace) -> int:
@@ -258,17 +225,17 @@ def cmd_train_policy(args: argparse.Namespace) -> int:
     if model_path.is_file():
         model = LearnedModel.load(model_path, env_id=args.env, env_config=_expected_config(args))
     elif args.model:
-        raise SystemExit(f"error: model file not found: {model_path}")
+        raise FileNotFoundError(f"model file not found: {model_path}")
     else:
         model, _, _ = _train_model(args, out)
     spec = env_spec(args.env, args.env_config)
     config = replace(ag.PolicyConfig(), episodes=args.episodes, n_envs=args.n_envs, threads=args.threads)
-    agent, report = ag.train_policy(model, out, config, args.seed, spec=spec, progress=not args.no_progress)
+    agent, report = ag.train_policy(model, out, config, args.seed, spec=spec, progress=progress_of(args))
     policy = SB3StatePolicy(agent, env_id=args.env, geometry=spec.geometry)
     starts = ag.initial_states(spec, args.eval_starts, args.seed + 12345)
     m_eval = ag.evaluate_model(policy, model, starts, spec)
     r_eval = ag.evaluate_real(policy, args.env, starts, spec)
-    from training.io import atomic_write_json
+    from safe_nav_core.io import atomic_write_json
 
     atomic_write_json(
         out / "policy_report.json",
@@ -309,7 +276,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     run = Path(args.run)
     model_path = Path(args.model) if args.model else run / "model.pt"
     if not model_path.is_file():
-        raise SystemExit(f"error: model file not found: {model_path} (train one: safe-nav train-model)")
+        raise FileNotFoundError(f"model file not found: {model_path} (train one: safe-nav train-model)")
     model = LearnedModel.load(model_path)
     if args.env_config_file:  # must be the run folder's configuration (when it records one)
         env_id, config = load_env_config(args.env_config_file, model.env_id)
@@ -347,8 +314,6 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     try:
         result = calibrate_policy(model, policy, env, np.random.default_rng(args.seed), config, accept)
-    except ValueError as err:
-        raise SystemExit(f"error: {err}") from err
     finally:
         env.close()
     out = Path(args.out) if args.out else run / bound_file_for(policy_path)
@@ -384,7 +349,7 @@ def cmd_mbrl(args: argparse.Namespace) -> int:
         model=ModelConfig(ensemble=args.ensemble),
         policy=replace(PolicyConfig(), episodes=args.episodes, threads=args.threads),
     )
-    report = run_mbrl(config, out, progress=not args.no_progress)
+    report = run_mbrl(config, out, progress=progress_of(args))
     for it in report.iterations:
         print(
             f"mbrl iteration {it.iteration}: {it.samples} samples, val MSE {it.val_mse:.3e}, "
@@ -405,122 +370,67 @@ def cmd_mbrl(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_pipeline(
-    env_id: str,
-    run: str | Path,
-    samples: int = 1000,
-    episodes: tuple[int, ...] = (100, 300, 600),
-    seed: int = 0,
-    threads: int | None = 1,
-    progress: bool = True,
-    ensemble: int = 1,
-    env_config: dict[str, Any] | None = None,
-) -> Any:
-    """collect + train-model + train-policy into ``run`` (one Algorithm-1 iteration); prints a summary.
+def _add_model_options(p: argparse.ArgumentParser, hidden: bool = False) -> None:
+    """The model's training options (``train-policy`` takes them, unlisted, for a model it must train)."""
+    def shown(text: str) -> str:
+        return argparse.SUPPRESS if hidden else text
 
-    ``ensemble``: model members (1, the paper's single model, by default; ``train-model`` defaults to 5).
-    ``env_config``: the env's configuration (``gym.make`` keywords; None: the defaults), recorded in
-    ``run/env_config.json`` (a run folder of another configuration is refused with a ``ValueError``)."""
-    from training.agent import PolicyConfig
-    from training.mbrl import MBRLConfig, run_mbrl
-    from training.model import ModelConfig
-
-    if threads is not None:
-        _set_threads(threads)
-    config = MBRLConfig(
-        env_id=env_id,
-        env_config=None if env_config is None else dict(env_config),
-        samples=samples,
-        iterations=1,
-        seed=seed,
-        model=ModelConfig(ensemble=ensemble),
-        policy=replace(PolicyConfig(), episodes=tuple(episodes), threads=threads),
-    )
-    report = run_mbrl(config, run, progress=progress)
-    it = report.final
-    print(
-        f"training: {it.samples} samples, val MSE {it.val_mse:.3e}, val std {_fmt(it.val_std)}, "
-        f"bound 3sigma {_fmt(it.bound_3sigma)} | {it.policy_episodes} episodes, checkpoints "
-        f"{sorted(it.checkpoints)} | from S0, learnt model: return {it.model_eval['mean_return']:.1f}, "
-        f"collisions/episode {it.model_eval['collision_rate']:.2f}; real env: return "
-        f"{it.real_eval['mean_return']:.1f}, success {it.real_eval['success_rate']:.0%}, "
-        f"collisions/episode {it.real_eval['collision_rate']:.2f} | "
-        + ", ".join(f"{k} {v:.0f}s" for k, v in it.seconds.items())
-    )
-    return report
+    p.add_argument("--data", type=Path, default=None,
+                   help=shown("transition file (none: <out>/data.npz, collected if absent)"))
+    p.add_argument("--alpha", type=probability, default=0.05, help=shown("conformal level"))
+    p.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs", help=shown("model optimizer"))
+    p.add_argument("--hidden", type=positive_int, nargs="+", default=[64, 64], help=shown("hidden widths"))
+    p.add_argument("--ensemble", type=positive_int, default=DEFAULT_ENSEMBLE,
+                   help=shown("ensemble members, their spread scales the local bound (1: one model)"))
 
 
 def add_commands(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("collect", help="collect transitions (s, a, Δs) from an environment")
-    _common(p, "number of transitions (default 1000)")
-    p.add_argument("--episode-steps", type=int, default=10, help="random episodes' length (default 10)")
-    p.add_argument("--policy", default=None, help="collect with this SB3 policy zip (from S0) instead")
+    p = add_parser(subparsers, "collect", "collect transitions (s, a, Δs) from an environment")
+    _common(p, "number of transitions")
+    p.add_argument("--episode-steps", type=positive_int, default=10, help="random episodes' length")
+    p.add_argument("--policy", type=Path, default=None, help="collect with this SB3 policy zip (from S0)")
     p.add_argument("--noise", type=float, default=0.0, help="Gaussian action noise with --policy")
     p.set_defaults(func=cmd_collect)
 
-    p = subparsers.add_parser("train-model", help="learn the dynamics model and its error bound")
-    _common(p, "transitions to train on (default 1000)")
-    p.add_argument(
-        "--data", default=None, help="transition file (default <out>/data.npz, collected if absent)"
-    )
-    p.add_argument("--alpha", type=float, default=0.05, help="conformal level (default 0.05)")
-    p.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs")
-    p.add_argument("--hidden", type=int, nargs="+", default=[64, 64], help="hidden widths (default 64 64)")
-    p.add_argument(
-        "--ensemble",
-        type=_positive,
-        default=DEFAULT_ENSEMBLE,
-        help=f"ensemble members, their spread scales the local bound (default {DEFAULT_ENSEMBLE}, 1: one)",
-    )
+    p = add_parser(subparsers, "train-model", "learn the dynamics model and its error bound")
+    _common(p, "transitions to train on")
+    _add_model_options(p)
     p.set_defaults(func=cmd_train_model)
 
-    p = subparsers.add_parser("train-policy", help="train an SB3 SAC policy on the learnt model")
-    _common(p, "transitions for the model if it must be trained first (default 1000)")
-    p.add_argument(
-        "--episodes", type=_episodes, default=(100, 300, 600), help="checkpoints (default 100,300,600)"
-    )
-    p.add_argument("--model", default=None, help="model file (default <out>/model.pt)")
-    p.add_argument("--data", default=None, help=argparse.SUPPRESS)
-    p.add_argument("--alpha", type=float, default=0.05, help=argparse.SUPPRESS)
-    p.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs", help=argparse.SUPPRESS)
-    p.add_argument("--hidden", type=int, nargs="+", default=[64, 64], help=argparse.SUPPRESS)
-    p.add_argument("--ensemble", type=_positive, default=DEFAULT_ENSEMBLE, help=argparse.SUPPRESS)
-    p.add_argument("--n-envs", type=int, default=4, help="learnt-model envs stepped together (default 4)")
-    p.add_argument("--eval-starts", type=int, default=50, help="S0 starts for the final evaluation")
+    p = add_parser(subparsers, "train-policy", "train an SB3 SAC policy on the learnt model")
+    _common(p, "transitions for the model if it must be trained first")
+    add_episodes(p)
+    p.add_argument("--model", type=Path, default=None, help="model file (none: <out>/model.pt)")
+    _add_model_options(p, hidden=True)
+    p.add_argument("--n-envs", type=positive_int, default=4, help="learnt-model envs stepped together")
+    p.add_argument("--eval-starts", type=positive_int, default=50, help="S0 starts for the final evaluation")
     p.set_defaults(func=cmd_train_policy)
 
-    p = subparsers.add_parser(
-        "calibrate", help="calibrate the error bound on a policy's closed-loop transitions in the real env"
-    )
-    p.add_argument("--run", required=True, help="run folder with model.pt (and error_bound.json)")
+    p = add_parser(subparsers, "calibrate",
+                   "calibrate the error bound on a policy's closed-loop transitions in the real env")
+    p.add_argument("--run", type=Path, required=True, help="run folder with model.pt (and error_bound.json)")
     p.add_argument("--policy", required=True, help="policy zip (a path, or a name in the run folder)")
-    p.add_argument("--episodes", type=_positive, default=200, help="episodes from S0 (default 200)")
-    p.add_argument("--seed", type=int, default=0, help="seed of starts and split (default 0)")
-    p.add_argument("--alpha", type=float, default=0.05, help="conformal level (default 0.05)")
-    p.add_argument("--holdout", type=float, default=0.3, help="share of episodes held out (default 0.3)")
-    p.add_argument("--report", default=None, help="verifier report.json: start only in its S_safe")
-    p.add_argument("--model", default=None, help="model file (default <run>/model.pt)")
-    p.add_argument("--out", default=None, help="bound file (default <run>/error_bound_<policy stem>.json)")
-    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
-    _env_config_option(p)
+    p.add_argument("--episodes", type=positive_int, default=200, help="episodes from S0")
+    add_seed(p, "seed of starts and split")
+    p.add_argument("--alpha", type=probability, default=0.05, help="conformal level")
+    p.add_argument("--holdout", type=probability, default=0.3, help="share of episodes held out")
+    p.add_argument("--report", type=Path, default=None, help="verifier report.json: start only in its S_safe")
+    p.add_argument("--model", type=Path, default=None, help="model file (none: <run>/model.pt)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="bound file (none: <run>/error_bound_<policy stem>.json)")
+    add_threads(p)
+    add_env_config(p)
     p.set_defaults(func=cmd_calibrate)
 
-    p = subparsers.add_parser("mbrl", help="Algorithm 1: data, model, policy, then k-1 policy-data rounds")
-    _common(p, "random transitions of iteration 0 (default 1000)")
-    p.add_argument("--iterations", type=int, default=1, help="model/policy rounds (default 1, the paper)")
-    p.add_argument("--policy-samples", type=int, default=1000, help="policy transitions per further round")
-    p.add_argument(
-        "--episodes", type=_episodes, default=(100, 300, 600), help="checkpoints (default 100,300,600)"
-    )
-    p.add_argument(
-        "--ensemble", type=_positive, default=DEFAULT_ENSEMBLE, help=f"ensemble (default {DEFAULT_ENSEMBLE})"
-    )
-    p.add_argument(
-        "--calibration-episodes",
-        type=_positive,
-        default=200,
-        help="real-env episodes per checkpoint for the closed-loop bound, from iteration 1 on (default 200)",
-    )
+    p = add_parser(subparsers, "mbrl", "Algorithm 1: data, model, policy, then k-1 policy-data rounds")
+    _common(p, "random transitions of iteration 0")
+    p.add_argument("--iterations", type=positive_int, default=1, help="model/policy rounds (1: the paper)")
+    p.add_argument("--policy-samples", type=positive_int, default=1000,
+                   help="policy transitions per further round")
+    add_episodes(p)
+    p.add_argument("--ensemble", type=positive_int, default=DEFAULT_ENSEMBLE, help="ensemble members")
+    p.add_argument("--calibration-episodes", type=positive_int, default=200,
+                   help="real-env episodes per checkpoint for the closed-loop bound, from iteration 1 on")
     p.set_defaults(func=cmd_mbrl)
 
 

@@ -15,28 +15,25 @@ import argparse
 import json
 from pathlib import Path
 
-import gymnasium as gym
-import numpy as np
-
-import safe_nav_envs
-from safe_nav_envs.config import env_config, load_env_config, make_env
+from safe_nav.options import add_parser, add_seed
 
 
 def add_commands(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``envs`` subcommand to the ``safe-nav`` parser."""
-    parser = subparsers.add_parser(
+    parser = add_parser(
+        subparsers,
         "envs",
         help="list the SafeNav environments, or roll out a random policy in one",
         description="Without options: list the registered SafeNav environments with their spaces. "
         "With --rollout ENV_ID: run one episode of a uniformly random policy and save a PNG of it.",
     )
     parser.add_argument("--rollout", metavar="ENV_ID", help="environment to roll a random policy out in")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the reset and the actions (default 0)")
+    add_seed(parser, "seed of the reset and the actions")
     parser.add_argument(
         "--out",
         type=Path,
         default=None,
-        help="PNG of the episode (default runs/envs/<ENV_ID>-seed<N>.png)",
+        help="PNG of the episode (none: runs/envs/<ENV_ID>-seed<N>.png)",
     )
     parser.add_argument(
         "--env-config",
@@ -51,25 +48,30 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run_envs)
 
 
+def _check_env_id(env_id: str) -> None:
+    import safe_nav_envs
+
+    if env_id not in safe_nav_envs.ENV_IDS:
+        raise ValueError(f"unknown environment {env_id!r}; choose one of {', '.join(safe_nav_envs.ENV_IDS)}")
+
+
 def run_envs(args: argparse.Namespace) -> int:
+    from safe_nav_envs.config import env_config, load_env_config
+
     env_id = args.rollout
-    if env_id and env_id not in safe_nav_envs.ENV_IDS:
-        print(f"unknown environment {env_id!r}; choose one of {', '.join(safe_nav_envs.ENV_IDS)}")
-        return 2
+    if env_id:
+        _check_env_id(env_id)
     config: dict = {}
     if args.env_config is not None:
         if not env_id:
-            print("--env-config needs --rollout ENV_ID")
-            return 2
+            raise ValueError("--env-config needs --rollout ENV_ID")
         try:
             _, config = load_env_config(args.env_config, env_id)
         except (OSError, ValueError) as err:
-            print(f"invalid --env-config: {err}")
-            return 2
+            raise ValueError(f"invalid --env-config: {err}") from err
     if args.show_config:
         if not env_id:
-            print("--show-config needs --rollout ENV_ID")
-            return 2
+            raise ValueError("--show-config needs --rollout ENV_ID")
         print(json.dumps(env_config(env_id, config), indent=2))
         return 0
     if env_id:
@@ -78,6 +80,10 @@ def run_envs(args: argparse.Namespace) -> int:
 
 
 def list_envs() -> int:
+    import gymnasium as gym
+
+    import safe_nav_envs
+
     for env_id in safe_nav_envs.ENV_IDS:
         spec = gym.spec(env_id)
         env = gym.make(env_id)
@@ -93,11 +99,13 @@ def list_envs() -> int:
 def rollout(env_id: str, *, seed: int = 0, out: Path | None = None, config: dict | None = None) -> int:
     """One episode of a uniformly random policy in ``env_id`` configured by ``config`` (env
     parameters); writes a PNG of it and prints a summary."""
-    if env_id not in safe_nav_envs.ENV_IDS:
-        print(f"unknown environment {env_id!r}; choose one of {', '.join(safe_nav_envs.ENV_IDS)}")
-        return 2
+    import numpy as np
     from matplotlib.image import imsave
 
+    from safe_nav_core.io import atomic_write
+    from safe_nav_envs.config import make_env
+
+    _check_env_id(env_id)
     out = Path(out) if out is not None else Path("runs") / "envs" / f"{env_id}-seed{seed}.png"
     env = make_env(env_id, config, render_mode="rgb_array")
     try:
@@ -114,8 +122,7 @@ def rollout(env_id: str, *, seed: int = 0, out: Path | None = None, config: dict
         end = np.array(env.unwrapped.state)
     finally:
         env.close()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    imsave(out, frame)
+    atomic_write(out, lambda tmp: imsave(tmp, frame, format="png"))
     if info.get("collision"):
         ending = "collision"
     elif info.get("is_success"):

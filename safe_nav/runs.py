@@ -1,0 +1,297 @@
+"""The run folder: one API to load what training wrote, verify a policy of it and write the report.
+
+A run folder (written by ``safe-nav collect / train-model / train-policy / calibrate``, by
+:func:`run_pipeline` and by the reproduce stages)::
+
+    runs/<env>/<name>/env_config.json  data.npz  model.pt  model_report.json  error_bound.json
+                      policy_ep100.zip ... policy_report.json  error_bound_policy_ep600.json (calibrate)
+    runs/<env>/<name>/verify_<policy>_<fingerprint>[_<bound>][_grid<N>][_closedloop][_<scheme>]/
+        report.json  report.npz  *.png
+
+``load_run(path)`` gives a :class:`Run`: the env rebuilt with the folder's configuration, the model, its
+bounds and its policies (loaded on demand, unpickling nothing unless asked to trust the file). Every
+caller that verifies a run (``safe-nav verify`` and ``run``, the reproduce stages, the benchmarks, a
+sweep) goes through :func:`verify_policy` and :func:`check_ground_truth`.
+
+A report folder carries the policy file's stem and its behavioural fingerprint, so the reports of two
+policies (two checkpoints, or a file from elsewhere with the same name) never replace each other, and it
+is written whole (report, then figures) or replaced whole: stale figures never stay beside a new report.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from safe_nav_core.io import new_dir
+
+if TYPE_CHECKING:
+    import gymnasium as gym
+
+    from training.error_bound import ErrorBound
+    from training.model import LearnedModel
+    from verifier.ground_truth import TrueRollouts
+    from verifier.verify import SafetyReport
+
+MODEL_FILE = "model.pt"
+BOUND_FILE = "error_bound.json"
+MODEL_REPORT = "model_report.json"  # validation MSE, std, max |residual| (training.mbrl and reproduce)
+CALIBRATIONS = ("auto", "validation")
+
+
+@dataclass
+class Run:
+    """A loaded run folder. Close it (or use it as a context manager) to close the env.
+
+    Attributes:
+        path: the folder.
+        env: the env it was made for, with its configuration (``env_config.json``; the defaults for an
+            old folder without one).
+        model: the learnt model (``model.pt``, loaded ``weights_only``), checked against the env.
+        policies: ``{file name: path}`` of the policy checkpoints in the folder (``policy_ep*.zip``).
+    """
+
+    path: Path
+    env: gym.Env
+    model: LearnedModel
+    policies: dict[str, Path] = field(default_factory=dict)
+
+    @property
+    def env_id(self) -> str:
+        return self.model.env_id
+
+    @property
+    def geometry(self) -> Any:
+        return self.env.unwrapped.geometry
+
+    def policy_path(self, policy: str | os.PathLike[str]) -> Path:
+        """A policy file: a path as given when it exists, else a name in the folder."""
+        path = Path(policy)
+        if not path.is_absolute() and not path.exists():
+            path = self.path / path
+        if not path.is_file():
+            known = ", ".join(sorted(self.policies)) or "none"
+            raise FileNotFoundError(f"policy file {path} not found (the run folder has: {known}); train "
+                                    "one with safe-nav train-policy")
+        return path
+
+    def policy(self, policy: str | os.PathLike[str], trusted: bool = False) -> Any:
+        """The policy as a batched ``StatePolicy`` (``training.load_policy``: refuses files whose loading
+        would run code unless ``trusted``)."""
+        from training.policy import load_policy
+
+        return load_policy(self.policy_path(policy), env_id=self.env_id, trusted=trusted, env_config=self.env)
+
+    def bound_file(self, policy: str | os.PathLike[str] | None = None, calibration: str = "auto") -> Path:
+        """``auto``: the policy's closed-loop bound file (``safe-nav calibrate``) when it exists, else the
+        validation split's ``error_bound.json``; ``validation``: always the latter."""
+        from training.error_bound import path_for
+
+        if calibration not in CALIBRATIONS:
+            raise ValueError(f"calibration must be one of {', '.join(CALIBRATIONS)}, not {calibration!r}")
+        if calibration == "auto" and policy is not None:
+            return path_for(self.path, self.policy_path(policy))
+        return self.path / BOUND_FILE
+
+    def bound(self, kind: str = "3sigma", policy: str | os.PathLike[str] | None = None,
+              calibration: str = "auto") -> ErrorBound:
+        """One error bound of the folder (see :meth:`bound_file`), checked against the model and the env."""
+        from training.error_bound import load
+
+        return load(self.bound_file(policy, calibration), kind=kind, env_id=self.env_id, model=self.model,
+                    env_config=self.env)
+
+    def close(self) -> None:
+        self.env.close()
+
+    def __enter__(self) -> Run:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def load_run(path: str | os.PathLike[str], env_id: str | None = None) -> Run:
+    """Load a run folder (see the module docstring).
+
+    Raises:
+        FileNotFoundError: the folder or its ``model.pt`` is missing (the message says what to run).
+        ValueError: the files were made for another env or env configuration than the folder records.
+    """
+    from training.envs import load_run_env
+    from training.model import LearnedModel
+
+    run = Path(path)
+    if not run.is_dir():
+        raise FileNotFoundError(f"run folder {run} not found: make one with safe-nav run or safe-nav "
+                                "train-model --out DIR")
+    model_path = run / MODEL_FILE
+    if not model_path.is_file():
+        raise FileNotFoundError(f"{model_path} not found: train a model first (safe-nav train-model --out "
+                                f"{run})")
+    env = load_run_env(run, env_id=env_id)
+    try:
+        model = LearnedModel.load(model_path, env_config=env)
+    except BaseException:
+        env.close()
+        raise
+    policies = {p.name: p for p in sorted(run.glob("policy_ep*.zip"))}
+    return Run(run, env, model, policies)
+
+
+def verify_policy(run: Run, policy: Any, bound: Any, *, grid: int | str | None = None,
+                  horizon: float | None = None, scheme: str = "weno5", seed: int = 0,
+                  progress: bool = False, device: str = "cpu", dtype: str = "float32") -> SafetyReport:
+    """``verifier.verify`` of a loaded policy on the run's model and env (its action processing and
+    hard state bounds are part of what is verified)."""
+    from verifier.verify import verify
+
+    return verify(run.env, run.model, policy, bound, grid=grid, horizon=horizon, scheme=scheme,
+                  progress=progress, rng=np.random.default_rng(seed), device=device, dtype=dtype)
+
+
+def check_ground_truth(run: Run, report: SafetyReport, policy: Any, bound: Any = None, *,
+                       starts: int = 2000, seed: int = 0,
+                       adversarial_sequences: int = 12) -> TrueRollouts | None:
+    """Fill ``report.ground_truth`` and ``report.adversarial`` (``verifier.ground_truth.evaluate``: the
+    real env's dynamics from ``starts`` starts in S0, and the bound's coverage on those episodes)."""
+    from verifier import ground_truth
+
+    env = run.env.unwrapped
+    return ground_truth.evaluate(report, env.geometry, policy, run.model, env.true_step, starts=starts,
+                                 rng=np.random.default_rng(seed), adversarial_sequences=adversarial_sequences,
+                                 process_actions=env.process_actions, error_bound=bound)
+
+
+def report_folder_name(policy_path: Path, report: SafetyReport, bound_kind: str, grid: int | str | None,
+                       bound_file: Path, scheme: str) -> str:
+    """``verify_<policy>_<fingerprint>[_<bound>][_grid<N>][_closedloop][_<scheme>]``."""
+    suffix = ("" if bound_kind == "3sigma" else f"_{bound_kind}") + ("" if grid is None else f"_grid{grid}")
+    suffix += "" if bound_file.name == BOUND_FILE else "_closedloop"
+    suffix += "" if scheme == "weno5" else f"_{scheme}"
+    return f"verify_{policy_path.stem}_{report.fingerprints['policy'][:8]}{suffix}"
+
+
+def verify_run(
+    run: str | os.PathLike[str] | Run,
+    policy_file: str | os.PathLike[str],
+    bound_kind: str = "3sigma",
+    grid: int | str | None = None,
+    scheme: str = "weno5",
+    gt_starts: int = 2000,
+    seed: int = 0,
+    plots: bool = True,
+    trusted: bool = False,
+    progress: bool = False,
+    calibration: str = "auto",
+    device: str = "cpu",
+    dtype: str = "float32",
+) -> tuple[SafetyReport, Path]:
+    """Verify one policy of a run folder and check it against ground truth (``gt_starts`` > 0); writes
+    ``verify_<policy>_<fingerprint>[...]/report.json`` (+ .npz, figures) beside the run's files. Returns
+    the report and the path of ``report.json``."""
+    loaded = run if isinstance(run, Run) else load_run(run)
+    try:
+        policy_path = loaded.policy_path(policy_file)
+        policy = loaded.policy(policy_path, trusted=trusted)
+        bound_file = loaded.bound_file(policy_path, calibration)
+        bound = loaded.bound(bound_kind, policy_path, calibration)
+        report = verify_policy(loaded, policy, bound, grid=grid, scheme=scheme, seed=seed, progress=progress,
+                               device=device, dtype=dtype)
+        truth = None
+        if gt_starts > 0:
+            truth = check_ground_truth(loaded, report, policy, bound, starts=gt_starts, seed=seed)
+        out = loaded.path / report_folder_name(policy_path, report, bound_kind, grid, bound_file, scheme)
+        path = write_report_folder(out, report, loaded.geometry, truth if plots else None, plots)
+    finally:
+        if not isinstance(run, Run):
+            loaded.close()
+    return report, path
+
+
+def write_report_folder(out: Path, report: SafetyReport, geometry: Any, truth: Any, plots: bool) -> Path:
+    """Write the report (and figures) into a fresh sibling folder, then swap it in for ``out``: a folder
+    holds one report and its own figures, never a mix of two runs."""
+    tmp = new_dir(out.parent, prefix=f".{out.name}.")
+    try:
+        report.save(tmp / "report.json")
+        if plots:
+            from verifier.plots import write_report_figures
+
+            write_report_figures(report, geometry, tmp, *((truth.starts, truth.unsafe) if truth else ()))
+        if out.exists():
+            old = out.with_name(f".{out.name}.old")
+            shutil.rmtree(old, ignore_errors=True)
+            out.rename(old)
+            tmp.rename(out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out / "report.json"
+
+
+def run_pipeline(
+    env_id: str,
+    run: str | os.PathLike[str],
+    samples: int = 1000,
+    episodes: tuple[int, ...] = (100, 300, 600),
+    seed: int = 0,
+    threads: int | None = 1,
+    progress: bool = True,
+    ensemble: int = 1,
+    env_config: dict[str, Any] | None = None,
+) -> Any:
+    """collect + train-model + train-policy into ``run`` (one Algorithm-1 iteration, ``training.run_mbrl``);
+    logs a summary and returns the ``MBRLReport``.
+
+    ``ensemble``: model members (1, the paper's single model, by default; ``train-model`` defaults to 5).
+    ``env_config``: the env's configuration (``gym.make`` keywords; None: the defaults), recorded in
+    ``run/env_config.json`` (a run folder of another configuration is refused with a ``ValueError``)."""
+    import logging
+    from dataclasses import replace
+
+    import torch
+
+    from training.agent import PolicyConfig
+    from training.mbrl import MBRLConfig, run_mbrl
+    from training.model import ModelConfig
+
+    if threads is not None:
+        torch.set_num_threads(threads)
+    config = MBRLConfig(
+        env_id=env_id,
+        env_config=None if env_config is None else dict(env_config),
+        samples=samples,
+        iterations=1,
+        seed=seed,
+        model=ModelConfig(ensemble=ensemble),
+        policy=replace(PolicyConfig(), episodes=tuple(episodes), threads=threads),
+    )
+    report = run_mbrl(config, run, progress=progress)
+    it = report.final
+    logging.getLogger("safe_nav").info(
+        f"training: {it.samples} samples, val MSE {it.val_mse:.3e}, val std {fmt_vector(it.val_std)}, "
+        f"bound 3sigma {fmt_vector(it.bound_3sigma)} | {it.policy_episodes} episodes, checkpoints "
+        f"{sorted(it.checkpoints)} | from S0, learnt model: return {it.model_eval['mean_return']:.1f}, "
+        f"collisions/episode {it.model_eval['collision_rate']:.2f}; real env: return "
+        f"{it.real_eval['mean_return']:.1f}, success {it.real_eval['success_rate']:.0%}, "
+        f"collisions/episode {it.real_eval['collision_rate']:.2f} | "
+        + ", ".join(f"{k} {v:.0f}s" for k, v in it.seconds.items())
+    )
+    return report
+
+
+def fmt_vector(values: Any) -> str:
+    return "[" + ", ".join(f"{float(v):.2e}" for v in values) + "]"
+
+
+__all__ = ["Run", "check_ground_truth", "load_run", "run_pipeline", "verify_policy", "verify_run",
+           "write_report_folder"]
