@@ -156,8 +156,8 @@ def verify_policy(run: Run, policy: Any, bound: Any, *, grid: int | str | None =
 
 
 def check_ground_truth(run: Run, report: SafetyReport, policy: Any, bound: Any = None, *,
-                       starts: int = 2000, seed: int = 0,
-                       adversarial_sequences: int = 12) -> TrueRollouts | None:
+                       starts: int = 2000, seed: int = 0, adversarial_sequences: int = 12,
+                       progress: bool = False) -> TrueRollouts | None:
     """Fill ``report.ground_truth`` and ``report.adversarial`` (``verifier.ground_truth.evaluate``: the
     real env's dynamics from ``starts`` starts in S0, and the bound's coverage on those episodes)."""
     from verifier import ground_truth
@@ -165,7 +165,7 @@ def check_ground_truth(run: Run, report: SafetyReport, policy: Any, bound: Any =
     env = run.env.unwrapped
     return ground_truth.evaluate(report, env.geometry, policy, run.model, env.true_step, starts=starts,
                                  rng=np.random.default_rng(seed), adversarial_sequences=adversarial_sequences,
-                                 process_actions=env.process_actions, error_bound=bound)
+                                 process_actions=env.process_actions, error_bound=bound, progress=progress)
 
 
 def report_folder_name(policy_path: Path, report: SafetyReport, bound_kind: str, grid: int | str | None,
@@ -205,7 +205,8 @@ def verify_run(
                                device=device, dtype=dtype)
         truth = None
         if gt_starts > 0:
-            truth = check_ground_truth(loaded, report, policy, bound, starts=gt_starts, seed=seed)
+            truth = check_ground_truth(loaded, report, policy, bound, starts=gt_starts, seed=seed,
+                                       progress=progress)
         out = loaded.path / report_folder_name(policy_path, report, bound_kind, grid, bound_file, scheme)
         path = write_report_folder(out, report, loaded.geometry, truth if plots else None, plots)
     finally:

@@ -15,6 +15,7 @@ hooks:
 
 from __future__ import annotations
 
+import abc
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -130,7 +131,7 @@ def sync_time_limit(env: gym.Env) -> gym.Env:
     return env
 
 
-class NavEnv(gym.Env):
+class NavEnv(gym.Env, abc.ABC):
     """Base class of the SafeNav environments (not registered itself).
 
     Subclasses set the class attributes ``config_class``, ``action_low``, ``action_high``,
@@ -220,12 +221,14 @@ class NavEnv(gym.Env):
     def _reset_simulation(self, state: np.ndarray) -> None:
         """Prepare the simulator to start at ``state`` (default: nothing to do)."""
 
+    @abc.abstractmethod
     def _simulate(self, state: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, bool | None]:
-        raise NotImplementedError
+        """One step of the simulator from ``state`` under ``action`` (already processed): the next state
+        and whether the step made contact with an obstacle (None: let the geometry decide)."""
 
+    @abc.abstractmethod
     def true_step(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """The true dynamics, batched: ``(M, n), (M, m) -> (M, n)``, without side effects."""
-        raise NotImplementedError
 
     def process_actions(self, actions: np.ndarray) -> np.ndarray:
         """The actions as ``step`` executes them, batched: clipped into the action box (float64 copy).

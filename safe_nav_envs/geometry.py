@@ -18,7 +18,6 @@ a planar set of positions times an arc of headings, with theta treated periodica
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -28,16 +27,6 @@ def _as_points(points: np.ndarray, dim: int) -> np.ndarray:
     if p.shape[-1:] != (dim,):
         raise ValueError(f"points must have a last axis of size {dim}, got shape {p.shape}")
     return p
-
-
-@runtime_checkable
-class Shape(Protocol):
-    """A closed set with an exact signed-distance function."""
-
-    @property
-    def dim(self) -> int: ...
-
-    def signed_distance(self, points: np.ndarray) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ are not changed here.
 
 from __future__ import annotations
 
+import logging
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -41,6 +42,8 @@ from safe_nav_core.io import atomic_write
 from training.envs import EnvSpec, config_of, make_env
 from training.model_env import LearnedModelVecEnv, StartSampler, resolve_spec
 from training.policy import SB3StatePolicy
+
+log = logging.getLogger(__name__)
 
 
 def checkpoint_name(episodes: int) -> str:
@@ -190,6 +193,9 @@ def train_policy(
         success_rate_last100=float(np.mean(callback.successes[last])) if callback.successes else float("nan"),
         config=asdict(config),
     )
+    log.info("train-policy: %d episodes, %d steps in %.0f s%s; checkpoints %s", report.episodes,
+             report.timesteps, report.seconds, " (interrupted)" if interrupted else "",
+             sorted(report.checkpoints))
     return agent, report
 
 

@@ -18,6 +18,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from safe_nav_core.interfaces import DynamicsModel, StatePolicy
 from safe_nav_envs.geometry import NavGeometry
@@ -85,6 +86,7 @@ def true_rollouts(
     model: DynamicsModel | None = None,
     bound: np.ndarray | BoundMap | None = None,
     process_actions: ActionMap | None = None,
+    progress: bool = False,
 ) -> TrueRollouts:
     """Roll ``policy`` out under ``true_step`` from every start at once (see the module docstring).
 
@@ -106,7 +108,7 @@ def true_rollouts(
     res_steps = exceeding = 0
     max_ratio = 0.0
     covered = np.ones(m, dtype=bool)
-    for t in range(steps):
+    for t in tqdm(range(steps), desc="ground truth", unit="step", disable=not progress, leave=False):
         idx = np.flatnonzero(active)
         if idx.size == 0:
             break
@@ -238,6 +240,7 @@ def evaluate(
     adversarial_sequences: int = 12,
     process_actions: ActionMap | None = None,
     error_bound=None,
+    progress: bool = False,
 ) -> TrueRollouts | None:
     """Fill ``report.ground_truth`` and ``report.adversarial`` (a :class:`~verifier.verify.SafetyReport`).
 
@@ -261,7 +264,7 @@ def evaluate(
     bound_map = error_bound.at if local else None
     if true_step is not None:
         truth = true_rollouts(geometry, true_step, policy, points, steps=steps, model=model,
-                              bound=bound_map or bound, process_actions=process_actions)
+                              bound=bound_map or bound, process_actions=process_actions, progress=progress)
         gt = compare_with_claim(claimed, truth.unsafe)
         gt.update(
             verdict="unsafe" if truth.unsafe.any() else "safe",

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import copy
 import json
+import logging
 import os
 import platform
 import time
@@ -61,6 +62,8 @@ from verifier.grid import Grid
 from verifier.ground_truth import sample_starts
 from verifier.self_checks import brt_completeness, frt_containment
 from verifier.solver import GridTooLargeError, brt, estimate_memory, frt
+
+log = logging.getLogger(__name__)
 
 REPORT_VERSION = 2
 VERDICTS = ("safe", "unsafe", "inconclusive")
@@ -779,6 +782,12 @@ def _verify_once(
     timings["total"] = sum(timings.values())
     report.timings = timings
     report.versions = _versions()
+    log.info("verify %s: %s on a %s grid, S_safe %.3f of S0 (%.1f s)", geometry.name, report.verdict,
+             "x".join(map(str, report.grid_shape)), report.safe_fraction, timings["total"])
+    for stage, seconds_taken in timings.items():
+        log.debug("verify %s: %-24s %.3f s", geometry.name, stage, seconds_taken)
+    for reason in report.reasons:
+        log.debug("verify %s: reason: %s", geometry.name, reason)
     return report
 
 

@@ -14,7 +14,6 @@ from verifier._numba_compat import const_like, select
 
 NAME = "eno2"
 WIDTH = 2
-ORDER = 2
 RK_ORDER = 2
 
 

@@ -6,7 +6,6 @@ With the divided differences ``D_i = (u_i - u_{i-1}) / dx``, the left and right 
 
 NAME = "first"
 WIDTH = 1  # ghost cells per side
-ORDER = 1  # spatial order (smooth solutions)
 RK_ORDER = 1  # forward Euler
 
 

@@ -18,7 +18,6 @@ from verifier._numba_compat import const_like
 
 NAME = "weno3"
 WIDTH = 2
-ORDER = 3
 RK_ORDER = 3
 EPS = 1e-6
 

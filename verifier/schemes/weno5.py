@@ -22,7 +22,6 @@ from verifier._numba_compat import const_like
 
 NAME = "weno5"
 WIDTH = 3
-ORDER = 5
 RK_ORDER = 3
 EPS = 1e-6
 
