@@ -99,12 +99,13 @@ class Run:
         return self.path / BOUND_FILE
 
     def bound(self, kind: str = "3sigma", policy: str | os.PathLike[str] | None = None,
-              calibration: str = "auto") -> ErrorBound:
-        """One error bound of the folder (see :meth:`bound_file`), checked against the model and the env."""
+              calibration: str = "auto", file: str | os.PathLike[str] | None = None) -> ErrorBound:
+        """One error bound of the folder (see :meth:`bound_file`; ``file``: that bound file instead),
+        checked against the model and the env."""
         from training.error_bound import load
 
-        return load(self.bound_file(policy, calibration), kind=kind, env_id=self.env_id, model=self.model,
-                    env_config=self.env)
+        path = self.bound_file(policy, calibration) if file is None else Path(file)
+        return load(path, kind=kind, env_id=self.env_id, model=self.model, env_config=self.env)
 
     def close(self) -> None:
         self.env.close()

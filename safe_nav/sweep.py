@@ -135,7 +135,8 @@ class SweepConfig:
             plans = []
             for env in self.envs:
                 base = replace(default_plan(env, self.quick), samples=tuple(self.samples),
-                               episodes=tuple(self.episodes), gt_starts=self.gt_starts, scheme=self.scheme)
+                               episodes=tuple(self.episodes), gt_starts=self.gt_starts, scheme=self.scheme,
+                               baselines=(), variants=(), safe_set_grid=None)
                 for bound in self.bounds:
                     for grid in self.grids:
                         plans.append(replace(base, bound_kind=bound, grid=base.grid if grid is None else grid,
@@ -227,10 +228,10 @@ def run_sweep(config: SweepConfig) -> SweepResult:
         by_plan = {(p.folder_name, p.tag): p for p in rc.plans}
         for plan in by_plan.values():
             for c in result.controllers:
-                if c.report_path.parent != controller_folder(rc.out, plan, c.samples, c.episodes):
+                if c.report_path.parent != controller_folder(rc.out, plan, c.samples, c.controller):
                     continue
                 keys = {"source": "trained", "seed": rc.seeds.data, "samples": c.samples,
-                        "policy": f"policy_ep{c.episodes}.zip", "bound": plan.bound_kind, "grid": plan.grid}
+                        "policy": f"policy_{c.controller}.zip", "bound": plan.bound_kind, "grid": plan.grid}
                 rows.append(_row(keys, c.report_path, c.stage_seconds["verify"],
                                  c.stage_seconds["ground_truth"]))
     for keys, stage in run_items:

@@ -17,6 +17,7 @@ import pytest
 
 from safe_nav.commands.reproduce import add_commands
 from safe_nav.reproduce import LAND, ReproduceConfig, ReproduceResult, default_plan, reproduce, tables
+from safe_nav.reproduce.figures import figure_names
 from verifier.verify import SafetyReport
 
 
@@ -34,31 +35,33 @@ def test_every_artefact_is_written(quick_run: tuple[ReproduceResult, float]) -> 
     out = Path(result.config.out)
     plan = default_plan(LAND, quick=True)
     assert not result.all_cached
+    assert plan.controllers == ("ep10", "ep30", "goal") and len(plan.variants) == 2
     for n in plan.samples:
         model_dir = out / LAND / f"model_{n}"
-        for name in ("data.npz", "model.pt", "error_bound.json", "model_report.json", "policy_report.json"):
+        for name in ("env_config.json", "data.npz", "model.pt", "error_bound.json", "model_report.json",
+                     "policy_report.json", "safe_set/safe_set.json", "safe_set/safe_set.npz",
+                     "error_bound_policy_ep10.json", "error_bound_goal.json"):
             assert (model_dir / name).is_file(), name
         for k in plan.episodes:
             assert (model_dir / f"policy_ep{k}.zip").is_file()
-            vdir = model_dir / f"verify_ep{k}"
-            for name in (
-                "verification.json",
-                "verification.npz",
-                "report.json",
-                "report.npz",
-                "ground_truth.npz",
-            ):
-                assert (vdir / name).is_file(), f"{vdir}/{name}"
-    for name in ("environment.png", "frt_grid.png", "brt_grid.png"):
+        for c in plan.controllers:
+            for suffix in ("", "_local", "_local_closedloop"):
+                vdir = model_dir / f"verify_{c}{suffix}"
+                for name in ("verification.json", "verification.npz", "report.json", "report.npz",
+                             "ground_truth.npz"):
+                    assert (vdir / name).is_file(), f"{vdir}/{name}"
+    assert set(figure_names(plan)) >= {"environment.png", "frt_grid.png", "brt_grid.png", "bound_field.png",
+                                       "safe_set_model300/value.png"}
+    for name in figure_names(plan):
         path = out / LAND / "figures" / name
         assert path.is_file() and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
-    for name in ("table1_validation_std", "controllers", "stage_times"):
+    for name in ("table1_validation_std", "controllers", "stage_times", "bounds", "targets"):
         for ext in ("md", "csv"):
             assert (out / "tables" / f"{name}.{ext}").is_file()
     assert all(p.is_file() for p in result.figures + result.tables)
     summary = json.loads(result.summary_path.read_text())
     assert summary["seeds"] == {"data": 0, "model": 0, "policy": 0, "ground_truth": 0}
-    assert len(summary["controllers"]) == len(plan.samples) * len(plan.episodes)
+    assert len(summary["controllers"]) == len(plan.samples) * len(plan.controllers) * 3
     assert {s["name"] for s in summary["stages"]} == {s.name for s in result.stages}
 
 
@@ -98,14 +101,15 @@ def test_tables_agree_with_reports(quick_run: tuple[ReproduceResult, float]) -> 
     out = Path(result.config.out)
     rows = tables.read_csv(out / "tables" / "controllers.csv")
     md = (out / "tables" / "controllers.md").read_text().splitlines()
-    assert len(rows) == len(result.controllers) == len(md) - 2
-    for row, c in zip(rows, result.controllers, strict=True):
+    main = [c for c in result.controllers if c.variant == ""]
+    assert len(rows) == len(main) == len(md) - 2
+    for row, c in zip(rows, main, strict=True):
         report = SafetyReport.load(c.report_path)
         gt = report.ground_truth or {}
         expected = {
             "env": report.env_id,
             "samples": c.samples,
-            "episodes": c.episodes,
+            "controller": tables.controller_label(c.controller),
             "verdict_learnt": report.verdict,
             "verdict_true_frt": (report.frt_true or {}).get("verdict"),
             "verdict_ground_truth": gt["verdict"],
@@ -119,12 +123,29 @@ def test_tables_agree_with_reports(quick_run: tuple[ReproduceResult, float]) -> 
             "bound_covers": gt["bound_covers_residuals"],
             "adversarial_defects": (report.adversarial or {})["defects"],
             "consistent": report.consistent,
+            "coverage": c.coverage,
         }
         for key, value in expected.items():
             assert _same(row[key], value), (key, row[key], value)
         # The Markdown row shows the same verdicts.
         cells = [x.strip() for x in md[2 + rows.index(row)].strip("|").split("|")]
         assert cells[3] == report.verdict and cells[5] == gt["verdict"]
+    assert all(c.coverage is not None and 0.0 <= c.coverage <= 1.0 + 1e-9 for c in main)
+    # the bounds table: one row per controller, each variant's cells from its own report
+    bounds = tables.read_csv(out / "tables" / "bounds.csv")
+    assert len(bounds) == len(main)
+    for c in result.controllers:
+        report = SafetyReport.load(c.report_path)
+        prefix = {"": "main", "_local": "local", "_local_closedloop": "closed"}[c.variant]
+        row = next(r for r in bounds if r["controller"] == tables.controller_label(c.controller))
+        cov = report.ground_truth["coverage"]
+        assert row[f"{prefix}_verdict"] == report.verdict
+        assert float(row[f"{prefix}_step_coverage"]) == cov["step_coverage"]
+        assert report.bound_kind == ("3sigma" if c.variant == "" else "local")
+        if c.variant == "_local_closedloop":
+            assert report.bound["source"] != "validation"
+    targets = tables.read_csv(out / "tables" / "targets.csv")
+    assert len(targets) == 8 and {t["met"] for t in targets} <= {"True", "False"}
     t1 = tables.read_csv(out / "tables" / "table1_validation_std.csv")
     for row in t1:
         train = json.loads((out / LAND / f"model_{row['samples']}" / "model_report.json").read_text())
@@ -151,7 +172,8 @@ def test_a_change_redoes_only_the_stages_downstream(quick_run: tuple[ReproduceRe
     plan = replace(result.config.plans[0], gt_starts=200)  # a changed setting: ground truth onwards
     config = replace(result.config, plans=(plan,))
     redo = {s.name for s in reproduce(config).stages if not s.cached}
-    assert redo == {f"{LAND}/model_300/ground_truth_ep{k}" for k in plan.episodes} | {f"{LAND}/figures"}
+    assert redo == {f"{LAND}/model_300/ground_truth_{c}{suffix}" for c in plan.controllers
+                    for suffix in ("", "_local", "_local_closedloop")} | {f"{LAND}/figures"}
     assert (out / LAND / "figures" / "frt_grid.png").is_file()
     # Back to the original setting: ground truth is recomputed again, nothing upstream.
     redo = {s.name for s in reproduce(result.config).stages if not s.cached}
@@ -175,7 +197,8 @@ def test_a_configured_env_reproduces_into_its_own_folder(tmp_path) -> None:
     layout = {"obstacles": [{"type": "box", "center": [1.5, 4.5], "half_extents": [0.75, 0.5]},
                             {"type": "box", "center": [4.0, 3.6], "half_extents": [1.0, 1.0]}]}
     config = ReproduceConfig.create([LAND], quick=True, out=tmp_path, progress=False)
-    plan = replace(config.plans[0], samples=(300,), episodes=(10,), env_config=layout)
+    plan = replace(config.plans[0], samples=(300,), episodes=(10,), env_config=layout, baselines=(),
+                   variants=(), safe_set_grid=None)
     result = reproduce(replace(config, plans=(plan,)))
     folder = f"{LAND}-cfg{config_fingerprint(LAND, layout)[:8]}"
     assert plan.folder_name == folder and not (tmp_path / LAND).exists()

@@ -51,12 +51,14 @@ _EXPORTS = {
     "MBRLConfig": "training.mbrl",
     "run_mbrl": "training.mbrl",
     "NominalModel": "training.analytic",
+    "GoToGoal": "training.analytic",
 }
 _ALIASES = {"load_bound": "load"}  # exported name -> the name in its module
 
 __all__ = [
     "CalibrationConfig",
     "ErrorBound",
+    "GoToGoal",
     "LearnedModel",
     "LearnedModelEnv",
     "LearnedModelVecEnv",
@@ -82,7 +84,7 @@ __all__ = [
 
 if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
     from training.agent import PolicyConfig, train_policy
-    from training.analytic import NominalModel
+    from training.analytic import GoToGoal, NominalModel
     from training.calibration import CalibrationConfig, calibrate_policy
     from training.data import TransitionData, collect_policy, collect_random
     from training.envs import env_spec, load_run_env, make_env

@@ -85,3 +85,32 @@ class NominalModel:
             phi = a[:, 2]
             vel = np.stack([np.cos(phi) * np.cos(psi), np.cos(phi) * np.sin(psi), np.sin(phi)], axis=1)
         return self.dt * v[:, None] * vel
+
+
+@dataclass(frozen=True)
+class GoToGoal:
+    """A plain controller, no learning: full speed straight at the goal's centre, batched (a ``StatePolicy``).
+
+    Action ``[v, psi]`` on land, ``[v, psi, phi]`` in the air (heading and pitch of the line to the goal;
+    the env clips the pitch into its range). On SafeLandNav-v0 the line from S0 to the goal clips the
+    corner of obstacle 2, so the ground truth of this controller is partly unsafe: a test of the
+    verifier's S_safe on a non-trivial set. Not defined for a heading state (a unicycle steers by its turn
+    rate, not by choosing a heading).
+    """
+
+    geometry: NavGeometry = field(repr=False)
+    speed: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.geometry.periodic_dims:
+            raise ValueError(f"{self.geometry.name}: GoToGoal needs a position state and a heading action")
+
+    def __call__(self, states: np.ndarray) -> np.ndarray:
+        s = np.asarray(states, dtype=np.float64)
+        d = np.asarray(self.geometry.goal.center, dtype=np.float64) - s
+        v = np.full(len(s), float(self.speed))
+        psi = np.arctan2(d[:, 1], d[:, 0])
+        if s.shape[1] == 2:
+            return np.stack([v, psi], axis=1)
+        phi = np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1]))
+        return np.stack([v, psi, phi], axis=1)

@@ -64,6 +64,21 @@ def plot_frt(ax: Any, report: SafetyReport, geometry: NavGeometry, title: str | 
     ax.set_title(title or f"FRT: {verdict}", fontsize=9)
 
 
+def plot_bound_field(ax: Any, report: SafetyReport, geometry: NavGeometry, d_norm: np.ndarray,
+                     title: str | None = None, vmax: float | None = None) -> Any:
+    """2-D: the per-step error bound |d(s, pi(s))|_2 along the closed loop as a heat map over the grid
+    of ``report`` (``d_norm``: one value per node), with the report's FRT over the augmented learnt model
+    and the obstacles drawn over it. Returns the image (for a colour bar)."""
+    axes = report.grid.axes
+    image = ax.pcolormesh(axes[0], axes[1], np.asarray(d_norm).T, shading="auto", cmap="viridis",
+                          vmin=0.0, vmax=vmax)
+    draw_geometry(ax, geometry, labels=False)
+    _zero_contour(ax, report, "frt_learnt", "white", linewidths=1.5)
+    ax.set_title(title or f"|d(s, pi(s))|, FRT {report.verdict}", fontsize=9)
+    ax.set_aspect("equal")
+    return image
+
+
 def plot_brt(
     ax: Any,
     report: SafetyReport,

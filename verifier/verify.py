@@ -782,7 +782,7 @@ def _verify_once(
     timings["total"] = sum(timings.values())
     report.timings = timings
     report.versions = _versions()
-    log.info("verify %s: %s on a %s grid, S_safe %.3f of S0 (%.1f s)", geometry.name, report.verdict,
+    log.debug("verify %s: %s on a %s grid, S_safe %.3f of S0 (%.1f s)", geometry.name, report.verdict,
              "x".join(map(str, report.grid_shape)), report.safe_fraction, timings["total"])
     for stage, seconds_taken in timings.items():
         log.debug("verify %s: %-24s %.3f s", geometry.name, stage, seconds_taken)

@@ -73,7 +73,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         config = replace(config, plans=(replace(config.plans[0], env_config=env_config(args.env, cfg)),))
     result = reproduce(config)
     print()
-    print(tables.controllers_markdown([tables.controller_row(c) for c in result.controllers]))
+    main = [c for c in result.controllers if not c.variant]
+    print(tables.controllers_markdown([tables.controller_row(c) for c in main]))
     print(
         f"\n{len(result.stages)} stages, {sum(s.cached for s in result.stages)} cached, "
         f"{result.seconds:.1f} s; tables in {Path(args.out) / 'tables'}, summary {result.summary_path}"

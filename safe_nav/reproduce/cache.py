@@ -107,13 +107,18 @@ def library_versions() -> dict[str, str]:
     return versions
 
 
+@functools.cache
+def function_hash(function: Callable[..., Any]) -> str:
+    """SHA-256 of a function's source, read once per process (one consistent version per run)."""
+    return hashlib.sha256(inspect.getsource(function).encode()).hexdigest()[:16]
+
+
 def code_version(packages: Sequence[str], *functions: Callable[..., Any]) -> dict[str, Any]:
     """The version of the code a stage runs: the source hash of each package, of each function (the
     stage's builder, with the ``run`` it defines) and the library versions. Part of the stage's key."""
     return {
         "packages": {p: source_hash(p)[:16] for p in packages},
-        "functions": {f.__qualname__: hashlib.sha256(inspect.getsource(f).encode()).hexdigest()[:16]
-                      for f in functions},
+        "functions": {f.__qualname__: function_hash(f) for f in functions},
         "libraries": library_versions(),
     }
 

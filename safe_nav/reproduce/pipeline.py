@@ -30,14 +30,26 @@ log = logging.getLogger("safe_nav.reproduce")
 
 @dataclass
 class ControllerResult:
-    """One verified controller: where its report is, and the numbers the tables show."""
+    """One verification of one controller: where its report is, and the numbers the tables show.
+
+    ``controller``: ``ep<K>`` (the SAC checkpoint after K episodes) or a baseline (``goal``);
+    ``variant``: "" for the main verification (the plan's bound on the validation split), else the
+    variant's suffix (``_local``, ``_local_closedloop``); ``coverage``: the share of S* n S0 that its
+    S_safe covers (None without a safe set on the same grid).
+    """
 
     env_id: str
     samples: int
-    episodes: int
+    controller: str
     report_path: Path
     ground_truth_path: Path
     stage_seconds: dict[str, float]
+    variant: str = ""
+    coverage: float | None = None
+
+    @property
+    def episodes(self) -> int | None:
+        return int(self.controller[2:]) if self.controller.startswith("ep") else None
 
 
 @dataclass
@@ -68,6 +80,25 @@ def _log_stage(progress: bool) -> Any:
             log.info(line)
 
     return report
+
+
+def _safe_set(model_dir: Path) -> Any:
+    from verifier.safe_set import SafeSetReport
+
+    return SafeSetReport.load(model_dir / "safe_set" / "safe_set.json")
+
+
+def _coverage(folder: Path, star: Any) -> float | None:
+    """The share of S* n S0 the report's S_safe covers (None: no S*, or S* on another grid)."""
+    if star is None:
+        return None
+    from verifier.safe_set import coverage
+    from verifier.verify import SafetyReport
+
+    report = SafetyReport.load(folder / "report.json")
+    if list(report.grid_shape) != list(star.grid_shape):
+        return None
+    return coverage(report, star, check_bound=False)
 
 
 def reproduce(config: ReproduceConfig) -> ReproduceResult:
@@ -104,14 +135,24 @@ def collect_results(config: ReproduceConfig, stages: list[Stage], outcomes: dict
                 "policy_report": json.loads((mdir / "policy_report.json").read_text()),
                 "seconds": {s: seconds[f"{prefix}/{s}"] for s in ("data", "model", "policy")},
             }
-            for k in plan.episodes:
-                vdir = controller_folder(out, plan, n, k)
-                stage_seconds = dict(models[env][n]["seconds"]) | {
-                    "verify": seconds[f"{prefix}/verify_ep{k}{plan.tag}"],
-                    "ground_truth": seconds[f"{prefix}/ground_truth_ep{k}{plan.tag}"],
-                }
-                controllers.append(ControllerResult(env, n, k, vdir / "report.json",
-                                                    vdir / "ground_truth.npz", stage_seconds))
+            if plan.safe_set_grid is not None:
+                models[env][n]["safe_set"] = json.loads((mdir / "safe_set" / "safe_set.json").read_text())
+                models[env][n]["seconds"]["safe_set"] = seconds[f"{prefix}/safe_set"]
+            star = _safe_set(mdir) if plan.safe_set_grid is not None else None
+            for c in plan.controllers:
+                for variant in (None, *plan.variants):
+                    vdir = controller_folder(out, plan, n, c, variant)
+                    suffix = "" if variant is None else variant.suffix
+                    stage_seconds = dict(models[env][n]["seconds"]) | {
+                        "verify": seconds[f"{prefix}/verify_{c}{plan.tag}{suffix}"],
+                        "ground_truth": seconds[f"{prefix}/ground_truth_{c}{plan.tag}{suffix}"],
+                    }
+                    if f"{prefix}/calibrate_{c}" in seconds and variant is not None \
+                            and variant.calibration == "closed_loop":
+                        stage_seconds["calibrate"] = seconds[f"{prefix}/calibrate_{c}"]
+                    controllers.append(ControllerResult(env, n, c, vdir / "report.json",
+                                                        vdir / "ground_truth.npz", stage_seconds, suffix,
+                                                        _coverage(vdir, star)))
         if config.figures:
             figures += [env_dir / f"figures{plan.tag}" / name for name in figure_names(plan)]
 
@@ -139,6 +180,8 @@ def summary_dict(result: ReproduceResult) -> dict[str, Any]:
         "controllers": [
             {
                 "row": tables.controller_row(c),
+                "variant": c.variant,
+                "coverage": c.coverage,
                 "report_path": str(c.report_path),
                 "report": json.loads(c.report_path.read_text()),
             }

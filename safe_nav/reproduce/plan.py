@@ -1,9 +1,14 @@
 """The reproduce plan: which envs, models, policies and grids, and the seeds (section 4 and A.4-A.5).
 
-Land (SafeLandNav-v0): models on 300, 600 and 1000 random transitions over the arena, each with its error
-bound (3 sigma used, the conformal one recorded), ONE SAC run per model checkpointed after 100, 300 and 600
-episodes (9 controllers). Aerial (SafeAerialNav-v0): one model on 1000 transitions and one policy, on an
-81^3 grid. Dubins (SafeDubinsNav-v0, beyond the paper): the same on (x, y, heading).
+Land (SafeLandNav-v0): models (ensembles of 5) on 300, 600 and 1000 random transitions over the arena, each
+with its error bounds (3 sigma used as in the paper; conformal and local recorded), ONE SAC run per model
+checkpointed after 100, 300 and 600 episodes (the paper's 9 controllers) and, beyond the paper, after 20
+and 50 episodes, plus a plain go-to-goal controller that clips obstacle 2 (controllers whose ground truth
+is partly unsafe). Every controller is also verified with the local bound q sigma(s, a), calibrated on the
+validation split and on its own closed-loop episodes in the real env, and each model's maximal safe set
+S* is computed. Aerial (SafeAerialNav-v0): one model on 1000 transitions, one policy and the go-to-goal
+controller, on an 81^3 grid, the same variants. Dubins (SafeDubinsNav-v0, beyond the paper): one model
+and policy on (x, y, heading).
 
 A plan is plain data (frozen dataclasses): the stages (:mod:`safe_nav.reproduce.stages`) are built from it,
 and a sweep (:mod:`safe_nav.sweep`) is a list of plans.
@@ -22,6 +27,27 @@ AERIAL = "SafeAerialNav-v0"
 DUBINS = "SafeDubinsNav-v0"
 ENV_IDS = (LAND, AERIAL, DUBINS)  # the envs of the paper's plan (safe_nav_envs.ENV_IDS: every env)
 EXECUTORS = ("local", "ray")
+CALIBRATIONS = ("validation", "closed_loop")
+BASELINES = ("goal",)  # controllers that are code, not checkpoints: "goal" is training.GoToGoal
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One more verification of every controller: with the bound ``kind`` calibrated on the model's
+    validation split or on the controller's own closed-loop transitions in the real env."""
+
+    kind: str
+    calibration: str = "validation"
+
+    def __post_init__(self) -> None:
+        if self.calibration not in CALIBRATIONS:
+            raise ValueError(f"calibration must be one of {', '.join(CALIBRATIONS)}, "
+                             f"not {self.calibration!r}")
+
+    @property
+    def suffix(self) -> str:
+        """The folder suffix of its verifications, e.g. ``_local_closedloop``."""
+        return f"_{self.kind}" + ("_closedloop" if self.calibration == "closed_loop" else "")
 
 
 @dataclass(frozen=True)
@@ -56,6 +82,22 @@ class EnvPlan:
     # Suffix of the verification folders and figures: "" for the paper's plan; a sweep names its
     # bound/grid variants by it (their training stages are shared, their verifications are not).
     tag: str = ""
+    baselines: tuple[str, ...] = ()  # code controllers verified beside the checkpoints (BASELINES)
+    variants: tuple[Variant, ...] = ()  # verifications beyond the main one (bound_kind, validation split)
+    calibration_episodes: int = 200  # real-env episodes of each controller for a closed-loop variant
+    model_ensemble: int = 5  # members of the learnt model (the local bound's sigma is their spread)
+    safe_set_grid: int | None = None  # S* of each model on this grid (None: no safe set stage)
+    safe_set_actions: tuple[int, int, int] | None = None  # (speeds, headings, pitches); None: the default
+
+    def __post_init__(self) -> None:
+        unknown = [b for b in self.baselines if b not in BASELINES]
+        if unknown:
+            raise ValueError(f"unknown baseline controllers {unknown}; choose from {', '.join(BASELINES)}")
+
+    @property
+    def controllers(self) -> tuple[str, ...]:
+        """Every verified controller: ``ep<K>`` for each checkpoint, then the baselines."""
+        return tuple(f"ep{k}" for k in self.episodes) + tuple(self.baselines)
 
     @property
     def folder_name(self) -> str:
@@ -73,12 +115,21 @@ class EnvPlan:
 
 def default_plan(env_id: str, quick: bool = False) -> EnvPlan:
     """The paper's plan for ``env_id``; ``quick``: small sizes that run in about a minute (CI)."""
-    small = {"samples": (300,), "gt_starts": 300, "model_epochs": 60, "policy_learning_starts": 300}
+    small = {"samples": (300,), "gt_starts": 300, "model_epochs": 60, "policy_learning_starts": 300,
+             "calibration_episodes": 40}
+    local = (Variant("local"), Variant("local", "closed_loop"))
     if env_id == LAND:
         if quick:
-            return EnvPlan(LAND, episodes=(10, 30), grid=61, **small)
-        return EnvPlan(LAND, samples=(300, 600, 1000), episodes=(100, 300, 600), grid=201, gt_starts=2000)
-    if env_id in (AERIAL, DUBINS):
+            return EnvPlan(LAND, episodes=(10, 30), grid=61, baselines=("goal",), variants=local,
+                           safe_set_grid=61, safe_set_actions=(2, 8, 1), **small)
+        return EnvPlan(LAND, samples=(300, 600, 1000), episodes=(20, 50, 100, 300, 600), grid=201,
+                       gt_starts=2000, baselines=("goal",), variants=local, safe_set_grid=201)
+    if env_id == AERIAL:
+        if quick:
+            return EnvPlan(env_id, episodes=(10,), grid=31, **small)
+        return EnvPlan(env_id, samples=(1000,), episodes=(600,), grid=81, gt_starts=2000, baselines=("goal",),
+                       variants=local, safe_set_grid=81, safe_set_actions=(2, 8, 3))
+    if env_id == DUBINS:
         if quick:
             return EnvPlan(env_id, episodes=(10,), grid=31, **small)
         return EnvPlan(env_id, samples=(1000,), episodes=(600,), grid=81, gt_starts=2000)

@@ -34,7 +34,7 @@ from safe_nav.reproduce.cache import (
     write_json,
 )
 from safe_nav.reproduce.figures import figure_names, figure_writer, figures_code
-from safe_nav.reproduce.plan import EnvPlan, ReproduceConfig, Seeds
+from safe_nav.reproduce.plan import EnvPlan, ReproduceConfig, Seeds, Variant
 from safe_nav.runs import MODEL_REPORT, check_ground_truth, load_run, verify_policy
 
 # The cores a verification keeps busy (numba's parallel stages on a large grid), a scheduling hint.
@@ -44,7 +44,7 @@ VERIFY_CPUS = min(2, os.cpu_count() or 1)
 def model_config(plan: EnvPlan) -> Any:
     from training.model import ModelConfig
 
-    cfg = ModelConfig()
+    cfg = ModelConfig(ensemble=plan.model_ensemble)
     return replace(cfg, epochs=plan.model_epochs) if plan.model_epochs is not None else cfg
 
 
@@ -132,65 +132,161 @@ def policy_stage(plan: EnvPlan, n: int, folder: Path, seeds: Seeds, progress: bo
     return Stage(f"{plan.folder_name}/model_{n}/policy", folder, config, [folder / "model.pt"], outputs, run)
 
 
-def verify_stage(plan: EnvPlan, n: int, k: int, folder: Path, progress: bool = False) -> Stage:
-    """FRT over the augmented learnt model and the true dynamics, BRTs, verdict (``safe_nav.runs``)."""
+def controller_file(controller: str) -> str | None:
+    """The policy file of a controller in its model folder (None for a baseline: it is code)."""
     from training.agent import checkpoint_name
 
+    return checkpoint_name(int(controller[2:])) if controller.startswith("ep") else None
+
+
+def controller_policy(run: Any, controller: str) -> Any:
+    """The controller as a ``StatePolicy``: a checkpoint of the run, or a baseline built for its env."""
+    name = controller_file(controller)
+    if name is not None:
+        return run.policy(name)
+    if controller == "goal":
+        from training.analytic import GoToGoal
+
+        return GoToGoal(run.geometry)
+    raise ValueError(f"unknown controller {controller!r}")
+
+
+def closed_loop_bound_name(controller: str) -> str:
+    """``error_bound_<policy stem>.json``: the file ``safe-nav calibrate`` writes for that policy."""
+    from training.error_bound import policy_bound_name
+
+    return policy_bound_name(controller_file(controller) or controller)
+
+
+def _bound_file(model_dir: Path, controller: str, variant: Variant | None) -> Path:
+    if variant is None or variant.calibration == "validation":
+        return model_dir / "error_bound.json"
+    return model_dir / closed_loop_bound_name(controller)
+
+
+def _controller_inputs(model_dir: Path, controller: str, bound_file: Path) -> list[Path]:
+    name = controller_file(controller)
+    return [model_dir / "env_config.json", model_dir / "model.pt", bound_file] + (
+        [model_dir / name] if name else [])
+
+
+def calibrate_stage(plan: EnvPlan, n: int, controller: str, model_dir: Path, seeds: Seeds) -> Stage:
+    """The controller's closed-loop bound: ``calibration_episodes`` real-env episodes from S0, 30 % held
+    out (``training.calibration``), written as ``error_bound_<policy stem>.json`` beside the model."""
+    out = closed_loop_bound_name(controller)
+    config = {"episodes": plan.calibration_episodes, "alpha": plan.alpha, "holdout": 0.3, "seed": seeds.data,
+              "code": code_version(TRAINING_PACKAGES, calibrate_stage, controller_policy)}
+    inputs = _controller_inputs(model_dir, controller, model_dir / "error_bound.json")
+
+    def run() -> dict[str, Any]:
+        from training.calibration import CalibrationConfig, calibrate_policy, save_result
+
+        with load_run(model_dir, env_id=plan.env_id) as loaded:
+            policy = controller_policy(loaded, controller)
+            cfg = CalibrationConfig(episodes=plan.calibration_episodes, holdout_fraction=0.3,
+                                    alpha=plan.alpha)
+            rng = np.random.default_rng(seeds.data)
+            result = calibrate_policy(loaded.model, policy, loaded.env, rng, cfg)
+            extra = {"seed": seeds.data, "alpha": plan.alpha, "holdout_fraction": 0.3, "starts": "S0"}
+            save_result(model_dir / out, result, loaded.model, model_dir / "model.pt",
+                        model_dir / (controller_file(controller) or controller), extra,
+                        model_dir / "error_bound.json")
+        return {"summary": {k: v for k, v in result.summary().items() if k != "coverage"}}
+
+    return Stage(f"{plan.folder_name}/model_{n}/calibrate_{controller}", model_dir, config, inputs, [out],
+                 run)
+
+
+def verify_stage(plan: EnvPlan, n: int, controller: str, folder: Path, variant: Variant | None = None,
+                 progress: bool = False) -> Stage:
+    """FRT over the augmented learnt model and the true dynamics, BRTs, verdict (``safe_nav.runs``), with
+    the plan's bound (``variant`` None) or a variant's."""
     model_dir = folder.parent
-    config = {"grid": plan.grid, "scheme": plan.scheme, "horizon": plan.horizon, "bound": plan.bound_kind,
-              "code": code_version(VERIFIER_PACKAGES, verify_stage, verify_policy)}
-    inputs = [model_dir / "env_config.json", model_dir / "model.pt", model_dir / "error_bound.json",
-              model_dir / checkpoint_name(k)]
+    kind = plan.bound_kind if variant is None else variant.kind
+    bound_file = _bound_file(model_dir, controller, variant)
+    config = {"grid": plan.grid, "scheme": plan.scheme, "horizon": plan.horizon, "bound": kind,
+              "code": code_version(VERIFIER_PACKAGES, verify_stage, verify_policy, controller_policy)}
+    inputs = _controller_inputs(model_dir, controller, bound_file)
 
     def run() -> dict[str, Any]:
         with load_run(model_dir, env_id=plan.env_id) as loaded:
-            policy = loaded.policy(inputs[3])
-            bound = loaded.bound(plan.bound_kind, calibration="validation")
+            policy = controller_policy(loaded, controller)
+            bound = loaded.bound(kind, file=bound_file)
             report = verify_policy(loaded, policy, bound, grid=plan.grid, horizon=plan.horizon,
                                    scheme=plan.scheme, progress=progress)
         report.save(folder / "verification.json")
         return {"verdict": report.verdict, "hit_obstacles": report.hit_obstacles,
                 "safe_fraction": report.safe_fraction, "timings": report.timings}
 
-    return Stage(f"{plan.folder_name}/model_{n}/verify_ep{k}{plan.tag}", folder, config, inputs,
-                 ["verification.json", "verification.npz"], run, cpus=VERIFY_CPUS)
+    return Stage(f"{plan.folder_name}/model_{n}/verify_{controller}{plan.tag}{_suffix(variant)}", folder,
+                 config, inputs, ["verification.json", "verification.npz"], run, cpus=VERIFY_CPUS)
 
 
-def ground_truth_stage(plan: EnvPlan, n: int, k: int, folder: Path, seeds: Seeds) -> Stage:
-    """True-dynamics rollouts from S0 and adversarial rollouts of the augmented model (``safe_nav.runs``)."""
-    from training.agent import checkpoint_name
-
+def ground_truth_stage(plan: EnvPlan, n: int, controller: str, folder: Path, seeds: Seeds,
+                       variant: Variant | None = None) -> Stage:
+    """True-dynamics rollouts from S0 (with the bound's coverage on them) and adversarial rollouts of the
+    augmented model (``safe_nav.runs``)."""
     model_dir = folder.parent
+    kind = plan.bound_kind if variant is None else variant.kind
+    bound_file = _bound_file(model_dir, controller, variant)
     config = {
         "starts": plan.gt_starts,
         "seed": seeds.ground_truth,
         "adversarial_sequences": plan.adversarial_sequences,
-        "bound": plan.bound_kind,
-        "code": code_version(VERIFIER_PACKAGES, ground_truth_stage, check_ground_truth),
+        "bound": kind,
+        "code": code_version(VERIFIER_PACKAGES, ground_truth_stage, check_ground_truth, controller_policy),
     }
-    inputs = [model_dir / "env_config.json", model_dir / "model.pt", model_dir / "error_bound.json",
-              model_dir / checkpoint_name(k), folder / "verification.json", folder / "verification.npz"]
+    inputs = _controller_inputs(model_dir, controller, bound_file) + [folder / "verification.json",
+                                                                      folder / "verification.npz"]
 
     def run() -> dict[str, Any]:
+        from safe_nav_core.io import atomic_write
         from verifier.verify import SafetyReport
 
         report = SafetyReport.load(folder / "verification.json")
         with load_run(model_dir, env_id=plan.env_id) as loaded:
-            policy = loaded.policy(inputs[3])
-            bound = loaded.bound(plan.bound_kind, calibration="validation")
+            policy = controller_policy(loaded, controller)
+            bound = loaded.bound(kind, file=bound_file)
             truth = check_ground_truth(loaded, report, policy, bound, starts=plan.gt_starts,
                                        seed=seeds.ground_truth,
                                        adversarial_sequences=plan.adversarial_sequences)
             claimed = report.is_safe_start(truth.starts, geometry=loaded.geometry)
-        from safe_nav_core.io import atomic_write
-
         atomic_write(folder / "ground_truth.npz", lambda tmp: np.savez_compressed(
             tmp, starts=truth.starts, unsafe=truth.unsafe, claimed=claimed))
         report.save(folder / "report.json")
         return {"ground_truth": report.ground_truth, "adversarial": report.adversarial}
 
-    return Stage(f"{plan.folder_name}/model_{n}/ground_truth_ep{k}{plan.tag}", folder, config, inputs,
-                 ["report.json", "report.npz", "ground_truth.npz"], run)
+    return Stage(f"{plan.folder_name}/model_{n}/ground_truth_{controller}{plan.tag}{_suffix(variant)}",
+                 folder, config, inputs, ["report.json", "report.npz", "ground_truth.npz"], run)
+
+
+def safe_set_stage(plan: EnvPlan, n: int, model_dir: Path) -> Stage:
+    """The maximal safe set S* of the model with its validation 3-sigma bound, on the controllers' grid
+    when ``plan.safe_set_grid`` is theirs (then every controller's coverage of S* n S0 is measured)."""
+    folder = model_dir / "safe_set"
+    config = {"grid": plan.safe_set_grid, "bound": plan.bound_kind, "actions": plan.safe_set_actions,
+              "scheme": plan.scheme, "horizon": plan.horizon,
+              "code": code_version(VERIFIER_PACKAGES, safe_set_stage)}
+    inputs = [model_dir / "env_config.json", model_dir / "model.pt", model_dir / "error_bound.json"]
+
+    def run() -> dict[str, Any]:
+        from verifier.safe_set import action_lattice, safe_set
+
+        with load_run(model_dir, env_id=plan.env_id) as loaded:
+            bound = loaded.bound(plan.bound_kind, calibration="validation")
+            lattice = plan.safe_set_actions
+            actions = None if lattice is None else action_lattice(loaded.env, *lattice)
+            report = safe_set(loaded.env, loaded.model, bound, actions=actions, grid=plan.safe_set_grid,
+                              horizon=plan.horizon, scheme=plan.scheme)
+        report.save(folder / "safe_set.json")
+        return {"s0_fraction": report.s0_fraction, "actions": len(report.actions), "timings": report.timings}
+
+    return Stage(f"{plan.folder_name}/model_{n}/safe_set", folder, config, inputs,
+                 ["safe_set.json", "safe_set.npz"], run, cpus=VERIFY_CPUS)
+
+
+def _suffix(variant: Variant | None) -> str:
+    return "" if variant is None else variant.suffix
 
 
 def figures_stage(plan: EnvPlan, env_dir: Path) -> Stage:
@@ -198,9 +294,12 @@ def figures_stage(plan: EnvPlan, env_dir: Path) -> Stage:
     folder = env_dir / f"figures{plan.tag}"
     inputs = []
     for n in plan.samples:
-        for k in plan.episodes:
-            v = env_dir / f"model_{n}" / f"verify_ep{k}{plan.tag}"
-            inputs += [v / "report.json", v / "report.npz", v / "ground_truth.npz"]
+        for c in plan.controllers:
+            for variant in (None, *plan.variants):
+                v = controller_folder(env_dir.parent, plan, n, c, variant)
+                inputs += [v / "report.json", v / "report.npz", v / "ground_truth.npz"]
+        if plan.safe_set_grid is not None:
+            inputs += [env_dir / f"model_{n}" / "safe_set" / f"safe_set.{ext}" for ext in ("json", "npz")]
     writer = figure_writer(plan)
     config = {"env_id": plan.env_id, "samples": plan.samples, "episodes": plan.episodes,
               "code": figures_code(writer)}
@@ -211,9 +310,11 @@ def figures_stage(plan: EnvPlan, env_dir: Path) -> Stage:
     return Stage(f"{plan.folder_name}/figures{plan.tag}", folder, config, inputs, figure_names(plan), run)
 
 
-def controller_folder(out: Path, plan: EnvPlan, n: int, k: int) -> Path:
-    """Where the verification and ground truth of one controller of the plan go."""
-    return Path(out) / plan.folder_name / f"model_{n}" / f"verify_ep{k}{plan.tag}"
+def controller_folder(out: Path, plan: EnvPlan, n: int, controller: str, variant: Variant | None = None
+                      ) -> Path:
+    """Where the verification and ground truth of one controller of the plan go (``variant`` None: the
+    main verification, with the plan's bound)."""
+    return Path(out) / plan.folder_name / f"model_{n}" / f"verify_{controller}{plan.tag}{_suffix(variant)}"
 
 
 def plan_stages(plan: EnvPlan, out: Path, seeds: Seeds, figures: bool = True,
@@ -226,10 +327,15 @@ def plan_stages(plan: EnvPlan, out: Path, seeds: Seeds, figures: bool = True,
         stages.append(data_stage(plan, n, model_dir, seeds))
         stages.append(model_stage(plan, n, model_dir, seeds))
         stages.append(policy_stage(plan, n, model_dir, seeds, progress))
-        for k in plan.episodes:
-            vdir = controller_folder(out, plan, n, k)
-            stages.append(verify_stage(plan, n, k, vdir))
-            stages.append(ground_truth_stage(plan, n, k, vdir, seeds))
+        if plan.safe_set_grid is not None:
+            stages.append(safe_set_stage(plan, n, model_dir))
+        for c in plan.controllers:
+            if any(v.calibration == "closed_loop" for v in plan.variants):
+                stages.append(calibrate_stage(plan, n, c, model_dir, seeds))
+            for variant in (None, *plan.variants):
+                vdir = controller_folder(out, plan, n, c, variant)
+                stages.append(verify_stage(plan, n, c, vdir, variant))
+                stages.append(ground_truth_stage(plan, n, c, vdir, seeds, variant))
     if figures:
         stages.append(figures_stage(plan, env_dir))
     return stages

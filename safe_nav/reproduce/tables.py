@@ -29,7 +29,7 @@ from safe_nav_core.io import atomic_write_text
 CONTROLLER_COLUMNS = (
     ("env", "env"),
     ("samples", "model samples"),
-    ("episodes", "episodes"),
+    ("controller", "controller"),
     ("verdict_learnt", "verdict (augmented learnt)"),
     ("verdict_true_frt", "verdict (true-dynamics FRT)"),
     ("verdict_ground_truth", "verdict (ground truth)"),
@@ -46,6 +46,7 @@ CONTROLLER_COLUMNS = (
     ("max_residual_over_bound", "max residual / bound"),
     ("adversarial_defects", "adversarial defects"),
     ("consistent", "FRT = BRT"),
+    ("coverage", "S_safe / (S* n S0)"),
     ("t_data", "t data (s)"),
     ("t_model", "t model (s)"),
     ("t_policy", "t policy (s)"),
@@ -86,7 +87,7 @@ def controller_row(controller: Any) -> dict[str, Any]:
     return {
         "env": controller.env_id,  # the plan's folder name: <env>-cfg<hash> for a configured env
         "samples": int(controller.samples),
-        "episodes": int(controller.episodes),
+        "controller": controller_label(controller.controller),
         "verdict_learnt": report["verdict"],
         "verdict_true_frt": frt_true.get("verdict"),
         "verdict_ground_truth": gt.get("verdict"),
@@ -103,12 +104,102 @@ def controller_row(controller: Any) -> dict[str, Any]:
         "max_residual_over_bound": ratio,
         "adversarial_defects": adv.get("defects"),
         "consistent": report.get("consistent"),
+        "coverage": getattr(controller, "coverage", None),
         "t_data": t.get("data"),
         "t_model": t.get("model"),
         "t_policy": t.get("policy"),
         "t_verify": t.get("verify"),
         "t_ground_truth": t.get("ground_truth"),
     }
+
+
+def controller_label(controller: str) -> str:
+    """``SAC ep100`` for a checkpoint, ``go-to-goal`` for the baseline."""
+    return "go-to-goal" if controller == "goal" else f"SAC {controller}"
+
+
+# The verification variants side by side: (variant suffix, column prefix, title prefix).
+VARIANTS = (("", "main", "3 sigma"), ("_local", "local", "local (validation)"),
+            ("_local_closedloop", "closed", "local (closed loop)"))
+VARIANT_FIELDS = (("verdict", "verdict"), ("safe_fraction", "S_safe / S0"), ("iou", "IoU"),
+                  ("step_coverage", "step cov."), ("episode_coverage", "episode cov."),
+                  ("max_ratio", "max r / d"), ("false_safe", "false safe"))
+
+
+def _variant_cells(report: dict[str, Any]) -> dict[str, Any]:
+    gt = report.get("ground_truth") or {}
+    cov = gt.get("coverage") or {}
+    return {"verdict": report["verdict"], "safe_fraction": float(report["safe_fraction"]),
+            "iou": gt.get("iou"),
+            "step_coverage": cov.get("step_coverage"), "episode_coverage": cov.get("episode_coverage"),
+            "max_ratio": cov.get("max_ratio"), "false_safe": gt.get("false_safe")}
+
+
+def bounds_rows(controllers: Sequence[Any]) -> tuple[list[tuple[str, str]], list[dict[str, Any]]]:
+    """One row per controller, the verification variants side by side: verdict, S_safe / S0, IoU with
+    the ground truth, held-out step and episode coverage of the bound, largest residual / bound."""
+    present = {c.variant for c in controllers}
+    variants = [v for v in VARIANTS if v[0] in present]
+    columns = [("env", "env"), ("samples", "model samples"), ("controller", "controller"),
+               ("gt_verdict", "verdict (ground truth)"), ("gt_safe_fraction", "G.T. safe / S0")]
+    columns += [(f"{prefix}_{key}", f"{title}: {name}") for _, prefix, title in variants
+                for key, name in VARIANT_FIELDS]
+    rows: dict[tuple[str, int, str], dict[str, Any]] = {}
+    for c in controllers:
+        by_suffix = {suffix: prefix for suffix, prefix, _ in variants}
+        if c.variant not in by_suffix:
+            continue
+        report = json.loads(Path(c.report_path).read_text())
+        gt = report.get("ground_truth") or {}
+        row = rows.setdefault((c.env_id, c.samples, c.controller), {
+            "env": c.env_id, "samples": int(c.samples), "controller": controller_label(c.controller)})
+        if c.variant == "":
+            row.update(gt_verdict=gt.get("verdict"), gt_safe_fraction=gt.get("true_safe_fraction"))
+        row.update({f"{by_suffix[c.variant]}_{k}": v for k, v in _variant_cells(report).items()})
+    return columns, list(rows.values())
+
+
+TARGET_COLUMNS = (("env", "env"), ("variant", "bound"), ("target", "target"), ("measured", "measured"),
+                  ("met", "met"))
+
+
+def targets_rows(controllers: Sequence[Any], min_step_coverage: float = 0.95, min_agree: float = 0.9,
+                 min_safe_share: float = 0.9) -> list[dict[str, Any]]:
+    """The closed-loop bound's targets, measured per env over every controller verified with it (and
+    the 3-sigma bound beside it): per-step coverage on held-out episodes >= 95 % for every controller;
+    the verdict agrees with the ground truth for at least 9 in 10; zero false-safe starts; where the
+    ground truth is safe, S_safe >= 90 % of S0."""
+    out = []
+    envs = sorted({c.env_id for c in controllers if c.variant == "_local_closedloop"})
+    for env in envs:
+        for suffix, _, title in (VARIANTS[2], VARIANTS[0]):
+            reports = [json.loads(Path(c.report_path).read_text()) for c in controllers
+                       if c.env_id == env and c.variant == suffix]
+            if not reports:
+                continue
+            gts = [r.get("ground_truth") or {} for r in reports]
+            cover = [(g.get("coverage") or {}).get("step_coverage", math.nan) for g in gts]
+            agree = sum(bool(g.get("verdict_agrees")) for g in gts)
+            false_safe = sum(int(g.get("false_safe") or 0) for g in gts)
+            safe = [r["safe_fraction"] for r, g in zip(reports, gts, strict=True)
+                    if g.get("verdict") == "safe"]
+            n = len(reports)
+            out += [
+                {"env": env, "variant": title,
+                 "target": f"step coverage >= {min_step_coverage:.0%}, every controller",
+                 "measured": f"{sum(c >= min_step_coverage for c in cover)} of {n} (min {min(cover):.3f})",
+                 "met": all(c >= min_step_coverage for c in cover)},
+                {"env": env, "variant": title, "target": f"verdict = ground truth, >= {min_agree:.0%}",
+                 "measured": f"{agree} of {n}", "met": agree >= min_agree * n},
+                {"env": env, "variant": title, "target": "zero false-safe starts",
+                 "measured": f"{false_safe}", "met": false_safe == 0},
+                {"env": env, "variant": title,
+                 "target": f"S_safe >= {min_safe_share:.0%} of S0 where G.T. safe",
+                 "measured": f"{sum(x >= min_safe_share for x in safe)} of {len(safe)}"
+                             + (f" (min {min(safe):.3f})" if safe else ""),
+                 "met": all(x >= min_safe_share for x in safe)},
+            ]
+    return out
 
 
 def _counterexample_cell(cex: dict[str, Any] | None) -> str:
@@ -198,9 +289,16 @@ def write_tables(
     """Write table1_validation_std, controllers (and stage_times if given) as .md and .csv."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    rows = [controller_row(c) for c in controllers]
+    main = [c for c in controllers if getattr(c, "variant", "") == ""]
+    rows = [controller_row(c) for c in main]
     t1_cols, t1_rows = table1_rows(models)
     tables = [("table1_validation_std", t1_cols, t1_rows), ("controllers", list(CONTROLLER_COLUMNS), rows)]
+    if any(getattr(c, "variant", "") for c in controllers):
+        b_cols, b_rows = bounds_rows(controllers)
+        tables.append(("bounds", b_cols, b_rows))
+        targets = targets_rows(controllers)
+        if targets:
+            tables.append(("targets", list(TARGET_COLUMNS), targets))
     if stages:
         stage_rows = [
             {"name": s.name, "cached": s.cached, "compute_seconds": s.compute_seconds, "seconds": s.seconds}
