@@ -144,7 +144,8 @@ class SweepConfig:
             configs.append(ReproduceConfig(out=self.out / f"seed{seed}", plans=tuple(plans),
                                            seeds=Seeds(seed, seed, seed, seed), quick=self.quick,
                                            threads=self.threads, progress=False, figures=False,
-                                           executor=self.executor, address=self.address))
+                                           executor=self.executor, address=self.address,
+                                           stage_prefix=f"seed{seed}/"))
         return configs
 
     def run_stages(self) -> list[tuple[dict[str, Any], Stage]]:
@@ -215,7 +216,8 @@ def run_sweep(config: SweepConfig) -> SweepResult:
     config.out.mkdir(parents=True, exist_ok=True)
     repro = config.reproduce_configs() if config.envs else []
     stages: list[Stage] = [s for rc in repro for plan in rc.plans
-                           for s in plan_stages(plan, rc.out, rc.seeds, figures=False)]
+                           for s in plan_stages(plan, rc.out, rc.seeds, figures=False,
+                                                prefix=rc.stage_prefix)]
     run_items = config.run_stages()
     stages = merge_stages(stages + [stage for _, stage in run_items])
     executor = make_executor(config.executor, config.threads, config.progress, config.address)

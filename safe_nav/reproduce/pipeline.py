@@ -128,7 +128,7 @@ def collect_results(config: ReproduceConfig, stages: list[Stage], outcomes: dict
         env, env_dir = plan.folder_name, out / plan.folder_name
         models.setdefault(env, {})
         for n in plan.samples:
-            mdir, prefix = env_dir / f"model_{n}", f"{env}/model_{n}"
+            mdir, prefix = env_dir / f"model_{n}", f"{config.stage_prefix}{env}/model_{n}"
             models[env][n] = {
                 "model_report": json.loads((mdir / MODEL_REPORT).read_text()),
                 "error_bound": json.loads((mdir / "error_bound.json").read_text()),

@@ -154,6 +154,7 @@ class ReproduceConfig:
     figures: bool = True
     executor: str = "local"
     address: str | None = None
+    stage_prefix: str = ""  # prepended to every stage name (a sweep runs several plans in one executor)
 
     def __post_init__(self) -> None:
         if self.executor not in EXECUTORS:

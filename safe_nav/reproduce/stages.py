@@ -318,8 +318,9 @@ def controller_folder(out: Path, plan: EnvPlan, n: int, controller: str, variant
 
 
 def plan_stages(plan: EnvPlan, out: Path, seeds: Seeds, figures: bool = True,
-                progress: bool = False) -> list[Stage]:
-    """The stages of one env's plan, in an order where each stage's inputs come before it."""
+                progress: bool = False, prefix: str = "") -> list[Stage]:
+    """The stages of one env's plan, in an order where each stage's inputs come before it (their names
+    prefixed by ``prefix``)."""
     stages: list[Stage] = []
     env_dir = Path(out) / plan.folder_name
     for n in plan.samples:
@@ -338,6 +339,8 @@ def plan_stages(plan: EnvPlan, out: Path, seeds: Seeds, figures: bool = True,
                 stages.append(ground_truth_stage(plan, n, c, vdir, seeds, variant))
     if figures:
         stages.append(figures_stage(plan, env_dir))
+    for stage in stages:
+        stage.name = prefix + stage.name
     return stages
 
 
@@ -358,8 +361,8 @@ def merge_stages(stages: list[Stage]) -> list[Stage]:
 def build_stages(config: ReproduceConfig) -> list[Stage]:
     """Every stage of the plan, in an order where each stage's inputs come before it, with ``after``
     set to the stages it waits for."""
-    stages = [s for plan in config.plans
-              for s in plan_stages(plan, config.out, config.seeds, config.figures, config.progress)]
+    stages = [s for plan in config.plans for s in plan_stages(plan, config.out, config.seeds, config.figures,
+                                                                   config.progress, config.stage_prefix)]
     return merge_stages(stages)
 
 
