@@ -74,3 +74,49 @@ def test_source_hash_covers_every_kernel_source(tmp_path):
         assert kernel_source_hash(pkg) == base
     (pkg / "grid.py").write_text((pkg / "grid.py").read_text() + "\n# not a kernel source\n")
     assert kernel_source_hash(pkg) == base
+
+
+_ONLY_WHAT_IS_USED = """
+import json
+import numpy as np
+from numba.core import event
+from numba.core.dispatcher import Dispatcher
+from verifier.grid import Grid
+from verifier.solver import brt
+import verifier._numba_kernels as k
+
+compiled = []
+
+
+class _Count(event.Listener):
+    def on_start(self, ev):
+        compiled.append(ev.data["dispatcher"].py_func.__qualname__)
+
+    def on_end(self, ev):
+        pass
+
+
+event.register("numba:compile", _Count())
+g = Grid.from_bounds((-2.0, -2.0), (2.0, 2.0), (21, 21))
+brt(g, np.ones((21, 21, 2)), np.abs(g.points[..., 0]) - 0.5, 0.5, scheme="first", dtype="float32", threads=1)
+runs = {}
+for key, run in k._KERNELS.items():
+    stages = [c.cell_contents for c in run.py_func.__closure__ if isinstance(c.cell_contents, Dispatcher)]
+    runs[str(key)] = [len(run.overloads)] + [len(s.overloads) for s in stages]
+print(json.dumps({"runs": runs, "compiled": compiled}))
+"""
+
+
+def test_a_solve_compiles_only_the_kernel_it_uses(tmp_path):
+    """Issue 13: a serial float32 first-order solve compiles one time loop and its serial stage, for float32
+    only (no parallel stage, no other scheme, variant or dtype, no helper compiled on its own)."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba_cache"))
+    out = subprocess.run([sys.executable, "-c", _ONLY_WHAT_IS_USED], capture_output=True, text=True, env=env,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["runs"] == {"(0, 0, False)": [1, 1]}
+    kernels = [name for name in res["compiled"] if "_make_" in name]
+    want = ["_make_run.<locals>._run", "_make_stage.<locals>._stage_serial"]
+    assert sorted(kernels) == want, res["compiled"]
+    assert len(res["compiled"]) <= 8, res["compiled"]  # the two kernels and a few numba-internal helpers

@@ -11,7 +11,8 @@ index, the kernels are compiled again and the index is rewritten with the new st
 
 The cache lives where numba would put it: under ``NUMBA_CACHE_DIR`` when that is set, else in the
 package's ``__pycache__`` (or, when that is not writable, ``~/.cache/safenav-numba``); entries are named
-as numba names them (module.qualname-line).
+as numba names them (module.qualname-line, with the kernel key of a per-variant kernel closure after the line,
+see :func:`use_kernel_cache`).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from numba.core.caching import CompileResultCacheImpl, FunctionCache, _CacheLoca
 __all__ = ["KERNEL_SOURCES", "kernel_source_hash", "use_kernel_cache"]
 
 _PACKAGE = Path(__file__).resolve().parent
+_KEY_ATTR = "_safenav_kernel_key"
 
 # Every file whose code ends up in the compiled kernels (relative to the verifier package).
 KERNEL_SOURCES: tuple[str, ...] = (
@@ -56,6 +58,7 @@ class _KernelSourcesLocator(_CacheLocator):
         self._py_file = py_file
         self._lineno = py_func.__code__.co_firstlineno
         self._cache_path = cache_path
+        self._key = getattr(py_func, _KEY_ATTR, "")
 
     def get_cache_path(self) -> str:
         return self._cache_path
@@ -64,7 +67,8 @@ class _KernelSourcesLocator(_CacheLocator):
         return kernel_source_hash()
 
     def get_disambiguator(self) -> str:
-        return str(self._lineno)
+        # the kernel key tells apart the closures made from one definition (one file each)
+        return f"{self._lineno}-{self._key}" if self._key else str(self._lineno)
 
     @classmethod
     def from_function(cls, py_func, py_file):
@@ -93,9 +97,26 @@ class _KernelCacheImpl(CompileResultCacheImpl):
 class _KernelFunctionCache(FunctionCache):
     _impl_class = _KernelCacheImpl
 
+    def _index_key(self, sig, codegen):
+        """numba's key (signature, target, bytecode hash) with the kernel key in place of the hash of the
+        closure's cell contents: the cells of a kernel closure are the dispatchers of its inlined helpers
+        (whose pickles carry a per-process id, so numba's own key would never match again), and they are
+        fixed by the kernel key and the kernel sources (the source stamp)."""
+        key = getattr(self._py_func, _KEY_ATTR, None)
+        if key is None:
+            return super()._index_key(sig, codegen)
+        digest = hashlib.sha256(self._py_func.__code__.co_code).hexdigest()
+        return (sig, codegen.magic_tuple(), (digest, hashlib.sha256(key.encode()).hexdigest()))
 
-def use_kernel_cache(dispatcher):
-    """Give a numba dispatcher (compiled with ``cache=False``) the kernel-sources cache; returns it."""
+
+def use_kernel_cache(dispatcher, key: str | None = None):
+    """Give a numba dispatcher (compiled with ``cache=False``) the kernel-sources cache; returns it.
+
+    ``key``: for a dispatcher made from a closure (one per kernel variant), a name that determines the
+    closure's contents given the kernel sources; it goes into the cache file name and the index key.
+    """
+    if key is not None:
+        setattr(dispatcher.py_func, _KEY_ATTR, key)
     try:
         dispatcher._cache = _KernelFunctionCache(dispatcher.py_func)
     except RuntimeError:  # no usable cache directory: stay uncached

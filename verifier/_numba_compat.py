@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 from numba.core import types
-from numba.extending import overload
+from numba.core.imputils import lower_builtin
+from numba.extending import overload, type_callable
 
 __all__ = ["const_like", "select"]
 
@@ -35,16 +36,23 @@ def select(cond, a, b):
     return np.where(cond, a, b)
 
 
-@overload(const_like, inline="always")
-def _const_like_numba(x, c):
-    if isinstance(x, types.Float):
-        ty = x
+# const_like is typed and lowered directly (low-level extension API), not as an inlined @overload: an
+# inline overload compiles its implementation on its own and inlines a copy of it at every call site (24 in
+# the weno5 stencil), which made up a good part of the first compile. The code emitted is the same cast
+# numba emits for ``type(x)(c)``.
+@type_callable(const_like)
+def _const_like_typer(context):
+    def typer(x, c):
+        if isinstance(x, types.Float) and isinstance(c, (types.Number, types.Boolean)):
+            return x
+        return None
 
-        def impl(x, c):
-            return ty(c)
+    return typer
 
-        return impl
-    return None
+
+@lower_builtin(const_like, types.Float, types.Any)
+def _const_like_lower(context, builder, sig, args):
+    return context.cast(builder, args[1], sig.args[1], sig.return_type)
 
 
 @overload(select)

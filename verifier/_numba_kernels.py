@@ -22,22 +22,30 @@ runs along a row, so all memory access is unit-stride (vectorised) whatever the 
   Inf, ``chk[row, 1]`` is the first such column).
 
 Ghost values follow ``verifier.boundary.ghost_value`` (extrapolate away from zero). Box and ball share one
-code path (box: dball = 0; ball: dbox = 0). The scheme is a compile-time constant (a numba literal), so each
-scheme is its own specialised, cached machine code. fastmath is on except for the no-NaN/no-Inf
-assumptions, which the finiteness check needs, and re-association (see ``_FASTMATH``);
+code path (box: dball = 0; ball: dbox = 0). The scheme is a compile-time constant (the helpers of each
+scheme are chosen in Python and inlined), so each scheme is its own specialised, cached machine code.
+fastmath is on except for the no-NaN/no-Inf assumptions, which the finiteness check needs, and
+re-association (see ``_FASTMATH``);
 error_model="numpy" removes Python's division-by-zero test, which would otherwise keep LLVM from
 vectorising the stencil loop. The time loop itself (:func:`_run`) is compiled too: no Python runs between
 stages within a segment of steps, and nothing is allocated inside it.
 
-Variants (a numba literal, see ``VARIANTS``): one field with a constant box or ball ("const"), one field
+Variants (see ``VARIANTS``): one field with a constant box or ball ("const"), one field
 with a per-node box ("node"), and a stack of K candidate fields with the control maximising ("max") or
 minimising ("min") p_bar . F_k (verifier.hamiltonian). On a periodic axis the ghost values are the nodes
 from the other end of the axis.
 
-Compilation is lazy: a solve compiles (or loads from the on-disk cache) only the :func:`_run` for its
-(scheme, dtype, parallel, variant). The cache (``verifier._numba_cache``) is invalidated when any kernel
-source file changes (this file, the schemes, boundary.py, hamiltonian.py, _numba_compat.py), not only
-this one as numba's own cache=True would.
+Compilation is lazy and compiles only what a solve uses (issue 13): each (scheme, variant, serial or
+parallel) has its own time loop, made on first use by :func:`kernel` from closures over the helpers it
+inlines (``_make_run`` -> ``_make_stage`` -> ``_make_rows`` -> ``_make_axis_terms`` / ``_make_pair``), and
+compiled (or loaded from the on-disk cache) on its first call for that call's dtype only, with only its
+own stage kernel. The choices are made in Python rather than by numba literals and ``@overload(inline=
+"always")`` dispatch, which compiled every inlined implementation on its own (lowering included) before
+inlining a copy of it; with plain ``njit(inline="always")`` helpers and the variant a closure constant
+(its branches are constant-folded) the first compile of a kernel takes about a third of the time, with
+bitwise the same results. The cache (``verifier._numba_cache``) is invalidated when
+any kernel source file changes (this file, the schemes, boundary.py, hamiltonian.py, _numba_compat.py),
+not only this one as numba's own cache=True would.
 """
 
 from __future__ import annotations
@@ -45,17 +53,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import literally, njit, prange
-from numba.core import types
-from numba.extending import overload
-from numba.np import numpy_support
+from numba import njit, prange
 
 from verifier._numba_cache import use_kernel_cache
 from verifier.boundary import ghost_value
 from verifier.hamiltonian import lf_axis_terms, lf_dissipation
 from verifier.schemes import SCHEME_IDS, SCHEMES
 
-__all__ = ["run_steps", "stage_arrays", "scratch_arrays", "problem_tuple", "VARIANTS"]
+__all__ = ["run_steps", "kernel", "stage_arrays", "scratch_arrays", "problem_tuple", "VARIANTS"]
 
 # No "reassoc": re-association is the one fast-math licence that LLVM applies differently in the serial
 # and the parallel (and in vectorised and scalar) loops of the same source, so without it both paths give
@@ -72,31 +77,24 @@ _lf = njit(inline="always", **_JIT)(lf_axis_terms)
 _lfd = njit(inline="always", **_JIT)(lf_dissipation)
 _ONE_SIDED = {SCHEME_IDS[name]: njit(inline="always", **_JIT)(m.one_sided) for name, m in SCHEMES.items()}
 _WIDTH = {SCHEME_IDS[name]: m.WIDTH for name, m in SCHEMES.items()}
+SCHEME_NAMES = {i: name for name, i in SCHEME_IDS.items()}
 
 
-def _pair(scheme, src, b, ks, inv_dx):
-    """(p-, p+) from the stencil values src[b + k * ks], k = 0..2W (compiled only; see the overload)."""
-    raise NotImplementedError
-
-
-@overload(_pair, prefer_literal=True, inline="always")
-def _pair_numba(scheme, src, b, ks, inv_dx):
-    if not isinstance(scheme, types.IntegerLiteral):
-        return None
-    sid = scheme.literal_value
+def _make_pair(sid: int):
+    """(p-, p+) from the stencil values src[b + k * ks], k = 0..2W, for scheme ``sid`` (an inlined helper)."""
     f = _ONE_SIDED[sid]
     w = _WIDTH[sid]
     # d_k = (v_k - v_{k-1}) / dx are D_{i-W+1} .. D_{i+W}; p- from the first 2W-1, p+ from the last, mirrored.
     if w == 1:
 
-        def impl(scheme, src, b, ks, inv_dx):
+        def pair(src, b, ks, inv_dx):
             b1 = b + ks
             v0, v1, v2 = src[b], src[b1], src[b1 + ks]
             return f((v1 - v0) * inv_dx), f((v2 - v1) * inv_dx)
 
     elif w == 2:
 
-        def impl(scheme, src, b, ks, inv_dx):
+        def pair(src, b, ks, inv_dx):
             b1 = b + ks
             b2 = b1 + ks
             b3 = b2 + ks
@@ -109,7 +107,7 @@ def _pair_numba(scheme, src, b, ks, inv_dx):
 
     else:
 
-        def impl(scheme, src, b, ks, inv_dx):
+        def pair(src, b, ks, inv_dx):
             b1 = b + ks
             b2 = b1 + ks
             b3 = b2 + ks
@@ -125,67 +123,52 @@ def _pair_numba(scheme, src, b, ks, inv_dx):
             d6 = (v6 - v5) * inv_dx
             return f(d1, d2, d3, d4, d5), f(d6, d5, d4, d3, d2)
 
-    return impl
+    return njit(inline="always", **_JIT)(pair)
 
 
-# Hamiltonian variants (a numba literal, each its own machine code; see verifier.hamiltonian):
+# Hamiltonian variants (each its own machine code; see verifier.hamiltonian):
 #   0 "const": one field, a constant box (db) or ball;  1 "node": one field, a per-node box (dnode);
 #   2 "max" / 3 "min": a stack of K fields, the control maximising / minimising p_bar . F_k.
 VARIANTS = {"const": 0, "node": 1, "max": 2, "min": 3}
+_VARIANT_NAMES = {i: name for name, i in VARIANTS.items()}
 
 
-def _half_widths(variant, ae, db, dnode, i):
-    """(alpha extra, half-width in H) at flat node-axis index i: (ae, db) or (dnode[i], dnode[i])."""
-    raise NotImplementedError
+def _make_half_widths(variant: int):
+    """(alpha extra, half-width in H) at flat node-axis index i: (ae, db) or, "node", (dnode[i], dnode[i])."""
+    if variant == 1:
 
-
-@overload(_half_widths, prefer_literal=True, inline="always")
-def _half_widths_numba(variant, ae, db, dnode, i):
-    if not isinstance(variant, types.IntegerLiteral):
-        return None
-    if variant.literal_value == 1:
-
-        def impl(variant, ae, db, dnode, i):
+        def half_widths(ae, db, dnode, i):
             d = dnode[i]
             return d, d
 
     else:
 
-        def impl(variant, ae, db, dnode, i):
+        def half_widths(ae, db, dnode, i):
             return ae, db
 
-    return impl
+    return njit(inline="always", **_JIT)(half_widths)
 
 
-def _axis_terms(variant, src, b0, ks, L, acc, acc2, pb, field, fidx, inv_dx, ae, db, dnode, alpha, hd,
-                scheme):
-    """One axis's LF terms over a row's columns j (compiled only; see the overload).
+def _make_axis_terms(variant: int, pair):
+    """One axis's LF terms over a row's columns j (an inlined helper).
 
     The stencil values of column j are src[b0 + j + k ks], k = 0..2W; fidx is the flat offset of the row's
     first node in a per-axis array (axis d: d * size + r0).
     """
-    raise NotImplementedError
+    if variant <= 1:
+        half_widths = _make_half_widths(variant)
 
-
-@overload(_axis_terms, prefer_literal=True, inline="always")
-def _axis_terms_numba(variant, src, b0, ks, L, acc, acc2, pb, field, fidx, inv_dx, ae, db, dnode, alpha, hd,
-                      scheme):
-    if not isinstance(variant, types.IntegerLiteral):
-        return None
-    kind = variant.literal_value
-    if kind <= 1:
         # acc += F p_bar + alpha (p+ - p-)/2 - d |p_bar|, alpha = |F| + a;  acc2 += p_bar^2, with the
         # constant (a, d) = (ae, db) ("const") or the node's own half-width a = d = delta(s) ("node").
-        def impl(variant, src, b0, ks, L, acc, acc2, pb, field, fidx, inv_dx, ae, db, dnode, alpha, hd,
-                 scheme):
+        def axis_terms(src, b0, ks, L, acc, acc2, pb, field, fidx, inv_dx, ae, db, dnode, alpha, hd):
             # Unsigned indices: numba then skips the negative-index wraparound select, which would block
             # vectorisation of this loop.
             bu = np.uint64(b0)
             ku = np.uint64(ks)
             for j in range(L):
-                pm, pp = _pair(scheme, src, bu + np.uint64(j), ku, inv_dx)
+                pm, pp = pair(src, bu + np.uint64(j), ku, inv_dx)
                 f = field[fidx + j]
-                a, d = _half_widths(variant, ae, db, dnode, fidx + j)
+                a, d = half_widths(ae, db, dnode, fidx + j)
                 lin, pbar = _lf(f, abs(f) + a, pm, pp)
                 acc[j] += lin - d * abs(pbar)
                 acc2[j] += pbar * pbar
@@ -193,19 +176,18 @@ def _axis_terms_numba(variant, src, b0, ks, L, acc, acc2, pb, field, fidx, inv_d
     else:
         # Control stack: acc += alpha(s) (p+ - p-)/2 - hd(s) |p_bar| with alpha = max_k |F_k| + delta(s) and
         # hd = +delta(s) ("max") or -delta(s) ("min"); p_bar kept in pb for the p_bar . F_k terms.
-        def impl(variant, src, b0, ks, L, acc, acc2, pb, field, fidx, inv_dx, ae, db, dnode, alpha, hd,
-                 scheme):
+        def axis_terms(src, b0, ks, L, acc, acc2, pb, field, fidx, inv_dx, ae, db, dnode, alpha, hd):
             bu = np.uint64(b0)
             ku = np.uint64(ks)
             for j in range(L):
-                pm, pp = _pair(scheme, src, bu + np.uint64(j), ku, inv_dx)
+                pm, pp = pair(src, bu + np.uint64(j), ku, inv_dx)
                 diss, pbar = _lfd(alpha[fidx + j], pm, pp)
                 acc[j] += diss - hd[fidx + j] * abs(pbar)
                 pb[j] = pbar
             # (p_bar^2 is added by the caller: one more stored array here would exceed the number of
             # run-time alias checks LLVM's vectoriser accepts, and this loop would stay scalar)
 
-    return impl
+    return njit(inline="always", **_JIT)(axis_terms)
 
 
 @njit(inline="always", **_JIT)
@@ -231,180 +213,170 @@ def _gather_rows(u, r0, S, i, N, L, W, vb, per):
                 vb[o + j] = _ghost(u[b0 + j], u[b0 - S + j], e - (N - 1))
 
 
-@njit(inline="always", **_JIT)
-def _rows(m_lo, m_hi, u, base, out, prob, dt, ca, cb, chk, vb, P, acc, acc2, pb, acck, W, scheme, variant):
-    """One RK stage on the rows m_lo..m_hi-1 (see the module docstring)."""
-    field, dims, strides, inv_dx, ae, db, dball, periodic, dnode, alpha, hd, nf = prob
-    n = dims.shape[0]
-    L = dims[n - 1]
-    size = u.shape[0]
-    zero = u.dtype.type(0.0)
-    big = u.dtype.type(np.finfo(u.dtype).max)
-    for m in range(m_lo, m_hi):
-        r0 = m * L
-        for j in range(L):
-            acc[j] = zero
-            acc2[j] = zero
-        if variant >= 2:
-            for j in range(nf * L):
-                acck[j] = zero
-        for d in range(n):
-            if d == n - 1:
-                # Last (contiguous) axis: padded copy of the row, stencil values P[j .. j + 2W].
-                for j in range(L):
-                    P[W + j] = u[r0 + j]
-                if periodic[d] != 0:
-                    for g in range(1, W + 1):
-                        P[W - g] = u[r0 + L - g]
-                        P[W + L - 1 + g] = u[r0 + g - 1]
-                else:
-                    for g in range(1, W + 1):
-                        P[W - g] = _ghost(u[r0], u[r0 + 1], g)
-                        P[W + L - 1 + g] = _ghost(u[r0 + L - 1], u[r0 + L - 2], g)
-                src, b0, ks = P, 0, 1
-            else:
-                # Other axes: the neighbour rows at stride S, read in place for interior rows.
-                S = strides[d]
-                N = dims[d]
-                i = (r0 // S) % N
-                if i >= W and i < N - W:
-                    src, b0, ks = u, r0 - W * S, S
-                else:
-                    _gather_rows(u, r0, S, i, N, L, W, vb, periodic[d])
-                    src, b0, ks = vb, 0, L
-            _axis_terms(variant, src, b0, ks, L, acc, acc2, pb, field, d * size + r0, inv_dx[d], ae[d], db[d],
-                        dnode, alpha, hd, scheme)
-            if variant >= 2:
-                # |p_bar|^2, and p_bar_d F_k,d for every candidate k (field k, axis d at (k n + d) size).
-                for j in range(L):
-                    acc2[j] += pb[j] * pb[j]
-                for k in range(nf):
-                    fk = (k * n + d) * size + r0
-                    ok = k * L
-                    for j in range(L):
-                        acck[ok + j] += field[fk + j] * pb[j]
-        if variant >= 2:
-            # H = max_k (min_k) p_bar . F_k + the disturbance and dissipation terms already in acc.
+def _make_rows(sid: int, variant: int):
+    """One RK stage on the rows m_lo..m_hi-1 for scheme ``sid`` and ``variant`` (see the module docstring;
+    an inlined helper). ``variant`` is a constant of the closure: numba prunes the other variants' branches
+    before typing."""
+    axis_terms = _make_axis_terms(variant, _make_pair(sid))
+
+    def rows(m_lo, m_hi, u, base, out, prob, dt, ca, cb, chk, vb, P, acc, acc2, pb, acck, W):
+        field, dims, strides, inv_dx, ae, db, dball, periodic, dnode, alpha, hd, nf = prob
+        n = dims.shape[0]
+        L = dims[n - 1]
+        size = u.shape[0]
+        zero = u.dtype.type(0.0)
+        big = u.dtype.type(np.finfo(u.dtype).max)
+        for m in range(m_lo, m_hi):
+            r0 = m * L
             for j in range(L):
-                best = acck[j]
-                for k in range(1, nf):
-                    x = acck[k * L + j]
-                    if variant == 3:
-                        best = x if x < best else best
+                acc[j] = zero
+                acc2[j] = zero
+            if variant >= 2:
+                for j in range(nf * L):
+                    acck[j] = zero
+            for d in range(n):
+                if d == n - 1:
+                    # Last (contiguous) axis: padded copy of the row, stencil values P[j .. j + 2W].
+                    for j in range(L):
+                        P[W + j] = u[r0 + j]
+                    if periodic[d] != 0:
+                        for g in range(1, W + 1):
+                            P[W - g] = u[r0 + L - g]
+                            P[W + L - 1 + g] = u[r0 + g - 1]
                     else:
-                        best = x if x > best else best
-                acc[j] += best
-        # min{0, .}, the RK combination, the finiteness check.
-        bad = 0
-        for j in range(L):
-            r = acc[j] - dball * math.sqrt(acc2[j])
-            v = ca * base[r0 + j] + cb * (u[r0 + j] + dt * (r if r < zero else zero))
-            out[r0 + j] = v
-            # |x| <= max finite is False for NaN and +-Inf (kept: fastmath here does not assume nnan/ninf)
-            bad += 0 if (abs(r) <= big and abs(v) <= big) else 1
-        if bad > 0:  # rare path; counts add up over the stages of a step (the caller stops on any)
-            chk[m, 0] += bad
+                        for g in range(1, W + 1):
+                            P[W - g] = _ghost(u[r0], u[r0 + 1], g)
+                            P[W + L - 1 + g] = _ghost(u[r0 + L - 1], u[r0 + L - 2], g)
+                    src, b0, ks = P, 0, 1
+                else:
+                    # Other axes: the neighbour rows at stride S, read in place for interior rows.
+                    S = strides[d]
+                    N = dims[d]
+                    i = (r0 // S) % N
+                    if i >= W and i < N - W:
+                        src, b0, ks = u, r0 - W * S, S
+                    else:
+                        _gather_rows(u, r0, S, i, N, L, W, vb, periodic[d])
+                        src, b0, ks = vb, 0, L
+                axis_terms(src, b0, ks, L, acc, acc2, pb, field, d * size + r0, inv_dx[d], ae[d], db[d],
+                           dnode, alpha, hd)
+                if variant >= 2:
+                    # |p_bar|^2, and p_bar_d F_k,d for every candidate k (field k, axis d at (k n + d) size).
+                    for j in range(L):
+                        acc2[j] += pb[j] * pb[j]
+                    for k in range(nf):
+                        fk = (k * n + d) * size + r0
+                        ok = k * L
+                        for j in range(L):
+                            acck[ok + j] += field[fk + j] * pb[j]
+            if variant >= 2:
+                # H = max_k (min_k) p_bar . F_k + the disturbance and dissipation terms already in acc.
+                for j in range(L):
+                    best = acck[j]
+                    for k in range(1, nf):
+                        x = acck[k * L + j]
+                        if variant == 3:
+                            best = x if x < best else best
+                        else:
+                            best = x if x > best else best
+                    acc[j] += best
+            # min{0, .}, the RK combination, the finiteness check.
+            bad = 0
             for j in range(L):
                 r = acc[j] - dball * math.sqrt(acc2[j])
-                if not (abs(r) <= big and abs(out[r0 + j]) <= big):
-                    chk[m, 1] = j
+                v = ca * base[r0 + j] + cb * (u[r0 + j] + dt * (r if r < zero else zero))
+                out[r0 + j] = v
+                # |x| <= max finite is False for NaN and +-Inf (kept: fastmath here does not assume nnan/ninf)
+                bad += 0 if (abs(r) <= big and abs(v) <= big) else 1
+            if bad > 0:  # rare path; counts add up over the stages of a step (the caller stops on any)
+                chk[m, 0] += bad
+                for j in range(L):
+                    r = acc[j] - dball * math.sqrt(acc2[j])
+                    if not (abs(r) <= big and abs(out[r0 + j]) <= big):
+                        chk[m, 1] = j
+                        break
+
+    return njit(inline="always", **_JIT)(rows)
+
+
+def _make_stage(sid: int, variant: int, parallel: bool, key: str):
+    """One RK stage (a dispatcher of its own, cached): the rows split into as many chunks as scratch rows,
+    run in parallel, or all rows in this thread."""
+    rows = _make_rows(sid, variant)
+    if parallel:
+
+        def _stage_parallel(u, base, out, prob, dt, ca, cb, chk, scratch, W):
+            dims = prob[1]
+            vb, P, acc, acc2, pb, acck = scratch
+            L = dims[dims.shape[0] - 1]
+            nrows = u.shape[0] // L
+            nchunks = P.shape[0]
+            per = (nrows + nchunks - 1) // nchunks
+            for c in prange(nchunks):
+                lo = c * per
+                hi = min(nrows, lo + per)
+                rows(lo, hi, u, base, out, prob, dt, ca, cb, chk, vb[c], P[c], acc[c], acc2[c], pb[c],
+                     acck[c], W)
+
+        return use_kernel_cache(njit(parallel=True, **_JIT)(_stage_parallel), key)
+
+    def _stage_serial(u, base, out, prob, dt, ca, cb, chk, scratch, W):
+        dims = prob[1]
+        vb, P, acc, acc2, pb, acck = scratch
+        L = dims[dims.shape[0] - 1]
+        rows(0, u.shape[0] // L, u, base, out, prob, dt, ca, cb, chk, vb[0], P[0], acc[0], acc2[0], pb[0],
+             acck[0], W)
+
+    return use_kernel_cache(njit(**_JIT)(_stage_serial), key)
+
+
+def _make_run(sid: int, variant: int, parallel: bool):
+    """The time loop for one (scheme, variant, parallel): a dispatcher of its own, cached on disk (its
+    stage kernel is a constant of the closure, compiled into it)."""
+    key = f"{SCHEME_NAMES[sid]}-{_VARIANT_NAMES[variant]}-{'parallel' if parallel else 'serial'}"
+    stage = _make_stage(sid, variant, parallel, key)
+
+    def _run(v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, W):
+        """Steps k0..k1-1 of the schedule ``times``; returns (v, u1, u2, failed step or -1).
+
+        Shu-Osher stages U_k = a V + b (U_{k-1} + dt L(U_{k-1})): order 1 (0, 1); order 2 (0, 1), (1/2, 1/2);
+        order 3 (0, 1), (3/4, 1/4), (1/3, 2/3). The output of a stage never aliases its input or its base.
+        After step k, ``saved[save_flag[k+1] - 1] = V`` when save_flag[k+1] > 0.
+        """
+        tp = v.dtype.type
+        one, zero = tp(1.0), tp(0.0)
+        for k in range(k0, k1):
+            h = tp(times[k + 1] - times[k])
+            if order == 1:
+                stage(v, v, u1, prob, h, zero, one, chk, scratch, W)
+                v, u1 = u1, v
+            elif order == 2:
+                stage(v, v, u1, prob, h, zero, one, chk, scratch, W)
+                stage(u1, v, u2, prob, h, tp(0.5), tp(0.5), chk, scratch, W)
+                v, u2 = u2, v
+            else:
+                stage(v, v, u1, prob, h, zero, one, chk, scratch, W)
+                stage(u1, v, u2, prob, h, tp(0.75), tp(0.25), chk, scratch, W)
+                third, two_thirds = tp(1.0 / 3.0), tp(2.0 / 3.0)
+                stage(u2, v, u1, prob, h, third, two_thirds, chk, scratch, W)
+                v, u1 = u1, v
+            failed = False
+            for m in range(chk.shape[0]):
+                if chk[m, 0] != 0:
+                    failed = True
                     break
+            if failed:
+                return v, u1, u2, k
+            s = save_flag[k + 1]
+            if s > 0:
+                # an element loop, not saved[s - 1, :] = v: a slice assignment compiles numba's shape-mismatch
+                # error message (string formatting), about 2 s of the first compile
+                row = saved[s - 1]
+                for j in range(v.shape[0]):
+                    row[j] = v[j]
+        return v, u1, u2, -1
 
-
-@use_kernel_cache
-@njit(parallel=True, **_JIT)
-def _stage_parallel(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme, variant):
-    """One stage, the rows split into as many chunks as scratch rows, run in parallel."""
-    literally(scheme)
-    literally(variant)
-    dims = prob[1]
-    vb, P, acc, acc2, pb, acck = scratch
-    L = dims[dims.shape[0] - 1]
-    rows = u.shape[0] // L
-    nchunks = P.shape[0]
-    per = (rows + nchunks - 1) // nchunks
-    for c in prange(nchunks):
-        lo = c * per
-        hi = min(rows, lo + per)
-        _rows(lo, hi, u, base, out, prob, dt, ca, cb, chk, vb[c], P[c], acc[c], acc2[c], pb[c], acck[c], W,
-              scheme, variant)
-
-
-@use_kernel_cache
-@njit(**_JIT)
-def _stage_serial(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme, variant):
-    """One stage, all rows in this thread."""
-    literally(scheme)
-    literally(variant)
-    dims = prob[1]
-    vb, P, acc, acc2, pb, acck = scratch
-    L = dims[dims.shape[0] - 1]
-    _rows(0, u.shape[0] // L, u, base, out, prob, dt, ca, cb, chk, vb[0], P[0], acc[0], acc2[0], pb[0],
-          acck[0], W, scheme, variant)
-
-
-def _stage(parallel, u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme, variant):
-    """One RK stage, in parallel or not (a compile-time choice; see the overload)."""
-    raise NotImplementedError
-
-
-@overload(_stage, prefer_literal=True, inline="always")
-def _stage_numba(parallel, u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme, variant):
-    if not isinstance(parallel, types.BooleanLiteral):
-        return None
-    if parallel.literal_value:
-
-        def impl(parallel, u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme, variant):
-            _stage_parallel(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme, variant)
-
-    else:
-
-        def impl(parallel, u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme, variant):
-            _stage_serial(u, base, out, prob, dt, ca, cb, chk, scratch, W, scheme, variant)
-
-    return impl
-
-
-@use_kernel_cache
-@njit(error_model="numpy")
-def _run(v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, W, parallel, scheme, variant):
-    """Steps k0..k1-1 of the schedule ``times``; returns (v, u1, u2, failed step or -1).
-
-    Shu-Osher stages U_k = a V + b (U_{k-1} + dt L(U_{k-1})): order 1 (0, 1); order 2 (0, 1), (1/2, 1/2);
-    order 3 (0, 1), (3/4, 1/4), (1/3, 2/3). The output of a stage never aliases its input or its base.
-    After step k, ``saved[save_flag[k+1] - 1] = V`` when save_flag[k+1] > 0.
-    """
-    literally(scheme)
-    literally(parallel)
-    literally(variant)
-    tp = v.dtype.type
-    one, zero = tp(1.0), tp(0.0)
-    for k in range(k0, k1):
-        h = tp(times[k + 1] - times[k])
-        if order == 1:
-            _stage(parallel, v, v, u1, prob, h, zero, one, chk, scratch, W, scheme, variant)
-            v, u1 = u1, v
-        elif order == 2:
-            _stage(parallel, v, v, u1, prob, h, zero, one, chk, scratch, W, scheme, variant)
-            _stage(parallel, u1, v, u2, prob, h, tp(0.5), tp(0.5), chk, scratch, W, scheme, variant)
-            v, u2 = u2, v
-        else:
-            _stage(parallel, v, v, u1, prob, h, zero, one, chk, scratch, W, scheme, variant)
-            _stage(parallel, u1, v, u2, prob, h, tp(0.75), tp(0.25), chk, scratch, W, scheme, variant)
-            third, two_thirds = tp(1.0 / 3.0), tp(2.0 / 3.0)
-            _stage(parallel, u2, v, u1, prob, h, third, two_thirds, chk, scratch, W, scheme, variant)
-            v, u1 = u1, v
-        failed = False
-        for m in range(chk.shape[0]):
-            if chk[m, 0] != 0:
-                failed = True
-                break
-        if failed:
-            return v, u1, u2, k
-        s = save_flag[k + 1]
-        if s > 0:
-            saved[s - 1, :] = v
-    return v, u1, u2, -1
+    return use_kernel_cache(njit(error_model="numpy")(_run), key)
 
 
 def stage_arrays(shape):
@@ -444,53 +416,26 @@ def problem_tuple(field, dims, strides, inv_dx, ae, db, dball, periodic, dnode, 
     return (field, dims, strides, inv_dx, ae, db, tp(dball), per, dnode, alpha, hd, np.int64(nfields))
 
 
-_ENTRY: dict = {}
+_KERNELS: dict = {}
 
 
-def _entry_point(scheme_id: int, dtype, parallel: bool, variant: int):
-    """The compiled :func:`_run` for one (scheme, dtype, parallel, variant), called directly.
+def kernel(scheme_name: str, variant: int, parallel: bool):
+    """The time-loop dispatcher for one (scheme, variant, parallel), made on first use.
 
-    The scheme, the parallel flag and the variant are numba literals; going through the dispatcher would
-    re-run its literal resolution (slow) on every call, so the specialised machine code is looked up once
-    and called directly. Only the variants a run needs are compiled (and cached on disk).
+    Nothing is compiled here: the dispatcher compiles (or loads from the on-disk cache) on its first call,
+    for the dtype of that call only, and only its own stage kernel, serial or parallel.
     """
-    key = (int(scheme_id), np.dtype(dtype).name, bool(parallel), int(variant))
-    fn = _ENTRY.get(key)
-    if fn is not None:
-        return fn
-    shape = (3, 3)
-    w = _WIDTH[key[0]]
-    dims, strides = stage_arrays(shape)
-    z = np.zeros(9, dtype=dtype)
-    vec = np.zeros(2, dtype=dtype)
-    flat = np.zeros(18, dtype=dtype)
-    per = np.zeros(2, dtype=np.int64)
-    prob = problem_tuple(flat, dims, strides, vec, vec, vec, 0.0, per, flat, flat, flat, 1)
-    scratch = scratch_arrays(shape, w, 1, dtype, 1)
-    _run(z, z.copy(), z.copy(), prob, np.array([0.0, 1.0]), 0, 0, 1, np.zeros((3, 2), dtype=np.int64),
-         np.zeros(2, dtype=np.int64), np.zeros((1, 9), dtype=dtype), scratch, w, key[2], key[0], key[3])
-    want = numpy_support.from_dtype(np.dtype(dtype))
-    for sig, cres in _run.overloads.items():
-        lit_p, lit_s, lit_v = sig[-3], sig[-2], sig[-1]
-        if (
-            isinstance(lit_s, types.IntegerLiteral)
-            and lit_s.literal_value == key[0]
-            and isinstance(lit_p, types.BooleanLiteral)
-            and lit_p.literal_value == key[2]
-            and isinstance(lit_v, types.IntegerLiteral)
-            and lit_v.literal_value == key[3]
-            and sig[0].dtype == want
-        ):
-            _ENTRY[key] = cres.entry_point
-            return cres.entry_point
-    raise RuntimeError(f"no compiled kernel for {key}")  # pragma: no cover
+    key = (SCHEME_IDS[scheme_name], int(variant), bool(parallel))
+    fn = _KERNELS.get(key)
+    if fn is None:
+        fn = _KERNELS[key] = _make_run(*key)
+    return fn
 
 
 def run_steps(scheme_name, v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, parallel,
               variant=0):
     """Advance V over steps k0..k1-1 (see :func:`_run`; ``prob`` from :func:`problem_tuple`); returns
     (v, u1, u2, failed step or -1)."""
-    sid = SCHEME_IDS[scheme_name]
-    fn = _entry_point(sid, v.dtype, parallel, variant)
+    fn = kernel(scheme_name, variant, parallel)
     return fn(v, u1, u2, prob, times, int(k0), int(k1), int(order), chk, save_flag, saved, tuple(scratch),
-              _WIDTH[sid], bool(parallel), sid, int(variant))
+              _WIDTH[SCHEME_IDS[scheme_name]])
