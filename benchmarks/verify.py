@@ -10,11 +10,13 @@ if missing, or taken from ``--run``), then, timed:
   search and the checks, the parts the three-valued verdict added;
 - ``ground_truth``: true-dynamics rollouts from 2000 starts in S0 and the adversarial rollouts.
 
-Prints one JSON line per env and stage (median and min over ``--repeats`` runs after a warm-up).
-Targets: land verification under 5 s and aerial under 60 s with the search and the self-checks
-(issue 9), ground truth under 30 s.
+Prints one JSON line per env, bound and stage (median and min over ``--repeats`` runs after a warm-up;
+with several ``--bounds`` the verifications alternate between them, so their times are measured side by
+side, and a last line gives each bound's median over the first's). Targets: land verification under 5 s
+and aerial under 60 s with the search and the self-checks (issue 9), ground truth under 30 s, and a
+per-node bound (``local``: q sigma(s, a) at every grid node) within 20 % of the constant one (issue 10).
 
-    python benchmarks/verify.py --env all [--run DIR --policy policy_ep600.zip]
+    python benchmarks/verify.py --env all [--run DIR --policy policy_ep600.zip] [--bounds 3sigma local]
 """
 
 from __future__ import annotations
@@ -38,27 +40,39 @@ def ensure_run(env_id: str, run: Path) -> Path:
     return run
 
 
-def bench_env(env_id: str, run_dir: Path, repeats: int, gt_starts: int, policy_file: str) -> list[dict]:
+def bench_env(env_id: str, run_dir: Path, repeats: int, gt_starts: int, policy_file: str,
+              kinds: list[str]) -> list[dict]:
     from safe_nav import check_ground_truth, load_run, verify_policy
 
     run = load_run(run_dir, env_id=env_id)
     policy = run.policy(policy_file)
-    bound = run.bound("3sigma", calibration="validation")
+    bounds = {kind: run.bound(kind, calibration="validation") for kind in kinds}
 
-    verify_policy(run, policy, bound, grid=21)  # warm-up: compiles the kernels
-    times, report = [], None
+    for bound in bounds.values():
+        verify_policy(run, policy, bound, grid=21)  # warm-up: compiles the kernels
+    times: dict[str, list[float]] = {kind: [] for kind in kinds}
+    reports = {}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        report = verify_policy(run, policy, bound)
-        times.append(time.perf_counter() - t0)
-    rows = [{
-        "env": env_id, "stage": "verify", "grid": report.grid_shape, "scheme": report.scheme,
-        "horizon": report.horizon, "median_s": statistics.median(times), "min_s": min(times),
-        "stages_s": {k: round(v, 3) for k, v in report.timings.items()}, "verdict": report.verdict,
-        "safe_fraction": report.safe_fraction, "reasons": report.reasons,
-        "added_s": {k: round(report.timings.get(k, 0.0), 3)
-                    for k in ("counterexample_search", "self_checks", "true_checks")},
-    }]
+        for kind, bound in bounds.items():  # alternate: the bounds see the same machine load
+            t0 = time.perf_counter()
+            reports[kind] = verify_policy(run, policy, bound)
+            times[kind].append(time.perf_counter() - t0)
+    rows = []
+    for kind, report in reports.items():
+        rows.append({
+            "env": env_id, "stage": "verify", "bound": kind, "grid": report.grid_shape,
+            "scheme": report.scheme,
+            "horizon": report.horizon, "median_s": statistics.median(times[kind]), "min_s": min(times[kind]),
+            "stages_s": {k: round(v, 3) for k, v in report.timings.items()}, "verdict": report.verdict,
+            "safe_fraction": report.safe_fraction, "reasons": report.reasons,
+            "added_s": {k: round(report.timings.get(k, 0.0), 3)
+                        for k in ("counterexample_search", "self_checks", "true_checks")},
+        })
+    if len(kinds) > 1:
+        base = statistics.median(times[kinds[0]])
+        rows.append({"env": env_id, "stage": "verify", "ratio_over_" + kinds[0]:
+                     {k: round(statistics.median(v) / base, 3) for k, v in times.items()}})
+    report = reports[kinds[0]]
     gt_times = []
     for i in range(repeats):
         t0 = time.perf_counter()
@@ -83,11 +97,13 @@ def main() -> None:
     parser.add_argument("--policy", default="policy_ep100.zip", help="policy file in the run folder")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--gt-starts", type=int, default=2000)
+    parser.add_argument("--bounds", nargs="+", default=["3sigma"],
+                        help="bound kinds to time side by side (local ones need an ensemble model)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     for env_id in ENVS if args.env == "all" else (args.env,):
         run = ensure_run(env_id, args.run or Path("runs") / "bench" / env_id)
-        for row in bench_env(env_id, run, args.repeats, args.gt_starts, args.policy):
+        for row in bench_env(env_id, run, args.repeats, args.gt_starts, args.policy, args.bounds):
             print(json.dumps(row), flush=True)
 
 
