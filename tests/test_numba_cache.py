@@ -120,3 +120,35 @@ def test_a_solve_compiles_only_the_kernel_it_uses(tmp_path):
     want = ["_make_run.<locals>._run", "_make_stage.<locals>._stage_serial"]
     assert sorted(kernels) == want, res["compiled"]
     assert len(res["compiled"]) <= 8, res["compiled"]  # the two kernels and a few numba-internal helpers
+
+
+_EDIT_WHILE_RUNNING = """
+import json, sys
+from pathlib import Path
+import numpy as np
+import verifier._numba_kernels as k  # the kernels as they are now
+from verifier.grid import Grid
+from verifier.solver import brt
+scheme = Path(sys.argv[1]) / "verifier" / "schemes" / "first.py"
+text = scheme.read_text()
+scheme.write_text(text.replace("    return v1\\n", "    return v1 * 0.5\\n"))  # edited while this runs
+g = Grid.from_bounds((-2.0,), (2.0,), (41,))
+res = brt(g, np.ones((41, 1)), np.abs(g.points[:, 0]) - 0.5, 0.5, scheme="first", dtype="float64", threads=1)
+print(json.dumps([float(x) for x in res.values]))
+"""
+
+
+def test_an_edit_while_a_process_runs_never_leaves_stale_machine_code(tmp_path):
+    """A process compiles the kernels it loaded, after their file was edited: its cache entry must carry
+    the stamp of the code it compiled, so the next process (the edited code) recompiles instead of loading
+    the old machine code under the new sources' name."""
+    _copy_package(tmp_path)
+    env = dict(os.environ, PYTHONPATH=str(tmp_path), NUMBA_CACHE_DIR=str(tmp_path / "numba_cache"))
+    out = subprocess.run([sys.executable, "-c", _EDIT_WHILE_RUNNING, str(tmp_path)], capture_output=True,
+                         text=True, env=env, cwd=tmp_path, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    old = json.loads(out.stdout.strip().splitlines()[-1])  # the unedited formula, compiled after the edit
+    edited = _solve(tmp_path)  # a fresh process: the edited formula
+    assert edited != old
+    shutil.rmtree(tmp_path / "numba_cache")
+    assert _solve(tmp_path) == edited  # what the edited code computes without any cache

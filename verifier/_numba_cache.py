@@ -51,6 +51,13 @@ def kernel_source_hash(root: Path = _PACKAGE) -> str:
     return digest.hexdigest()
 
 
+# The stamp of the kernel sources as this process loaded them, taken once at import: an entry is stamped
+# with the code it was compiled from, even when the files are edited while the process runs (a stamp read
+# from disk at compile time would label old in-memory code with the new sources' hash, and a later process
+# would load that stale machine code).
+_LOADED_SOURCE_HASH = kernel_source_hash()
+
+
 class _KernelSourcesLocator(_CacheLocator):
     """numba cache locator: numba's usual directory, the stamp of all kernel sources (see module doc)."""
 
@@ -64,7 +71,7 @@ class _KernelSourcesLocator(_CacheLocator):
         return self._cache_path
 
     def get_source_stamp(self) -> str:
-        return kernel_source_hash()
+        return _LOADED_SOURCE_HASH
 
     def get_disambiguator(self) -> str:
         # the kernel key tells apart the closures made from one definition (one file each)
