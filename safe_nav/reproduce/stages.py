@@ -335,7 +335,7 @@ def plan_stages(plan: EnvPlan, out: Path, seeds: Seeds, figures: bool = True,
                 stages.append(calibrate_stage(plan, n, c, model_dir, seeds))
             for variant in (None, *plan.variants):
                 vdir = controller_folder(out, plan, n, c, variant)
-                stages.append(verify_stage(plan, n, c, vdir, variant))
+                stages.append(verify_stage(plan, n, c, vdir, variant, progress))
                 stages.append(ground_truth_stage(plan, n, c, vdir, seeds, variant))
     if figures:
         stages.append(figures_stage(plan, env_dir))
