@@ -63,8 +63,9 @@ def test_a_verifier_edit_redoes_verification_and_ground_truth_only(copy: Path) -
     before = _keys(copy)
     _edit(copy / "verifier" / "hamiltonian.py")
     changed = _changed(before, _keys(copy))
-    assert changed == {n for n in before if "verify_ep" in n or "ground_truth_ep" in n}, changed
-    assert changed
+    verifier_stages = {n for n in before if any(k in n for k in ("verify_", "ground_truth_", "safe_set"))}
+    assert changed == verifier_stages, changed  # not data, model, policy, calibration or figures
+    assert changed and not any("calibrate_" in n for n in changed)
 
 
 def test_a_training_edit_redoes_the_training_stages_and_all_after_them(copy: Path) -> None:

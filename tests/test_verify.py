@@ -185,3 +185,41 @@ def test_everything_unsafe_towards_obstacle() -> None:
                     with_true_dynamics=False)
     assert report.verdict == "unsafe" and report.hit_obstacles == [2]
     assert report.safe_fraction == 0.0
+
+
+def test_a_float32_solve_that_overflows_is_redone_in_float64(monkeypatch) -> None:
+    """A non-finite float32 solve (an overflow at the grid's edge under a large per-node bound) is not
+    an answer: the verification is redone in float64 with the same generator state, and says so."""
+    import gymnasium as gym
+
+    import safe_nav_envs  # noqa: F401
+    from training.analytic import GoToGoal, NominalModel
+    from verifier import verify as verify_module
+    from verifier.solver import NonFiniteValueError
+
+    env = gym.make("SafeLandNav-v0")
+    model, policy = NominalModel.for_env(env), GoToGoal(env.unwrapped.geometry)
+    real = verify_module._verify_once
+    calls = []
+
+    def overflowing(*args, **kw):
+        calls.append(kw["dtype"])
+        if kw["dtype"] == "float32":
+            raise NonFiniteValueError("non-finite values (NaN/Inf) appeared during the solve at step 3")
+        return real(*args, **kw)
+
+    monkeypatch.setattr(verify_module, "_verify_once", overflowing)
+    report = verify_module.verify(env, model, policy, [0.01, 0.01], grid=41, rng=np.random.default_rng(5))
+    assert calls == ["float32", "float64"]
+    assert any("redone in float64" in note for note in report.notes)
+    direct = verify_module.verify(env, model, policy, [0.01, 0.01], grid=41, dtype="float64",
+                                  rng=np.random.default_rng(5))
+    assert report.verdict == direct.verdict and report.counterexample == direct.counterexample
+
+    def always(*args, **kw):
+        raise NonFiniteValueError("non-finite values (NaN/Inf) appeared during the solve at step 3")
+
+    monkeypatch.setattr(verify_module, "_verify_once", always)
+    with pytest.raises(NonFiniteValueError):  # float64 itself: nothing to fall back to
+        verify_module.verify(env, model, policy, [0.01, 0.01], grid=41, dtype="float64")
+    env.close()

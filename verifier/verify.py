@@ -61,7 +61,7 @@ from verifier.closed_loop import ClosedLoop, TrueStep, disturbance_from_bound, p
 from verifier.grid import Grid
 from verifier.ground_truth import sample_starts
 from verifier.self_checks import brt_completeness, frt_containment
-from verifier.solver import GridTooLargeError, brt, estimate_memory, frt
+from verifier.solver import GridTooLargeError, NonFiniteValueError, brt, estimate_memory, frt
 
 log = logging.getLogger(__name__)
 
@@ -573,7 +573,25 @@ def verify(
         if grid != "auto":
             raise ValueError(f"grid must be a Grid, a number of nodes, None or 'auto', got {grid!r}")
         return _verify_auto(env_or_geometry, model, policy, error_bound, horizon, scheme, **kw)
-    return _verify_once(env_or_geometry, model, policy, error_bound, grid, horizon, scheme, **kw)
+    return _verify_finite(env_or_geometry, model, policy, error_bound, grid, horizon, scheme, **kw)
+
+
+def _verify_finite(*args: Any, **kw: Any) -> SafetyReport:
+    """``_verify_once``; when a float32 solve becomes non-finite (a value overflowed: with a large
+    per-node disturbance the edge extrapolation can grow a positive value geometrically, see
+    ``verifier.boundary``), the whole verification is redone in float64, with the same generator state,
+    and the report says so in its notes. Any other dtype re-raises the ``NonFiniteValueError``."""
+    retry_rng = copy.deepcopy(kw.get("rng"))
+    try:
+        return _verify_once(*args, **kw)
+    except NonFiniteValueError as err:
+        if kw.get("dtype", "float32") != "float32":
+            raise
+        log.warning("verify: the float32 solve became non-finite (%s); redoing it in float64", err)
+        report = _verify_once(*args, **(kw | {"dtype": "float64", "rng": retry_rng}))
+        report.notes.append(f"the float32 solves became non-finite ({err}); the verification was redone in "
+                            "float64")
+        return report
 
 
 def _verify_auto(env_or_geometry, model, policy, error_bound, horizon, scheme, **kw) -> SafetyReport:
@@ -583,7 +601,8 @@ def _verify_auto(env_or_geometry, model, policy, error_bound, horizon, scheme, *
     for res in AUTO_RESOLUTIONS.get(geometry.dim, (DEFAULT_RESOLUTION.get(geometry.dim, 41),)):
         t0 = time.perf_counter()
         try:
-            candidate = _verify_once(env_or_geometry, model, policy, error_bound, res, horizon, scheme, **kw)
+            candidate = _verify_finite(env_or_geometry, model, policy, error_bound, res, horizon, scheme,
+                                       **kw)
         except GridTooLargeError as err:
             if report is None:
                 raise
