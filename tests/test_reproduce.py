@@ -206,3 +206,12 @@ def test_a_configured_env_reproduces_into_its_own_folder(tmp_path) -> None:
     assert report.env_id == LAND and report.fingerprints["env"]
     rows = [tables.controller_row(c) for c in result.controllers]
     assert [r["env"] for r in rows] == [folder]
+
+
+def test_the_cache_does_not_depend_on_how_the_folder_is_spelled(quick_run, monkeypatch) -> None:
+    """A relative ``--out`` from another working directory is the same folder: everything is cached."""
+    result, _ = quick_run
+    out = Path(result.config.out).resolve()
+    monkeypatch.chdir(out.parent)
+    again = reproduce(replace(result.config, out=Path(out.name)))
+    assert again.all_cached, [s.name for s in again.stages if not s.cached]

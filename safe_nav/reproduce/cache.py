@@ -23,6 +23,7 @@ import importlib.metadata
 import importlib.util
 import inspect
 import json
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -33,7 +34,7 @@ import numpy as np
 
 from safe_nav_core.io import atomic_write_text
 
-STAMP_VERSION = 2
+STAMP_VERSION = 3
 
 # The libraries whose versions are part of every key: their numbers are the stages' numbers.
 LIBRARIES = ("numpy", "torch", "stable_baselines3", "gymnasium", "pymunk", "numba", "scipy")
@@ -149,7 +150,10 @@ class Stage:
         return [self.folder / rel for rel in self.outputs]
 
     def key(self) -> tuple[str, dict[str, str]]:
-        inputs = {str(p): file_hash(p) for p in self.inputs}
+        """The cache key and the input hashes, each input named relative to the stage's folder: the same
+        stage has the same key however its output folder is spelled (``results``, ``./results``, an
+        absolute path) and wherever the folder is moved."""
+        inputs = {os.path.relpath(p, self.folder): file_hash(p) for p in self.inputs}
         digest = hashlib.sha256(canonical({"config": self.config, "inputs": inputs}).encode()).hexdigest()
         return digest, inputs
 
