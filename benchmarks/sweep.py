@@ -3,8 +3,8 @@
 Two existing run folders x two checkpoints x two bound kinds (3 sigma and conformal), each verified at
 201^2 and checked against 2000 ground-truth starts (``safe_nav.sweep``, the ``runs:`` source), once with
 ``--executor local`` and once with ``--executor ray`` on a local Ray instance of ``--num-cpus`` CPUs,
-each into a fresh output folder (nothing cached). The numba kernels are compiled once before, so both
-read them from the disk cache. Prints one JSON line per executor (wall time, Ray's start-up included,
+each into a fresh output folder (nothing cached). The numba kernels are compiled once before (one
+verification at 201^2), so both read them from the disk cache. Prints one JSON line per executor (wall time, Ray's start-up included,
 and the verdicts) and one comparing them.
 
 On the project's 2-core machine expect no speed-up (a verification already uses both cores); the point
@@ -41,8 +41,8 @@ def main() -> None:
     from safe_nav.sweep import SweepConfig, run_sweep
 
     torch.set_num_threads(1)
-    with load_run(args.runs[0]) as run:  # compile the kernels (disk cache) before timing anything
-        verify_policy(run, run.policy(f"policy_ep{args.episodes[0]}.zip"), run.bound(), grid=21)
+    with load_run(args.runs[0]) as run:  # compile the kernels of a 201^2 verification (disk cache) first
+        verify_policy(run, run.policy(f"policy_ep{args.episodes[0]}.zip"), run.bound())
 
     rows = {}
     for executor in ("local", "ray"):
