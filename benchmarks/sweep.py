@@ -4,8 +4,8 @@ Two existing run folders x two checkpoints x two bound kinds (3 sigma and confor
 201^2 and checked against 2000 ground-truth starts (``safe_nav.sweep``, the ``runs:`` source), once with
 ``--executor local`` and once with ``--executor ray`` on a local Ray instance of ``--num-cpus`` CPUs,
 each into a fresh output folder (nothing cached). The numba kernels are compiled once before (one
-verification at 201^2), so both read them from the disk cache. Prints one JSON line per executor (wall time, Ray's start-up included,
-and the verdicts) and one comparing them.
+verification at 201^2), so both read them from the disk cache. Prints one JSON line per executor (wall
+time, Ray's start-up included, and the verdicts) and one comparing them.
 
 On the project's 2-core machine expect no speed-up (a verification already uses both cores); the point
 is that the same sweep scales out unchanged to a cluster (``--address``).
