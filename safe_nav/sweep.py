@@ -29,7 +29,7 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from safe_nav.options import BOUND_KINDS
+from safe_nav.options import BOUND_KINDS, SCHEMES
 from safe_nav.reproduce.cache import Stage, write_json
 from safe_nav.reproduce.executors import make_executor
 from safe_nav.reproduce.pipeline import _log_stage, collect_results
@@ -79,6 +79,12 @@ class SweepConfig:
                                  f"{list(values)}")
         if any(g is not None and (not isinstance(g, int) or g < 8) for g in self.grids) or not self.grids:
             raise ValueError(f"sweep grids must be null or integers >= 8, got {list(self.grids)}")
+        if not isinstance(self.gt_starts, int) or isinstance(self.gt_starts, bool) or self.gt_starts < 0:
+            raise ValueError(f"sweep gt_starts must be a non-negative integer, got {self.gt_starts!r}")
+        if not isinstance(self.quick, bool):
+            raise ValueError(f"sweep quick must be true or false, got {self.quick!r}")
+        if self.scheme not in SCHEMES:
+            raise ValueError(f"sweep scheme must be one of {', '.join(SCHEMES)}, got {self.scheme!r}")
         if not self.envs and not self.runs:
             raise ValueError("a sweep needs envs (to train) or runs (existing run folders), or both")
         for env in self.envs:

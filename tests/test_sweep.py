@@ -41,6 +41,8 @@ def test_the_example_expands_to_every_combination(tmp_path: Path) -> None:
     ("envs: [SafeLandNav-v0]\ngrids: [4]\n", "grids must be null or integers >= 8"),
     ("envs: [Nope-v0]\n", "unknown env 'Nope-v0'"),
     ("samples: [300]\n", "needs envs .* or runs"),
+    ("envs: [SafeLandNav-v0]\ngt_starts: many\n", "gt_starts must be a non-negative integer"),
+    ("envs: [SafeLandNav-v0]\nscheme: weno9\n", "scheme must be one of"),
     ("- just\n- a list\n", "mapping of settings"),
     ("envs: [SafeLandNav-v0\n", "not a valid sweep file"),
     ("!!python/object/apply:os.system ['echo pwned']\n", "not a valid sweep file"),
