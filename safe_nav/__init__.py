@@ -16,9 +16,10 @@ Here (the names below are imported on first use, so ``safe-nav --help`` loads ne
 
 from __future__ import annotations
 
-import importlib
 from importlib.metadata import PackageNotFoundError, version
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from safe_nav_core.lazy import lazy_exports
 
 try:
     __version__ = version("safe-nav")
@@ -61,14 +62,4 @@ if TYPE_CHECKING:
     from safe_nav.sweep import SweepConfig, run_sweep
 
 
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'safe_nav' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports("safe_nav", _EXPORTS, globals())

@@ -23,8 +23,9 @@ The protocols the verifier relies on (``StatePolicy``, ``DynamicsModel``) and th
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from safe_nav_core.lazy import lazy_exports
 
 # public name -> the module that defines it
 _EXPORTS = {
@@ -96,14 +97,4 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
     from training.policy import PolicyLoadRefused, SB3StatePolicy, load_policy
 
 
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'training' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), _ALIASES.get(name, name))
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports("training", _EXPORTS, globals(), aliases=_ALIASES)

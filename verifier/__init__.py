@@ -6,8 +6,9 @@ The public names below are imported on first use (PEP 562), so that importing a 
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from safe_nav_core.lazy import lazy_exports
 
 # public name -> the module that defines it
 _EXPORTS = {
@@ -43,14 +44,4 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
     from verifier.wrapper import EmptySafeSetError, VerifiedPolicy
 
 
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'verifier' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports("verifier", _EXPORTS, globals())
