@@ -85,13 +85,17 @@ def probability(text: str) -> float:
     return value
 
 
-def grid_option(text: str) -> int | str:
-    if text == "auto":
-        return "auto"
+def grid_nodes(text: str) -> int:
+    """``--grid N``: nodes per dimension, at least 8."""
     value = _integer(text, "--grid (a number of nodes per dimension, or 'auto')")
     if value < 8:
         raise argparse.ArgumentTypeError(f"--grid needs at least 8 nodes per dimension, got {value}")
     return value
+
+
+def grid_option(text: str) -> int | str:
+    """``--grid N`` or ``--grid auto`` (refine until conclusive)."""
+    return "auto" if text == "auto" else grid_nodes(text)
 
 
 def device_option(text: str) -> str:

@@ -15,22 +15,16 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from safe_nav.options import BOUND_KINDS, add_parser, add_progress, add_solver, positive_int, progress_of
+from safe_nav.options import BOUND_KINDS, add_parser, add_progress, add_solver, grid_nodes, progress_of
 
 SAFE_SET_DIR = "safe_set"
-
-
-def _grid(text: str) -> int:
-    value = positive_int(text)
-    if value < 8:
-        raise argparse.ArgumentTypeError(f"--grid needs at least 8 nodes per dimension, got {value}")
-    return value
 
 
 def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p = add_parser(subparsers, "safe-set", "the maximal safe set S* of a run's learnt model")
     p.add_argument("--run", required=True, type=Path, help="run folder with model.pt and error_bound.json")
-    p.add_argument("--grid", type=_grid, default=None, help="nodes per axis (none: 201 in 2-D, 81 in 3-D)")
+    p.add_argument("--grid", type=grid_nodes, default=None,
+                   help="nodes per axis (none: 201 in 2-D, 81 in 3-D)")
     p.add_argument("--bound", choices=BOUND_KINDS, default="3sigma", help="error bound kind")
     p.add_argument("--horizon", type=float, default=None, help="horizon T in s (none: the episode length)")
     add_solver(p)
