@@ -54,7 +54,7 @@ event.register("numba:compile", _Count())
 
 from training.analytic import NominalModel
 from training.envs import make_env
-from verifier.verify import verify
+from verifier.verification import verify
 
 env = make_env("SafeLandNav-v0")
 model = NominalModel.for_env(env)

@@ -1,4 +1,4 @@
-"""Timing and memory of ``verifier.safe_set``: K candidate fields in one controlled BRT.
+"""Timing and memory of ``verifier.maximal_safe_set``: K candidate fields in one controlled BRT.
 
 Each configuration runs in a fresh Python process (so its peak resident memory is its own), after a
 tiny solve that compiles the kernels (that compile time is reported apart). One JSON line each: grid,
@@ -48,7 +48,7 @@ def one(env_id: str, grid: int, headings: int, bound: float, device: str, speeds
 
     from training.analytic import NominalModel
     from training.envs import make_env
-    from verifier.safe_set import action_lattice, safe_set
+    from verifier.maximal_safe_set import action_lattice, safe_set
 
     torch.set_num_threads(1)
     env = make_env(env_id)

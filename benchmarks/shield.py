@@ -125,7 +125,7 @@ def main() -> None:
 
     from training.analytic import NominalModel
     from training.envs import make_env
-    from verifier.safe_set import safe_set
+    from verifier.maximal_safe_set import safe_set
     from verifier.shield import SafetyShield
 
     torch.set_num_threads(1)

@@ -34,9 +34,9 @@ _EXPORTS = {
     "verify_policy": "safe_nav.runs",
     "check_ground_truth": "safe_nav.runs",
     "run_pipeline": "safe_nav.runs",
-    "ReproduceConfig": "safe_nav.reproduce",
-    "EnvPlan": "safe_nav.reproduce",
-    "reproduce": "safe_nav.reproduce",
+    "ReproduceConfig": "safe_nav.reproduction",
+    "EnvPlan": "safe_nav.reproduction",
+    "reproduce": "safe_nav.reproduction",
     "SweepConfig": "safe_nav.sweep",
     "run_sweep": "safe_nav.sweep",
 }
@@ -57,7 +57,7 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:
-    from safe_nav.reproduce import EnvPlan, ReproduceConfig, reproduce
+    from safe_nav.reproduction import EnvPlan, ReproduceConfig, reproduce
     from safe_nav.runs import Run, check_ground_truth, load_run, run_pipeline, verify_policy, verify_run
     from safe_nav.sweep import SweepConfig, run_sweep
 

@@ -36,7 +36,7 @@ if TYPE_CHECKING:
     from training.error_bound import ErrorBound
     from training.model import LearnedModel
     from verifier.ground_truth import TrueRollouts
-    from verifier.verify import SafetyReport
+    from verifier.verification import SafetyReport
 
 MODEL_FILE = "model.pt"
 BOUND_FILE = "error_bound.json"
@@ -148,9 +148,9 @@ def load_run(path: str | os.PathLike[str], env_id: str | None = None) -> Run:
 def verify_policy(run: Run, policy: Any, bound: Any, *, grid: int | str | None = None,
                   horizon: float | None = None, scheme: str = "weno5", seed: int = 0,
                   progress: bool = False, device: str = "cpu", dtype: str = "float32") -> SafetyReport:
-    """``verifier.verify`` of a loaded policy on the run's model and env (its action processing and
+    """``verifier.verification`` of a loaded policy on the run's model and env (its action processing and
     hard state bounds are part of what is verified)."""
-    from verifier.verify import verify
+    from verifier.verification import verify
 
     return verify(run.env, run.model, policy, bound, grid=grid, horizon=horizon, scheme=scheme,
                   progress=progress, rng=np.random.default_rng(seed), device=device, dtype=dtype)

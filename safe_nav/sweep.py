@@ -30,12 +30,12 @@ from pathlib import Path
 from typing import Any
 
 from safe_nav.options import BOUND_KINDS, SCHEMES
-from safe_nav.reproduce.cache import Stage, write_json
-from safe_nav.reproduce.executors import make_executor
-from safe_nav.reproduce.pipeline import _log_stage, collect_results
-from safe_nav.reproduce.plan import EXECUTORS, ReproduceConfig, Seeds, default_plan
-from safe_nav.reproduce.stages import controller_folder, merge_stages, plan_stages, run_verify_stage
-from safe_nav.reproduce.tables import write_table
+from safe_nav.reproduction.cache import Stage, write_json
+from safe_nav.reproduction.executors import make_executor
+from safe_nav.reproduction.pipeline import _log_stage, collect_results
+from safe_nav.reproduction.plan import EXECUTORS, ReproduceConfig, Seeds, default_plan
+from safe_nav.reproduction.stages import controller_folder, merge_stages, plan_stages, run_verify_stage
+from safe_nav.reproduction.tables import write_table
 
 SUMMARY_COLUMNS = (
     ("source", "source"), ("env", "env"), ("seed", "seed"), ("samples", "samples"), ("policy", "policy"),

@@ -22,9 +22,9 @@ KEYS = """
 import hashlib, json, sys
 import safe_nav
 assert safe_nav.__file__.startswith(sys.argv[1]), safe_nav.__file__
-from safe_nav.reproduce import LAND, ReproduceConfig
-from safe_nav.reproduce.cache import canonical
-from safe_nav.reproduce.stages import build_stages
+from safe_nav.reproduction import LAND, ReproduceConfig
+from safe_nav.reproduction.cache import canonical
+from safe_nav.reproduction.stages import build_stages
 config = ReproduceConfig.create([LAND], quick=True, out=sys.argv[2])
 print(json.dumps({s.name.split("/", 1)[-1]: hashlib.sha256(canonical(s.config).encode()).hexdigest()
                   for s in build_stages(config)}))

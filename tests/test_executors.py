@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from safe_nav.reproduce import LAND, ReproduceConfig, reproduce, tables
+from safe_nav.reproduction import LAND, ReproduceConfig, reproduce, tables
 from safe_nav.sweep import SweepConfig, run_sweep
 
 ray = pytest.importorskip("ray")

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from safe_nav.commands.reproduce import add_commands
-from safe_nav.reproduce import LAND, ReproduceConfig, ReproduceResult, default_plan, reproduce, tables
-from safe_nav.reproduce.figures import figure_names
-from verifier.verify import SafetyReport
+from safe_nav.reproduction import LAND, ReproduceConfig, ReproduceResult, default_plan, reproduce, tables
+from safe_nav.reproduction.figures import figure_names
+from verifier.verification import SafetyReport
 
 
 @pytest.fixture(scope="module")

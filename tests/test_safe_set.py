@@ -13,8 +13,8 @@ import safe_nav_envs  # noqa: F401  (registers the envs)
 from safe_nav_envs.geometry import Ball, Box, NavGeometry
 from tests.test_verify import KinematicModel, heading
 from verifier.grid import Grid
-from verifier.safe_set import SafeSetReport, action_lattice, coverage, coverage_details, safe_set
-from verifier.verify import verify
+from verifier.maximal_safe_set import SafeSetReport, action_lattice, coverage, coverage_details, safe_set
+from verifier.verification import verify
 
 RADIUS = 0.1
 WALL_X = 1.0  # the wall's face: C = {x >= WALL_X - RADIUS} over the whole arena

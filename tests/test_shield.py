@@ -13,7 +13,7 @@ import pytest
 import safe_nav_envs  # noqa: F401  (registers the envs)
 from safe_nav_envs.geometry import LAND_GEOMETRY
 from tests.test_verify import KinematicModel, towards
-from verifier.safe_set import safe_set
+from verifier.maximal_safe_set import safe_set
 from verifier.shield import SafetyShield, default_threshold, state_from_observation
 
 GEOM = LAND_GEOMETRY

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from safe_nav.reproduce.plan import LAND
+from safe_nav.reproduction.plan import LAND
 from safe_nav.sweep import SweepConfig
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "sweep.yaml"
@@ -22,7 +22,7 @@ def test_the_example_expands_to_every_combination(tmp_path: Path) -> None:
     assert [(p.bound_kind, p.grid, p.tag) for p in plans] == [("3sigma", 201, ""), ("local", 201, "_local")]
     assert all(p.samples == (300, 1000) and p.episodes == (100, 600) for p in plans)
     assert all(not p.baselines and not p.variants and p.safe_set_grid is None for p in plans)
-    from safe_nav.reproduce.stages import merge_stages, plan_stages
+    from safe_nav.reproduction.stages import merge_stages, plan_stages
 
     stages = merge_stages([s for c in configs for p in c.plans
                            for s in plan_stages(p, c.out, c.seeds, figures=False, prefix=c.stage_prefix)])

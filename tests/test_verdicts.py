@@ -18,10 +18,10 @@ from tests.test_verify_aerial import Kinematics3D
 from verifier.closed_loop import ClosedLoop
 from verifier.counterexample import Counterexample, replay
 from verifier.solver import GridTooLargeError
-from verifier.verify import SafetyReport, verify
+from verifier.verification import SafetyReport, verify
 from verifier.wrapper import VerifiedPolicy
 
-verify_module = importlib.import_module("verifier.verify")  # the module, not the function it exports
+verify_module = importlib.import_module("verifier.verification")  # the module, not the function it exports
 BOUND = (0.006, 0.005)  # the order of the 3-sigma bound of the `safe-nav run` model
 
 

@@ -13,7 +13,7 @@ from verifier.ground_truth import (
     sample_starts,
     true_rollouts,
 )
-from verifier.verify import SafetyReport, default_grid, verify
+from verifier.verification import SafetyReport, default_grid, verify
 
 GEOM = LAND_GEOMETRY
 HORIZON = 5.0  # s: long enough to reach obstacle 2 from S0 at 1 m/s
@@ -194,7 +194,7 @@ def test_a_float32_solve_that_overflows_is_redone_in_float64(monkeypatch) -> Non
 
     import safe_nav_envs  # noqa: F401
     from training.analytic import GoToGoal, NominalModel
-    from verifier import verify as verify_module
+    from verifier import verification as verify_module
     from verifier.solver import NonFiniteValueError
 
     env = gym.make("SafeLandNav-v0")

@@ -7,7 +7,7 @@ import pytest
 
 from safe_nav_envs.geometry import AERIAL_GEOMETRY
 from verifier.plots import write_report_figures
-from verifier.verify import verify
+from verifier.verification import verify
 
 GEOM = AERIAL_GEOMETRY
 GRID = 41

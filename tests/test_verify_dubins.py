@@ -8,7 +8,7 @@ import pytest
 
 import safe_nav_envs  # noqa: F401  (registers the envs)
 from tests.test_verify import segment_fraction
-from verifier.verify import default_grid, verify
+from verifier.verification import default_grid, verify
 
 GRID = (61, 61, 24)
 HORIZON = 7.0

@@ -12,7 +12,7 @@ import pytest
 import safe_nav_envs  # noqa: F401  (registers the envs)
 from safe_nav_envs.geometry import LAND_GEOMETRY
 from tests.test_verify import GRID, HORIZON, KinematicModel, heading, towards
-from verifier.verify import verify
+from verifier.verification import verify
 from verifier.wrapper import EmptySafeSetError, VerifiedPolicy
 
 GEOM = LAND_GEOMETRY

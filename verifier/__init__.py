@@ -19,12 +19,12 @@ _EXPORTS = {
     "ReachResult": "verifier.solver",
     "brt": "verifier.solver",
     "frt": "verifier.solver",
-    "SafetyReport": "verifier.verify",
-    "verify": "verifier.verify",
+    "SafetyReport": "verifier.verification",
+    "verify": "verifier.verification",
     "EmptySafeSetError": "verifier.wrapper",
     "VerifiedPolicy": "verifier.wrapper",
-    "SafeSetReport": "verifier.safe_set",
-    "safe_set": "verifier.safe_set",
+    "SafeSetReport": "verifier.maximal_safe_set",
+    "safe_set": "verifier.maximal_safe_set",
     "SafetyShield": "verifier.shield",
 }
 
@@ -37,10 +37,10 @@ __all__ = [
 if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
     from verifier.disturbance import Ball, Box, NodeBox
     from verifier.grid import Grid
-    from verifier.safe_set import SafeSetReport, safe_set
+    from verifier.maximal_safe_set import SafeSetReport, safe_set
     from verifier.shield import SafetyShield
     from verifier.solver import ReachResult, brt, frt
-    from verifier.verify import SafetyReport, verify
+    from verifier.verification import SafetyReport, verify
     from verifier.wrapper import EmptySafeSetError, VerifiedPolicy
 
 

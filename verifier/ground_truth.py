@@ -242,7 +242,8 @@ def evaluate(
     error_bound=None,
     progress: bool = False,
 ) -> TrueRollouts | None:
-    """Fill ``report.ground_truth`` and ``report.adversarial`` (a :class:`~verifier.verify.SafetyReport`).
+    """Fill ``report.ground_truth`` and ``report.adversarial`` (a
+    :class:`~verifier.verification.SafetyReport`).
 
     The claimed S_safe is ``report.is_safe_start`` (with its default margin). The true-dynamics part is
     skipped when ``true_step`` is None. The ground-truth verdict is "unsafe" iff some start collides;

@@ -18,8 +18,8 @@ from matplotlib.lines import Line2D
 
 from safe_nav_envs.geometry import NavGeometry
 from safe_nav_envs.rendering import draw_geometry, draw_geometry_3d
+from verifier.maximal_safe_set import SafeSetReport, coverage
 from verifier.plots import VIEWS, save_figure, zoom_on_initial_set
-from verifier.safe_set import SafeSetReport, coverage
 
 S_STAR_COLOR = "tab:green"
 S_SAFE_COLOR = "tab:cyan"

@@ -1,6 +1,6 @@
 """``SafetyShield``: the least-restrictive safety filter of HJ reachability, as a Gymnasium wrapper.
 
-With V* the value of the maximal safe set (``verifier.safe_set``, S* = {V* > 0}) and the learnt model
+With V* the value of the maximal safe set (``verifier.maximal_safe_set``, S* = {V* > 0}) and the learnt model
 ``f_theta``, at the state s the policy's action a (processed as the env processes it) is checked by the
 predicted next state:
 
@@ -42,8 +42,8 @@ import numpy as np
 
 from safe_nav_core.interfaces import DynamicsModel, StatePolicy
 from safe_nav_envs.base import check_initial_state
-from verifier.safe_set import SafeSetReport, safe_set
-from verifier.verify import fingerprints_of
+from verifier.maximal_safe_set import SafeSetReport, safe_set
+from verifier.verification import fingerprints_of
 
 REJECTION_TRIES = 256  # S0 samples tried per reset before falling back to the grid nodes of S0 n S*
 EROSION_CELLS = 1
@@ -78,8 +78,8 @@ class SafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         env: a SafeNav env (``env.unwrapped`` has ``geometry``, ``process_actions``, ``action_space``).
         policy: the controller, batched over states (``(M, n) -> (M, m)``); ``act(obs)`` filters its
             action. ``step(action)`` filters whatever action it is given (an agent's).
-        safe_set: a :class:`~verifier.safe_set.SafeSetReport` of this env and model; computed here from
-            ``model`` and ``error_bound`` (and ``**safe_set_kwargs``) when None.
+        safe_set: a :class:`~verifier.maximal_safe_set.SafeSetReport` of this env and model; computed
+            here from ``model`` and ``error_bound`` (and ``**safe_set_kwargs``) when None.
         model: the learnt model (``predict``, ``dt``) that predicts the next states.
         threshold: the least V_ at the predicted next state that lets an action pass; default
             :func:`default_threshold`.

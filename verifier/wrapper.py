@@ -1,6 +1,6 @@
 """``VerifiedPolicy``: a Gymnasium wrapper whose ``reset()`` only starts episodes in S_safe.
 
-S_safe (see ``verifier.verify``) is the part of S0 from which the verified closed loop stays out of the
+S_safe (see ``verifier.verification``) is the part of S0 from which the verified closed loop stays out of the
 unsafe set for the whole horizon, even under the worst model error within the bound. Deploying an unsafe
 controller only from S_safe is the paper's practical answer to an "unsafe" verdict.
 """
@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 
 from safe_nav_core.interfaces import DynamicsModel, StatePolicy
-from verifier.verify import SafetyReport, fingerprints_of, verify
+from verifier.verification import SafetyReport, fingerprints_of, verify
 
 REJECTION_TRIES = 256  # S0 samples tried per reset before falling back to the safe grid nodes
 
@@ -30,8 +30,8 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
         policy: the controller that was (or is to be) verified, batched over states.
         model: the learnt dynamics model; needed only when ``report`` is not given.
         error_bound: the model's per-step error bound; needed only when ``report`` is not given.
-        report: an existing :class:`~verifier.verify.SafetyReport` for this env and controller.
-        **verify_kwargs: passed to :func:`verifier.verify.verify` when the report is computed here.
+        report: an existing :class:`~verifier.verification.SafetyReport` for this env and controller.
+        **verify_kwargs: passed to :func:`verifier.verification.verify` when the report is computed here.
 
     ``reset(seed=..., options=...)`` draws s0 from S_safe with the env's ``np_random``: rejection
     sampling from S0 against ``is_safe_start`` (at most ``REJECTION_TRIES`` samples), then a uniform pick

@@ -1,7 +1,7 @@
 """``safe-nav reproduce`` (the paper's experiments, cached) and ``safe-nav sweep`` (a grid of them).
 
 Both run their stages on an executor: ``--executor local`` (default, this process) or ``--executor ray``
-(independent stages as Ray tasks; ``--address`` an existing cluster). See :mod:`safe_nav.reproduce` and
+(independent stages as Ray tasks; ``--address`` an existing cluster). See :mod:`safe_nav.reproduction` and
 :mod:`safe_nav.sweep`.
 """
 
@@ -12,7 +12,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from safe_nav.options import add_env_config, add_parser, add_progress, add_threads, progress_of
-from safe_nav.reproduce.plan import ENV_IDS, EXECUTORS
+from safe_nav.reproduction.plan import ENV_IDS, EXECUTORS
 
 
 def _add_executor(p: argparse.ArgumentParser) -> None:
@@ -59,7 +59,7 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from safe_nav.reproduce import ReproduceConfig, reproduce, tables
+    from safe_nav.reproduction import ReproduceConfig, reproduce, tables
 
     envs = ENV_IDS if args.env == "all" else (args.env,)
     config = ReproduceConfig.create(envs, quick=args.quick, out=args.out, progress=progress_of(args),

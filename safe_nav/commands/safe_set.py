@@ -45,8 +45,8 @@ def safe_set_run(run: Path, grid=None, bound_kind: str = "3sigma", horizon: floa
     import torch
 
     from safe_nav.runs import load_run
-    from verifier.safe_set import coverage, safe_set
-    from verifier.verify import SafetyReport
+    from verifier.maximal_safe_set import coverage, safe_set
+    from verifier.verification import SafetyReport
 
     torch.set_num_threads(1)
     safety = SafetyReport.load(report_path) if report_path is not None else None

@@ -301,7 +301,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         raise
     accept, starts_from = None, "S0"
     if args.report:
-        from verifier.verify import SafetyReport  # the CLI sits on top of every package
+        from verifier.verification import SafetyReport  # the CLI sits on top of every package
 
         report = SafetyReport.load(args.report)
         geometry = env.unwrapped.geometry

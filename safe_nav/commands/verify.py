@@ -28,7 +28,7 @@ from safe_nav.options import (
 )
 
 if TYPE_CHECKING:
-    from verifier.verify import SafetyReport
+    from verifier.verification import SafetyReport
 
 
 def add_commands(subparsers: argparse._SubParsersAction) -> None:

@@ -2,10 +2,10 @@
 
 Each controller is verified (FRT over the augmented learnt model and over the true dynamics, BRT per
 obstacle and of the union) and checked against ground truth (true-dynamics rollouts and adversarial
-rollouts of the augmented model); then the figures (:mod:`~safe_nav.reproduce.figures`), the tables
-(:mod:`~safe_nav.reproduce.tables`) and ``summary.json``. The stages and their cache are in
-:mod:`~safe_nav.reproduce.stages` and :mod:`~safe_nav.reproduce.cache`; who runs them in
-:mod:`~safe_nav.reproduce.executors`.
+rollouts of the augmented model); then the figures (:mod:`~safe_nav.reproduction.figures`), the tables
+(:mod:`~safe_nav.reproduction.tables`) and ``summary.json``. The stages and their cache are in
+:mod:`~safe_nav.reproduction.stages` and :mod:`~safe_nav.reproduction.cache`; who runs them in
+:mod:`~safe_nav.reproduction.executors`.
 """
 
 from __future__ import annotations
@@ -17,15 +17,15 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from safe_nav.reproduce import tables
-from safe_nav.reproduce.cache import Stage, StageRecord, write_json
-from safe_nav.reproduce.executors import StageOutcome, make_executor
-from safe_nav.reproduce.figures import figure_names
-from safe_nav.reproduce.plan import ReproduceConfig
-from safe_nav.reproduce.stages import build_stages, controller_folder
+from safe_nav.reproduction import tables
+from safe_nav.reproduction.cache import Stage, StageRecord, write_json
+from safe_nav.reproduction.executors import StageOutcome, make_executor
+from safe_nav.reproduction.figures import figure_names
+from safe_nav.reproduction.plan import ReproduceConfig
+from safe_nav.reproduction.stages import build_stages, controller_folder
 from safe_nav.runs import MODEL_REPORT
 
-log = logging.getLogger("safe_nav.reproduce")
+log = logging.getLogger("safe_nav.reproduction")
 
 
 @dataclass
@@ -83,7 +83,7 @@ def _log_stage(progress: bool) -> Any:
 
 
 def _safe_set(model_dir: Path) -> Any:
-    from verifier.safe_set import SafeSetReport
+    from verifier.maximal_safe_set import SafeSetReport
 
     return SafeSetReport.load(model_dir / "safe_set" / "safe_set.json")
 
@@ -92,8 +92,8 @@ def _coverage(folder: Path, star: Any) -> float | None:
     """The share of S* n S0 the report's S_safe covers (None: no S*, or S* on another grid)."""
     if star is None:
         return None
-    from verifier.safe_set import coverage
-    from verifier.verify import SafetyReport
+    from verifier.maximal_safe_set import coverage
+    from verifier.verification import SafetyReport
 
     report = SafetyReport.load(folder / "report.json")
     if list(report.grid_shape) != list(star.grid_shape):

@@ -1,6 +1,6 @@
 """The reproduce stages: data -> model -> policy -> verify -> ground truth per controller, then figures.
 
-Each builder returns a :class:`~safe_nav.reproduce.cache.Stage` whose config, inputs and code version
+Each builder returns a :class:`~safe_nav.reproduction.cache.Stage` whose config, inputs and code version
 make its cache key. Every model folder is a run folder (:mod:`safe_nav.runs`); verification and ground
 truth go through the same run-folder API as ``safe-nav verify``.
 
@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from safe_nav.reproduce.cache import (
+from safe_nav.reproduction.cache import (
     TRAINING_PACKAGES,
     VERIFIER_PACKAGES,
     Stage,
@@ -33,8 +33,8 @@ from safe_nav.reproduce.cache import (
     link_stages,
     write_json,
 )
-from safe_nav.reproduce.figures import figure_names, figure_writer, figures_code
-from safe_nav.reproduce.plan import EnvPlan, ReproduceConfig, Seeds, Variant
+from safe_nav.reproduction.figures import figure_names, figure_writer, figures_code
+from safe_nav.reproduction.plan import EnvPlan, ReproduceConfig, Seeds, Variant
 from safe_nav.runs import MODEL_REPORT, check_ground_truth, load_run, verify_policy
 
 # The cores a verification keeps busy (numba's parallel stages on a large grid), a scheduling hint.
@@ -241,7 +241,7 @@ def ground_truth_stage(plan: EnvPlan, n: int, controller: str, folder: Path, see
 
     def run() -> dict[str, Any]:
         from safe_nav_core.io import atomic_write
-        from verifier.verify import SafetyReport
+        from verifier.verification import SafetyReport
 
         report = SafetyReport.load(folder / "verification.json")
         with load_run(model_dir, env_id=plan.env_id) as loaded:
@@ -270,7 +270,7 @@ def safe_set_stage(plan: EnvPlan, n: int, model_dir: Path) -> Stage:
     inputs = [model_dir / "env_config.json", model_dir / "model.pt", model_dir / "error_bound.json"]
 
     def run() -> dict[str, Any]:
-        from verifier.safe_set import action_lattice, safe_set
+        from verifier.maximal_safe_set import action_lattice, safe_set
 
         with load_run(model_dir, env_id=plan.env_id) as loaded:
             bound = loaded.bound(plan.bound_kind, calibration="validation")
@@ -290,7 +290,7 @@ def _suffix(variant: Variant | None) -> str:
 
 
 def figures_stage(plan: EnvPlan, env_dir: Path) -> Stage:
-    """The env's figures from every controller's report (:mod:`safe_nav.reproduce.figures`)."""
+    """The env's figures from every controller's report (:mod:`safe_nav.reproduction.figures`)."""
     folder = env_dir / f"figures{plan.tag}"
     inputs = []
     for n in plan.samples:

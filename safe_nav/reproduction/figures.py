@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from safe_nav.reproduce.plan import EnvPlan, Variant
+from safe_nav.reproduction.plan import EnvPlan, Variant
 
 FigureWriter = Callable[[EnvPlan, Path, Path], list[str]]
 
@@ -58,9 +58,9 @@ def _safe_set_figures(plan: EnvPlan, env_dir: Path, out_dir: Path, geometry: Any
     """S* of the largest model, with its last controller's S_safe inside (``verifier.safe_set_plots``)."""
     if plan.safe_set_grid is None or not plan.samples:
         return []
-    from verifier.safe_set import SafeSetReport
+    from verifier.maximal_safe_set import SafeSetReport
     from verifier.safe_set_plots import write_safe_set_figures
-    from verifier.verify import SafetyReport
+    from verifier.verification import SafetyReport
 
     n = max(plan.samples)
     star = SafeSetReport.load(env_dir / f"model_{n}" / "safe_set" / "safe_set.json")
@@ -82,7 +82,7 @@ def _safe_set_names(plan: EnvPlan, dim: int) -> list[str]:
 def bound_field(plan: EnvPlan, model_dir: Path, controller: str, variant: Variant, grid: Any) -> np.ndarray:
     """|d(s, a)|_2 at each node of ``grid`` with a = the env-processed action of the controller: the
     state-dependent bound the verifier used, evaluated as ``verify`` does."""
-    from safe_nav.reproduce.stages import _bound_file, controller_policy
+    from safe_nav.reproduction.stages import _bound_file, controller_policy
     from safe_nav.runs import load_run
 
     with load_run(model_dir, env_id=plan.env_id) as run:
@@ -107,7 +107,7 @@ def write_land_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[str]
         save_figure,
         zoom_on_initial_set,
     )
-    from verifier.verify import SafetyReport
+    from verifier.verification import SafetyReport
 
     geometry = _geometry(plan)
     written = []
@@ -171,7 +171,7 @@ def write_aerial_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[st
     from matplotlib.figure import Figure
 
     from verifier.plots import figure_3d, plot_environment, save_figure
-    from verifier.verify import SafetyReport
+    from verifier.verification import SafetyReport
 
     geometry = _geometry(plan)
     fig = Figure(figsize=(5.5, 5))
@@ -196,7 +196,7 @@ def write_dubins_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[st
     """Per controller: (x, y) slices of the tubes and S_safe at a few headings, and the isosurfaces of
     the FRT and the BRT in (x, y, theta)."""
     from verifier.plots import figure_heading_slices, figure_state_isosurface, save_figure
-    from verifier.verify import SafetyReport
+    from verifier.verification import SafetyReport
 
     geometry = _geometry(plan)
     written = []

@@ -10,7 +10,7 @@ S* is computed. Aerial (SafeAerialNav-v0): one model on 1000 transitions, one po
 controller, on an 81^3 grid, the same variants. Dubins (SafeDubinsNav-v0, beyond the paper): one model
 and policy on (x, y, heading).
 
-A plan is plain data (frozen dataclasses): the stages (:mod:`safe_nav.reproduce.stages`) are built from it,
+A plan is plain data (frozen dataclasses): the stages (:mod:`safe_nav.reproduction.stages`) are built from it,
 and a sweep (:mod:`safe_nav.sweep`) is a list of plans.
 """
 

@@ -20,9 +20,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from safe_nav.reproduce.cache import Stage
+from safe_nav.reproduction.cache import Stage
 
-log = logging.getLogger("safe_nav.reproduce")
+log = logging.getLogger("safe_nav.reproduction")
 
 
 @dataclass

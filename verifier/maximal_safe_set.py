@@ -16,8 +16,9 @@ C with the control avoiding it and the disturbance helping to reach it:
     V*(s) = V(s, -T),   S* = {V* > 0}.
 
 S* is the largest set any controller choosing among the K actions can be kept safe from for the horizon,
-whatever the model error within the bound; ``S_safe(pi)`` of a verified policy (``verifier.verify``) lies
-inside it, and :func:`coverage` measures how much of ``S* n S0`` a controller secures.
+whatever the model error within the bound; ``S_safe(pi)`` of a verified policy
+(``verifier.verification``) lies inside it, and :func:`coverage` measures how much of ``S* n S0`` a
+controller secures.
 ``control_index`` is the best action per node (the solver's argmax_k grad V* . F_k at the final time).
 
 Files: ``SafeSetReport.save(path)`` writes ``path`` (JSON) and ``path.npz`` (V*, l_C, l_0, the best index);
@@ -42,7 +43,7 @@ from safe_nav_core.io import atomic_write, atomic_write_text
 from safe_nav_envs.geometry import NavGeometry
 from verifier.grid import Grid
 from verifier.solver import GridTooLargeError, brt, estimate_memory
-from verifier.verify import (
+from verifier.verification import (
     FIELD_CHUNK,
     _versions,
     bound_values,
@@ -164,7 +165,7 @@ def node_bound(bound: Any, states: np.ndarray, actions: np.ndarray) -> np.ndarra
 
 
 def safe_set_grid(geometry: NavGeometry, resolution: int | Sequence[int] | None = None) -> Grid:
-    """``verifier.verify.default_grid``, with every periodic state dimension (a heading) made a periodic
+    """``verifier.verification.default_grid``, with every periodic state dimension (a heading) made a periodic
     grid axis over exactly one period ``[arena_lo, arena_hi)``."""
     grid = default_grid(geometry, resolution)
     if not geometry.periodic_dims:
@@ -361,7 +362,7 @@ def safe_set(
         error_bound: the per-step bound ``d`` (an ``ErrorBound``, whose ``.at`` gives a per-node box when
             it is local, or a sequence).
         actions: the finite action set ``(K, m)``; default :func:`action_lattice`.
-        grid: a ``Grid``, a number of nodes per axis or None (``verifier.verify.default_grid``).
+        grid: a ``Grid``, a number of nodes per axis or None (``verifier.verification.default_grid``).
         horizon: T in seconds (default the env's time limit).
         scheme, cfl, dtype, device: passed to ``verifier.solver.brt``.
         max_memory: refuse (``GridTooLargeError``) a solve estimated to need more bytes (default 90 % of
