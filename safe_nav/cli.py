@@ -71,7 +71,7 @@ def configure_logging(verbosity: int) -> None:
     handler = _StderrHandler()
     handler.setFormatter(logging.Formatter("%(message)s" if verbosity <= 0 else
                                            "%(asctime)s %(name)s %(levelname)s: %(message)s"))
-    for name in ("safe_nav", "verifier", "training", "safe_nav_envs"):
+    for name in ("safe_nav", "verifier", "training", "safe_nav_envs", "safe_nav_core"):
         logger = logging.getLogger(name)
         logger.handlers[:] = [handler]
         logger.setLevel(level)

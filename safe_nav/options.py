@@ -136,16 +136,16 @@ def add_solver(p: argparse.ArgumentParser) -> None:
 
 def add_progress(p: argparse.ArgumentParser) -> None:
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                   help="progress bars (none given: when the terminal is interactive and not -q)")
+                   help="progress: bars in a terminal, else a log line at every tenth of a long phase "
+                   "(none given: on unless -q)")
 
 
 def progress_of(args: argparse.Namespace) -> bool:
-    """``--progress`` / ``--no-progress`` as given, else on when stderr is a terminal and not ``-q``."""
-    import sys
-
+    """``--progress`` / ``--no-progress`` as given, else on unless ``-q``: bars when stderr is a terminal,
+    progress lines in the log otherwise (``safe_nav_core.progress``)."""
     if getattr(args, "progress", None) is not None:
         return bool(args.progress)
-    return sys.stderr.isatty() and getattr(args, "verbosity", 0) >= 0
+    return getattr(args, "verbosity", 0) >= 0
 
 
 def resolve_env(args: argparse.Namespace) -> None:

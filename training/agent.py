@@ -73,10 +73,10 @@ class EpisodeCheckpointCallback(BaseCallback):
         self._bar: Any = None
 
     def _on_training_start(self) -> None:
-        if self._progress:
-            from tqdm.auto import tqdm
+        if self._progress:  # a bar in a terminal, else a line every tenth of the episodes
+            from safe_nav_core.progress import progress_bar
 
-            self._bar = tqdm(total=self.targets[-1], desc="train policy", unit="episode", leave=False)
+            self._bar = progress_bar(self.targets[-1], "SAC in the learnt model", "episode", leave=False)
 
     def _on_step(self) -> bool:
         dones = self.locals["dones"]
@@ -90,6 +90,9 @@ class EpisodeCheckpointCallback(BaseCallback):
             self.costs.append(float(info.get("cost_episode", 0.0)))
             self.successes.append(bool(info.get("is_success", False)))
             if self._bar is not None:
+                recent = self.returns[-20:]
+                self._bar.set_postfix_str(f"mean return of the last {len(recent)} {np.nanmean(recent):.1f}",
+                                          refresh=False)
                 self._bar.update(1)
             for target in self.targets:
                 if target not in self.saved and self.episodes >= target:

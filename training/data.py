@@ -239,9 +239,9 @@ def _env_state(env: Any, obs: np.ndarray) -> np.ndarray:
 def _progress(total: int, enabled: bool, desc: str):  # noqa: ANN202
     if not enabled:
         return None
-    from tqdm.auto import tqdm
+    from safe_nav_core.progress import progress_bar
 
-    return tqdm(total=total, desc=desc, unit="sample", leave=False)
+    return progress_bar(total, desc, "sample", leave=False)
 
 
 def _run_episodes(

@@ -677,6 +677,6 @@ def train_model(
 def _progress(total: int, enabled: bool, desc: str):  # noqa: ANN202 (tqdm's type is private)
     if not enabled:
         return None
-    from tqdm.auto import tqdm
+    from safe_nav_core.progress import progress_bar
 
-    return tqdm(total=total, desc=desc, unit="epoch", leave=False)
+    return progress_bar(total, desc, "epoch", leave=False)

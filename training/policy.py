@@ -47,6 +47,8 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from training.vecnormalize import ObsNormalization, load_vecnormalize, recorded_normalization
+
 ALGORITHMS = ("SAC", "PPO", "TD3", "A2C", "DDPG")
 
 TRUST_HINT = (
@@ -81,6 +83,8 @@ class SB3StatePolicy:
         *,
         geometry: Any = None,
         env_config: Any = None,
+        obs_normalization: ObsNormalization | None = None,
+        action_rescale: ActionRescale | None = None,
     ) -> None:
         from stable_baselines3.common.policies import BasePolicy
 
@@ -114,46 +118,120 @@ class SB3StatePolicy:
                 )
         self.state_dim = int(geometry.dim) if geometry is not None else obs_size
         self.action_dim = int(np.prod(self.action_space.shape))
+        if obs_normalization is not None:
+            obs_normalization.check(self.observation_space.shape, obs_normalization.source)
+        self.obs_normalization = obs_normalization
+        if action_rescale is not None:
+            action_rescale.check(self.action_space)
+        self.action_rescale = action_rescale
 
     @property
     def algorithm(self) -> str:
         return self._algorithm or type(self.model).__name__
 
     def __call__(self, states: np.ndarray) -> np.ndarray:
-        s = np.asarray(states)
-        if s.ndim != 2 or s.shape[1] != self.state_dim:
-            raise ValueError(f"states must have shape (M, {self.state_dim}), got {s.shape}")
-        if self.geometry is not None:  # the env's observation of the states
-            from training.envs import observe
-
-            obs = observe(self.geometry, s).reshape(len(s), *self.observation_space.shape)
-        else:
-            obs = s.astype(np.float32).reshape(len(s), *self.observation_space.shape)
+        obs = observations(self.geometry, states, self.state_dim, self.observation_space.shape)
+        if self.obs_normalization is not None:  # VecNormalize.normalize_obs, as deployed
+            obs = self.obs_normalization(obs)
         if len(obs) == 0:
             return np.empty((0, self.action_dim), dtype=self.action_space.dtype)
         chunks = [
             self.policy.predict(obs[lo : lo + self.chunk], deterministic=True)[0].reshape(-1, self.action_dim)
             for lo in range(0, len(obs), self.chunk)
         ]
-        return chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
+        actions = chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
+        return actions if self.action_rescale is None else self.action_rescale(actions)
 
     def torch_actions(self, states: torch.Tensor) -> torch.Tensor:
         """``pi(states)`` as a differentiable torch function, ``(M, n) -> (M, m)`` float32: the same
         observation, network and unscaling (squashed policies) or clipping (others) as ``__call__``, so a
         verifier can back-propagate through the controller (its gradient attack)."""
-        s = states.to(torch.float32)
-        if self.geometry is not None and self.geometry.periodic_dims:  # observation_from_state, in torch
-            g = self.geometry
-            parts = [s[:, list(g.position_dims)]]
-            parts += [torch.stack([torch.cos(s[:, i]), torch.sin(s[:, i])], dim=1) for i in g.periodic_dims]
-            s = torch.cat(parts, dim=1)
+        s = torch_observations(self.geometry, states)
+        if self.obs_normalization is not None:
+            s = self.obs_normalization.torch(s)
         actions = self.policy._predict(s.reshape(len(s), *self.observation_space.shape), deterministic=True)
         actions = actions.reshape(len(s), self.action_dim)
         low = torch.as_tensor(self.action_space.low, dtype=torch.float32)
         high = torch.as_tensor(self.action_space.high, dtype=torch.float32)
         if self.policy.squash_output:
-            return low + 0.5 * (actions + 1.0) * (high - low)
-        return torch.clamp(actions, low, high)
+            actions = low + 0.5 * (actions + 1.0) * (high - low)
+        else:
+            actions = torch.clamp(actions, low, high)
+        return actions if self.action_rescale is None else self.action_rescale.torch(actions)
+
+
+def observations(geometry: Any, states: np.ndarray, state_dim: int, obs_shape: tuple[int, ...]
+                 ) -> np.ndarray:
+    """The env's observation of ``(M, state_dim)`` states (the states as float32 without a geometry)."""
+    s = np.asarray(states)
+    if s.ndim != 2 or s.shape[1] != state_dim:
+        hint = ""
+        if geometry is None:
+            hint = (f": this policy was loaded without an env, so it takes its {state_dim} observed numbers "
+                    "as the state; if it observes a SafeNav env (SafeDubinsNav-v0 observes [x, y, cos θ, "
+                    "sin θ] of [x, y, θ]), load it with env_id (load_policy(path, env_id=...)), which maps "
+                    "states to that env's observations")
+        raise ValueError(f"states must have shape (M, {state_dim}), got {s.shape}{hint}")
+    if geometry is not None:  # the env's observation of the states
+        from training.envs import observe
+
+        return observe(geometry, s).reshape(len(s), *obs_shape)
+    return s.astype(np.float32).reshape(len(s), *obs_shape)
+
+
+def torch_observations(geometry: Any, states: torch.Tensor) -> torch.Tensor:
+    """:func:`observations` in torch (``observation_from_state``: positions, cos and sin of each periodic
+    dimension), float32 and differentiable."""
+    s = states.to(torch.float32)
+    if geometry is not None and geometry.periodic_dims:
+        parts = [s[:, list(geometry.position_dims)]]
+        parts += [torch.stack([torch.cos(s[:, i]), torch.sin(s[:, i])], dim=1)
+                  for i in geometry.periodic_dims]
+        s = torch.cat(parts, dim=1)
+    return s
+
+
+class ActionRescale:
+    """The action a policy trained under gymnasium's ``RescaleAction(env, low, high)`` makes the env
+    execute: its own actions in ``[low, high]`` mapped affinely onto the env's action box (gymnasium's
+    arithmetic, in the box's dtype), then clipped to the box as the env clips them."""
+
+    def __init__(self, low: Any, high: Any, env_space: spaces.Box) -> None:
+        shape = env_space.shape
+        self.low = np.broadcast_to(np.asarray(low, dtype=np.float64), shape).copy()
+        self.high = np.broadcast_to(np.asarray(high, dtype=np.float64), shape).copy()
+        if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high))) or np.any(
+                self.low >= self.high):
+            raise ValueError(f"action_rescale needs finite low < high, got ({low}, {high})")
+        if not (np.all(np.isfinite(env_space.low)) and np.all(np.isfinite(env_space.high))):
+            raise ValueError(f"action_rescale needs an env action space with finite bounds, not {env_space}")
+        self.env_space = env_space
+        dtype = env_space.dtype
+        span = env_space.high.astype(dtype) - env_space.low.astype(dtype)
+        self.gradient = ((self.high - self.low) / span).astype(dtype)
+        self.intercept = (self.gradient * -env_space.low + self.low).astype(dtype)
+
+    @property
+    def space(self) -> spaces.Box:
+        """The policy's own action space (``RescaleAction``'s)."""
+        return spaces.Box(self.low.astype(self.env_space.dtype), self.high.astype(self.env_space.dtype),
+                          dtype=self.env_space.dtype)  # type: ignore[arg-type]
+
+    def check(self, policy_space: spaces.Box) -> None:
+        if policy_space.shape != self.env_space.shape:
+            raise ValueError(f"action_rescale: the policy's actions have shape {policy_space.shape}, the "
+                             f"env's {self.env_space.shape}")
+
+    def __call__(self, actions: np.ndarray) -> np.ndarray:
+        env_actions = (np.asarray(actions) - self.intercept) / self.gradient
+        return np.clip(env_actions, self.env_space.low, self.env_space.high)
+
+    def torch(self, actions: torch.Tensor) -> torch.Tensor:
+        g = torch.as_tensor(self.gradient, dtype=torch.float32)
+        c = torch.as_tensor(self.intercept, dtype=torch.float32)
+        lo = torch.as_tensor(self.env_space.low, dtype=torch.float32)
+        hi = torch.as_tensor(self.env_space.high, dtype=torch.float32)
+        return torch.clamp((actions - c) / g, lo, hi)
 
 
 def _training_geometry(model: Any) -> Any:
@@ -463,7 +541,21 @@ def _check_spaces(
             or got.shape != want.shape
             or not (np.allclose(got.low, want.low) and np.allclose(got.high, want.high))
         ):
-            raise ValueError(f"{path}: {what} space {got} does not match {env_id}'s {want}")
+            raise ValueError(f"{path}: {what} space {got} does not match {env_id}'s {want}"
+                             + (_rescale_hint(got, want) if what == "action" else ""))
+
+
+def _rescale_hint(got: Any, want: Any) -> str:
+    """What to pass when a policy's actions are a rescaled copy of the env's (gymnasium RescaleAction)."""
+    if not (isinstance(got, spaces.Box) and isinstance(want, spaces.Box) and got.shape == want.shape
+            and np.all(np.isfinite(got.low)) and np.all(np.isfinite(got.high))):
+        return ""
+    lo, hi = np.unique(got.low), np.unique(got.high)
+    text = (f"{lo[0]:g}, {hi[0]:g}" if len(lo) == 1 and len(hi) == 1
+            else f"{got.low.tolist()}, {got.high.tolist()}")
+    return (f": if the controller was trained under an action wrapper such as gymnasium's RescaleAction "
+            f"(its actions in [{text}]), pass action_rescale=({text}) (safe-nav: --action-rescale "
+            f"{text.replace(' ', '')}) so its actions are mapped onto the env's")
 
 
 # -------------------------------------------------------------------- loading
@@ -471,7 +563,9 @@ def _constant(value: float) -> Callable[[float], float]:
     return lambda _progress_remaining: value
 
 
-def _load_safe(path: Path, env_id: str | None, env_config: Any = None) -> SB3StatePolicy:
+def _load_safe(path: Path, env_id: str | None, env_config: Any = None,
+               obs_norm: ObsNormalization | None = None,
+               rescale: tuple[Any, Any] | None = None) -> SB3StatePolicy:
     from stable_baselines3.common.policies import ActorCriticPolicy
     from stable_baselines3.sac.policies import SACPolicy
     from stable_baselines3.td3.policies import TD3Policy
@@ -479,16 +573,27 @@ def _load_safe(path: Path, env_id: str | None, env_config: Any = None) -> SB3Sta
     data = _read_data(path)
     name = _algorithm_name(data, path)
     kwargs = _policy_kwargs(data, path)
+    if obs_norm is None and recorded_normalization(data, name):
+        raise PolicyLoadRefused(
+            f"{path}: this {name} controller was trained under VecNormalize (the zip records the "
+            "unnormalised observation), so it acts on normalised observations: pass the statistics, "
+            "load_policy(..., vecnormalize='vecnormalize.pkl' or an .npz) (safe-nav: --vecnormalize PATH)")
     geometry = None
+    rescaled: ActionRescale | None = None
     if env_id is not None:
         from training.envs import config_of, env_spec
 
         spec = env_spec(env_id, config_of(env_config))
-        _check_spaces(
-            path, env_id, data, {"observation": spec.observation_space, "action": spec.action_space}
-        )
-        obs_space, act_space, geometry = spec.observation_space, spec.action_space, spec.geometry
+        act_space = spec.action_space
+        if rescale is not None:
+            rescaled = ActionRescale(rescale[0], rescale[1], spec.action_space)
+            act_space = rescaled.space
+        _check_spaces(path, env_id, data, {"observation": spec.observation_space, "action": act_space})
+        obs_space, geometry = spec.observation_space, spec.geometry
     else:
+        if rescale is not None:
+            raise ValueError(f"{path}: action_rescale maps the policy's actions onto an env's action space: "
+                             "pass env_id too")
         obs_space, act_space = (
             _recorded_box(data.get("observation_space")),
             _recorded_box(data.get("action_space")),
@@ -524,50 +629,85 @@ def _load_safe(path: Path, env_id: str | None, env_config: Any = None) -> SB3Sta
         ) from err
     policy = policy.to("cpu")
     policy.set_training_mode(False)
-    return SB3StatePolicy(policy, env_id=env_id, algorithm=name, geometry=geometry)
+    return SB3StatePolicy(policy, env_id=env_id, algorithm=name, geometry=geometry,
+                          obs_normalization=obs_norm, action_rescale=rescaled)
 
 
-def _load_trusted(path: Path, env_id: str | None, env_config: Any = None) -> SB3StatePolicy:
+def _load_trusted(path: Path, env_id: str | None, env_config: Any = None,
+                  obs_norm: ObsNormalization | None = None,
+                  rescale: tuple[Any, Any] | None = None) -> SB3StatePolicy:
     cls = detect_algorithm(path, trusted=True)
     try:
         model = cls.load(path, device="cpu")
     except Exception as err:
         raise ValueError(f"{path}: {cls.__name__} could not load it ({type(err).__name__}: {err})") from err
     if env_id is None:
-        return SB3StatePolicy(model)
+        if rescale is not None:
+            raise ValueError(f"{path}: action_rescale maps the policy's actions onto an env's action space: "
+                             "pass env_id too")
+        return SB3StatePolicy(model, obs_normalization=obs_norm)
     from training.envs import config_of, env_spec
 
     spec = env_spec(env_id, config_of(env_config))
+    rescaled = None if rescale is None else ActionRescale(rescale[0], rescale[1], spec.action_space)
     _check_spaces(
         path,
         env_id,
         {"observation_space": model.observation_space, "action_space": model.action_space},
-        {"observation": spec.observation_space, "action": spec.action_space},
+        {"observation": spec.observation_space, "action": spec.action_space if rescaled is None
+         else rescaled.space},
     )
-    return SB3StatePolicy(model, env_id=env_id, geometry=spec.geometry)
+    return SB3StatePolicy(model, env_id=env_id, geometry=spec.geometry, obs_normalization=obs_norm,
+                          action_rescale=rescaled)
 
 
 def load_policy(
-    path: str | os.PathLike[str], env_id: str | None = None, *, trusted: bool = False, env_config: Any = None
-) -> SB3StatePolicy:
-    """Load an SB3 zip as a ``SB3StatePolicy``; with ``env_id``, its spaces must be the env's (the env with
-    the configuration ``env_config``: an env, an ``EnvSpec`` or a configuration dict; None: the defaults),
-    and the policy maps states to observations with that env's geometry.
+    path: str | os.PathLike[str],
+    env_id: str | None = None,
+    *,
+    trusted: bool = False,
+    env_config: Any = None,
+    vecnormalize: str | os.PathLike[str] | ObsNormalization | None = None,
+    action_rescale: tuple[Any, Any] | None = None,
+) -> Any:
+    """Load a controller as a ``StatePolicy``: an SB3 zip as a ``SB3StatePolicy``, a ``.onnx`` graph as an
+    ``OnnxStatePolicy`` (``training.onnx_policy``: onnxruntime, standard operators only).
+
+    With ``env_id``, its spaces must be the env's (the env with the configuration ``env_config``: an env,
+    an ``EnvSpec`` or a configuration dict; None: the defaults), and the policy maps states to
+    observations with that env's geometry.
 
     By default nothing in the file is unpickled (see the module docstring): the policy network is rebuilt
     from SB3's own class and plain data, the weights are read with ``torch.load(weights_only=True)``, and
     a file that needs its pickles is refused with ``PolicyLoadRefused``. ``env_id`` gives the spaces
     (without it they are parsed from the plain copy the zip holds). ``trusted=True`` runs SB3's full
     ``load`` instead, which executes code stored in the file: only for files you trust.
+
+    ``vecnormalize``: the ``VecNormalize`` statistics the controller was trained with (a ``.pkl`` of
+    ``VecNormalize.save``, read with a restricted unpickler, or an ``.npz``; ``training.vecnormalize``):
+    observations are normalised as SB3's ``normalize_obs`` does before the policy sees them. A PPO or
+    A2C zip that records training under ``VecNormalize`` is refused without it.
+    ``action_rescale=(low, high)``: the controller was trained under gymnasium's ``RescaleAction(env,
+    low, high)``; its actions in ``[low, high]`` are mapped onto the env's action box and clipped to it,
+    as the env executes them (needs ``env_id``).
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"policy file not found: {path}")
-    return _load_trusted(path, env_id, env_config) if trusted else _load_safe(path, env_id, env_config)
+    obs_norm = vecnormalize if isinstance(vecnormalize, ObsNormalization) or vecnormalize is None \
+        else load_vecnormalize(vecnormalize)
+    if path.suffix.lower() == ".onnx":
+        from training.onnx_policy import load_onnx_policy
+
+        return load_onnx_policy(path, env_id, env_config=env_config, vecnormalize=obs_norm,
+                                action_rescale=action_rescale)
+    load = _load_trusted if trusted else _load_safe
+    return load(path, env_id, env_config, obs_norm, action_rescale)
 
 
 __all__ = [
     "ALGORITHMS",
+    "ActionRescale",
     "PolicyLoadRefused",
     "SB3StatePolicy",
     "detect_algorithm",

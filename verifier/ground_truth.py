@@ -18,9 +18,9 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from safe_nav_core.interfaces import DynamicsModel, StatePolicy
+from safe_nav_core.progress import progress_bar
 from safe_nav_envs.geometry import NavGeometry
 from verifier.closed_loop import ActionMap, BoundMap, ClosedLoop, TrueStep, policy_actions
 from verifier.rollouts import corner_signs, rollout
@@ -108,7 +108,10 @@ def true_rollouts(
     res_steps = exceeding = 0
     max_ratio = 0.0
     covered = np.ones(m, dtype=bool)
-    for t in tqdm(range(steps), desc="ground truth", unit="step", disable=not progress, leave=False):
+    bar = progress_bar(steps, f"ground truth ({m} starts, true dynamics)", "step", enabled=progress,
+                       leave=False)
+    for t in range(steps):
+        bar.update(1)
         idx = np.flatnonzero(active)
         if idx.size == 0:
             break
@@ -138,6 +141,7 @@ def true_rollouts(
         collision_step[idx[hit]] = t + 1
         reached[idx[goal]] = True
         active[idx[hit | goal | out]] = False
+    bar.close()
     return TrueRollouts(starts, unsafe, collision_step, reached, max_res, res_steps, exceeding,
                         time.perf_counter() - t0, max_ratio if bound is not None else float("nan"),
                         covered if bound is not None else None)

@@ -228,7 +228,7 @@ def brt(
     dtype="float32",
     device="cpu",
     save_times=None,
-    progress: bool = False,
+    progress: bool | str = False,
     backend: str | None = None,
     threads: int | None = None,
     control: str | None = None,
@@ -248,7 +248,7 @@ def brt(
         dtype: "float32" or "float64" for the time loop.
         device: "cpu", or a torch device such as "cuda" / "cuda:1" (uses the torch backend).
         save_times: backward times tau in [0, horizon] at which to keep V(., -tau) in ``res.saved``.
-        progress: show a tqdm progress bar.
+        progress: show progress (a bar in a terminal, lines otherwise); a str names the solve in it.
         backend: "numba" (CPU default) or "torch" (default off the CPU; also runs on the CPU).
         threads: numba backend only. None (default): automatic, the stages run in parallel over numba's
             threads when the grid is large enough (:func:`parallel_rule`, a function of the grid size, the
@@ -351,7 +351,7 @@ def frt(
     dtype="float32",
     device="cpu",
     save_times=None,
-    progress: bool = False,
+    progress: bool | str = False,
     backend: str | None = None,
     threads: int | None = None,
     control: str | None = None,
@@ -383,7 +383,7 @@ def frt(
         dtype=dtype,
         device=device,
         save_times=save_times,
-        progress=progress,
+        progress="frt" if progress is True else progress,
         backend=backend,
         threads=threads,
         control=control,
@@ -457,10 +457,11 @@ def _solve(grid, F, l0, horizon, dist, sch, cfl, dtype, device, saves, progress,
     if 0.0 in saves:
         saved[0.0] = l0.astype(dtype)
     bar = None
-    if progress:
-        from tqdm.auto import tqdm
+    if progress:  # a label (str) names what is solved, e.g. "FRT learnt model"; True: "brt weno5"
+        from safe_nav_core.progress import progress_bar
 
-        bar = tqdm(total=len(times) - 1, desc=f"{kind} {sch.NAME}", unit="step")
+        label = f"{progress} ({sch.NAME})" if isinstance(progress, str) else f"{kind} {sch.NAME}"
+        bar = progress_bar(len(times) - 1, label, "step")
     prob = _Problem(grid, F, l0, times, RK_STAGES[sch.RK_ORDER], sch, alpha_extra, dbox, dball, dtype,
                     saves, saved, bar, control)
     t_start = _time.perf_counter()

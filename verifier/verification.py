@@ -54,6 +54,7 @@ import numpy as np
 
 from safe_nav_core.interfaces import DynamicsModel, StatePolicy
 from safe_nav_core.io import atomic_write, atomic_write_text
+from safe_nav_core.progress import phase
 from safe_nav_envs.geometry import NavGeometry
 from verifier import counterexample as cex_search
 from verifier import fingerprint as fp
@@ -684,10 +685,14 @@ def _verify_once(
     l_0 = geometry.sdf_initial(grid.points)
     l_obstacles = [geometry.sdf_obstacle(grid.points, i) for i in range(len(geometry.obstacles))]
     l_c = np.min(l_obstacles, axis=0)
-    solve = dict(scheme=scheme, cfl=cfl, dtype=dtype, device=device, progress=progress)
+    solve = dict(scheme=scheme, cfl=cfl, dtype=dtype, device=device)
+
+    def shown(label: str) -> bool | str:  # the progress of one solve, named by what it computes
+        return label if progress else False
 
     t0 = time.perf_counter()
-    w_learnt = frt(grid, field_learnt, l_0, horizon, disturbance=delta, **solve).values
+    w_learnt = frt(grid, field_learnt, l_0, horizon, disturbance=delta, progress=shown("FRT learnt model"),
+                   **solve).values
     timings["frt_learnt"] = time.perf_counter() - t0
     check = tube_check(w_learnt, geometry, grid.points)
     values: dict[str, np.ndarray] = {"frt_learnt": w_learnt, "l_unsafe": l_c, "l_initial": l_0}
@@ -699,13 +704,15 @@ def _verify_once(
     fractions: dict[str, float] = {}
     for i, l_i in enumerate(l_obstacles):
         t0 = time.perf_counter()
-        v = brt(grid, field_learnt, l_i, horizon, disturbance=delta, **solve).values
+        v = brt(grid, field_learnt, l_i, horizon, disturbance=delta,
+                progress=shown(f"BRT obstacle {i + 1}, learnt model"), **solve).values
         timings[f"brt_obstacle{i + 1}"] = time.perf_counter() - t0
         values[f"brt_obstacle{i + 1}"] = v
         eroded = eroded_values(v, safe_start_margin_cells, grid.periodic_dims)
         fractions[str(i + 1)] = float((in_s0 & (eroded <= 0)).sum() / n_s0)
     t0 = time.perf_counter()
-    v_union = brt(grid, field_learnt, l_c, horizon, disturbance=delta, **solve).values
+    v_union = brt(grid, field_learnt, l_c, horizon, disturbance=delta,
+                  progress=shown("BRT union of obstacles, learnt model"), **solve).values
     timings["brt_union"] = time.perf_counter() - t0
     values["brt_union"] = v_union
 
@@ -728,7 +735,8 @@ def _verify_once(
     # -- counterexample search and self-checks (rollouts of the same augmented closed loop)
     t0 = time.perf_counter()
     starts = _search_starts(geometry, grid, v_union, in_s0, search_starts, rng)
-    found = cex_search.search(loop, geometry, starts, steps, rng, true_step=true_step)
+    with phase(f"counterexample search ({len(starts)} starts, learnt model)", enabled=bool(progress)):
+        found = cex_search.search(loop, geometry, starts, steps, rng, true_step=true_step)
     timings["counterexample_search"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     w_eroded = eroded_values(w_learnt, 1, grid.periodic_dims)
@@ -756,7 +764,8 @@ def _verify_once(
         field_true = _batched(true_loop.field, points).reshape(grid.points.shape)
         timings["field_true"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        w_true = frt(grid, field_true, l_0, horizon, disturbance=np.zeros(geometry.dim), **solve).values
+        w_true = frt(grid, field_true, l_0, horizon, disturbance=np.zeros(geometry.dim),
+                     progress=shown("FRT true dynamics"), **solve).values
         timings["frt_true"] = time.perf_counter() - t0
         values["frt_true"] = w_true
         t0 = time.perf_counter()

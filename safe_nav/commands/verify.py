@@ -3,14 +3,23 @@
 ``verify`` takes a run folder that training wrote; ``run`` makes one first (collect, train the model and
 the policy) and verifies its last checkpoint. Both print the report as a small table and write it,
 with its figures, to ``verify_<policy>_<fingerprint>[...]/`` in the run folder.
+
+For scripts: ``--json`` prints the summary (:func:`summary`) as one JSON object on stdout, and the table
+and every message on stderr; ``--fail-on LEVEL`` exits with :data:`EXIT_VERDICT` (3) when the verdict is
+at or below LEVEL (unsafe < inconclusive < safe). Exit codes: 0 done (with ``--fail-on never``, the
+default, whatever the verdict), 1 an error, 2 a usage error, 3 the verdict failed ``--fail-on``, 130
+interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
+import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from safe_nav.options import (
     BOUND_KINDS,
@@ -29,6 +38,10 @@ from safe_nav.options import (
 
 if TYPE_CHECKING:
     from verifier.verification import SafetyReport
+
+EXIT_VERDICT = 3  # the verdict is at or below --fail-on
+VERDICT_ORDER = ("unsafe", "inconclusive", "safe")  # worst first
+FAIL_ON = ("unsafe", "inconclusive", "never")
 
 
 def add_commands(subparsers: argparse._SubParsersAction) -> None:
@@ -66,6 +79,12 @@ def _add_verify_options(p: argparse.ArgumentParser) -> None:
                    help="ground-truth starts in S0 (0: skip)")
     add_seed(p, "seed of the counterexample search and the ground truth")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--fail-on", choices=FAIL_ON, default="never",
+                   help=f"exit with code {EXIT_VERDICT} when the verdict is at or below this level (unsafe < "
+                   "inconclusive < safe): unsafe fails on unsafe, inconclusive on both; never: exit 0")
+    p.add_argument("--json", action="store_true",
+                   help="print the report's summary as one JSON object on stdout (the table and the "
+                   "messages go to stderr)")
 
 
 def _agreement(report: SafetyReport, gt: dict) -> str:
@@ -132,6 +151,80 @@ def format_report(report: SafetyReport) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
+def fails(verdict: str, fail_on: str) -> bool:
+    """Whether ``verdict`` is at or below ``fail_on`` (unsafe < inconclusive < safe; never: never)."""
+    if fail_on not in FAIL_ON:
+        raise ValueError(f"fail_on must be one of {', '.join(FAIL_ON)}, not {fail_on!r}")
+    if verdict not in VERDICT_ORDER:
+        raise ValueError(f"unknown verdict {verdict!r}")
+    return fail_on != "never" and VERDICT_ORDER.index(verdict) <= VERDICT_ORDER.index(fail_on)
+
+
+def _finite(x: Any) -> Any:
+    """JSON has no NaN or Infinity: those become null."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    return x
+
+
+GROUND_TRUTH_KEYS = ("verdict", "verdict_agrees", "true_safe_fraction", "false_safe", "false_safe_rate",
+                     "conservatism", "iou", "starts", "known_starts", "known_colliding",
+                     "bound_covers_residuals", "coverage")
+
+
+def summary(report: SafetyReport, path: Path | None = None) -> dict[str, Any]:
+    """The report's answers as plain JSON data: what ``--json`` prints.
+
+    ``verdict``, ``route`` (the verdict's route where the report has one, else null), ``reasons``,
+    ``safe_fraction``, ``report`` (the path of report.json), the FRT's margin, clearance and band, the
+    obstacles it hits, the counterexample (start, obstacle, step, kind, whether the true dynamics collide
+    from it), the self-checks, the true-dynamics FRT's verdict, the error bound, ``ground_truth`` (its
+    figures, or null when it was not computed), ``adversarial`` and the timings.
+    """
+    cex = report.counterexample
+    gt = report.ground_truth
+    out: dict[str, Any] = {
+        "verdict": report.verdict,
+        "route": getattr(report, "route", None),
+        "reasons": list(report.reasons),
+        "safe_fraction": report.safe_fraction,
+        "report": None if path is None else str(path),
+        "env_id": report.env_id,
+        "margin": report.margin,
+        "clearance": report.clearance,
+        "resolution_band": report.resolution_band,
+        "hit_obstacles": list(report.hit_obstacles),
+        "counterexample": None if not cex else {
+            k: cex.get(k) for k in ("start", "obstacle", "collision_step", "kind", "true_dynamics_collides")},
+        "self_checks": [{k: c.get(k) for k in ("name", "passed", "checked", "failed")}
+                        for c in report.self_checks],
+        "verdict_true_dynamics": report.frt_true["verdict"] if report.frt_true else None,
+        "consistent": report.consistent,
+        "bound_kind": report.bound_kind,
+        "error_bound": list(report.error_bound),
+        "grid_shape": list(report.grid_shape),
+        "ground_truth": None if not gt else {k: gt[k] for k in GROUND_TRUTH_KEYS if k in gt},
+        "adversarial": None if not report.adversarial else {
+            k: report.adversarial.get(k) for k in ("starts", "defects", "touching")},
+        "timings": dict(report.timings),
+    }
+    return _finite(out)
+
+
+def _finish(report: SafetyReport, path: Path, args: argparse.Namespace, tail: str) -> int:
+    """Print the table (stdout; stderr with --json), the JSON summary (--json) and the exit code."""
+    table = sys.stderr if args.json else sys.stdout
+    print(format_report(report), file=table)
+    print(tail, file=table)
+    if args.json:
+        print(json.dumps(summary(report, path), sort_keys=False), flush=True)
+    return EXIT_VERDICT if fails(report.verdict, args.fail_on) else 0
+
+
 def _verify_options(args: argparse.Namespace) -> dict:
     return {"bound_kind": args.bound, "grid": args.grid, "scheme": args.scheme, "gt_starts": args.gt_starts,
             "seed": args.seed, "plots": not args.no_plots, "progress": progress_of(args),
@@ -146,9 +239,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     report, path = verify_run(args.run, args.policy, trusted=args.trust_policy_file, **_verify_options(args))
-    print(format_report(report))
-    print(f"report: {path} ({time.perf_counter() - t0:.1f} s)")
-    return 0
+    return _finish(report, path, args, f"report: {path} ({time.perf_counter() - t0:.1f} s)")
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -164,6 +255,5 @@ def cmd_run(args: argparse.Namespace) -> int:
     run_pipeline(args.env, run, samples=args.samples, episodes=args.episodes, seed=args.seed,
                  env_config=args.env_config, progress=progress_of(args))
     report, path = verify_run(run, f"policy_ep{max(args.episodes)}.zip", **_verify_options(args))
-    print(format_report(report))
-    print(f"report: {path}; figures in {path.parent} ({time.perf_counter() - t0:.1f} s in all)")
-    return 0
+    return _finish(report, path, args,
+                   f"report: {path}; figures in {path.parent} ({time.perf_counter() - t0:.1f} s in all)")

@@ -65,14 +65,15 @@ class LocalExecutor(Executor):
     name = "local"
 
     def run(self, stages: Sequence[Stage], report: Report) -> dict[str, StageOutcome]:
-        from tqdm.auto import tqdm
+        from safe_nav_core.progress import progress_bar
 
         outcomes: dict[str, StageOutcome] = {}
-        bar = tqdm(stages, desc="reproduce", unit="stage", disable=not self.progress)
-        for stage in bar:
+        bar = progress_bar(len(stages), "reproduce", "stage", enabled=self.progress)
+        for stage in stages:
             bar.set_description(stage.name)
             outcomes[stage.name] = _execute(stage, self.threads)
             report(stage, outcomes[stage.name])
+            bar.update(1)
         bar.close()
         return outcomes
 

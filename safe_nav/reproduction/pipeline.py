@@ -72,7 +72,9 @@ def _log_stage(progress: bool) -> Any:
     def report(stage: Stage, outcome: StageOutcome) -> None:
         line = f"{stage.name:<48s} {'cached' if outcome.cached else 'done':>6s}  {outcome.seconds:8.2f} s" + (
             f"  (computed in {outcome.stamp['seconds']:.1f} s)" if outcome.cached else "")
-        if progress:
+        from safe_nav_core.progress import interactive
+
+        if progress and interactive():  # above the bar; without a terminal the bar is lines of the log
             from tqdm.auto import tqdm
 
             tqdm.write(line)
