@@ -80,12 +80,13 @@ class Run:
                                     "one with safe-nav train-policy")
         return path
 
-    def policy(self, policy: str | os.PathLike[str], trusted: bool = False) -> Any:
+    def policy(self, policy: str | os.PathLike[str], trusted: bool = False, **options: Any) -> Any:
         """The policy as a batched ``StatePolicy`` (``training.load_policy``: refuses files whose loading
-        would run code unless ``trusted``)."""
+        would run code unless ``trusted``; ``options``: its ``vecnormalize`` and ``action_rescale``)."""
         from training.policy import load_policy
 
-        return load_policy(self.policy_path(policy), env_id=self.env_id, trusted=trusted, env_config=self.env)
+        return load_policy(self.policy_path(policy), env_id=self.env_id, trusted=trusted, env_config=self.env,
+                           **options)
 
     def bound_file(self, policy: str | os.PathLike[str] | None = None, calibration: str = "auto") -> Path:
         """``auto``: the policy's closed-loop bound file (``safe-nav calibrate``) when it exists, else the
@@ -192,14 +193,16 @@ def verify_run(
     calibration: str = "auto",
     device: str = "cpu",
     dtype: str = "float32",
+    policy_options: dict[str, Any] | None = None,
 ) -> tuple[SafetyReport, Path]:
     """Verify one policy of a run folder and check it against ground truth (``gt_starts`` > 0); writes
     ``verify_<policy>_<fingerprint>[...]/report.json`` (+ .npz, figures) beside the run's files. Returns
-    the report and the path of ``report.json``."""
+    the report and the path of ``report.json``. ``policy_options``: ``load_policy``'s ``vecnormalize``
+    and ``action_rescale``."""
     loaded = run if isinstance(run, Run) else load_run(run)
     try:
         policy_path = loaded.policy_path(policy_file)
-        policy = loaded.policy(policy_path, trusted=trusted)
+        policy = loaded.policy(policy_path, trusted=trusted, **(policy_options or {}))
         bound_file = loaded.bound_file(policy_path, calibration)
         bound = loaded.bound(bound_kind, policy_path, calibration)
         report = verify_policy(loaded, policy, bound, grid=grid, scheme=scheme, seed=seed, progress=progress,

@@ -3,7 +3,8 @@
 ``progress_bar(total, desc, unit)`` is a tqdm bar when stderr is a terminal (or a notebook) and, when it
 is not (output redirected to a file, a CI log, a pipe), a :class:`ProgressLines`: the same ``update`` /
 ``close`` / context-manager calls, but plain lines through ``logging`` (logger ``safe_nav_core.progress``)
-at about every tenth of the total and at least every ``every_seconds``, and one line when it ends::
+at each tenth of the total (unless the previous line is under ``MIN_SECONDS`` old: a phase of a second
+logs only its end) and at least every ``EVERY_SECONDS``, and one line when it ends::
 
     FRT learnt model (weno5): 120/1190 step (10%), 3.1 s
     FRT learnt model (weno5): done, 1190 step in 30.2 s
@@ -24,7 +25,8 @@ from collections.abc import Iterator
 from typing import Any
 
 LOGGER = logging.getLogger("safe_nav_core.progress")
-EVERY_SECONDS = 30.0  # a line at least this often while something advances (and at each tenth)
+EVERY_SECONDS = 30.0  # a line at least this often while something advances
+MIN_SECONDS = 2.0  # and at each tenth of the total, unless the last line is more recent than this
 
 
 def interactive() -> bool:
@@ -42,12 +44,14 @@ class ProgressLines:
     """A tqdm-like counter that logs lines instead of redrawing a bar (see the module docstring)."""
 
     def __init__(self, total: int | None, desc: str, unit: str = "it",
-                 every_seconds: float = EVERY_SECONDS, logger: logging.Logger = LOGGER) -> None:
+                 every_seconds: float = EVERY_SECONDS, min_seconds: float = MIN_SECONDS,
+                 logger: logging.Logger = LOGGER) -> None:
         self.total = None if total is None else int(total)
         self.desc = desc
         self.unit = unit
         self.n = 0
         self.every_seconds = float(every_seconds)
+        self.min_seconds = float(min_seconds)
         self.logger = logger
         self._t0 = time.perf_counter()
         self._last_time = self._t0
@@ -59,6 +63,11 @@ class ProgressLines:
     def set_postfix_str(self, text: str, refresh: bool = True) -> None:
         self.postfix = str(text)
 
+    def set_postfix(self, ordered_dict: dict[str, Any] | None = None, refresh: bool = True, **kwargs: Any
+                    ) -> None:
+        items = {**(ordered_dict or {}), **kwargs}
+        self.postfix = ", ".join(f"{k}={v}" for k, v in items.items())
+
     def set_description(self, desc: str, refresh: bool = True) -> None:
         self.desc = str(desc)
 
@@ -66,6 +75,7 @@ class ProgressLines:
         self.n += int(n)
         now = time.perf_counter()
         due_count = self._step and self.n >= self._next and (self.total is None or self.n < self.total)
+        due_count = due_count and now - self._last_time >= self.min_seconds
         if due_count or now - self._last_time >= self.every_seconds:
             while self._step and self._next <= self.n:
                 self._next += self._step
@@ -97,6 +107,10 @@ class _NoProgress:
         pass
 
     def set_postfix_str(self, text: str, refresh: bool = True) -> None:
+        pass
+
+    def set_postfix(self, ordered_dict: dict[str, Any] | None = None, refresh: bool = True, **kwargs: Any
+                    ) -> None:
         pass
 
     def set_description(self, desc: str, refresh: bool = True) -> None:

@@ -20,7 +20,7 @@ def test_run_then_verify_with_other_settings(tmp_path, capsys) -> None:
     assert first.is_file() and (folder / "verification.png").is_file()
     report = SafetyReport.load(first)
     assert folder.name == f"verify_policy_ep5_{report.fingerprints['policy'][:8]}_grid41"
-    assert report.grid_shape == [41, 41] and report.ground_truth["starts"] == 60
+    assert report.grid_shape == [41, 41] and report.ground_truth["sampled_starts"] == 60
     assert report.verdict in out and report.verdict in ("safe", "unsafe", "inconclusive")
 
     # other settings write beside it, never over it

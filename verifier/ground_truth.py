@@ -197,6 +197,23 @@ def adversarial_rollouts(
     distance to C reached (negative: inside). Actions go through ``process_actions`` (the env's) and
     states through the geometry's hard-bound clamp, as the verified closed loop does.
     """
+    return _adversarial(geometry, model, policy, bound, starts, rng, sequences, steps, resolution,
+                        process_actions)[0]
+
+
+def _adversarial(
+    geometry: NavGeometry,
+    model: DynamicsModel,
+    policy: StatePolicy,
+    bound: np.ndarray | BoundMap,
+    starts: np.ndarray,
+    rng: np.random.Generator,
+    sequences: int,
+    steps: int | None,
+    resolution: float,
+    process_actions: ActionMap | None,
+) -> tuple[dict[str, float | int], np.ndarray]:
+    """:func:`adversarial_rollouts` and, per start, the smallest signed distance to C its rollouts reach."""
     t0 = time.perf_counter()
     starts = np.asarray(starts, dtype=np.float64)
     steps = geometry.max_episode_steps if steps is None else int(steps)
@@ -210,7 +227,7 @@ def adversarial_rollouts(
     result = {"starts": int(len(starts)), "rollouts": 0, "touching": 0, "defects": 0,
               "resolution": float(resolution), "min_distance_to_unsafe": float("inf"), "seconds": 0.0}
     if len(starts) == 0:
-        return result
+        return result, np.zeros(0)
     n_corners = 2**geometry.dim
     rest = max(0, sequences - n_corners)
     seqs = corner_signs(geometry.dim, steps, rng, random=rest // 2, switching=rest - rest // 2)[1:]
@@ -230,7 +247,16 @@ def adversarial_rollouts(
         min_distance_to_unsafe=float(per_start.min()),
         seconds=time.perf_counter() - t0,
     )
-    return result
+    return result, per_start
+
+
+def known_colliding_starts(report, geometry: NavGeometry) -> np.ndarray:
+    """The starts in S0 the report already has evidence against: its counterexample's start (``(k, n)``;
+    empty without one). The ground truth rolls them out in the true dynamics with its own starts."""
+    cex = report.counterexample
+    if not cex or cex.get("start") is None:
+        return np.zeros((0, geometry.dim))
+    return np.asarray([cex["start"]], dtype=np.float64).reshape(1, geometry.dim)
 
 
 def evaluate(
@@ -250,7 +276,11 @@ def evaluate(
     :class:`~verifier.verification.SafetyReport`).
 
     The claimed S_safe is ``report.is_safe_start`` (with its default margin). The true-dynamics part is
-    skipped when ``true_step`` is None. The ground-truth verdict is "unsafe" iff some start collides;
+    skipped when ``true_step`` is None. Its starts are ``starts`` samples of S0 and every start the
+    report already has evidence against: the counterexample's and those whose adversarial rollouts touch
+    C (``known_starts``, of which ``known_colliding`` collide in the true dynamics), so a counterexample
+    that collides in the true dynamics always makes the ground-truth verdict "unsafe".
+    The ground-truth verdict is "unsafe" iff some start collides;
     ``verdict_agrees`` iff the report's verdict is that same word (an "inconclusive" never agrees), and
     ``false_safe_verdict`` iff the report says "safe" while some start collides (must never happen).
     ``coverage`` is the bound measured on these held-out closed-loop episodes of the verified policy in
@@ -267,11 +297,27 @@ def evaluate(
     bound = np.asarray(report.error_bound)
     local = error_bound is not None and bool(getattr(error_bound, "is_local", False))
     bound_map = error_bound.at if local else None
+    adv, closest = _adversarial(
+        geometry, model, policy, bound_map or bound, points[claimed], rng,
+        sequences=adversarial_sequences, steps=steps, resolution=float(np.max(report.grid.spacing)),
+        process_actions=process_actions,
+    )
+    report.adversarial = adv
+    report.timings["adversarial"] = adv["seconds"]
     if true_step is not None:
+        # the starts the report already knows to be dangerous join the sampled ones, so the ground truth
+        # cannot call "safe" what the report's own counterexample or adversarial rollouts hit
+        known = np.concatenate([known_colliding_starts(report, geometry), points[claimed][closest <= 0.0]])
+        points = np.concatenate([points, known])
+        claimed = np.concatenate([claimed, report.is_safe_start(known, geometry=geometry)
+                                  if len(known) else np.zeros(0, bool)])
         truth = true_rollouts(geometry, true_step, policy, points, steps=steps, model=model,
                               bound=bound_map or bound, process_actions=process_actions, progress=progress)
         gt = compare_with_claim(claimed, truth.unsafe)
         gt.update(
+            sampled_starts=int(len(points) - len(known)),
+            known_starts=int(len(known)),
+            known_colliding=int(truth.unsafe[len(points) - len(known):].sum()),
             verdict="unsafe" if truth.unsafe.any() else "safe",
             verdict_agrees=report.verdict == ("unsafe" if truth.unsafe.any() else "safe"),
             false_safe_verdict=bool(report.verdict == "safe" and truth.unsafe.any()),
@@ -293,11 +339,4 @@ def evaluate(
         )
         report.ground_truth = gt
         report.timings["ground_truth"] = truth.seconds
-    adv = adversarial_rollouts(
-        geometry, model, policy, bound_map or bound, points[claimed], rng,
-        sequences=adversarial_sequences, steps=steps, resolution=float(np.max(report.grid.spacing)),
-        process_actions=process_actions,
-    )
-    report.adversarial = adv
-    report.timings["adversarial"] = adv["seconds"]
     return truth

@@ -47,7 +47,14 @@ FAIL_ON = ("unsafe", "inconclusive", "never")
 def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p = add_parser(subparsers, "verify", "verify a trained policy on its learnt model (FRT, BRT, S_safe)")
     p.add_argument("--run", required=True, type=Path, help="run folder with model.pt and error_bound.json")
-    p.add_argument("--policy", default="policy_ep600.zip", help="policy file, relative to --run or a path")
+    p.add_argument("--policy", default="policy_ep600.zip",
+                   help="policy file (an SB3 zip or an ONNX graph, .onnx), relative to --run or a path")
+    p.add_argument("--vecnormalize", type=Path, default=None, metavar="PATH",
+                   help="the VecNormalize statistics the policy was trained with (VecNormalize.save's .pkl, "
+                   "read without running code, or an .npz of mean, var, clip_obs, epsilon)")
+    p.add_argument("--action-rescale", type=action_range, default=None, metavar="LOW,HIGH",
+                   help="the policy was trained under gymnasium's RescaleAction(env, LOW, HIGH): its actions "
+                   "in [LOW, HIGH] are mapped onto the env's action box")
     _add_verify_options(p)
     p.set_defaults(func=cmd_verify)
 
@@ -93,6 +100,15 @@ def _agreement(report: SafetyReport, gt: dict) -> str:
     return " (the verifier could not conclude)" if not report.conclusive else " (DIFFERS)"
 
 
+def _ground_truth_verdict(report: SafetyReport, gt: dict) -> str:
+    """The ground truth's verdict, never "safe" beside a counterexample that collides in the true dynamics
+    (a report whose ground truth did not roll the counterexample's start out, e.g. an older one)."""
+    cex = report.counterexample or {}
+    if gt["verdict"] == "safe" and cex.get("true_dynamics_collides"):
+        return "unsafe (its sampled starts are safe, but the counterexample collides in the true dynamics)"
+    return gt["verdict"] + _agreement(report, gt)
+
+
 CALIBRATION_KEYS = ("source", "alpha", "n", "n_episodes", "q")
 
 
@@ -130,10 +146,13 @@ def format_report(report: SafetyReport) -> str:
     ]
     gt = report.ground_truth
     if gt:
+        known = gt.get("known_starts", 0)
+        of = f"{gt['starts']}" + (f" starts: {gt['starts'] - known} sampled, {known} the report's own"
+                                  if known else "")
         rows += [
-            ("ground-truth verdict", gt["verdict"] + _agreement(report, gt)),
+            ("ground-truth verdict", _ground_truth_verdict(report, gt)),
             ("ground-truth safe fraction", f"{gt['true_safe_fraction']:.4f}"),
-            ("false-safe rate", f"{gt['false_safe_rate']:.4f} ({gt['false_safe']} of {gt['starts']})"),
+            ("false-safe rate", f"{gt['false_safe_rate']:.4f} ({gt['false_safe']} of {of})"),
             ("conservatism (false unsafe)", f"{gt['conservatism']:.4f}"),
             ("IoU of S_safe with ground truth", f"{gt['iou']:.4f}"),
             ("bound covers true residuals", "yes" if gt["bound_covers_residuals"] else "no"),
@@ -149,6 +168,19 @@ def format_report(report: SafetyReport) -> str:
     rows.append(("verification time (s)", f"{report.timings.get('total', float('nan')):.2f}"))
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def action_range(text: str) -> tuple[float, float]:
+    """``--action-rescale LOW,HIGH``: two finite numbers, LOW < HIGH."""
+    parts = text.split(",")
+    try:
+        low, high = (float(x) for x in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--action-rescale must be LOW,HIGH (two numbers), not {text!r}"
+                                         ) from None
+    if not (math.isfinite(low) and math.isfinite(high) and low < high):
+        raise argparse.ArgumentTypeError(f"--action-rescale needs finite LOW < HIGH, got {text!r}")
+    return low, high
 
 
 def fails(verdict: str, fail_on: str) -> bool:
@@ -172,7 +204,7 @@ def _finite(x: Any) -> Any:
 
 
 GROUND_TRUTH_KEYS = ("verdict", "verdict_agrees", "true_safe_fraction", "false_safe", "false_safe_rate",
-                     "conservatism", "iou", "starts", "known_starts", "known_colliding",
+                     "conservatism", "iou", "starts", "sampled_starts", "known_starts", "known_colliding",
                      "bound_covers_residuals", "coverage")
 
 
@@ -207,7 +239,8 @@ def summary(report: SafetyReport, path: Path | None = None) -> dict[str, Any]:
         "bound_kind": report.bound_kind,
         "error_bound": list(report.error_bound),
         "grid_shape": list(report.grid_shape),
-        "ground_truth": None if not gt else {k: gt[k] for k in GROUND_TRUTH_KEYS if k in gt},
+        "ground_truth": None if not gt else {k: gt[k] for k in GROUND_TRUTH_KEYS if k in gt}
+        | {"verdict": _ground_truth_verdict(report, gt).split(" ")[0]},
         "adversarial": None if not report.adversarial else {
             k: report.adversarial.get(k) for k in ("starts", "defects", "touching")},
         "timings": dict(report.timings),
@@ -238,7 +271,9 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
-    report, path = verify_run(args.run, args.policy, trusted=args.trust_policy_file, **_verify_options(args))
+    options = {"vecnormalize": args.vecnormalize, "action_rescale": args.action_rescale}
+    report, path = verify_run(args.run, args.policy, trusted=args.trust_policy_file, **_verify_options(args),
+                              policy_options={k: v for k, v in options.items() if v is not None})
     return _finish(report, path, args, f"report: {path} ({time.perf_counter() - t0:.1f} s)")
 
 
