@@ -193,8 +193,10 @@ def torch_observations(geometry: Any, states: torch.Tensor) -> torch.Tensor:
 
 class ActionRescale:
     """The action a policy trained under gymnasium's ``RescaleAction(env, low, high)`` makes the env
-    execute: its own actions in ``[low, high]`` mapped affinely onto the env's action box (gymnasium's
-    arithmetic, in the box's dtype), then clipped to the box as the env clips them."""
+    execute: its own actions in ``[low, high]`` mapped affinely onto the env's action box,
+    ``env_low + (a - low) / (high - low) * (env_high - env_low)`` in the box's dtype (for ``(-1, 1)``
+    bitwise SB3's ``unscale_action``; gymnasium's wrapper computes the same map to a few ulps), then
+    clipped to the box as the env clips them."""
 
     def __init__(self, low: Any, high: Any, env_space: spaces.Box) -> None:
         shape = env_space.shape
@@ -207,9 +209,9 @@ class ActionRescale:
             raise ValueError(f"action_rescale needs an env action space with finite bounds, not {env_space}")
         self.env_space = env_space
         dtype = env_space.dtype
-        span = env_space.high.astype(dtype) - env_space.low.astype(dtype)
-        self.gradient = ((self.high - self.low) / span).astype(dtype)
-        self.intercept = (self.gradient * -env_space.low + self.low).astype(dtype)
+        self._lo, self._width = self.low.astype(dtype), (self.high - self.low).astype(dtype)
+        self._env_lo = env_space.low.astype(dtype)
+        self._env_width = env_space.high.astype(dtype) - env_space.low.astype(dtype)
 
     @property
     def space(self) -> spaces.Box:
@@ -223,15 +225,14 @@ class ActionRescale:
                              f"env's {self.env_space.shape}")
 
     def __call__(self, actions: np.ndarray) -> np.ndarray:
-        env_actions = (np.asarray(actions) - self.intercept) / self.gradient
+        a = np.asarray(actions)
+        env_actions = self._env_lo + ((a - self._lo) / self._width) * self._env_width
         return np.clip(env_actions, self.env_space.low, self.env_space.high)
 
     def torch(self, actions: torch.Tensor) -> torch.Tensor:
-        g = torch.as_tensor(self.gradient, dtype=torch.float32)
-        c = torch.as_tensor(self.intercept, dtype=torch.float32)
-        lo = torch.as_tensor(self.env_space.low, dtype=torch.float32)
-        hi = torch.as_tensor(self.env_space.high, dtype=torch.float32)
-        return torch.clamp((actions - c) / g, lo, hi)
+        t = lambda x: torch.as_tensor(x, dtype=torch.float32)  # noqa: E731
+        env_actions = t(self._env_lo) + ((actions - t(self._lo)) / t(self._width)) * t(self._env_width)
+        return torch.clamp(env_actions, t(self.env_space.low), t(self.env_space.high))
 
 
 def _training_geometry(model: Any) -> Any:
