@@ -33,3 +33,23 @@ def cli_error(capsys):
         return err[-1]
 
     return run
+
+
+@pytest.fixture(scope="session")
+def small_run(tmp_path_factory):
+    """A small run folder made once per session by ``safe-nav run`` (300 samples, checkpoints after 1 and
+    5 SAC episodes, a 41x41 grid, 60 ground-truth starts, no figures), and what that command wrote on
+    stdout and stderr: ``(folder, stdout, stderr)``. Its training files are
+    shared: verify into it, but change nothing else (copy it first)."""
+    import contextlib
+    import io
+
+    from safe_nav.cli import main
+
+    run = tmp_path_factory.mktemp("small_run") / "run"
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(["run", "SafeLandNav-v0", "--samples", "300", "--episodes", "1,5", "--out", str(run),
+                     "--grid", "41", "--gt-starts", "60", "--no-plots"])
+    assert code == 0, err.getvalue()
+    return run, out.getvalue(), err.getvalue()
