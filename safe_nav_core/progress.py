@@ -1,7 +1,8 @@
 """Progress of the long phases (SAC's episodes, the solves, the ground truth, the counterexample search).
 
-``progress_bar(total, desc, unit)`` is a tqdm bar when stderr is a terminal (or a notebook) and, when it
-is not (output redirected to a file, a CI log, a pipe), a :class:`ProgressLines`: the same ``update`` /
+``progress_bar(total, desc, unit)`` is a bar redrawn in place (:class:`TerminalBar`) when stderr is a
+terminal and, when it is not (output redirected to a file, a CI log, a pipe, a notebook), a
+:class:`ProgressLines`: the same ``update`` /
 ``close`` / context-manager calls, but plain lines through ``logging`` (logger ``safe_nav_core.progress``)
 at each tenth of the total (unless the previous line is under ``MIN_SECONDS`` old: a phase of a second
 logs only its end) and at least every ``EVERY_SECONDS``, and one line when it ends::
@@ -10,9 +11,9 @@ logs only its end) and at least every ``EVERY_SECONDS``, and one line when it en
     FRT learnt model (weno5): done, 1190 step in 30.2 s
 
 ``phase(desc)`` is the same for a phase without a known number of steps: a line when it starts and one
-when it ends (with its time), or a bar without a total in a terminal.
+when it ends (with its time); in a terminal, one line that shows it runs, then its time.
 
-It imports nothing beyond the standard library (tqdm only when a bar is drawn).
+It imports nothing beyond the standard library.
 """
 
 from __future__ import annotations
@@ -30,14 +31,11 @@ MIN_SECONDS = 2.0  # and at each tenth of the total, unless the last line is mor
 
 
 def interactive() -> bool:
-    """Whether progress can be drawn as a bar: stderr is a terminal, or this runs in a Jupyter kernel."""
-    stream = sys.stderr
+    """Whether progress can be drawn as a bar: stderr is a terminal."""
     try:
-        if stream is not None and stream.isatty():
-            return True
+        return bool(sys.stderr is not None and sys.stderr.isatty())
     except (AttributeError, ValueError):  # a closed or odd stream
         return False
-    return "ipykernel" in sys.modules
 
 
 class ProgressLines:
@@ -100,6 +98,49 @@ class ProgressLines:
         self.close()
 
 
+class TerminalBar(ProgressLines):
+    """A one-line bar on a terminal's stderr, redrawn in place at most every ``REDRAW_SECONDS``, cleared
+    when it ends (``leave=True``: its last state stays)."""
+
+    REDRAW_SECONDS = 0.1
+    WIDTH = 20
+
+    def __init__(self, total: int | None, desc: str, unit: str = "it", leave: bool = True,
+                 **kwargs: Any) -> None:
+        super().__init__(total, desc, unit)
+        self.leave = leave
+        self._drawn = 0.0
+        self._draw(force=True)
+
+    def _draw(self, force: bool = False) -> None:
+        now = time.perf_counter()
+        if not force and now - self._drawn < self.REDRAW_SECONDS:
+            return
+        self._drawn = now
+        elapsed = now - self._t0
+        if self.total:
+            done = min(1.0, self.n / self.total)
+            bar = "#" * int(done * self.WIDTH)
+            text = f"{self.desc}: {100 * done:3.0f}% |{bar:<{self.WIDTH}}| {self.n}/{self.total} {self.unit}"
+        else:
+            text = f"{self.desc}: {self.n} {self.unit}" if self.n else f"{self.desc}:"
+        text += f" [{elapsed:.1f} s]" + (f" {self.postfix}" if self.postfix else "")
+        sys.stderr.write("\r\x1b[K" + text)
+        sys.stderr.flush()
+
+    def update(self, n: int = 1) -> None:
+        self.n += int(n)
+        self._draw()
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._draw(force=True)
+        sys.stderr.write("\n" if self.leave else "\r\x1b[K")
+        sys.stderr.flush()
+
+
 class _NoProgress:
     n = 0
 
@@ -128,13 +169,12 @@ class _NoProgress:
 
 def progress_bar(total: int | None, desc: str, unit: str = "it", enabled: bool = True, **tqdm_kwargs: Any
                  ) -> Any:
-    """A tqdm bar in a terminal, :class:`ProgressLines` elsewhere, a no-op when not ``enabled``."""
+    """A :class:`TerminalBar` in a terminal, :class:`ProgressLines` elsewhere, a no-op when not
+    ``enabled``. ``leave`` (the only tqdm keyword it knows): keep the finished bar on screen."""
     if not enabled:
         return _NoProgress()
     if interactive():
-        from tqdm.auto import tqdm
-
-        return tqdm(total=total, desc=desc, unit=unit, **tqdm_kwargs)
+        return TerminalBar(total, desc, unit, leave=bool(tqdm_kwargs.get("leave", True)))
     return ProgressLines(total, desc, unit)
 
 
@@ -146,9 +186,7 @@ def phase(desc: str, enabled: bool = True) -> Iterator[None]:
         yield
         return
     if interactive():
-        from tqdm.auto import tqdm
-
-        with tqdm(total=None, desc=desc, bar_format="{desc}: {elapsed}", leave=False):
+        with TerminalBar(None, desc, "", leave=True):
             yield
         return
     t0 = time.perf_counter()
@@ -157,4 +195,4 @@ def phase(desc: str, enabled: bool = True) -> Iterator[None]:
     LOGGER.info(f"{desc}: done in {time.perf_counter() - t0:.1f} s")
 
 
-__all__ = ["ProgressLines", "interactive", "phase", "progress_bar"]
+__all__ = ["ProgressLines", "TerminalBar", "interactive", "phase", "progress_bar"]
