@@ -11,7 +11,11 @@ Modules (one concept each; the public names below are imported on first use, PEP
 - ``error_bound``: ``three_sigma``, ``conformal``, ``local``, ``ErrorBound`` (``error_bound.json``);
 - ``calibration``: closed-loop calibration of the bound on a policy's own transitions;
 - ``model_env``: ``LearnedModelEnv`` (Gymnasium) and ``LearnedModelVecEnv`` (SB3, batched);
-- ``policy``: ``SB3StatePolicy``, ``load_policy`` (any SB3 zip -> ``StatePolicy``, unpickling nothing);
+- ``policy``: ``SB3StatePolicy``, ``load_policy`` (an SB3 zip or an ONNX graph -> ``StatePolicy``,
+  unpickling nothing), ``ActionRescale`` (a policy trained under ``RescaleAction``);
+- ``vecnormalize``: ``load_vecnormalize`` (SB3 ``VecNormalize`` statistics, ``ObsNormalization``, read
+  with a restricted unpickler or from an ``.npz``);
+- ``onnx_policy``: ``OnnxStatePolicy`` (onnxruntime, standard operators only, a torch twin of the graph);
 - ``agent``: ``train_policy`` (SAC, ``policy_ep{N}.zip`` checkpoints), ``evaluate_real``, ``evaluate_model``;
 - ``mbrl``: ``run_mbrl`` (Algorithm 1 of the paper);
 - ``analytic``: ``NominalModel``, a kinematic ``DynamicsModel`` for tests and baselines (unicycle for
@@ -47,6 +51,10 @@ _EXPORTS = {
     "SB3StatePolicy": "training.policy",
     "PolicyLoadRefused": "training.policy",
     "load_policy": "training.policy",
+    "ActionRescale": "training.policy",
+    "ObsNormalization": "training.vecnormalize",
+    "load_vecnormalize": "training.vecnormalize",
+    "OnnxStatePolicy": "training.onnx_policy",
     "PolicyConfig": "training.agent",
     "train_policy": "training.agent",
     "MBRLConfig": "training.mbrl",
@@ -57,6 +65,7 @@ _EXPORTS = {
 _ALIASES = {"load_bound": "load"}  # exported name -> the name in its module
 
 __all__ = [
+    "ActionRescale",
     "CalibrationConfig",
     "ErrorBound",
     "GoToGoal",
@@ -66,6 +75,8 @@ __all__ = [
     "MBRLConfig",
     "ModelConfig",
     "NominalModel",
+    "ObsNormalization",
+    "OnnxStatePolicy",
     "PolicyConfig",
     "PolicyLoadRefused",
     "SB3StatePolicy",
@@ -77,6 +88,7 @@ __all__ = [
     "load_bound",
     "load_policy",
     "load_run_env",
+    "load_vecnormalize",
     "make_env",
     "run_mbrl",
     "train_model",
@@ -94,7 +106,9 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
     from training.mbrl import MBRLConfig, run_mbrl
     from training.model import LearnedModel, ModelConfig, train_model
     from training.model_env import LearnedModelEnv, LearnedModelVecEnv
-    from training.policy import PolicyLoadRefused, SB3StatePolicy, load_policy
+    from training.onnx_policy import OnnxStatePolicy
+    from training.policy import ActionRescale, PolicyLoadRefused, SB3StatePolicy, load_policy
+    from training.vecnormalize import ObsNormalization, load_vecnormalize
 
 
 __getattr__, __dir__ = lazy_exports("training", _EXPORTS, globals(), aliases=_ALIASES)
