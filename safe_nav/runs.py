@@ -212,23 +212,33 @@ def verify_run(
             truth = check_ground_truth(loaded, report, policy, bound, starts=gt_starts, seed=seed,
                                        progress=progress)
         out = loaded.path / report_folder_name(policy_path, report, bound_kind, grid, bound_file, scheme)
-        path = write_report_folder(out, report, loaded.geometry, truth if plots else None, plots)
+        paths = None
+        if plots:  # the counterexample's evidence, drawn in the figures
+            from verifier.ground_truth import counterexample_trajectories
+
+            env = loaded.env.unwrapped
+            paths = counterexample_trajectories(report, env.geometry, policy, loaded.model, env.true_step,
+                                                env.process_actions)
+        path = write_report_folder(out, report, loaded.geometry, truth if plots else None, plots, paths)
     finally:
         if not isinstance(run, Run):
             loaded.close()
     return report, path
 
 
-def write_report_folder(out: Path, report: SafetyReport, geometry: Any, truth: Any, plots: bool) -> Path:
+def write_report_folder(out: Path, report: SafetyReport, geometry: Any, truth: Any, plots: bool,
+                        trajectories: dict[str, np.ndarray] | None = None) -> Path:
     """Write the report (and figures) into a fresh sibling folder, then swap it in for ``out``: a folder
-    holds one report and its own figures, never a mix of two runs."""
+    holds one report and its own figures, never a mix of two runs. ``trajectories``: the counterexample's
+    rollouts to draw (``verifier.ground_truth.counterexample_trajectories``)."""
     tmp = new_dir(out.parent, prefix=f".{out.name}.")
     try:
         report.save(tmp / "report.json")
         if plots:
             from verifier.plots import write_report_figures
 
-            write_report_figures(report, geometry, tmp, *((truth.starts, truth.unsafe) if truth else ()))
+            starts, unsafe = (truth.starts, truth.unsafe) if truth else (None, None)
+            write_report_figures(report, geometry, tmp, starts, unsafe, trajectories=trajectories)
         if out.exists():
             old = out.with_name(f".{out.name}.old")
             shutil.rmtree(old, ignore_errors=True)

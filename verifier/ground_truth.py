@@ -250,6 +250,39 @@ def _adversarial(
     return result, per_start
 
 
+def counterexample_trajectories(report, geometry: NavGeometry, policy: StatePolicy, model: DynamicsModel,
+                                true_step: TrueStep | None = None, process_actions: ActionMap | None = None,
+                                ) -> dict[str, np.ndarray]:
+    """The report's counterexample as states to draw: ``"model"``, its disturbed rollout in the augmented
+    learnt model (``clamp(s + f(s, a) + e_k)``, its recorded disturbances, up to the collision), and
+    ``"true"``, the policy's episode from the same start in the true dynamics (until it touches C,
+    reaches the goal or leaves the arena, or the horizon). Empty without a counterexample."""
+    cex = report.counterexample
+    if not cex:
+        return {}
+    wrap = geometry.wrap_states if geometry.periodic_dims else None
+    loop = ClosedLoop(model, policy, bound=lambda s, a: np.zeros_like(s), process=process_actions,
+                      clamp=geometry.clamp_states, wrap=wrap)
+    s = np.asarray(cex["start"], dtype=np.float64).reshape(1, geometry.dim)
+    states = [s[0]]
+    for e in np.asarray(cex.get("disturbance") or np.zeros((0, geometry.dim)), dtype=np.float64):
+        s = loop.step(s, e.reshape(1, -1))
+        states.append(s[0])
+    out = {"model": np.array(states)}
+    if true_step is not None:
+        s = np.asarray(cex["start"], dtype=np.float64).reshape(1, geometry.dim)
+        states = [s[0]]
+        for _ in range(int(round(report.horizon / geometry.dt))):
+            s_next = np.asarray(true_step(s, loop.actions(s)), dtype=np.float64)
+            states.append(s_next[0])
+            hit = _touches(geometry, s, s_next)[0]
+            s = s_next
+            if hit or geometry.in_goal(s)[0] or not geometry.in_arena(s)[0]:
+                break
+        out["true"] = np.array(states)
+    return out
+
+
 def known_colliding_starts(report, geometry: NavGeometry) -> np.ndarray:
     """The starts in S0 the report already has evidence against: its counterexample's start (``(k, n)``;
     empty without one). The ground truth rolls them out in the true dynamics with its own starts."""

@@ -1,7 +1,8 @@
 """Figures of the maximal safe set: V* and S* = {V* > 0} with the obstacles, and a policy's S_safe inside S*.
 
-2-D: filled contours of V*, the zero level (the boundary of S*) and S* n S0; with a ``SafetyReport`` of a
-controller on the same grid, its S_safe drawn inside S* n S0. 3-D: the zero isosurface of V* (marching
+2-D: filled contours of V*, the zero level (the boundary of S*) and S* ∩ S0; with a ``SafetyReport`` of a
+controller on the same grid, its S_safe drawn inside S* ∩ S0 (gold: S0 is light blue). Legends stand
+below the axes, outside the arena. 3-D: the zero isosurface of V* (marching
 cubes, as ``verifier.plots`` draws the tubes) from several viewpoints. Headless (``matplotlib.figure``
 without pyplot), written atomically through ``verifier.plots.save_figure``.
 """
@@ -19,10 +20,9 @@ from matplotlib.lines import Line2D
 from safe_nav_envs.geometry import NavGeometry
 from safe_nav_envs.rendering import draw_geometry, draw_geometry_3d
 from verifier.maximal_safe_set import SafeSetReport, coverage
-from verifier.plots import VIEWS, save_figure, zoom_on_initial_set
+from verifier.plots import LEGEND_BELOW, S_SAFE_COLOR, VIEWS, save_figure, zoom_on_initial_set
 
 S_STAR_COLOR = "tab:green"
-S_SAFE_COLOR = "tab:cyan"
 
 
 def plot_value(ax: Any, report: SafeSetReport, geometry: NavGeometry) -> None:
@@ -41,25 +41,26 @@ def plot_value(ax: Any, report: SafeSetReport, geometry: NavGeometry) -> None:
 
 def plot_safe_sets(ax: Any, report: SafeSetReport, geometry: NavGeometry, safety_report: Any = None,
                    title: str | None = None) -> None:
-    """2-D: S* (shaded), S* n S0, and a controller's S_safe (from ``safety_report``) inside it."""
+    """2-D: S* (shaded), S* ∩ S0, and a controller's S_safe (from ``safety_report``) inside it."""
     draw_geometry(ax, geometry, labels=False)
     axes = report.grid.axes
-    handles = []
+    handles = [Line2D([], [], color="tab:blue", linewidth=6, alpha=0.3, label="S0")]
     s_star = report.safe_mask()
     if s_star.any():
         ax.contourf(axes[0], axes[1], s_star.T.astype(float), levels=[0.5, 1.5], colors=[S_STAR_COLOR],
                     alpha=0.15)
         ax.contour(axes[0], axes[1], report.v_star.T, levels=[0.0], colors=[S_STAR_COLOR], linewidths=1.2)
     handles.append(Line2D([], [], color=S_STAR_COLOR, linewidth=6, alpha=0.3, label="S* (maximal safe set)"))
-    label = f"S* n S0: {100 * report.s0_fraction:.1f} % of S0"
+    label = f"S* ∩ S0: {100 * report.s0_fraction:.1f} % of S0"
     if safety_report is not None:
         safe = np.asarray(safety_report.safe_mask(), dtype=bool)
         if safe.any():
             ax.contourf(axes[0], axes[1], safe.T.astype(float), levels=[0.5, 1.5], colors=[S_SAFE_COLOR],
-                        alpha=0.5)
-        handles.append(Line2D([], [], color=S_SAFE_COLOR, linewidth=6, alpha=0.5, label="S_safe(pi)"))
+                        alpha=0.6)
+        handles.append(Line2D([], [], color=S_SAFE_COLOR, linewidth=6, alpha=0.6,
+                              label="S_safe(pi) = S0 ∩ {V_C > 0}"))
         label += f"; coverage of S_safe(pi) = {coverage(safety_report, report, check_bound=False):.3f}"
-    ax.legend(handles=handles, loc="upper left", fontsize=7)
+    ax.legend(handles=handles, **LEGEND_BELOW)
     ax.set_title(title or label, fontsize=9)
 
 
@@ -83,6 +84,10 @@ def figure_3d(report: SafeSetReport, geometry: NavGeometry, views=VIEWS) -> Figu
                             linewidth=0)
         ax.view_init(elev=elev, azim=azim)
         ax.set_title(f"boundary of S* (elev {elev:.0f}, azim {azim:.0f})", fontsize=8)
+        if j == len(views) - 1 and mesh is not None:
+            ax.legend(handles=[Line2D([], [], color=S_STAR_COLOR, linewidth=6, alpha=0.35,
+                                      label="boundary of S* = {V* = 0}")],
+                      loc="center left", bbox_to_anchor=(1.12, 0.5), fontsize=7, frameon=False)
     return fig
 
 
@@ -93,12 +98,12 @@ def write_safe_set_figures(report: SafeSetReport, geometry: NavGeometry, out_dir
     out = Path(out_dir)
     planar = geometry.workspace()
     if report.grid.ndim == 2 and planar.dim == 2:
-        fig = Figure(figsize=(11, 4.6))
+        fig = Figure(figsize=(11, 5.4))
         left, right = fig.subplots(1, 2, gridspec_kw={"wspace": 0.35})
         plot_value(left, report, planar)
         plot_safe_sets(right, report, planar, safety_report)
         paths = [save_figure(fig, out / "value.png")]
-        fig = Figure(figsize=(5, 5))
+        fig = Figure(figsize=(5, 5.8))
         ax = fig.subplots()
         plot_safe_sets(ax, report, planar, safety_report)
         zoom_on_initial_set(ax, planar)
