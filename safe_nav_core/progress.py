@@ -81,15 +81,20 @@ class ProgressLines:
             of = f"/{self.total}" if self.total else ""
             share = f" ({100 * self.n / self.total:.0f}%)" if self.total else ""
             extra = f", {self.postfix}" if self.postfix else ""
-            self.logger.info(f"{self.desc}: {self.n}{of} {self.unit}{share}, {now - self._t0:.1f} s{extra}")
+            self._emit(f"{self.desc}: {self.n}{of} {self.unit}{share}, {now - self._t0:.1f} s{extra}")
 
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
         extra = f", {self.postfix}" if self.postfix else ""
-        self.logger.info(f"{self.desc}: done, {self.n} {self.unit} in {time.perf_counter() - self._t0:.1f} s"
-                         f"{extra}")
+        seconds = time.perf_counter() - self._t0
+        self._emit(f"{self.desc}: done, {self.n} {self.unit} in {seconds:.1f} s{extra}")
+
+    def _emit(self, text: str) -> None:
+        """A line in the log where INFO messages reach a handler (the CLI's), else on stderr itself: a
+        library call that asked for progress shows it either way."""
+        _line(text, self.logger)
 
     def __enter__(self) -> ProgressLines:
         return self
@@ -190,9 +195,17 @@ def phase(desc: str, enabled: bool = True) -> Iterator[None]:
             yield
         return
     t0 = time.perf_counter()
-    LOGGER.info(f"{desc}: started")
+    _line(f"{desc}: started", LOGGER)
     yield
-    LOGGER.info(f"{desc}: done in {time.perf_counter() - t0:.1f} s")
+    _line(f"{desc}: done in {time.perf_counter() - t0:.1f} s", LOGGER)
+
+
+def _line(text: str, logger: logging.Logger) -> None:
+    if logger.isEnabledFor(logging.INFO) and logger.hasHandlers():
+        logger.info(text)
+    elif sys.stderr is not None:
+        sys.stderr.write(text + "\n")
+        sys.stderr.flush()
 
 
 __all__ = ["ProgressLines", "TerminalBar", "interactive", "phase", "progress_bar"]
