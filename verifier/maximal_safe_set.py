@@ -404,7 +404,8 @@ def safe_set(
     l_0 = geometry.sdf_initial(grid.points)
     t0 = time.perf_counter()
     res = brt(grid, fields_k, l_c, horizon, disturbance=delta, scheme=scheme, cfl=cfl, dtype=dtype,
-              device=device, progress=progress, control="max")
+              device=device, progress=f"controlled BRT of C, V* ({k} actions, learnt model)"
+              if progress else False, control="max")
     timings["solve"] = time.perf_counter() - t0
     del fields_k
     v_star = np.asarray(res.values, dtype=np.float64)
