@@ -72,13 +72,17 @@ def test_a_disagreement_between_frt_and_brt_is_reported() -> None:
     assert any("FRT and BRT disagree" in note for note in report.notes)
 
 
-def test_converging_on_a_point_far_from_obstacles_is_inconclusive_on_a_coarse_grid() -> None:
-    # a sink at (-1.4, -1.4, 0): truly safe, but the FRT collapses below a cell there and loses the
-    # rollouts, so the tube proves nothing about where they go next
+def test_converging_on_a_point_far_from_obstacles_is_safe_by_the_brt_route_on_a_coarse_grid() -> None:
+    # a sink at (-1.4, -1.4, 0): truly safe. The FRT collapses below a cell there and loses the rollouts,
+    # so it proves nothing; the BRT, grown backwards from the cylinders, stays wide and keeps away from S0
     report = verify(GEOM, Kinematics3D(), fly_towards((-1.4, -1.4, 0.0)), (0.002, 0.002, 0.002),
                     grid=GRID, horizon=HORIZON, with_true_dynamics=False)
-    assert report.verdict == "inconclusive" and report.counterexample is None
-    assert any("FRT thinner than the grid" in r and "refine the grid" in r for r in report.reasons)
+    assert report.verdict == "safe" and report.route == "brt", report.reasons
+    assert report.counterexample is None and report.reasons == []
+    assert not report.routes["frt"]["proves"] and not report.routes["frt"]["resolved"]
+    assert any("FRT route not needed" in n and "FRT thinner than the grid" in n for n in report.notes)
+    brt = report.routes["brt"]
+    assert brt["proves"] and brt["clearance"] > brt["band"] > 0
     assert report.safe_fraction == 1.0
 
 

@@ -6,7 +6,9 @@ runs from samples of S0 (a lattice, random points, and the S0 grid nodes the BRT
 
 1. nominal rollouts (no disturbance);
 2. box-corner disturbances: every constant corner, random corners per step, bang-bang switching;
-3. a gradient attack on the disturbance sequence of the rollouts that came closest to C: projected
+3. the value function's own adversary (``verifier.value_adversary``): the corner ``-sign(grad V)`` of the
+   BRT's value at every step, from the search's starts and from the S0 nodes nearest the BRT;
+4. a gradient attack on the disturbance sequence of the rollouts that came closest to C: projected
    sign-gradient descent on ``u`` in ``[-1, 1]^(K x n)`` (``e_k = u_k * d(s_k, a_k)``) of the signed
    distance to C at the rollout's closest approach. The gradient is back-propagated through the closed
    loop with the adjoint recursion ``lambda_k = J_k^T lambda_{k+1}``, ``dphi/du_k = d_k * lambda_{k+1}``,
@@ -26,7 +28,7 @@ import numpy as np
 from safe_nav_envs.geometry import NavGeometry
 from verifier.closed_loop import ClosedLoop, TrueStep
 from verifier.ground_truth import true_rollouts
-from verifier.rollouts import Rollouts, corner_signs, rollout
+from verifier.rollouts import Rollouts, SignPolicy, corner_signs, rollout
 
 FD_STEP = 1e-5  # central-difference step (m) for the Jacobians of the step map and of l_C
 ATTACK_ITERATIONS = 6  # sign-gradient steps 0.5, 0.4, 0.32, ...: enough to cross the box
@@ -117,10 +119,14 @@ def search(
     true_step: TrueStep | None = None,
     attack: bool = True,
     nominal_only: bool = False,
+    adversary: SignPolicy | None = None,
+    adversary_starts: np.ndarray | None = None,
 ) -> SearchResult:
-    """Search counterexamples from ``starts`` (see the module docstring); the earliest collision wins.
+    """Search counterexamples from ``starts`` (see the module docstring); the earliest collision of the
+    first stage that finds one wins (``stats["found_by"]`` names it).
 
     ``nominal_only``: one undisturbed rollout per start (for a closed loop without a disturbance).
+    ``adversary``: the value-guided disturbance, rolled out from ``starts`` and ``adversary_starts``.
     """
     starts = np.asarray(starts, dtype=np.float64)
     seqs = corner_signs(geometry.dim, steps, rng)
@@ -132,18 +138,32 @@ def search(
     all_signs = np.tile(signs, (n_start, 1, 1))
     kinds = kinds_per_seq * n_start
     ro = rollout(loop, geometry, all_starts, all_signs, steps)
-    stats: dict[str, Any] = {"starts": n_start, "rollouts": int(len(all_starts)),
-                             "colliding_rollouts": int(ro.collides.sum()), "attack_iterations": 0,
-                             "attack_rollouts": 0, "found_by": None}
+    n_corner = len(ro)
+    if adversary is not None:
+        extra = np.zeros((0, geometry.dim)) if adversary_starts is None else np.asarray(adversary_starts,
+                                                                                           float)
+        guided = rollout(loop, geometry, np.concatenate([starts, extra.reshape(-1, geometry.dim)]), adversary,
+                         steps)
+        ro = Rollouts.concatenate([ro, guided])
+        kinds = kinds + ["value-guided"] * len(guided)
+    stats: dict[str, Any] = {"starts": n_start, "rollouts": int(len(ro)),
+                             "value_guided_rollouts": int(len(ro) - n_corner),
+                             "colliding_rollouts": int(ro.collides.sum()),
+                             "value_guided_colliding": int(ro.collides[n_corner:].sum()),
+                             "attack_iterations": 0, "attack_rollouts": 0, "found_by": None}
     colliding = [ro.states[ro.collides, 0]]
     best = None
-    if ro.collides.any():
-        hits = np.flatnonzero(ro.collides)
-        j = int(hits[np.lexsort((ro.min_distance[hits], ro.collision_step[hits]))[0]])
-        best = _counterexample(ro, j, kinds[j])
-    elif attack and steps > 0:
+    for rows in (np.arange(n_corner), np.arange(n_corner, len(ro))):  # corners first, then value-guided
+        hits = rows[ro.collides[rows]]
+        if hits.size:
+            j = int(hits[np.lexsort((ro.min_distance[hits], ro.collision_step[hits]))[0]])
+            best = _counterexample(ro, j, kinds[j])
+            break
+    if best is None and attack and steps > 0:
         order = np.argsort(ro.min_distance)[:ATTACK_CANDIDATES]
-        found, attack_stats = _attack(loop, geometry, ro.states[order, 0], all_signs[order], steps)
+        # the value-guided rollouts' signs are those of their disturbance (e_k = u_k d_k, d_k >= 0)
+        signs_of = np.concatenate([all_signs, np.sign(ro.disturbance[n_corner:])], axis=0)
+        found, attack_stats = _attack(loop, geometry, ro.states[order, 0], signs_of[order], steps)
         stats.update(attack_stats)
         if found is not None:
             best = _counterexample(found, int(np.flatnonzero(found.collides)[0]), "gradient")
@@ -166,7 +186,7 @@ def true_rollout_collides(
 
 
 # ------------------------------------------------------------------------------------ the attack
-def _sdf_gradient(geometry: NavGeometry, points: np.ndarray) -> np.ndarray:
+def sdf_gradient(geometry: NavGeometry, points: np.ndarray) -> np.ndarray:
     """Central-difference gradient of l_C at ``points (M, n)``."""
     n = points.shape[1]
     eye = np.eye(n) * FD_STEP
@@ -214,7 +234,7 @@ def _closest_approach(geometry: NavGeometry, ro: Rollouts) -> tuple[np.ndarray, 
     sd = np.where(np.arange(k1)[None] <= last[:, None], sd, np.inf)
     sd[:, 0] = np.inf
     k_star = sd.argmin(axis=1)
-    return k_star, _sdf_gradient(geometry, ro.states[np.arange(b), k_star])
+    return k_star, sdf_gradient(geometry, ro.states[np.arange(b), k_star])
 
 
 def _has_torch(loop: ClosedLoop) -> bool:

@@ -10,6 +10,7 @@ counterexample search (which respects episode ends, as the real env does) and th
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,20 +36,40 @@ class Rollouts:
     min_distance: np.ndarray
     in_arena_until: np.ndarray  # first step outside the arena (K + 1 if never)
     episode_end: np.ndarray  # the step that ends the episode (collision, goal, arena left), else K
+    horizon_distance: np.ndarray  # the smallest signed distance to C over the whole horizon in the arena
 
     @property
     def collides(self) -> np.ndarray:
         return self.collision_step >= 0
+
+    def __len__(self) -> int:
+        return len(self.states)
+
+    def take(self, rows: np.ndarray) -> Rollouts:
+        """The rollouts ``rows`` (an index array or a boolean mask)."""
+        return Rollouts(*(getattr(self, f)[rows] for f in self.__dataclass_fields__))
+
+    @staticmethod
+    def concatenate(parts: list[Rollouts]) -> Rollouts:
+        """One ``Rollouts`` of the rows of ``parts``, in order (all over the same number of steps)."""
+        return Rollouts(*(np.concatenate([getattr(p, f) for p in parts], axis=0)
+                          for f in Rollouts.__dataclass_fields__))
+
+
+# The disturbance signs of step k as a function of the states and the executed actions: (k, s, a) -> u_k.
+SignPolicy = Callable[[int, np.ndarray, np.ndarray], np.ndarray]
 
 
 def rollout(
     loop: ClosedLoop,
     geometry: NavGeometry,
     starts: np.ndarray,
-    signs: np.ndarray | None,
+    signs: np.ndarray | SignPolicy | None,
     steps: int,
 ) -> Rollouts:
-    """Roll the closed loop out from ``starts (B, n)`` with disturbance signs ``(B, steps, n)`` (or none)."""
+    """Roll the closed loop out from ``starts (B, n)`` with disturbance signs ``(B, steps, n)``, a feedback
+    ``signs(k, s_k, a_k) -> (B, n)`` (the value function's own adversary) or none;
+    ``e_k = u_k d(s_k, a_k)``."""
     starts = np.asarray(starts, dtype=np.float64)
     b, n = starts.shape
     states = np.empty((b, steps + 1, n))
@@ -58,7 +79,8 @@ def rollout(
     for k in range(steps):
         a = loop.actions(s)
         if signs is not None:
-            dist[:, k] = np.clip(signs[:, k], -1.0, 1.0) * loop.bound_at(s, a)
+            u = signs(k, s, a) if callable(signs) else signs[:, k]
+            dist[:, k] = np.clip(u, -1.0, 1.0) * loop.bound_at(s, a)
         s = loop.settle(loop.nominal_next(s, a) + dist[:, k])
         states[:, k + 1] = s
     return label(geometry, states, dist)
@@ -87,7 +109,10 @@ def label(geometry: NavGeometry, states: np.ndarray, dist: np.ndarray) -> Rollou
     min_distance = np.where(mask, sd_c, np.inf).min(axis=1)
     in_arena_until = np.where(out.any(axis=1), out.argmax(axis=1), k1)
     episode_end = np.minimum(np.minimum(first_hit, first_end), k1 - 1)
-    return Rollouts(states, dist, collision_step, obstacle, min_distance, in_arena_until, episode_end)
+    in_arena = np.arange(k1)[None, :] < in_arena_until[:, None]
+    horizon_distance = np.where(in_arena, sd_c, np.inf).min(axis=1)
+    return Rollouts(states, dist, collision_step, obstacle, min_distance, in_arena_until, episode_end,
+                    horizon_distance)
 
 
 def corner_signs(n: int, steps: int, rng: np.random.Generator, random: int = 2, switching: int = 2) -> list:

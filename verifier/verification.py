@@ -13,22 +13,17 @@ The verdict, as verification tools report it (proved / falsified / unknown):
 
 - ``"unsafe"``: a concrete counterexample exists, a start in S0 and a disturbance sequence within the
   bound whose augmented learnt-model rollout, at the env's dt, enters C within T (stored, replayable);
-- ``"safe"``: the FRT misses C, S_unsafe is empty, the FRT margin exceeds the grid's resolution band,
-  every self-check passes (``verifier.self_checks``) and the counterexample search found nothing;
+- ``"safe"``: one of the two routes proves it (``verifier.verdict``): the FRT route (the FRT misses C by
+  more than its resolution band and every rollout stays in it) or the BRT route (S0 keeps from the BRT by
+  more than the BRT's band, and the BRT's self-checks pass), with no counterexample and no contradiction
+  from the other tube; ``report.route`` names the route, ``report.routes`` both, with clearances and bands;
 - ``"inconclusive"``: anything else; ``reasons`` says why and what to do, ``safe_fraction`` how much of
   S0 is still verified safe (S_safe).
 
-Resolution band. The tubes are sets resolved to a grid cell, so "safe" asks for room between the FRT and
-C, in metres: the *clearance* ``c = min over FRT nodes (W <= 0) of l_C``, the distance from the FRT's
-nodes to C (``l_C`` is a signed distance). Multilinear interpolation puts every point of the FRT within
-one cell diagonal ``|h|_2`` of an FRT node. The tube is of the continuous-time flow of ``F = f/dt``,
-while the env executes the discrete map ``s + f``; over one step the two part by about
-``dt^2 |DF F| / 2`` (the field's Jacobian ``DF`` by central differences on the grid), taken at its
-largest over the FRT nodes near the closest approach. So "safe" needs
-
-    c > band = |h|_2 + (dt^2 / 2) max |DF(s) F(s)|.
-
-(``margin = min over nodes of max(W, l_C)`` is reported too; ``margin <= 0`` means the FRT meets C.)
+The search for counterexamples (``verifier.counterexample``) rolls the closed loop out under nominal,
+corner, switching and value-guided disturbances (``verifier.value_adversary``: the BRT's own worst case),
+then a gradient attack. S_safe agrees with every rollout seen: a colliding start that the BRT called safe
+removes its traced sliver, widened by the band, from S_safe (``verifier.exclusions``).
 
 Level sets: ``l_C`` and ``l_0`` are the signed distances to C and S0 (negative inside); the FRT is
 ``{W <= 0}`` and the BRT ``{V <= 0}`` (solver conventions in ``verifier.solver``). The closed loop is the
@@ -56,12 +51,26 @@ from safe_nav_core.interfaces import DynamicsModel, StatePolicy
 from safe_nav_core.io import atomic_write, atomic_write_text
 from safe_nav_envs.geometry import NavGeometry
 from verifier import counterexample as cex_search
+from verifier import exclusions as excl
 from verifier import fingerprint as fp
 from verifier.closed_loop import ClosedLoop, TrueStep, disturbance_from_bound, periodic_difference
 from verifier.grid import Grid
 from verifier.ground_truth import sample_starts
-from verifier.self_checks import brt_completeness, frt_containment
+from verifier.rollouts import corner_signs
+from verifier.self_checks import brt_completeness, brt_value_consistency, frt_containment
 from verifier.solver import GridTooLargeError, NonFiniteValueError, brt, estimate_memory, frt
+from verifier.value_adversary import ValueAdversary, save_times
+from verifier.verdict import (
+    TubeCheck,
+    brt_clearance,
+    brt_resolution_band,
+    brt_route,
+    clearance,
+    frt_route,
+    judge,
+    resolution_band,
+    tube_check,
+)
 
 log = logging.getLogger(__name__)
 
@@ -69,23 +78,16 @@ REPORT_VERSION = 2
 VERDICTS = ("safe", "unsafe", "inconclusive")
 GRID_MARGIN_CELLS = 4  # grid = arena grown by this many cells on every side without a hard bound
 DEFAULT_RESOLUTION = {2: 201, 3: 81}
-AUTO_RESOLUTIONS = {2: (201, 301, 401), 3: (81, 121)}
+AUTO_RESOLUTIONS = {2: (201, 301, 401, 601, 801), 3: (81, 121, 161)}
 SEARCH_STARTS = 256  # S0 samples the counterexample search and the self-checks start from
 BRT_STARTS = 64  # plus up to this many S0 grid nodes inside the BRT (the likeliest counterexamples)
+ADVERSARY_CELLS = 3  # the value adversary starts from every S0 node within this many cells of the BRT ...
+ADVERSARY_NODES = 256  # ... and from at least (at most, subsampled) this many S0 nodes nearest it
 FIELD_CHUNK = 65536  # states per batched policy/model evaluation
 DEFAULT_MAX_SECONDS = 900.0
 # Seconds per grid node, per time step and per state dimension of one solve (measured on the 2-core
 # project machine, benchmarks/solver.py); used only to refuse a verification that would run for hours.
 NODE_STEP_COST = {"first": 2e-9, "eno2": 4e-9, "weno3": 5e-9, "weno5": 8e-9}
-
-
-@dataclass(frozen=True)
-class TubeCheck:
-    """How a tube meets a set: ``margin = min_s max(tube(s), set(s))``; they meet iff margin <= 0."""
-
-    safe: bool
-    margin: float
-    hit_obstacles: list[int]  # numbered from 1, as in the paper's figures
 
 
 @dataclass
@@ -137,6 +139,9 @@ class SafetyReport:
     notes: list[str] = field(default_factory=list)
     ground_truth: dict[str, Any] | None = None
     adversarial: dict[str, Any] | None = None
+    route: str | None = None  # "frt" or "brt": the route that proved "safe" (verifier.verdict)
+    routes: dict[str, Any] = field(default_factory=dict)  # both routes: proves, clearance, band, why
+    s_safe_exclusions: list[dict[str, list[float]]] = field(default_factory=list)  # verifier.exclusions
     report_version: int = REPORT_VERSION
     values: dict[str, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
     _eroded: dict[float, np.ndarray] = field(default_factory=dict, init=False, repr=False, compare=False)
@@ -158,9 +163,16 @@ class SafetyReport:
 
     @property
     def s_safe_trusted(self) -> bool:
-        """False when a colliding rollout started inside S_safe (the BRT self-check failed)."""
+        """False when a colliding rollout starts inside S_safe: the BRT self-check failed and the region
+        of those starts was not excluded from S_safe (``s_safe_exclusions``)."""
         checks = [c for c in self.self_checks if c.get("name") == "brt_contains_colliding_starts"]
-        return all(c.get("passed", True) for c in checks)
+        return all(c.get("passed", True) or c.get("excluded", False) for c in checks)
+
+    def excluded(self, states: np.ndarray) -> np.ndarray:
+        """Whether each state lies in a region S_safe leaves out (``verifier.exclusions``)."""
+        grid = self.grid
+        return excl.excluded(states, self.s_safe_exclusions, tuple(self.grid_periodic),
+                             lambda i: float(grid.hi[i] - grid.lo[i]))
 
     def is_safe_start(
         self,
@@ -172,7 +184,8 @@ class SafetyReport:
 
         A state is a safe start iff it lies in S0 and the union BRT's value, lowered to its minimum over
         the ``margin_cells`` grid cells around each node (default ``safe_start_margin_cells``, one cell),
-        is positive there (multilinear interpolation). S0 membership uses ``geometry``'s exact signed
+        is positive there (multilinear interpolation), and no excluded region (``s_safe_exclusions``: the
+        traced slivers of colliding starts) holds it. S0 membership uses ``geometry``'s exact signed
         distance when given, else the stored level set of S0. Non-finite states raise ``ValueError``.
         """
         k = self.safe_start_margin_cells if margin_cells is None else float(margin_cells)
@@ -187,7 +200,7 @@ class SafetyReport:
             in_s0 = geometry.sdf_initial(states) <= 0
         else:
             in_s0 = grid.interpolate(self.values["l_initial"], states) <= 0
-        return in_s0 & (grid.interpolate(self.eroded_brt(k), states) > 0)
+        return in_s0 & (grid.interpolate(self.eroded_brt(k), states) > 0) & ~self.excluded(states)
 
     def eroded_brt(self, margin_cells: float | None = None) -> np.ndarray:
         """The union BRT's values lowered to their minimum over ``margin_cells`` cells (cached)."""
@@ -197,8 +210,15 @@ class SafetyReport:
         return self._eroded[k]
 
     def safe_mask(self) -> np.ndarray:
-        """The grid nodes of S_safe: inside S0 and outside the eroded union BRT (bool, ``grid.shape``)."""
-        return (self.values["l_initial"] <= 0) & (self.eroded_brt() > 0)
+        """The grid nodes of S_safe: inside S0, outside the eroded union BRT and outside the excluded
+        regions (bool, ``grid.shape``)."""
+        mask = (self.values["l_initial"] <= 0) & (self.eroded_brt() > 0)
+        if self.s_safe_exclusions and mask.any():
+            grid = self.grid
+            nodes = grid.points[mask]
+            keep = ~self.excluded(nodes)
+            mask[mask] = keep
+        return mask
 
     # -- persistence -----------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -284,6 +304,15 @@ def _validate_fields(data: dict[str, Any], path: Path) -> None:
         raise ValueError(f"{path}: grid_shape/grid_lo/grid_hi are inconsistent: {shape}, {lo}, {hi}")
     if not 0.0 <= float(data["safe_fraction"]) <= 1.0:
         raise ValueError(f"{path}: safe_fraction {data['safe_fraction']} is not in [0, 1]")
+    for box in data.get("s_safe_exclusions") or []:
+        ok = isinstance(box, dict) and all(
+            isinstance(box.get(k), list) and len(box[k]) == len(shape)
+            and all(isinstance(x, (int, float)) and np.isfinite(x) for x in box[k])
+            for k in ("center", "half_width"))
+        if not ok:
+            raise ValueError(f"{path}: s_safe_exclusions holds a malformed box {box!r}")
+    if data.get("route") not in (None, "frt", "brt"):
+        raise ValueError(f"{path}: route {data.get('route')!r} is not one of frt, brt")
     if data.get("counterexample") is not None:
         try:
             cex_search.Counterexample.from_dict(data["counterexample"])
@@ -394,40 +423,6 @@ def _bound_values_for_print(error_bound: Any, geometry: NavGeometry, env: Any, d
         return d
     states = fp.probe_states(geometry)
     return np.asarray(error_bound.at(states, fp.probe_actions(env.action_low, env.action_high, len(states))))
-
-
-def tube_check(tube: np.ndarray, geometry: NavGeometry, points: np.ndarray) -> TubeCheck:
-    """Where the tube ``{tube <= 0}`` meets each inflated obstacle (``max(tube, l_Ci) <= 0``)."""
-    margins = [float(np.max([tube, geometry.sdf_obstacle(points, i)], axis=0).min())
-               for i in range(len(geometry.obstacles))]
-    hits = [i + 1 for i, m in enumerate(margins) if m <= 0]
-    return TubeCheck(safe=not hits, margin=min(margins), hit_obstacles=hits)
-
-
-def clearance(tube: np.ndarray, l_c: np.ndarray) -> float:
-    """``min over the tube's nodes of l_C``: how far, in metres, the tube's nodes keep from C."""
-    inside = tube <= 0
-    return float(l_c[inside].min()) if inside.any() else float("inf")
-
-
-def resolution_band(grid: Grid, field: np.ndarray, tube: np.ndarray, l_c: np.ndarray, dt: float
-                    ) -> tuple[float, float]:
-    """``band = |h|_2 + (dt^2 / 2) max |DF F|`` (module docstring) and that discretisation term.
-
-    The maximum is over the tube's nodes within ``clearance + 2 |h|_2 + dt max |F|`` of C.
-    """
-    h = np.asarray(grid.spacing, dtype=np.float64)
-    diag = float(np.linalg.norm(h))
-    speed = np.linalg.norm(field, axis=-1)
-    near = (tube <= 0) & (l_c <= clearance(tube, l_c) + 2 * diag + dt * float(speed.max()))
-    if not near.any():
-        return diag, 0.0
-    n = grid.ndim
-    dfdf = np.zeros(field.shape)
-    for j in range(n):  # (DF F)_i = sum_j dF_i/ds_j F_j
-        dfdf += np.gradient(field, h[j], axis=j) * field[..., j:j + 1]
-    gap = 0.5 * dt * dt * float(np.linalg.norm(dfdf, axis=-1)[near].max())
-    return diag + gap, gap
 
 
 def _versions() -> dict[str, str]:
@@ -621,6 +616,20 @@ def _verify_auto(env_or_geometry, model, policy, error_bound, horizon, scheme, *
     return report
 
 
+@dataclass
+class _Tubes:
+    """What the solve phase gives the later phases (grid-sized arrays and the tubes' analysis)."""
+
+    grid: Grid
+    field: np.ndarray
+    l_0: np.ndarray
+    l_c: np.ndarray
+    check: TubeCheck
+    adversary: ValueAdversary
+    n_s0: int
+    starts: np.ndarray | None = None  # the search's S0 samples (phase 2), reused by phase 3
+
+
 def _verify_once(
     env_or_geometry: Any,
     model: DynamicsModel,
@@ -642,13 +651,15 @@ def _verify_once(
     max_seconds: float | None,
     max_memory: int | None,
 ) -> SafetyReport:
+    """One verification on one grid, in three phases: solve the tubes (:func:`_solve_tubes`), search and
+    self-check with rollouts of the same augmented model (:func:`_search_and_judge`), then the same
+    analysis over the true dynamics (:func:`_true_dynamics`)."""
     from verifier.solver import _available_memory, _fmt_bytes
 
     env = _env_of(env_or_geometry)
     geometry = env.geometry
     true_step = true_step or env.true_step
     rng = np.random.default_rng(0) if rng is None else rng
-    timings: dict[str, float] = {}
     if policy is None or not callable(policy):
         raise TypeError(f"policy must be a callable (M, n) -> (M, m), got {type(policy).__name__}")
     grid, horizon = check_problem(geometry, model, grid, horizon)
@@ -662,8 +673,8 @@ def _verify_once(
     steps = int(round(horizon / geometry.dt))
 
     # -- the cost, before anything grid-sized is allocated
-    memory, seconds = estimate_cost(grid, geometry, loop, horizon, scheme, cfl, dtype,
-                                    with_true_dynamics and true_step is not None)
+    with_true = with_true_dynamics and true_step is not None
+    memory, seconds = estimate_cost(grid, geometry, loop, horizon, scheme, cfl, dtype, with_true)
     cap = 0.9 * _available_memory() if max_memory is None else float(max_memory)
     if memory > cap:
         raise GridTooLargeError(f"verifying on grid {grid.shape} would need about {_fmt_bytes(memory)} but "
@@ -672,6 +683,36 @@ def _verify_once(
         raise GridTooLargeError(f"verifying on grid {grid.shape} would take about {seconds:.0f} s "
                                 f"(> max_seconds={max_seconds:.0f}): use a coarser grid or raise max_seconds")
 
+    timings: dict[str, float] = {}
+    solve = dict(scheme=scheme, cfl=cfl, dtype=dtype, device=device, progress=progress)
+    report, tubes = _solve_tubes(geometry, loop, grid, horizon, d, kind, local, solve,
+                                 safe_start_margin_cells, timings)
+    _search_and_judge(report, tubes, loop, geometry, steps, rng, true_step, search_starts, timings)
+    if with_true:
+        _true_dynamics(report, tubes, policy, env, geometry, true_step, horizon, steps, rng, solve, timings)
+    del tubes
+    _notes(report, env, geometry, hard, steps, seconds, memory)
+    report.bound = bound_summary(error_bound, kind, d, local)
+    report.fingerprints = fingerprints_of(env_or_geometry, model, policy, (_bound_values_for_print(
+        error_bound, geometry, env, d, local), kind))
+    timings["total"] = sum(timings.values())
+    report.timings = timings
+    report.versions = _versions()
+    log.debug("verify %s: %s (route %s) on a %s grid, S_safe %.3f of S0 (%.1f s)", geometry.name,
+              report.verdict, report.route, "x".join(map(str, report.grid_shape)), report.safe_fraction,
+              timings["total"])
+    for stage, seconds_taken in timings.items():
+        log.debug("verify %s: %-24s %.3f s", geometry.name, stage, seconds_taken)
+    for reason in report.reasons:
+        log.debug("verify %s: reason: %s", geometry.name, reason)
+    return report
+
+
+def _solve_tubes(geometry: NavGeometry, loop: ClosedLoop, grid: Grid, horizon: float, d: np.ndarray,
+                 kind: str, local: bool, solve: dict[str, Any], margin_cells: float,
+                 timings: dict[str, float]) -> tuple[SafetyReport, _Tubes]:
+    """Phase 1: the field once per node, the FRT from S0, the BRT of each obstacle and of C (the union's
+    slices kept for the value adversary), and the report's tube fields."""
     t0 = time.perf_counter()
     points = grid.points.reshape(-1, grid.ndim)
     field_learnt = _batched(loop.field, points).reshape(grid.points.shape)
@@ -684,30 +725,30 @@ def _verify_once(
     l_0 = geometry.sdf_initial(grid.points)
     l_obstacles = [geometry.sdf_obstacle(grid.points, i) for i in range(len(geometry.obstacles))]
     l_c = np.min(l_obstacles, axis=0)
-    solve = dict(scheme=scheme, cfl=cfl, dtype=dtype, device=device, progress=progress)
+    in_s0 = l_0 <= 0
+    n_s0 = int(in_s0.sum())
+    if n_s0 == 0:
+        raise ValueError("no grid node lies inside S0: refine the grid")
 
     t0 = time.perf_counter()
     w_learnt = frt(grid, field_learnt, l_0, horizon, disturbance=delta, **solve).values
     timings["frt_learnt"] = time.perf_counter() - t0
     check = tube_check(w_learnt, geometry, grid.points)
     values: dict[str, np.ndarray] = {"frt_learnt": w_learnt, "l_unsafe": l_c, "l_initial": l_0}
-
-    in_s0 = l_0 <= 0
-    n_s0 = int(in_s0.sum())
-    if n_s0 == 0:
-        raise ValueError("no grid node lies inside S0: refine the grid")
     fractions: dict[str, float] = {}
     for i, l_i in enumerate(l_obstacles):
         t0 = time.perf_counter()
         v = brt(grid, field_learnt, l_i, horizon, disturbance=delta, **solve).values
         timings[f"brt_obstacle{i + 1}"] = time.perf_counter() - t0
         values[f"brt_obstacle{i + 1}"] = v
-        eroded = eroded_values(v, safe_start_margin_cells, grid.periodic_dims)
+        eroded = eroded_values(v, margin_cells, grid.periodic_dims)
         fractions[str(i + 1)] = float((in_s0 & (eroded <= 0)).sum() / n_s0)
     t0 = time.perf_counter()
-    v_union = brt(grid, field_learnt, l_c, horizon, disturbance=delta, **solve).values
+    union = brt(grid, field_learnt, l_c, horizon, disturbance=delta, save_times=save_times(horizon), **solve)
     timings["brt_union"] = time.perf_counter() - t0
-    values["brt_union"] = v_union
+    values["brt_union"] = union.values
+    adversary = ValueAdversary.from_saved(grid, union.saved, horizon, geometry.dt,
+                                          lambda s: cex_search.sdf_gradient(geometry, s))
 
     report = SafetyReport(
         env_id=geometry.name, verdict="inconclusive", margin=check.margin, hit_obstacles=check.hit_obstacles,
@@ -716,98 +757,155 @@ def _verify_once(
         error_bound=d.tolist(), bound_kind=kind,
         disturbance=(delta.reshape(-1, geometry.dim).max(axis=0) if local else delta).tolist(),
         grid_lo=[float(x) for x in grid.lo], grid_hi=[float(x) for x in grid.hi],
-        grid_shape=list(grid.shape), grid_periodic=[int(i) for i in grid.periodic_dims], scheme=scheme,
-        horizon=horizon, dt=geometry.dt,
-        safe_start_margin_cells=safe_start_margin_cells, values=values,
+        grid_shape=list(grid.shape), grid_periodic=[int(i) for i in grid.periodic_dims],
+        scheme=solve["scheme"],
+        horizon=horizon, dt=geometry.dt, safe_start_margin_cells=margin_cells, values=values,
     )
-    safe_nodes = report.safe_mask()
-    report.safe_fraction = float(safe_nodes.sum() / n_s0)
-    fractions["union"] = 1.0 - report.safe_fraction
+    _set_safe_fraction(report, n_s0)
+    return report, _Tubes(grid, field_learnt, l_0, l_c, check, adversary, n_s0)
+
+
+def _set_safe_fraction(report: SafetyReport, n_s0: int) -> None:
+    report.safe_fraction = float(report.safe_mask().sum() / n_s0)
+    report.brt_unsafe_fraction["union"] = 1.0 - report.safe_fraction
     report.safe_measure = report.safe_fraction * report.s0_measure
 
-    # -- counterexample search and self-checks (rollouts of the same augmented closed loop)
+
+def _search_and_judge(report: SafetyReport, tubes: _Tubes, loop: ClosedLoop, geometry: NavGeometry,
+                      steps: int, rng: np.random.Generator, true_step: TrueStep | None, search_starts: int,
+                      timings: dict[str, float]) -> None:
+    """Phase 2: the counterexample search (corners, then the value adversary, then the gradient attack),
+    the self-checks of both tubes, S_safe's exclusions, both routes and the verdict."""
+    grid, values = tubes.grid, report.values
+    v_union, w_learnt = values["brt_union"], values["frt_learnt"]
+    in_s0 = tubes.l_0 <= 0
     t0 = time.perf_counter()
-    starts = _search_starts(geometry, grid, v_union, in_s0, search_starts, rng)
-    found = cex_search.search(loop, geometry, starts, steps, rng, true_step=true_step)
+    starts = tubes.starts = _search_starts(geometry, grid, v_union, in_s0, search_starts, rng)
+    guided_starts = _adversary_starts(grid, v_union, in_s0)
+    found = cex_search.search(loop, geometry, starts, steps, rng, true_step=true_step,
+                              adversary=tubes.adversary, adversary_starts=guided_starts)
     timings["counterexample_search"] = time.perf_counter() - t0
+
     t0 = time.perf_counter()
-    w_eroded = eroded_values(w_learnt, 1, grid.periodic_dims)
-    frt_ok = frt_containment(grid, w_eroded, found.rollouts, found.kinds, geometry.dt)
-    brt_ok = brt_completeness(found.colliding_starts,
-                              report.is_safe_start(found.colliding_starts, geometry=geometry)
-                              if len(found.colliding_starts) else np.zeros(0, bool))
+    frt_ok = frt_containment(grid, eroded_values(w_learnt, 1, grid.periodic_dims), found.rollouts,
+                             found.kinds, geometry.dt)
+    c_b = brt_clearance(v_union, tubes.l_0, grid)
+    band_b, gap_b, slope_b = brt_resolution_band(grid, tubes.field, v_union, tubes.l_0, tubes.l_c,
+                                                 geometry.dt)
+    value_ok = brt_value_consistency(grid, v_union, found.rollouts, found.kinds, band_b)
+    claimed = (report.is_safe_start(found.colliding_starts, geometry=geometry)
+               if len(found.colliding_starts) else np.zeros(0, bool))
+    complete_ok = brt_completeness(found.colliding_starts, claimed)
+    complete = complete_ok.to_dict()
+    if not complete_ok.passed:
+        _exclude_slivers(report, tubes, loop, geometry, steps, rng, found.colliding_starts[claimed], band_b)
+        complete["excluded"] = True
     timings["self_checks"] = time.perf_counter() - t0
-    band, gap = resolution_band(grid, field_learnt, w_learnt, l_c, geometry.dt)
-    report.clearance = clearance(w_learnt, l_c)
-    report.resolution_band = band
-    report.search = {**found.stats, "discretisation_gap": gap}
-    del field_learnt
-    report.self_checks = [frt_ok.to_dict(), brt_ok.to_dict()]
+
+    band_f, gap_f = resolution_band(grid, tubes.field, w_learnt, tubes.l_c, geometry.dt)
+    report.clearance = clearance(w_learnt, tubes.l_c)
+    report.resolution_band = band_f
+    report.search = {**found.stats, "discretisation_gap": gap_f, "brt_discretisation_gap": gap_b,
+                     "brt_value_slope": slope_b, "value_adversary_starts": int(len(guided_starts))}
+    report.self_checks = [frt_ok.to_dict(), complete, value_ok.to_dict()]
     report.counterexample = None if found.counterexample is None else found.counterexample.to_dict()
-    report.verdict, report.reasons = judge(check, report.clearance, band, frt_ok, found.counterexample,
-                                           1.0 - report.safe_fraction, brt_ok)
+    unsafe = 1.0 - report.safe_fraction
+    f_route = frt_route(tubes.check, report.clearance, band_f, frt_ok, unsafe)
+    b_route = brt_route(unsafe, c_b, band_b, [complete_ok, value_ok], f_route, not tubes.check.safe)
+    report.verdict, report.reasons, report.route, notes = judge(f_route, b_route, found.counterexample,
+                                                                complete_ok)
+    report.routes = {"frt": f_route.to_dict(), "brt": b_route.to_dict()}
+    report.notes += notes
+    report.consistent = tubes.check.safe == (report.safe_fraction == 1.0)
 
-    # -- the same analysis over the true dynamics (no disturbance, no BRT)
-    if with_true_dynamics and true_step is not None:
-        true_loop = ClosedLoop(_TrueModel(true_step, geometry), policy,
-                               bound=lambda s, a: np.zeros_like(s), process=env.process,
-                               wrap=geometry.wrap_states if geometry.periodic_dims else None)
-        t0 = time.perf_counter()
-        field_true = _batched(true_loop.field, points).reshape(grid.points.shape)
-        timings["field_true"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        w_true = frt(grid, field_true, l_0, horizon, disturbance=np.zeros(geometry.dim), **solve).values
-        timings["frt_true"] = time.perf_counter() - t0
-        values["frt_true"] = w_true
-        t0 = time.perf_counter()
-        true_check = tube_check(w_true, geometry, grid.points)
-        true_found = cex_search.search(true_loop, geometry, starts, steps, rng, attack=False,
-                                       nominal_only=True)
-        true_frt_ok = frt_containment(grid, eroded_values(w_true, 1, grid.periodic_dims), true_found.rollouts,
-                                      true_found.kinds, geometry.dt)
-        true_band, _ = resolution_band(grid, field_true, w_true, l_c, geometry.dt)
-        del field_true
-        true_clearance = clearance(w_true, l_c)
-        verdict, reasons = judge(true_check, true_clearance, true_band, true_frt_ok,
-                                 true_found.counterexample, None, None)
-        timings["true_checks"] = time.perf_counter() - t0
-        report.frt_true = {"verdict": verdict, "margin": true_check.margin, "clearance": true_clearance,
-                           "hit_obstacles": true_check.hit_obstacles, "resolution_band": true_band,
-                           "reasons": reasons, "self_check": true_frt_ok.to_dict(),
-                           "colliding_starts": int(true_found.stats["colliding_rollouts"])}
 
-    s_unsafe_empty = report.safe_fraction == 1.0
-    report.consistent = check.safe == s_unsafe_empty
+def _exclude_slivers(report: SafetyReport, tubes: _Tubes, loop: ClosedLoop, geometry: NavGeometry, steps: int,
+                     rng: np.random.Generator, seeds: np.ndarray, band: float) -> None:
+    """S_safe leaves out the traced slivers of colliding starts it held (``verifier.exclusions``)."""
+    grid = tubes.grid
+    sequences = [seq for _, seq in corner_signs(geometry.dim, steps, rng)] + [tubes.adversary]
+    sliver = excl.trace(loop, geometry, seeds, np.asarray(grid.spacing), sequences, steps)
+    inside = report.is_safe_start(sliver, geometry=geometry)
+    boxes = excl.boxes(sliver[inside], np.asarray(grid.spacing), report.safe_start_margin_cells, band,
+                       tuple(grid.periodic_dims))
+    report.s_safe_exclusions = boxes
+    _set_safe_fraction(report, tubes.n_s0)
+    report.notes.append(
+        f"{len(seeds)} colliding start(s) lay in the BRT's S_safe (first {np.round(seeds[0], 4).tolist()}): "
+        f"the BRT is under-resolved there; S_safe leaves out {len(boxes)} box(es) around the {len(sliver)} "
+        f"colliding start(s) traced on that sliver, widened by the band {band:.4g} m (S_safe is now "
+        f"{100 * report.safe_fraction:.1f} % of S0); refine the grid to resolve it")
+
+
+def _true_dynamics(report: SafetyReport, tubes: _Tubes, policy: StatePolicy, env: _Env, geometry: NavGeometry,
+                   true_step: TrueStep, horizon: float, steps: int, rng: np.random.Generator,
+                   solve: dict[str, Any], timings: dict[str, float]) -> None:
+    """Phase 3: the FRT analysis over the true dynamics (no disturbance, no BRT: the FRT route only)."""
+    grid = tubes.grid
+    points = grid.points.reshape(-1, grid.ndim)
+    true_loop = ClosedLoop(_TrueModel(true_step, geometry), policy, bound=lambda s, a: np.zeros_like(s),
+                           process=env.process, wrap=geometry.wrap_states if geometry.periodic_dims else None)
+    t0 = time.perf_counter()
+    field_true = _batched(true_loop.field, points).reshape(grid.points.shape)
+    timings["field_true"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    w_true = frt(grid, field_true, tubes.l_0, horizon, disturbance=np.zeros(geometry.dim), **solve).values
+    timings["frt_true"] = time.perf_counter() - t0
+    report.values["frt_true"] = w_true
+    t0 = time.perf_counter()
+    true_check = tube_check(w_true, geometry, grid.points)
+    true_found = cex_search.search(true_loop, geometry, tubes.starts, steps, rng, attack=False,
+                                   nominal_only=True)
+    true_frt_ok = frt_containment(grid, eroded_values(w_true, 1, grid.periodic_dims), true_found.rollouts,
+                                  true_found.kinds, geometry.dt)
+    true_band, _ = resolution_band(grid, field_true, w_true, tubes.l_c, geometry.dt)
+    true_clearance = clearance(w_true, tubes.l_c)
+    route = frt_route(true_check, true_clearance, true_band, true_frt_ok, None)
+    verdict, reasons, _, _ = judge(route, None, true_found.counterexample)
+    timings["true_checks"] = time.perf_counter() - t0
+    report.frt_true = {"verdict": verdict, "margin": true_check.margin, "clearance": true_clearance,
+                       "hit_obstacles": true_check.hit_obstacles, "resolution_band": true_band,
+                       "reasons": reasons, "self_check": true_frt_ok.to_dict(),
+                       "colliding_starts": int(true_found.stats["colliding_rollouts"])}
+
+
+def _notes(report: SafetyReport, env: _Env, geometry: NavGeometry, hard: bool, steps: int, seconds: float,
+           memory: int) -> None:
+    """The report's notes on how the tubes relate, and what was executed."""
+    values = report.values
     if not report.consistent:
+        unresolved = report.route is not None
         report.notes.append(
-            f"FRT and BRT disagree: the FRT {'misses' if check.safe else 'meets'} C "
-            f"(margin {check.margin:.4g}) but S_unsafe covers {100 * (1 - report.safe_fraction):.1f} % "
-            "of S0: the verdict is not 'safe'"
-        )
-    per_obstacle_union = np.min([values[f"brt_obstacle{i + 1}"] for i in range(len(l_obstacles))], axis=0)
-    mismatch = int(((per_obstacle_union <= 0) != (v_union <= 0)).sum())
+            f"FRT and BRT disagree: the FRT {'misses' if report.margin > 0 else 'meets'} C "
+            f"(margin {report.margin:.4g}) but S_unsafe covers {100 * (1 - report.safe_fraction):.1f} % "
+            "of S0" + (f"; the {report.route.upper()} route resolves it" if unresolved else
+                       ": the verdict is not 'safe'"))
+    k = len(geometry.obstacles)
+    per_obstacle_union = np.min([values[f"brt_obstacle{i + 1}"] for i in range(k)], axis=0)
+    mismatch = int(((per_obstacle_union <= 0) != (values["brt_union"] <= 0)).sum())
     if mismatch:
-        report.notes.append(
-            f"the union BRT and the union of per-obstacle BRTs differ on {mismatch} grid nodes")
+        report.notes.append(f"the union BRT and the union of per-obstacle BRTs differ on {mismatch} grid "
+                            "nodes")
     if env.process is None:
         report.notes.append("verified without the env's action processing (a bare NavGeometry was given)")
     report.executed = {"actions": "env.process_actions" if env.process is not None else "unprocessed",
                        "state_clamp": [list(map(float, geometry.hard_lo)), list(map(float, geometry.hard_hi))]
                        if hard else None, "steps": steps, "estimated_seconds": round(seconds, 3),
                        "estimated_bytes": memory}
-    report.bound = bound_summary(error_bound, kind, d, local)
-    report.fingerprints = fingerprints_of(env_or_geometry, model, policy, (_bound_values_for_print(
-        error_bound, geometry, env, d, local), kind))
-    timings["total"] = sum(timings.values())
-    report.timings = timings
-    report.versions = _versions()
-    log.debug("verify %s: %s on a %s grid, S_safe %.3f of S0 (%.1f s)", geometry.name, report.verdict,
-             "x".join(map(str, report.grid_shape)), report.safe_fraction, timings["total"])
-    for stage, seconds_taken in timings.items():
-        log.debug("verify %s: %-24s %.3f s", geometry.name, stage, seconds_taken)
-    for reason in report.reasons:
-        log.debug("verify %s: reason: %s", geometry.name, reason)
-    return report
+
+
+def _adversary_starts(grid: Grid, v_union: np.ndarray, in_s0: np.ndarray) -> np.ndarray:
+    """The S0 nodes within ``ADVERSARY_CELLS`` cells of the BRT, and at least the ``ADVERSARY_NODES`` S0
+    nodes of least V (nearest the BRT); evenly subsampled to ``4 ADVERSARY_NODES`` at most."""
+    flat_v = v_union.reshape(-1)
+    s0 = np.flatnonzero(in_s0.reshape(-1))
+    near = np.flatnonzero((in_s0 & (eroded_values(v_union, ADVERSARY_CELLS, grid.periodic_dims) <= 0)
+                           ).reshape(-1))
+    least = s0[np.argsort(flat_v[s0], kind="stable")[:ADVERSARY_NODES]]
+    chosen = np.union1d(near, least)
+    if len(chosen) > 4 * ADVERSARY_NODES:
+        chosen = chosen[np.linspace(0, len(chosen) - 1, 4 * ADVERSARY_NODES).astype(np.int64)]
+    return grid.points.reshape(-1, grid.ndim)[chosen]
 
 
 def _search_starts(geometry, grid, v_union, in_s0, count, rng) -> np.ndarray:
@@ -819,37 +917,3 @@ def _search_starts(geometry, grid, v_union, in_s0, count, rng) -> np.ndarray:
         nodes = grid.points.reshape(-1, grid.ndim)[order]
         starts.append(nodes[geometry.sdf_initial(nodes) <= 0])
     return np.concatenate(starts, axis=0)
-
-
-def judge(check: TubeCheck, gap: float, band: float, frt_ok, counterexample,
-          unsafe_fraction: float | None, brt_ok) -> tuple[str, list[str]]:
-    """The three-valued verdict and its reasons (module docstring); ``gap`` is the FRT's clearance from C,
-    ``unsafe_fraction`` None means no BRT was computed."""
-    reasons: list[str] = []
-    if counterexample is not None:
-        c = counterexample
-        reasons.append(f"counterexample: from {np.round(c.start, 3).tolist()} the augmented model enters "
-                       f"obstacle {c.obstacle} at step {c.collision_step} ({c.kind} disturbance)")
-    if brt_ok is not None and not brt_ok.passed:
-        where = brt_ok.failures[0]["start"]
-        reasons.append(f"BRT self-check failed: {brt_ok.failed} colliding start(s) lie in S_safe (first "
-                       f"{where}): the BRT is under-resolved there; refine the grid and do not trust S_safe")
-    if not frt_ok.passed:
-        f = frt_ok.failures[0]
-        reasons.append(f"FRT thinner than the grid near {f['state']} (a {f['kind']} rollout leaves it at "
-                       f"t = {f['time']:.2f} s; {frt_ok.failed} of {frt_ok.checked} rollouts leave it): "
-                       "refine the grid")
-    if counterexample is not None:
-        return "unsafe", reasons
-    if not check.safe:
-        reasons.append(f"FRT meets C (obstacles {check.hit_obstacles}, margin {check.margin:.4g}) but no "
-                       "counterexample was found: the tube may be conservative; refine the grid or tighten "
-                       "the error bound")
-    elif gap <= band:
-        reasons.append(f"FRT clearance {gap:.4g} m from C is within the grid's resolution band "
-                       f"{band:.4g} m: refine the grid")
-    if unsafe_fraction is not None and unsafe_fraction > 0:
-        reasons.append(f"S_unsafe = BRT n S0 covers {100 * unsafe_fraction:.1f} % of S0 but no "
-                       "counterexample was found: the BRT may be conservative; refine the grid or tighten "
-                       "the error bound")
-    return ("inconclusive", reasons) if reasons else ("safe", reasons)
