@@ -10,8 +10,9 @@ start from is removed:
    adversary); those that collide join the sliver and are traced in turn (a flood fill, bounded by
    ``MAX_PROBES`` rollout starts);
 2. **widening**: each colliding start of the sliver becomes a box of half-widths ``(1 + k) h_i + band``
-   (``k`` the S_safe erosion in cells, ``band`` the BRT's resolution band, on the non-periodic axes), which
-   S_safe excludes (``SafetyReport.is_safe_start``, ``safe_mask``).
+   (``k`` the S_safe erosion in cells; ``band`` the BRT's resolution band in state-space metres, its band
+   in value over V's slope near S0, on the non-periodic axes), which S_safe excludes
+   (``SafetyReport.is_safe_start``, ``safe_mask``).
 
 So S_safe holds neither the start found nor its traced neighbours on the sliver; a sliver that the lattice
 steps over (narrower than half a cell and not met by any probe) can still hide between probes.

@@ -547,9 +547,10 @@ def verify(
         policy: the controller, batched over states.
         error_bound: per-dimension per-step bound ``d`` (an ``ErrorBound`` or a sequence).
         grid: a ``Grid``; the number of nodes per dimension; ``None`` for the default (201 per dimension
-            in 2-D, 81 in 3-D) over the arena; or ``"auto"``: refine 201 -> 301 -> 401 (2-D) or
-            81 -> 121 (3-D) until the verdict is conclusive or the time/memory caps stop it
-            (``report.refinement`` says what was done).
+            in 2-D, 81 in 3-D) over the arena; or ``"auto"``: refine 201 -> 301 -> 401 -> 601 -> 801
+            (2-D) or 81 -> 121 -> 161 (3-D) until the verdict is conclusive and S_safe agrees with every
+            rollout, or the cost estimate of the next grid exceeds the memory cap or the time left of
+            ``max_seconds`` (``report.refinement`` says what each step gave).
         horizon: T in seconds; default the env's time limit.
         scheme: the solver's upwind scheme ("weno5" default, "weno3", "eno2", "first").
         true_step: the true one-step map; default the env's ``true_step``.
@@ -590,14 +591,21 @@ def _verify_finite(*args: Any, **kw: Any) -> SafetyReport:
 
 
 def _verify_auto(env_or_geometry, model, policy, error_bound, horizon, scheme, **kw) -> SafetyReport:
+    """``grid="auto"``: verify on ever finer grids (``AUTO_RESOLUTIONS``) until the verdict is conclusive
+    and S_safe agrees with every rollout, or the next grid's cost estimate exceeds the memory cap or the
+    time left of ``max_seconds`` (all steps together). Each step records its verdict, the route that came
+    closer to proving (the larger ``clearance / band``) and both routes' clearances and bands."""
     geometry = _env_of(env_or_geometry).geometry
+    budget = kw.get("max_seconds")
+    start = time.perf_counter()
     steps: list[dict[str, Any]] = []
     report = None
     for res in AUTO_RESOLUTIONS.get(geometry.dim, (DEFAULT_RESOLUTION.get(geometry.dim, 41),)):
         t0 = time.perf_counter()
+        left = None if budget is None else budget - (t0 - start)
         try:
             candidate = _verify_finite(env_or_geometry, model, policy, error_bound, res, horizon, scheme,
-                                       **kw)
+                                       **(kw | {"max_seconds": left}))
         except GridTooLargeError as err:
             if report is None:
                 raise
@@ -605,15 +613,25 @@ def _verify_auto(env_or_geometry, model, policy, error_bound, horizon, scheme, *
             report.notes.append(f"grid refinement stopped before {res} nodes per axis: {err}")
             break
         report = candidate
-        steps.append({"grid": res, "verdict": report.verdict, "seconds": round(time.perf_counter() - t0, 3),
-                      "reasons": list(report.reasons)})
-        if report.conclusive:
+        steps.append(_refinement_step(res, report, time.perf_counter() - t0))
+        if report.conclusive and report.s_safe_trusted and not report.s_safe_exclusions:
             break
     assert report is not None
     report.refinement = steps
     trail = " -> ".join(f"{s['grid']} ({s.get('verdict', 'skipped')})" for s in steps)
     report.notes.append(f"grid='auto' refined {trail}")
     return report
+
+
+def _refinement_step(res: int, report: SafetyReport, seconds: float) -> dict[str, Any]:
+    """What one step of ``grid="auto"`` gave."""
+    routes = {name: {"clearance": r["clearance"], "band": r["band"], "proves": r["proves"]}
+              for name, r in report.routes.items()}
+    closer = max(report.routes.values(), key=lambda r: r["clearance"] / max(r["band"], 1e-300))["name"] \
+        if report.routes else None
+    return {"grid": res, "verdict": report.verdict, "route": report.route, "closer_route": closer,
+            "routes": routes, "s_safe_exclusions": len(report.s_safe_exclusions),
+            "seconds": round(seconds, 3), "reasons": list(report.reasons)}
 
 
 @dataclass
@@ -798,7 +816,9 @@ def _search_and_judge(report: SafetyReport, tubes: _Tubes, loop: ClosedLoop, geo
     complete_ok = brt_completeness(found.colliding_starts, claimed)
     complete = complete_ok.to_dict()
     if not complete_ok.passed:
-        _exclude_slivers(report, tubes, loop, geometry, steps, rng, found.colliding_starts[claimed], band_b)
+        # the band in state-space metres: V's band over its slope near S0 (at least l_C's, 1)
+        _exclude_slivers(report, tubes, loop, geometry, steps, rng, found.colliding_starts[claimed],
+                         band_b / max(1.0, slope_b))
         complete["excluded"] = True
     timings["self_checks"] = time.perf_counter() - t0
 
@@ -821,7 +841,8 @@ def _search_and_judge(report: SafetyReport, tubes: _Tubes, loop: ClosedLoop, geo
 
 def _exclude_slivers(report: SafetyReport, tubes: _Tubes, loop: ClosedLoop, geometry: NavGeometry, steps: int,
                      rng: np.random.Generator, seeds: np.ndarray, band: float) -> None:
-    """S_safe leaves out the traced slivers of colliding starts it held (``verifier.exclusions``)."""
+    """S_safe leaves out the traced slivers of colliding starts it held (``verifier.exclusions``),
+    widened by ``band`` (state-space metres)."""
     grid = tubes.grid
     sequences = [seq for _, seq in corner_signs(geometry.dim, steps, rng)] + [tubes.adversary]
     sliver = excl.trace(loop, geometry, seeds, np.asarray(grid.spacing), sequences, steps)
