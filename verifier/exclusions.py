@@ -5,17 +5,18 @@ a cell, design.md section 8). Refining the grid is the cure (``verify(grid="auto
 help, S_safe must still agree with every rollout the verifier has seen, so the region the failing rollouts
 start from is removed:
 
-1. **tracing the sliver**: from each such start, the S0 points of a lattice of half-cell steps up to two
-   cells around it are rolled out with every disturbance of the search (corners, switching, the value
-   adversary); those that collide join the sliver and are traced in turn (a flood fill, bounded by
-   ``MAX_PROBES`` rollout starts);
+1. **tracing the sliver**: around each such start, probes on circles (spheres in 3-D) of radii 1/2, 1 and
+   2 cells, at ``DIRECTIONS`` directions each (2 mm apart at one cell of a 201^2 land grid), are rolled out
+   with every disturbance of the search (nominal, corners, switching, the value adversary); those that
+   collide join the sliver and are traced in turn (a continuation along it, ``MAX_FRONTIER`` new points
+   per round, bounded by ``MAX_PROBES`` rollout starts);
 2. **widening**: each colliding start of the sliver becomes a box of half-widths ``(1 + k) h_i + band``
    (``k`` the S_safe erosion in cells; ``band`` the BRT's resolution band in state-space metres, its band
    in value over V's slope near S0, on the non-periodic axes), which S_safe excludes
    (``SafetyReport.is_safe_start``, ``safe_mask``).
 
-So S_safe holds neither the start found nor its traced neighbours on the sliver; a sliver that the lattice
-steps over (narrower than half a cell and not met by any probe) can still hide between probes.
+So S_safe holds neither the start found nor its traced neighbours on the sliver; a sliver narrower than
+the probes' spacing can still slip between them, and one that no search start lies on is never seen.
 """
 
 from __future__ import annotations
@@ -28,37 +29,55 @@ from safe_nav_envs.geometry import NavGeometry
 from verifier.closed_loop import ClosedLoop
 from verifier.rollouts import SignPolicy, rollout
 
-MAX_PROBES = 4096  # rollout starts of one trace, over all rounds
-MAX_ROUNDS = 12
-STEPS_PER_CELL = 2  # lattice step: half a cell
-REACH_CELLS = 2  # lattice radius around a colliding start
+MAX_PROBES = 16384  # rollout starts of one trace, over all rounds
+MAX_ROUNDS = 64
+MAX_FRONTIER = 16  # new colliding points traced further per round
+RADII_CELLS = (0.5, 1.0, 2.0)
+DIRECTIONS = {2: 64, 3: 192}  # probe directions per radius (others: 32 n)
+
+
+def directions(n: int) -> np.ndarray:
+    """Unit directions ``(D, n)``: even angles in 2-D, a Fibonacci sphere in 3-D, ``+-`` axes and
+    diagonals otherwise."""
+    if n == 1:
+        return np.array([[1.0], [-1.0]])
+    if n == 2:
+        t = np.linspace(0.0, 2 * np.pi, DIRECTIONS[2], endpoint=False)
+        return np.stack([np.cos(t), np.sin(t)], axis=1)
+    if n == 3:
+        k = np.arange(DIRECTIONS[3]) + 0.5
+        z = 1.0 - 2.0 * k / DIRECTIONS[3]
+        phi = np.pi * (1.0 + 5**0.5) * k
+        r = np.sqrt(1.0 - z * z)
+        return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+    corners = np.array(np.meshgrid(*[[-1.0, 0.0, 1.0]] * n, indexing="ij")).reshape(n, -1).T
+    corners = corners[np.abs(corners).sum(axis=1) > 0]
+    return corners / np.linalg.norm(corners, axis=1, keepdims=True)
 
 
 def trace(loop: ClosedLoop, geometry: NavGeometry, seeds: np.ndarray, spacing: np.ndarray,
           sequences: list[np.ndarray | SignPolicy], steps: int) -> np.ndarray:
-    """Colliding starts of S0 connected to ``seeds`` through lattice neighbours (module docstring), the
-    seeds included: ``(M, n)``. ``sequences``: sign arrays ``(steps, n)`` or adversaries, each rolled out
-    from every probe."""
+    """Colliding starts of S0 on the slivers through ``seeds`` (module docstring), the seeds included:
+    ``(M, n)``. ``sequences``: sign arrays ``(steps, n)`` or adversaries, each rolled out from every probe."""
     seeds = np.atleast_2d(np.asarray(seeds, dtype=np.float64))
     n = geometry.dim
-    step = np.asarray(spacing, dtype=np.float64) / STEPS_PER_CELL
-    r = REACH_CELLS * STEPS_PER_CELL
-    offsets = np.stack(np.meshgrid(*[np.arange(-r, r + 1)] * n, indexing="ij"), axis=-1).reshape(-1, n) * step
-    seen: set[tuple[int, ...]] = set()
+    h = np.asarray(spacing, dtype=np.float64)
+    offsets = np.concatenate([r * directions(n) * h for r in RADII_CELLS], axis=0)
+    key_step = h / 4  # probes closer than a quarter cell count as one
+    seen: set[tuple[int, ...]] = {tuple(k) for k in np.round(seeds / key_step).astype(np.int64)}
     found = [seeds]
-    frontier = seeds
+    frontier = seeds[:MAX_FRONTIER]
     probes = 0
     for _ in range(MAX_ROUNDS):
         cand = geometry.wrap_states((frontier[:, None, :] + offsets[None]).reshape(-1, n))
-        keys = np.round(cand / step).astype(np.int64)
+        keys = np.round(cand / key_step).astype(np.int64)
         idx = []
         for j, key in enumerate(map(tuple, keys)):
             if key not in seen:
                 seen.add(key)
                 idx.append(j)
         cand = cand[idx]
-        cand = cand[geometry.sdf_initial(cand) <= 0]
-        cand = cand[: max(0, MAX_PROBES - probes)]
+        cand = cand[geometry.sdf_initial(cand) <= 0][: max(0, MAX_PROBES - probes)]
         if not len(cand):
             break
         probes += len(cand)
@@ -70,7 +89,7 @@ def trace(loop: ClosedLoop, geometry: NavGeometry, seeds: np.ndarray, spacing: n
         if not len(fresh):
             break
         found.append(fresh)
-        frontier = fresh
+        frontier = fresh[np.linspace(0, len(fresh) - 1, min(len(fresh), MAX_FRONTIER)).astype(np.int64)]
     return np.concatenate(found, axis=0)
 
 
