@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 import safe_nav_envs  # noqa: F401  (registers the envs)
+from tests.test_verdicts import real_episode_collides
 from tests.test_verify import KinematicModel
 from tests.test_verify_aerial import Kinematics3D
 from tests.test_verify_dubins import Unicycle
@@ -88,16 +89,7 @@ def split(y_star: float):
 
 def real_collides(env: gym.Env, policy, start, steps: int = 100) -> bool:
     """Whether the real env's episode from ``start`` collides."""
-    env.reset(options={"initial_state": np.asarray(start, dtype=np.float64)})
-    state = np.asarray(start, dtype=np.float64)
-    for _ in range(steps):
-        _, _, terminated, truncated, info = env.step(policy(state[None])[0].astype(np.float32))
-        state = np.asarray(env.unwrapped.state, dtype=np.float64)
-        if info["collision"]:
-            return True
-        if terminated or truncated:
-            return False
-    return False
+    return real_episode_collides(env, policy, start, steps)
 
 
 def loop_of(env: gym.Env, model, policy, bound) -> ClosedLoop:
