@@ -77,10 +77,19 @@ def _agreement(report: SafetyReport, gt: dict) -> str:
 CALIBRATION_KEYS = ("source", "alpha", "n", "n_episodes", "q")
 
 
+def _route(report: SafetyReport) -> str:
+    """`` by the BRT route (clearance 0.27 m > band 0.14 m)`` for a safe verdict, else nothing."""
+    route = report.routes.get(report.route or "")
+    if not route:
+        return ""
+    return (f" by the {report.route.upper()} route (clearance {route['clearance']:.4f} m > band "
+            f"{route['band']:.4f} m)")
+
+
 def format_report(report: SafetyReport) -> str:
     """A small text table of a report's answers."""
     rows = [
-        ("verdict (augmented learnt model)", report.verdict),
+        ("verdict (augmented learnt model)", report.verdict + _route(report)),
         ("FRT margin", f"{report.margin:.4f}"),
         ("FRT clearance / resolution band (m)", f"{report.clearance:.4f} / {report.resolution_band:.4f}"),
         ("FRT hits obstacles", ", ".join(map(str, report.hit_obstacles)) or "none"),
