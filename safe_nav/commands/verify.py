@@ -57,7 +57,7 @@ def _add_verify_options(p: argparse.ArgumentParser) -> None:
                    "the model's validation split (error_bound.json)")
     p.add_argument("--grid", type=grid_option, default=None,
                    help="grid nodes per dimension (none: 201 in 2-D, 81 in 3-D), or 'auto': refine 201 -> "
-                   "301 -> 401 (2-D) or 81 -> 121 (3-D) until the verdict is conclusive")
+                   "... -> 801 (2-D) or 81 -> 121 -> 161 (3-D) until the verdict is conclusive")
     p.add_argument("--trust-policy-file", action="store_true",
                    help="load the policy with SB3's full loader, which runs code stored in the file")
     add_progress(p)
