@@ -111,6 +111,7 @@ def test_tables_agree_with_reports(quick_run: tuple[ReproduceResult, float]) -> 
             "samples": c.samples,
             "controller": tables.controller_label(c.controller),
             "verdict_learnt": report.verdict,
+            "route": report.route or "-",
             "verdict_true_frt": (report.frt_true or {}).get("verdict"),
             "verdict_ground_truth": gt["verdict"],
             "agrees": gt["verdict_agrees"],
@@ -127,9 +128,11 @@ def test_tables_agree_with_reports(quick_run: tuple[ReproduceResult, float]) -> 
         }
         for key, value in expected.items():
             assert _same(row[key], value), (key, row[key], value)
+        if report.counterexample:  # the stage that found it, and what the real env does from its start
+            assert f"({report.counterexample['kind']}" in row["counterexample"]
         # The Markdown row shows the same verdicts.
         cells = [x.strip() for x in md[2 + rows.index(row)].strip("|").split("|")]
-        assert cells[3] == report.verdict and cells[5] == gt["verdict"]
+        assert cells[3] == report.verdict and cells[4] == (report.route or "-") and cells[6] == gt["verdict"]
     assert all(c.coverage is not None and 0.0 <= c.coverage <= 1.0 + 1e-9 for c in main)
     # the bounds table: one row per controller, each variant's cells from its own report
     bounds = tables.read_csv(out / "tables" / "bounds.csv")

@@ -3,8 +3,9 @@
 - ``table1_validation_std``: the validation std of the learnt model's one-step error per state
   dimension, one row per model (the paper's Table 1), with the 3 sigma and conformal bounds.
 - ``controllers``: one row per controller: the verdict ("safe", "unsafe" or "inconclusive", never
-  rounded to "safe") over the augmented learnt model, over the true dynamics (FRT of the true closed
-  loop) and from the ground-truth rollouts, the stored counterexample (obstacle and step), the
+  rounded to "safe") over the augmented learnt model and the route that proved a "safe", over the true
+  dynamics (FRT of the true closed loop) and from the ground-truth rollouts, the stored counterexample
+  (obstacle, step, the search stage that found it, whether the real env collides from its start), the
   obstacles the FRT hits, the safe fraction of S0 and the ground-truth one, false-safe /
   false-unsafe rates, IoU, whether the error bound covered the true one-step residuals, adversarial
   defects, and the time of each stage.
@@ -31,6 +32,7 @@ CONTROLLER_COLUMNS = (
     ("samples", "model samples"),
     ("controller", "controller"),
     ("verdict_learnt", "verdict (augmented learnt)"),
+    ("route", "route"),
     ("verdict_true_frt", "verdict (true-dynamics FRT)"),
     ("verdict_ground_truth", "verdict (ground truth)"),
     ("agrees", "learnt = G.T."),
@@ -89,6 +91,7 @@ def controller_row(controller: Any) -> dict[str, Any]:
         "samples": int(controller.samples),
         "controller": controller_label(controller.controller),
         "verdict_learnt": report["verdict"],
+        "route": report.get("route") or "-",
         "verdict_true_frt": frt_true.get("verdict"),
         "verdict_ground_truth": gt.get("verdict"),
         "agrees": gt.get("verdict_agrees"),
@@ -121,7 +124,8 @@ def controller_label(controller: str) -> str:
 # The verification variants side by side: (variant suffix, column prefix, title prefix).
 VARIANTS = (("", "main", "3 sigma"), ("_local", "local", "local (validation)"),
             ("_local_closedloop", "closed", "local (closed loop)"))
-VARIANT_FIELDS = (("verdict", "verdict"), ("safe_fraction", "S_safe / S0"), ("iou", "IoU"),
+VARIANT_FIELDS = (("verdict", "verdict"), ("route", "route"), ("safe_fraction", "S_safe / S0"),
+                  ("iou", "IoU"),
                   ("step_coverage", "step cov."), ("episode_coverage", "episode cov."),
                   ("max_ratio", "max r / d"), ("false_safe", "false safe"))
 
@@ -129,7 +133,8 @@ VARIANT_FIELDS = (("verdict", "verdict"), ("safe_fraction", "S_safe / S0"), ("io
 def _variant_cells(report: dict[str, Any]) -> dict[str, Any]:
     gt = report.get("ground_truth") or {}
     cov = gt.get("coverage") or {}
-    return {"verdict": report["verdict"], "safe_fraction": float(report["safe_fraction"]),
+    return {"verdict": report["verdict"], "route": report.get("route") or "-",
+            "safe_fraction": float(report["safe_fraction"]),
             "iou": gt.get("iou"),
             "step_coverage": cov.get("step_coverage"), "episode_coverage": cov.get("episode_coverage"),
             "max_ratio": cov.get("max_ratio"), "false_safe": gt.get("false_safe")}
@@ -203,10 +208,13 @@ def targets_rows(controllers: Sequence[Any], min_step_coverage: float = 0.95, mi
 
 
 def _counterexample_cell(cex: dict[str, Any] | None) -> str:
-    """``obstacle@step`` of a stored counterexample, ``-`` when there is none."""
+    """``obst k @ step n (stage)`` of a stored counterexample (the search stage that found it; "real env
+    collides" when its start collides in the true dynamics too), ``-`` when there is none."""
     if not cex:
         return "-"
-    return f"obst {cex['obstacle']} @ step {cex['collision_step']}"
+    real = {True: ", real env collides", False: ", real env does not"}.get(
+        cex.get("true_dynamics_collides"), "")
+    return f"obst {cex['obstacle']} @ step {cex['collision_step']} ({cex.get('kind', '?')}{real})"
 
 
 def markdown(columns: Sequence[tuple[str, str]], rows: Sequence[dict[str, Any]]) -> str:
