@@ -1,6 +1,7 @@
 """Air3D, hj_reachability's quickstart control game (benchmarks/air3d.py), against hj_reachability 0.7.0.
 
-Skipped when hj_reachability is not installed (the `bench` extra). Not timed here: see the benchmark.
+The comparison with hj_reachability is skipped when it is not installed (the `bench` extra); the checks
+of the problem itself need nothing but SafeNav. Not timed here: see the benchmark.
 """
 
 import importlib.util
@@ -8,9 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-hj = pytest.importorskip("hj_reachability")
-jax = pytest.importorskip("jax")
 
 _SPEC = importlib.util.spec_from_file_location(
     "air3d_benchmark", Path(__file__).resolve().parents[1] / "benchmarks" / "air3d.py"
@@ -34,6 +32,8 @@ def test_air3d_problem_is_the_hamiltonian_of_the_game():
 
 
 def test_air3d_brt_agrees_with_hj_reachability():
+    pytest.importorskip("hj_reachability")
+    jax = pytest.importorskip("jax")
     try:
         theirs = air3d.hj_solver("float32")()
     finally:
