@@ -250,7 +250,8 @@ def _disturbance_gradient_torch(loop: ClosedLoop, geometry: NavGeometry, ro: Rol
     k_star, g = _closest_approach(geometry, ro)
     b, _, n = ro.states.shape
     steps = int(k_star.max())
-    d = np.stack([loop.bound_at(ro.states[:, k]) for k in range(steps)], axis=1)  # (B, K*, n), held fixed
+    # d(s_k, pi(s_k)) along the nominal trajectories, held fixed: one batched call for all B x K* states
+    d = loop.bound_at(ro.states[:, :steps].reshape(-1, n)).reshape(b, steps, n)
     as_t = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float32))  # noqa: E731
     u_t = torch.tensor(u[:, :steps], dtype=torch.float32, requires_grad=True)
     d_t, g_t = as_t(d), as_t(g)
