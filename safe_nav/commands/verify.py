@@ -231,6 +231,7 @@ def summary(report: SafetyReport, path: Path | None = None) -> dict[str, Any]:
     out: dict[str, Any] = {
         "verdict": report.verdict,
         "route": getattr(report, "route", None),
+        "routes": getattr(report, "routes", None) or None,
         "reasons": list(report.reasons),
         "safe_fraction": report.safe_fraction,
         "report": None if path is None else str(path),
