@@ -62,7 +62,8 @@ def test_progress_lines_without_a_terminal(small_run) -> None:
     for phase in ("SAC in the learnt model: done", "FRT learnt model (weno5): done",
                   "BRT obstacle 1, learnt model (weno5): done",
                   "BRT union of obstacles, learnt model (weno5)",
-                  "counterexample search (", "FRT true dynamics (weno5): done", "ground truth (60 starts"):
+                  "counterexample search and self-checks (learnt model): done",
+                  "FRT true dynamics (weno5): done", "ground truth (60 starts"):
         assert phase in err, phase
     assert "\r" not in err and "brt weno5" not in err  # no redrawn bars, no FRT labelled as a BRT
 
