@@ -73,11 +73,11 @@ def test_reports_are_complete(quick_run: tuple[ReproduceResult, float]) -> None:
         assert report.verdict in ("safe", "unsafe")
         assert report.frt_true is not None
         assert report.grid_shape == [plan.grid, plan.grid]
-        assert report.ground_truth is not None and report.ground_truth["starts"] == plan.gt_starts
+        assert report.ground_truth is not None and report.ground_truth["sampled_starts"] == plan.gt_starts
         assert report.adversarial is not None
         assert {"frt_learnt", "frt_true", "brt_union", "brt_obstacle1", "brt_obstacle2"} <= set(report.values)
         with np.load(c.ground_truth_path) as z:  # the figures' starts are the evaluated ones
-            assert len(z["starts"]) == plan.gt_starts
+            assert len(z["starts"]) == report.ground_truth["starts"]  # the samples and the report's own
             truly_safe = ~z["unsafe"]
             assert math.isclose(truly_safe.mean(), report.ground_truth["true_safe_fraction"])
             claimed = z["claimed"]
