@@ -21,14 +21,13 @@ is written whole (report, then figures) or replaced whole: stale figures never s
 from __future__ import annotations
 
 import os
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from safe_nav_core.io import new_dir
+from safe_nav_core.io import folder_swap
 
 if TYPE_CHECKING:
     import gymnasium as gym
@@ -219,24 +218,12 @@ def verify_run(
 def write_report_folder(out: Path, report: SafetyReport, geometry: Any, truth: Any, plots: bool) -> Path:
     """Write the report (and figures) into a fresh sibling folder, then swap it in for ``out``: a folder
     holds one report and its own figures, never a mix of two runs."""
-    tmp = new_dir(out.parent, prefix=f".{out.name}.")
-    try:
+    with folder_swap(out) as tmp:
         report.save(tmp / "report.json")
         if plots:
             from verifier.plots import write_report_figures
 
             write_report_figures(report, geometry, tmp, *((truth.starts, truth.unsafe) if truth else ()))
-        if out.exists():
-            old = out.with_name(f".{out.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            out.rename(old)
-            tmp.rename(out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out / "report.json"
 
 

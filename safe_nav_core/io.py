@@ -6,6 +6,11 @@ set or checkpoint behind: the target is either the old complete file or the new 
 ``tempfile`` creates its files with mode 0600 and its folders with 0700, whatever the umask; the files
 and folders written here get the modes a plain ``open()`` / ``mkdir()`` would give them (0666 / 0777
 less the user's umask), so artefacts shared with a team stay readable by it.
+
+A folder of results (a verification report and its figures, a run's safe set) is written the same way:
+``folder_swap(out)`` yields a fresh sibling folder, and only once everything is written there it replaces
+``out`` whole, under an exclusive lock on the parent folder, so that processes writing the same folder at
+once replace it one after the other (the last one wins) instead of failing half-way or mixing files.
 """
 
 from __future__ import annotations
@@ -13,7 +18,9 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import tempfile
+import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -75,3 +82,57 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
 
 def atomic_write_json(path: str | os.PathLike[str], obj: Any) -> Path:
     return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
+
+
+@contextlib.contextmanager
+def _locked(folder: Path) -> Iterator[None]:
+    """An exclusive ``flock`` on ``folder`` itself (no lock file is left behind); a no-op where the
+    platform has no ``fcntl``."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover (not POSIX)
+        yield
+        return
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # closing the descriptor releases the lock
+
+
+def swap_in_dir(tmp: str | os.PathLike[str], out: str | os.PathLike[str]) -> Path:
+    """Replace the folder ``out`` by the complete folder ``tmp`` (a sibling of it); returns ``out``.
+
+    The old folder is moved aside under a unique name, ``tmp`` renamed onto ``out`` and the old one
+    removed, all under an exclusive lock on the parent folder: two processes swapping in the same
+    ``out`` at once never fail with "Directory not empty" and never leave a mix of both."""
+    tmp, out = Path(tmp), Path(out)
+    with _locked(out.parent):
+        old = None
+        if out.exists() or out.is_symlink():
+            old = out.with_name(f".{out.name}.old-{uuid.uuid4().hex[:12]}")
+            out.rename(old)
+        try:
+            tmp.rename(out)
+        except BaseException:
+            if old is not None:
+                old.rename(out)
+            raise
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    return out
+
+
+@contextlib.contextmanager
+def folder_swap(out: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a fresh, empty sibling folder of ``out``; when the block ends without an exception it replaces
+    ``out`` whole (:func:`swap_in_dir`), otherwise it is removed and ``out`` is left as it was."""
+    out = Path(out)
+    tmp = new_dir(out.parent, prefix=f".{out.name}.")
+    try:
+        yield tmp
+        swap_in_dir(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise

@@ -5,7 +5,9 @@
 
 reads ``model.pt`` and ``error_bound.json`` of the run folder and its env (``safe_nav.runs.load_run``),
 and writes ``<run>/safe_set/safe_set.json`` (+ ``.npz``) and
-the figures (``verifier.safe_set_plots``). With ``--report`` (a controller's SafetyReport; S* is then
+the figures (``verifier.safe_set_plots``): the folder is written whole into a fresh sibling, after every
+check (``--report``'s grid, env and model), and then swapped in, so a failing or ``--no-plots`` run never
+leaves a new S* beside old figures. With ``--report`` (a controller's SafetyReport; S* is then
 computed on its grid unless ``--grid`` is given) the figures draw its S_safe inside S* and the command
 prints its coverage.
 """
@@ -45,6 +47,7 @@ def safe_set_run(run: Path, grid=None, bound_kind: str = "3sigma", horizon: floa
     import torch
 
     from safe_nav.runs import load_run
+    from safe_nav_core.io import folder_swap
     from verifier.maximal_safe_set import coverage, safe_set
     from verifier.verification import SafetyReport
 
@@ -56,14 +59,15 @@ def safe_set_run(run: Path, grid=None, bound_kind: str = "3sigma", horizon: floa
         bound = loaded.bound(bound_kind, calibration="validation")
         report = safe_set(loaded.env, loaded.model, bound, grid=grid, horizon=horizon, scheme=scheme,
                           progress=progress, device=device, dtype=dtype)
+        cov = None if safety is None else coverage(safety, report, check_bound=False)  # checked first
         out = loaded.path / SAFE_SET_DIR
-        path = report.save(out / "safe_set.json")
-        cov = None if safety is None else coverage(safety, report, check_bound=False)
-        if plots:
-            from verifier.safe_set_plots import write_safe_set_figures
+        with folder_swap(out) as tmp:  # written whole, then swapped in: no stale S* or figures
+            report.save(tmp / "safe_set.json")
+            if plots:
+                from verifier.safe_set_plots import write_safe_set_figures
 
-            write_safe_set_figures(report, loaded.geometry, out, safety)
-    return report, path, cov
+                write_safe_set_figures(report, loaded.geometry, tmp, safety)
+    return report, out / "safe_set.json", cov
 
 
 def format_summary(report, cov: float | None) -> str:

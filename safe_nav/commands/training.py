@@ -16,7 +16,8 @@ env configured by ``--env-config``)::
                         kinds with their coverage on held-out episodes (calibrate; mbrl from iteration 1 on)
 
 Each command reuses what the folder already holds (train-policy trains a model first when model.pt is
-missing, train-model collects data first when data.npz is missing or too small).
+missing, train-model collects data first when data.npz is missing; a data.npz with fewer transitions than
+--samples is trained on as it is, never replaced).
 
 The env is ``--env`` configured by ``--env-config FILE.json`` (``safe_nav_envs.load_env_config``: a plain
 dict of ``gym.make`` keywords, or a record ``{"env_id": ..., "config": {...}}`` whose env id is then the
@@ -31,6 +32,7 @@ it is also checked on load: data, model and bounds record the configuration's ha
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -156,13 +158,16 @@ def _load_or_collect(args: argparse.Namespace, out: Path) -> Any:
     from training.data import TransitionData, collect_random
 
     path = Path(args.data) if getattr(args, "data", None) else out / "data.npz"
-    if path.is_file():
+    if path.exists() or getattr(args, "data", None):  # existing data is never replaced
         data = TransitionData.load(path, env_id=args.env, env_config=_expected_config(args))
-        if len(data) >= args.samples:
-            return data.subset(args.samples) if len(data) > args.samples else data
-        if getattr(args, "data", None):
-            raise ValueError(f"{path} holds {len(data)} transitions, fewer than --samples {args.samples}: "
-                             "collect more (safe-nav collect) or lower --samples")
+        if len(data) > args.samples:
+            return data.subset(args.samples)
+        if len(data) < args.samples:
+            command = getattr(args, "command", "train-model")
+            print(f"{command}: {path} holds {len(data)} transitions, fewer than --samples {args.samples}: "
+                  f"training on those {len(data)} (the file is kept; collect more with safe-nav collect)",
+                  file=sys.stderr)
+        return data
     data = collect_random(
         args.env, args.samples, args.seed, progress=progress_of(args), config=args.env_config
     )
