@@ -41,6 +41,7 @@ import numpy as np
 from safe_nav_core.interfaces import DynamicsModel
 from safe_nav_core.io import atomic_write, atomic_write_text
 from safe_nav_envs.geometry import NavGeometry
+from verifier import report_checks
 from verifier.grid import Grid
 from verifier.solver import GridTooLargeError, brt, estimate_memory
 from verifier.verification import (
@@ -266,7 +267,8 @@ class SafeSetReport:
     # -- persistence -----------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
         """The JSON part of the report (everything but the arrays)."""
-        return copy.deepcopy({f.name: getattr(self, f.name) for f in fields(self) if f.name != "values"})
+        out = copy.deepcopy({f.name: getattr(self, f.name) for f in fields(self) if f.name != "values"})
+        return out | {report_checks.DIGEST_KEY: report_checks.array_manifest(self.values)}
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write ``path`` (JSON) and the arrays beside it (same name, ``.npz``), atomically."""
@@ -285,6 +287,7 @@ class SafeSetReport:
         npz = path.with_suffix(".npz")
         _validate_arrays(values, tuple(report.grid_shape), len(report.actions), npz)
         report.values = values
+        report_checks.check_safe_set_report(report, path)  # claims against the arrays
         return report
 
 

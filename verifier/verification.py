@@ -44,7 +44,6 @@ import logging
 import os
 import platform
 import time
-import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -57,6 +56,7 @@ from safe_nav_core.io import atomic_write, atomic_write_text
 from safe_nav_envs.geometry import NavGeometry
 from verifier import counterexample as cex_search
 from verifier import fingerprint as fp
+from verifier import report_checks
 from verifier.closed_loop import ClosedLoop, TrueStep, disturbance_from_bound, periodic_difference
 from verifier.grid import Grid
 from verifier.ground_truth import sample_starts
@@ -204,7 +204,8 @@ class SafetyReport:
     def to_dict(self) -> dict[str, Any]:
         """The JSON part of the report (everything but the value functions)."""
         skip = ("values", "_eroded")
-        return copy.deepcopy({f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip})
+        out = copy.deepcopy({f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip})
+        return out | {report_checks.DIGEST_KEY: report_checks.array_manifest(self.values)}
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write ``path`` (JSON) and the value functions beside it (same name, ``.npz``), atomically."""
@@ -234,6 +235,7 @@ class SafetyReport:
             if not np.all(np.isfinite(arr)):
                 raise ValueError(f"{npz}: array {name!r} contains non-finite values")
         report.values = values
+        report_checks.check_safety_report(report, path)  # claims against the arrays
         return report
 
 
@@ -247,12 +249,7 @@ def read_report_files(cls: type, path: Path, what: str, version: int, validate) 
     if not isinstance(data, dict) or data.get("report_version") != version:
         raise ValueError(f"{path} is not a SafeNav {what} of version {version}")
     validate(data, path)
-    npz = path.with_suffix(".npz")
-    try:
-        with np.load(npz, allow_pickle=False) as z:
-            values = {k: np.asarray(z[k]) for k in z.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as err:
-        raise ValueError(f"cannot read the arrays of {path}: {npz}: {err}") from err
+    values = report_checks.read_report_arrays(data, path)  # bounded, digest-checked, manifest only
     known = {f.name for f in fields(cls) if f.init} - {"values"}
     try:
         report = cls(**{k: v for k, v in data.items() if k in known})
