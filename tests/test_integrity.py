@@ -212,3 +212,21 @@ def test_an_edited_safe_set_report_is_refused(tmp_path) -> None:
     _edit_json(path, s_star_fraction=min(1.0, rep.s_star_fraction + 0.1))
     with pytest.raises(ValueError, match=f"{path}: consistency check 's_star_fraction' failed"):
         SafeSetReport.load(path)
+
+
+# ------------------------------------------------------------------------------------------ crashes
+@pytest.mark.parametrize(("change", "error", "match"), [
+    ({"cfl": 0}, ValueError, r"cfl must be a number in \(0, 1\]"),
+    ({"cfl": float("nan")}, ValueError, "cfl must be"),
+    ({"model": None}, TypeError, "model must be a dynamics model"),
+    ({"error_bound": "abc"}, TypeError, "error_bound must be an ErrorBound .* got 'abc'"),
+    ({"error_bound": [[0.1, 0.1]]}, ValueError, "error_bound must be one number or one per state dimension"),
+    ({"max_seconds": -1}, ValueError, "max_seconds must be"),
+])
+def test_verify_names_a_bad_argument(change, error, match) -> None:
+    from safe_nav_envs.geometry import LAND_GEOMETRY
+    from verifier.verification import verify
+
+    args = {"model": _Kinematic(), "policy": _east, "error_bound": (0.01, 0.01)} | change
+    with pytest.raises(error, match=f"verify\\(\\): {match}"):
+        verify(LAND_GEOMETRY, grid=21, horizon=0.5, **args)

@@ -57,6 +57,7 @@ from safe_nav_envs.geometry import NavGeometry
 from verifier import counterexample as cex_search
 from verifier import fingerprint as fp
 from verifier import report_checks
+from verifier.arguments import check_verify_arguments
 from verifier.closed_loop import ClosedLoop, TrueStep, disturbance_from_bound, periodic_difference
 from verifier.grid import Grid
 from verifier.ground_truth import sample_starts
@@ -562,6 +563,8 @@ def verify(
             estimated to take longer or to need more bytes (default: 90 % of the available memory).
             ``None`` for no time cap.
     """
+    check_verify_arguments(model=model, policy=policy, error_bound=error_bound, cfl=cfl,
+                           search_starts=search_starts, max_seconds=max_seconds)
     kw = dict(true_step=true_step, with_true_dynamics=with_true_dynamics,
               safe_start_margin_cells=safe_start_margin_cells, cfl=cfl, dtype=dtype, device=device,
               progress=progress, rng=rng, search_starts=search_starts, max_seconds=max_seconds,
