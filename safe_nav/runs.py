@@ -197,6 +197,11 @@ def verify_run(
     the report and the path of ``report.json``."""
     loaded = run if isinstance(run, Run) else load_run(run)
     try:
+        if gt_starts:  # its cost is known before the verification: refuse it now, not after
+            from verifier.ground_truth_cost import check_ground_truth_cost
+
+            geometry = loaded.geometry
+            check_ground_truth_cost(geometry, gt_starts, int(round(geometry.horizon / geometry.dt)))
         policy_path = loaded.policy_path(policy_file)
         policy = loaded.policy(policy_path, trusted=trusted)
         bound_file = loaded.bound_file(policy_path, calibration)

@@ -123,7 +123,10 @@ def sync_time_limit(env: gym.Env) -> gym.Env:
     while isinstance(layer, gym.Wrapper) and not isinstance(layer, gym.wrappers.TimeLimit):
         layer = layer.env
     if isinstance(unwrapped, NavEnv) and isinstance(layer, gym.wrappers.TimeLimit):
-        steps = int(layer._max_episode_steps)
+        raw = layer._max_episode_steps
+        if isinstance(raw, bool) or not isinstance(raw, int | np.integer) or raw < 1:
+            raise ValueError(f"max_episode_steps must be an integer >= 1, got {raw!r}")
+        steps = int(raw)
         if steps != unwrapped.geometry.max_episode_steps:
             unwrapped.set_max_episode_steps(steps)
         if unwrapped.spec is not None:

@@ -156,6 +156,35 @@ def shape_distance(a: Shape, b: Shape) -> float:
     raise TypeError(f"no distance between a {type(a).__name__} and a {type(b).__name__}")
 
 
+# ---------------------------------------------------------------- physical ranges
+# The dynamics parameters' physical ranges: a value outside is a configuration error (a drift of 1e9 m/s
+# moves the robot 1e8 m in one step), refused before any env, grid or solve is built. The robots'
+# commanded speed is at most 1 m/s; a drift or wind ten times that is already beyond any task here.
+PHYSICAL_RANGES: dict[str, tuple[float, float, str]] = {
+    "drift_speed": (0.0, 10.0, "m/s"),
+    "wind_speed": (0.0, 10.0, "m/s"),
+    "wind_scale_height": (1e-3, 1e4, "m"),
+    "friction_patch_width": (1e-3, 1e4, "m"),
+    "robot_radius": (0.0, 100.0, "m"),
+    "max_episode_steps": (1, 1_000_000, "steps"),
+}
+ARENA_LIMIT = 1e6  # m: every arena bound lies within +-ARENA_LIMIT (the observation space stays finite)
+
+
+def check_physical_ranges(config: Any) -> None:
+    """Raise ``ValueError`` naming the field, its range and unit, for a parameter of ``config`` (a
+    :class:`NavConfig`) outside :data:`PHYSICAL_RANGES`, or an arena bound beyond ``ARENA_LIMIT``."""
+    for name, (lo, hi, unit) in PHYSICAL_RANGES.items():
+        value = getattr(config, name, None)
+        if value is not None and not lo <= value <= hi:
+            raise ValueError(f"{name} = {value!r} is outside its physical range [{lo:g}, {hi:g}] {unit}: a "
+                             "configuration error")
+    for name in ("arena_lo", "arena_hi"):
+        bounds = getattr(config, name, None)
+        if bounds is not None and any(abs(b) > ARENA_LIMIT for b in bounds):
+            raise ValueError(f"{name} = {list(bounds)} lies beyond +-{ARENA_LIMIT:g} m: configuration error")
+
+
 # ---------------------------------------------------------------- the configuration base class
 def _kind(default: Any) -> str:
     if isinstance(default, Ball | Box | Cylinder):
@@ -209,6 +238,7 @@ class NavConfig:
                 if isinstance(v, float) and not math.isfinite(v):
                     raise ValueError(f"{f.name} must be finite, got {value}")
         self.validate()
+        check_physical_ranges(self)
 
     # ---------------------------------------------------------------- checks
     def validate(self) -> None:

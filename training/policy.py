@@ -47,6 +47,8 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from training.archive_limits import read_member, state_dict_limit
+
 ALGORITHMS = ("SAC", "PPO", "TD3", "A2C", "DDPG")
 
 TRUST_HINT = (
@@ -188,8 +190,9 @@ def _read_data(path: str | os.PathLike[str]) -> dict[str, Any]:
     return data
 
 
-def _read_state_dict(path: str | os.PathLike[str]) -> dict[str, torch.Tensor]:
-    """``policy.pth`` with ``torch.load(weights_only=True)``: tensors and plain containers only."""
+def _read_state_dict(path: str | os.PathLike[str], max_bytes: int) -> dict[str, torch.Tensor]:
+    """``policy.pth`` with ``torch.load(weights_only=True)``: tensors and plain containers only, and no
+    larger than ``max_bytes`` (checked on the zip's header before anything is decompressed)."""
     from torch.torch_version import TorchVersion
 
     if TorchVersion(torch.__version__) < (2, 6):  # CVE-2025-32434: weights_only could still run code
@@ -197,11 +200,7 @@ def _read_state_dict(path: str | os.PathLike[str]) -> dict[str, torch.Tensor]:
             f"{path}: torch {torch.__version__} cannot read weights safely (torch.load(weights_only=True) "
             f"is safe from torch 2.6 on): upgrade torch. {TRUST_HINT}"
         )
-    try:
-        with zipfile.ZipFile(path) as zf:
-            raw = zf.read("policy.pth")
-    except (zipfile.BadZipFile, KeyError, OSError) as err:
-        raise ValueError(f"{path}: not an SB3 model zip, no readable policy.pth ({err})") from err
+    raw = read_member(path, "policy.pth", max_bytes, "SB3 model zip")
     try:
         state = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
     except Exception as err:  # noqa: BLE001 (weights_only refusing a pickle, a corrupt file, ...)
@@ -506,7 +505,6 @@ def _load_safe(path: Path, env_id: str | None, env_config: Any = None) -> SB3Sta
         kwargs["use_sde"] = use_sde
     lr = data.get("learning_rate")
     lr_schedule = _constant(float(lr) if _is_number(lr) else 0.0)  # only the (unused) optimizer sees it
-    state = _read_state_dict(path)
     try:
         with torch.random.fork_rng(devices=[]):  # building the net draws initial weights: keep torch's RNG
             policy = policy_class(obs_space, act_space, lr_schedule, **kwargs)
@@ -515,6 +513,7 @@ def _load_safe(path: Path, env_id: str | None, env_config: Any = None) -> SB3Sta
             f"{path}: cannot rebuild the {name} policy from its policy_kwargs {kwargs} "
             f"({type(err).__name__}: {err}). {TRUST_HINT}"
         ) from err
+    state = _read_state_dict(path, state_dict_limit(policy.state_dict()))  # bounded by the rebuilt net
     try:
         policy.load_state_dict(state, strict=True)
     except RuntimeError as err:

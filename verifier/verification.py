@@ -56,7 +56,7 @@ from safe_nav_core.io import atomic_write, atomic_write_text
 from safe_nav_envs.geometry import NavGeometry
 from verifier import counterexample as cex_search
 from verifier import fingerprint as fp
-from verifier import report_checks
+from verifier import report_checks, solve_cost
 from verifier.arguments import check_verify_arguments
 from verifier.closed_loop import ClosedLoop, TrueStep, disturbance_from_bound, periodic_difference
 from verifier.grid import Grid
@@ -481,25 +481,26 @@ def fingerprints_of(env_or_geometry: Any, model: DynamicsModel | None, policy: S
 
 
 def estimate_cost(grid: Grid, geometry: NavGeometry, loop: ClosedLoop, horizon: float, scheme: str,
-                  cfl: float, dtype: str, with_true: bool) -> tuple[int, float]:
+                  cfl: float, dtype: str, with_true: bool, true_step: TrueStep | None = None
+                  ) -> tuple[int, float]:
     """Bytes and seconds the whole verification will take, before any grid-sized allocation.
 
     Memory: the grid points, both fields, the level sets and every stored value function, plus one
-    solve's working set. Time: solves x CFL steps x nodes x ``NODE_STEP_COST``, with the step from the
-    field's speed on 4096 probe states (the time is indicative, the memory an upper estimate).
+    solve's working set. Time: CFL steps x (nodes x ``NODE_STEP_COST`` + ``STEP_OVERHEAD``) summed over
+    the solves, the step counts from the speeds on 4096 probe states (``verifier.solve_cost``: the learnt
+    field and the bound for the learnt solves, the true field, given ``true_step``, for the true FRT);
+    the time is indicative, the memory an upper estimate.
     """
     n, size = grid.ndim, grid.size
     k = len(geometry.obstacles)
     solves = k + 2 + int(with_true)
     per_node = n * 8 * 3 + 8 * (k + 2) + 4 * (solves + 1)
     memory = size * per_node + estimate_memory(grid.shape, n, dtype, 0, callables=False)
-    rng = np.random.default_rng(0)
-    probe = np.asarray(grid.lo) + (np.asarray(grid.hi) - np.asarray(grid.lo)) * rng.random((4096, n))
-    probe = geometry.clamp_states(probe)
-    speed = np.abs(loop.field(probe)).max(axis=0) + loop.bound_at(probe).max(axis=0) / loop.dt
-    rate = float(np.sum(speed / np.asarray(grid.spacing)))
-    steps = 1 if rate == 0 else int(np.ceil(horizon * rate / cfl))
-    seconds = solves * steps * size * n * NODE_STEP_COST.get(scheme, 8e-9)
+    speed = solve_cost.speeds(grid, geometry, loop, true_step if with_true else None)
+    steps = solve_cost.solve_steps(speed, grid.spacing, horizon, cfl, k + 2)
+    if with_true and true_step is None:
+        steps += solve_cost.cfl_steps(speed.field, grid.spacing, horizon, cfl)
+    seconds = steps * (size * n * NODE_STEP_COST.get(scheme, 8e-9) + solve_cost.STEP_OVERHEAD)
     return int(memory), float(seconds)
 
 
@@ -663,14 +664,16 @@ def _verify_once(
 
     # -- the cost, before anything grid-sized is allocated
     memory, seconds = estimate_cost(grid, geometry, loop, horizon, scheme, cfl, dtype,
-                                    with_true_dynamics and true_step is not None)
+                                    with_true_dynamics and true_step is not None, true_step)
     cap = 0.9 * _available_memory() if max_memory is None else float(max_memory)
     if memory > cap:
         raise GridTooLargeError(f"verifying on grid {grid.shape} would need about {_fmt_bytes(memory)} but "
                                 f"{_fmt_bytes(cap)} is allowed: use a coarser grid")
     if max_seconds is not None and seconds > max_seconds:
+        speed = solve_cost.speeds(grid, geometry, loop, true_step if with_true_dynamics else None)
         raise GridTooLargeError(f"verifying on grid {grid.shape} would take about {seconds:.0f} s "
-                                f"(> max_seconds={max_seconds:.0f}): use a coarser grid or raise max_seconds")
+                                f"(> max_seconds={max_seconds:.0f}): "
+                                f"{solve_cost.slow_advice(speed, grid.spacing, geometry.dt)}")
 
     t0 = time.perf_counter()
     points = grid.points.reshape(-1, grid.ndim)

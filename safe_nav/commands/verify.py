@@ -157,6 +157,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     from training.envs import config_fingerprint
 
     resolve_env(args)
+    if args.gt_starts:  # the ground truth's cost is refused before the training, not after it
+        from training.envs import env_spec
+        from verifier.ground_truth_cost import check_ground_truth_cost
+
+        geometry = env_spec(args.env, args.env_config).geometry
+        check_ground_truth_cost(geometry, args.gt_starts, int(round(geometry.horizon / geometry.dt)))
     tag = config_fingerprint(args.env, args.env_config) if args.env_config is not None else None
     run = args.out or Path("runs") / args.env / ("default" if not tag else f"default-cfg{tag[:8]}")
     make_run_folder(args, run)

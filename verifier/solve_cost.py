@@ -1,0 +1,91 @@
+"""The CFL step counts of a verification's solves, from the speeds that set them, and what to change when
+they make it too slow.
+
+A solve's time step is ``cfl / sum_i alpha_i / h_i`` with ``alpha_i = max |F_i| + delta_i``: its step
+count grows with the field's largest speed and with the disturbance ``delta = d / dt``. The learnt
+field and the bound set the steps of the FRT and BRT solves; the true dynamics (which the learnt model
+may not know: a strong drift) set those of the true-dynamics FRT. Each is probed on the same states.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from verifier.closed_loop import periodic_difference
+
+PROBE_STATES = 4096
+# seconds of one solver time step beyond its per-node cost (kernel launch, boundary, the CFL bookkeeping),
+# measured on the 2-core project machine: 0.5 to 0.9 ms on 21^2 to 61^2 grids; what dominates a small
+# grid's solve when a fast field makes the step count large
+STEP_OVERHEAD = 5e-4
+
+
+@dataclass(frozen=True)
+class Speeds:
+    """Largest speed per axis on the probe states, m/s: the learnt field, the disturbance, the true field
+    (None without true dynamics)."""
+
+    field: np.ndarray
+    bound: np.ndarray
+    true: np.ndarray | None
+
+
+def probe_states(grid: Any, geometry: Any) -> np.ndarray:
+    rng = np.random.default_rng(0)
+    lo, hi = np.asarray(grid.lo, dtype=np.float64), np.asarray(grid.hi, dtype=np.float64)
+    return geometry.clamp_states(lo + (hi - lo) * rng.random((PROBE_STATES, grid.ndim)))
+
+
+def speeds(grid: Any, geometry: Any, loop: Any, true_step: Any = None) -> Speeds:
+    """The :class:`Speeds` of a verification (``loop``: its ``ClosedLoop``; ``true_step``: the env's)."""
+    probe = probe_states(grid, geometry)
+    field = np.abs(loop.field(probe)).max(axis=0)
+    bound = loop.bound_at(probe).max(axis=0) / loop.dt
+    true = None
+    if true_step is not None:
+        nxt = np.asarray(true_step(probe, loop.actions(probe)), dtype=np.float64)
+        delta = periodic_difference(nxt, probe, geometry.periodic_dims, geometry.arena_lo, geometry.arena_hi)
+        true = np.abs(delta).max(axis=0) / loop.dt
+    return Speeds(field, bound, true)
+
+
+def cfl_steps(speed: np.ndarray, spacing: Any, horizon: float, cfl: float) -> int:
+    """Time steps of one solve over ``horizon`` with per-axis speeds ``speed`` (at least 1)."""
+    rate = float(np.sum(np.asarray(speed, dtype=np.float64) / np.asarray(spacing, dtype=np.float64)))
+    if not math.isfinite(rate):
+        raise ValueError(f"the closed loop's speed is not finite: {np.asarray(speed).tolist()} m/s")
+    return 1 if rate == 0 else int(math.ceil(horizon * rate / cfl))
+
+
+def solve_steps(s: Speeds, spacing: Any, horizon: float, cfl: float, learnt_solves: int) -> int:
+    """CFL steps of all solves: ``learnt_solves`` on the learnt field with the disturbance, and the true
+    FRT on the true field (when ``s.true`` is given)."""
+    steps = learnt_solves * cfl_steps(s.field + s.bound, spacing, horizon, cfl)
+    if s.true is not None:
+        steps += cfl_steps(s.true, spacing, horizon, cfl)
+    return steps
+
+
+def slow_advice(s: Speeds, spacing: Any, dt: float) -> str:
+    """What to change when the solves would take too long: the cause with the largest CFL rate."""
+    h = np.asarray(spacing, dtype=np.float64)
+    rates = {"field": float(np.sum(s.field / h)), "bound": float(np.sum(s.bound / h)),
+             "true": float(np.sum(s.true / h)) if s.true is not None else 0.0}
+    cause = max(rates, key=lambda k: rates[k])
+    if cause == "bound" and rates["bound"] > rates["field"]:
+        d = (s.bound * dt).tolist()
+        return (f"the error bound d = {[f'{x:.3g}' for x in d]} per step (a disturbance of up to "
+                f"{float(s.bound.max()):.3g} m/s) dominates the solver's time step: the bound, not the grid, "
+                "is what is wrong; check how it was calibrated (a coarser grid would not help much)")
+    if cause == "true" and rates["true"] > rates["field"] + rates["bound"]:
+        return (f"the env's true dynamics move at up to {float(s.true.max()):.3g} m/s, which sets the true-"
+                "dynamics solve's time step: check the env's configuration (drift, wind), or verify without "
+                "the true dynamics (with_true_dynamics=False)")
+    return "use a coarser grid or raise max_seconds"
+
+
+__all__ = ["STEP_OVERHEAD", "Speeds", "cfl_steps", "probe_states", "slow_advice", "solve_steps", "speeds"]
