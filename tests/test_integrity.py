@@ -230,3 +230,204 @@ def test_verify_names_a_bad_argument(change, error, match) -> None:
     args = {"model": _Kinematic(), "policy": _east, "error_bound": (0.01, 0.01)} | change
     with pytest.raises(error, match=f"verify\\(\\): {match}"):
         verify(LAND_GEOMETRY, grid=21, horizon=0.5, **args)
+
+
+# ------------------------------------------------------------------------------ bounded work
+def _deflated(head: bytes, zero_mib: int) -> tuple[bytes, int, int]:
+    """A raw deflate stream of ``head`` then ``zero_mib`` MiB of zeros, its CRC and size: the zeros are
+    one independently flushed 1 MiB block repeated, so a gigabyte bomb is built in milliseconds."""
+    import zlib
+
+    zeros = bytes(2**20)
+    c = zlib.compressobj(9, zlib.DEFLATED, -15)
+    data = [c.compress(head) + c.flush(zlib.Z_FULL_FLUSH)]
+    b = zlib.compressobj(9, zlib.DEFLATED, -15)
+    block = b.compress(zeros) + b.flush(zlib.Z_FULL_FLUSH)
+    data += [block] * zero_mib
+    data.append(zlib.compressobj(9, zlib.DEFLATED, -15).flush())  # the final (empty) block
+    crc = zlib.crc32(head)
+    for _ in range(zero_mib):
+        crc = zlib.crc32(zeros, crc)
+    return b"".join(data), crc, len(head) + zero_mib * 2**20
+
+
+def _write_zip(path: Path, members: list[tuple[str, bytes, int]]) -> Path:
+    """A zip of deflated members ``(name, head, zero MiB)`` (sizes under 4 GiB: no zip64 records)."""
+    import struct
+
+    local, central = bytearray(), bytearray()
+    for name, head, zero_mib in members:
+        data, crc, size = _deflated(head, zero_mib)
+        raw = name.encode()
+        central += struct.pack("<IHHHHHHIIIHHHHHII", 0x02014B50, 20, 20, 0, 8, 0, 0x21, crc, len(data), size,
+                               len(raw), 0, 0, 0, 0, 0, len(local)) + raw
+        local += struct.pack("<IHHHHHIIIHH", 0x04034B50, 20, 0, 8, 0, 0x21, crc, len(data), size, len(raw), 0)
+        local += raw + data
+    end = struct.pack("<IHHHHIIH", 0x06054B50, 0, 0, len(members), len(members), len(central), len(local), 0)
+    path.write_bytes(bytes(local + central + end))
+    return path
+
+
+CAPPED = """
+import json, resource, sys, time
+import numpy, torch, gymnasium, stable_baselines3  # the imports' own memory is not capped
+import safe_nav_envs, training.policy, verifier.verification, safe_nav.runs
+vm = next(int(x.split()[1]) for x in open("/proc/self/status") if x.startswith("VmSize:")) * 1024
+resource.setrlimit(resource.RLIMIT_AS, (vm + {extra}, vm + {extra}))
+t = time.perf_counter()
+try:
+{call}
+    out = "no error"
+except BaseException as err:  # MemoryError included
+    out = type(err).__name__ + ": " + str(err)
+print(json.dumps({{"error": out, "seconds": time.perf_counter() - t}}))
+"""
+
+
+def _capped(call: str, extra: int = 512 * 2**20) -> dict:
+    """Run ``call`` (indented code) in a fresh interpreter whose address space may grow by ``extra``
+    bytes only past the imports; returns its error line and seconds."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(root), OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    code = CAPPED.format(extra=extra, call=call)
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env,
+                          cwd=root)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def sac_zip(tmp_path_factory) -> Path:
+    """An untrained SAC of the land task with a small net, saved by SB3."""
+    from stable_baselines3 import SAC
+
+    from training.analytic import NominalModel
+    from training.envs import env_spec
+    from training.model_env import LearnedModelVecEnv
+
+    vec = LearnedModelVecEnv(NominalModel(), 1, env_spec("SafeLandNav-v0"), seed=0)
+    model = SAC("MlpPolicy", vec, buffer_size=100, policy_kwargs={"net_arch": [16, 16]}, seed=0, device="cpu")
+    path = tmp_path_factory.mktemp("sac") / "sac.zip"
+    model.save(path)
+    return path
+
+
+def _members(src: Path, replace: dict[str, tuple[bytes, int]]) -> list[tuple[str, bytes, int]]:
+    import zipfile
+
+    with zipfile.ZipFile(src) as z:
+        return [(n, *replace.get(n, (z.read(n), 0))) for n in z.namelist()]
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_a_policy_zip_bomb_is_refused_before_it_inflates(sac_zip, tmp_path) -> None:
+    bomb = _write_zip(tmp_path / "bomb.zip", _members(sac_zip, {"policy.pth": (b"", 1536)}))
+    assert bomb.stat().st_size < 3 * 2**20  # 1.5 GiB inside
+    got = _capped(f"    training.policy.load_policy({str(bomb)!r}, 'SafeLandNav-v0')")
+    assert "member 'policy.pth' of the SB3 model zip would inflate to 1.5 GiB" in got["error"], got
+    assert str(bomb) in got["error"] and got["seconds"] < 10
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_policy_weights_larger_than_the_net_are_refused_unread(sac_zip, tmp_path) -> None:
+    import io
+    import zipfile
+
+    import torch
+
+    from training.policy import load_policy
+
+    assert load_policy(sac_zip, "SafeLandNav-v0") is not None
+    with zipfile.ZipFile(sac_zip) as z:
+        state = torch.load(io.BytesIO(z.read("policy.pth")), weights_only=True)
+    state["actor.mu.weight"] = torch.zeros(2**22)  # a 16 MiB tensor where 2 x 16 floats belong
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    path = _write_zip(tmp_path / "big.zip", _members(sac_zip, {"policy.pth": (buf.getvalue(), 0)}))
+    match = r"member 'policy.pth' of the SB3 model zip would inflate to 16\.\d MiB, more than the \d+\.\d KiB"
+    with pytest.raises(ValueError, match=rf"{path}: {match} its expected contents need"):
+        load_policy(path, "SafeLandNav-v0")
+
+
+def test_a_report_npz_bomb_is_never_read(unsafe_report, tmp_path) -> None:
+    import numpy as np
+
+    path = _copy(unsafe_report, tmp_path)
+    npz = path.with_suffix(".npz")
+    header = io_header((12000, 12000))
+    with np.load(npz) as z:
+        arrays = {k: z[k] for k in z.files}
+    real = [(f"{k}.npy", _npy(v), 0) for k, v in arrays.items()]
+    _write_zip(npz, [*real, ("extra.npy", header, 1098)])  # an extra 12000^2 float array
+    assert npz.stat().st_size < 3 * 2**20
+    got = _capped(f"    verifier.verification.SafetyReport.load({str(path)!r})")
+    assert "holds arrays the report does not record: ['extra']" in got["error"] and got["seconds"] < 10, got
+    # an expected array whose member would inflate past the grid's size
+    _write_zip(npz, [*[m for m in real if m[0] != "brt_union.npy"], ("brt_union.npy", header, 1098)])
+    got = _capped(f"    verifier.verification.SafetyReport.load({str(path)!r})")
+    assert "member 'brt_union.npy' of the report array file would inflate to 1.1 GiB" in got["error"], got
+    assert got["seconds"] < 10
+
+
+def io_header(shape: tuple[int, ...]) -> bytes:
+    """The .npy header of a float64 array of ``shape``."""
+    import io
+
+    import numpy as np
+
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, {"descr": "<f8", "fortran_order": False, "shape": shape})
+    return buf.getvalue()
+
+
+def _npy(arr) -> bytes:
+    import io
+
+    import numpy as np
+
+    buf = io.BytesIO()
+    np.save(buf, arr)
+    return buf.getvalue()
+
+
+def test_a_huge_ground_truth_is_refused_before_the_verification(land_run, tmp_path, cli_error) -> None:
+    got = _capped(f"    safe_nav.runs.verify_run({str(land_run)!r}, 'policy_ep600.zip', gt_starts=10**9)")
+    assert "the ground truth from gt_starts=1000000000 starts would need about" in got["error"], got
+    assert "lower --gt-starts" in got["error"] and got["seconds"] < 10
+    out = tmp_path / "never"
+    cli_error(["run", "SafeLandNav-v0", "--gt-starts", "1000000000", "--out", str(out)], "would need about")
+    assert not out.exists()  # refused before any training
+
+
+def test_env_dynamics_parameters_are_physical() -> None:
+    for env_id, kw, match in (("SafeLandNav-v0", {"drift_speed": 1e7}, r"drift_speed = 10000000.0 is outside "
+                                                                     r"its physical range \[0, 10\] m/s"),
+                              ("SafeAerialNav-v0", {"wind_speed": 1e9}, "wind_speed"),
+                              ("SafeLandNav-v0", {"arena_lo": [-1e300, -1e300]}, r"arena_lo .* beyond"),
+                              ("SafeLandNav-v0", {"max_episode_steps": True}, "must be an integer")):
+        with pytest.raises(ValueError, match=match):
+            gym.make(env_id, **kw)
+
+
+def test_the_time_estimate_follows_the_true_fields_speed() -> None:
+    import numpy as np
+
+    from safe_nav_envs.geometry import LAND_GEOMETRY
+    from verifier.verification import GridTooLargeError, verify
+
+    fast = gym.make("SafeLandNav-v0", drift_speed=10.0)  # the learnt model knows nothing of the drift
+    kw = {"grid": 61, "horizon": 2.0}
+    with pytest.raises(GridTooLargeError, match=r"would take about .* the env's true dynamics move at up to "
+                                                r"1\d m/s"):
+        verify(fast, _Kinematic(), _east, (0.01, 0.01), max_seconds=0.1, **kw)
+    # the same model without the drift's true field is estimated far cheaper, and runs
+    report = verify(fast, _Kinematic(), _east, (0.01, 0.01), with_true_dynamics=False, max_seconds=0.1, **kw)
+    assert report.executed["estimated_seconds"] < 0.1
+    with pytest.raises(GridTooLargeError, match="the bound, not the grid, is what is wrong"):
+        verify(LAND_GEOMETRY, _Kinematic(), _east, (1e3, 1e3), max_seconds=60.0, **kw)
+    assert np.isfinite(report.margin)

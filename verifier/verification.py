@@ -671,8 +671,8 @@ def _verify_once(
                                 f"{_fmt_bytes(cap)} is allowed: use a coarser grid")
     if max_seconds is not None and seconds > max_seconds:
         speed = solve_cost.speeds(grid, geometry, loop, true_step if with_true_dynamics else None)
-        raise GridTooLargeError(f"verifying on grid {grid.shape} would take about {seconds:.0f} s "
-                                f"(> max_seconds={max_seconds:.0f}): "
+        raise GridTooLargeError(f"verifying on grid {grid.shape} would take about {seconds:.3g} s "
+                                f"(> max_seconds={max_seconds:g}): "
                                 f"{solve_cost.slow_advice(speed, grid.spacing, geometry.dt)}")
 
     t0 = time.perf_counter()
