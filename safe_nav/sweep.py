@@ -72,10 +72,11 @@ class SweepConfig:
             raise ValueError(f"sweep bounds {bad} unknown; choose from {', '.join(BOUND_KINDS)}")
         if self.executor not in EXECUTORS:
             raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, not {self.executor!r}")
-        for name in ("samples", "seeds", "episodes"):
+        for name, least in (("samples", 1), ("seeds", 0), ("episodes", 1)):
             values = getattr(self, name)
-            if not values or any(not isinstance(v, int) or isinstance(v, bool) or v < 0 for v in values):
-                raise ValueError(f"sweep {name} must be a non-empty list of non-negative integers, got "
+            if not values or any(not isinstance(v, int) or isinstance(v, bool) or v < least for v in values):
+                what = "non-negative" if least == 0 else "positive"
+                raise ValueError(f"sweep {name} must be a non-empty list of {what} integers, got "
                                  f"{list(values)}")
         if any(g is not None and (not isinstance(g, int) or g < 8) for g in self.grids) or not self.grids:
             raise ValueError(f"sweep grids must be null or integers >= 8, got {list(self.grids)}")
@@ -92,6 +93,10 @@ class SweepConfig:
         for run in self.runs:
             if not (Path(run) / "model.pt").is_file():
                 raise FileNotFoundError(f"sweep run folder {run} has no model.pt")
+            out, folder = Path(self.out).resolve(), Path(run).resolve()
+            if out == folder or folder in out.parents:
+                raise ValueError(f"sweep out {self.out} is (or lies inside) the run folder {run}, which a "
+                                 "sweep only reads: choose another out folder")
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> SweepConfig:
@@ -117,6 +122,8 @@ class SweepConfig:
         kwargs: dict[str, Any] = {}
         for key, value in raw.items():
             if key in ("out",):
+                if not isinstance(value, str) or not value:
+                    raise ValueError(f"{path}: sweep out must be a folder path (a string), got {value!r}")
                 kwargs[key] = Path(value)
             elif key == "runs":
                 kwargs[key] = tuple(Path(v) if Path(v).is_absolute() else path.parent / v

@@ -13,7 +13,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from safe_nav_envs.base import NavEnv, check_actions
+from safe_nav_envs.base import NavEnv, check_actions, finite_states
 from safe_nav_envs.config import NavConfig
 from safe_nav_envs.geometry import AERIAL_GEOMETRY, Ball, Box, Cylinder, NavGeometry
 
@@ -206,4 +206,4 @@ class SafeAerialNavEnv(NavEnv):
 
     def true_step(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """The true dynamics, batched: ``(M, 3), (M, 3) -> (M, 3)``; see :func:`true_step`."""
-        return true_step(states, actions, self.nav_config)
+        return true_step(finite_states(states, self.geometry.dim), actions, self.nav_config)

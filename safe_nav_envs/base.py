@@ -112,6 +112,21 @@ def check_action(action: Any, low: np.ndarray, high: np.ndarray) -> np.ndarray:
     return a
 
 
+RESET_OPTIONS = ("initial_state", "reset_mask")  # reset_mask: what Gymnasium's vector envs pass along
+
+
+def finite_states(states: Any, dim: int) -> np.ndarray:
+    """``states`` as float64 ``(..., dim)``; ``ValueError`` for a NaN or infinite entry (the true dynamics
+    of a non-finite state are not defined)."""
+    s = np.asarray(states, dtype=np.float64)
+    if s.shape[-1:] != (dim,):
+        raise ValueError(f"states must have shape (M, {dim}), got {s.shape}")
+    if not np.all(np.isfinite(s)):
+        bad = s.reshape(-1, dim)[~np.isfinite(s.reshape(-1, dim)).all(axis=1)]
+        raise ValueError(f"true_step: states must be finite (no NaN or inf), got {bad[:3].tolist()}")
+    return s
+
+
 def sync_time_limit(env: gym.Env) -> gym.Env:
     """Registered as the SafeNav envs' ``additional_wrappers`` entry: ``gym.make`` applies it after
     its ``TimeLimit``. ``gym.make(env_id, max_episode_steps=n)`` gives ``n`` to the ``TimeLimit`` only;
@@ -258,11 +273,14 @@ class NavEnv(gym.Env, abc.ABC):
             seed: seeds ``self.np_random`` (used to draw the initial state).
             options: ``{"initial_state": s0}`` starts exactly at ``s0`` (validated, ``ValueError`` if
                 non-finite, wrongly shaped, outside the arena or inside an inflated obstacle); without
-                it the initial state is drawn uniformly from S0. Other keys (e.g. the vector envs'
-                ``"reset_mask"``) are ignored.
+                it the initial state is drawn uniformly from S0. The vector envs' ``"reset_mask"`` is
+                ignored; any other key (a misspelt ``"intial_state"``) is a ``ValueError``.
         """
         super().reset(seed=seed)
         options = options or {}
+        unknown = sorted(str(k) for k in options if k not in RESET_OPTIONS)
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}: the options are {list(RESET_OPTIONS)}")
         if options.get("initial_state") is not None:
             s0 = check_initial_state(self.geometry, options["initial_state"])
         else:

@@ -281,6 +281,9 @@ class NavConfig:
                     f"{name}: {what} (bounds {s_lo.tolist()} to {s_hi.tolist()}) is not inside the arena "
                     f"[{lo.tolist()}, {hi.tolist()}]"
                 )
+            if name == "goal" and shape_distance(shape, values["initial_set"]) <= 0.0:
+                raise ValueError("goal: the goal overlaps S0 (initial_set): an episode starting there would "
+                                 "end at its first step; move the goal out of S0")
             for i, ob in enumerate(values["obstacles"]):
                 gap = shape_distance(shape, ob)
                 if gap <= margin:

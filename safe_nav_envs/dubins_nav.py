@@ -12,7 +12,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from safe_nav_envs.base import check_actions
+from safe_nav_envs.base import check_actions, finite_states
 from safe_nav_envs.geometry import DUBINS_GEOMETRY, NavGeometry, PoseSet, wrap_angle
 from safe_nav_envs.land_nav import LandNavConfig, PymunkFloorEnv, planar_velocity
 
@@ -167,4 +167,4 @@ class SafeDubinsNavEnv(PymunkFloorEnv):
 
     def true_step(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """The free-space dynamics, batched: ``(M, 3), (M, 2) -> (M, 3)``; see :func:`true_step`."""
-        return true_step(states, actions, self.nav_config)
+        return true_step(finite_states(states, self.geometry.dim), actions, self.nav_config)

@@ -14,7 +14,7 @@ from typing import Any, ClassVar
 import numpy as np
 import pymunk
 
-from safe_nav_envs.base import NavEnv, check_actions
+from safe_nav_envs.base import NavEnv, check_actions, finite_states
 from safe_nav_envs.config import NavConfig
 from safe_nav_envs.geometry import LAND_GEOMETRY, Ball, Box, NavGeometry
 
@@ -315,4 +315,4 @@ class SafeLandNavEnv(PymunkFloorEnv):
 
     def true_step(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """The free-space dynamics, batched: ``(M, 2), (M, 2) -> (M, 2)``; see :func:`true_step`."""
-        return true_step(states, actions, self.nav_config)
+        return true_step(finite_states(states, self.geometry.dim), actions, self.nav_config)

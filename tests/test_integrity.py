@@ -431,3 +431,57 @@ def test_the_time_estimate_follows_the_true_fields_speed() -> None:
     with pytest.raises(GridTooLargeError, match="the bound, not the grid, is what is wrong"):
         verify(LAND_GEOMETRY, _Kinematic(), _east, (1e3, 1e3), max_seconds=60.0, **kw)
     assert np.isfinite(report.margin)
+
+
+# ------------------------------------------------------------------ silently wrong -> clear errors
+def test_env_configuration_mistakes_are_refused() -> None:
+    import numpy as np
+
+    with pytest.raises(ValueError, match="the goal overlaps S0"):
+        gym.make("SafeLandNav-v0", goal={"type": "ball", "center": [0.0, 0.0], "radius": 0.3})
+    env = gym.make("SafeLandNav-v0").unwrapped
+    with pytest.raises(ValueError, match=r"unknown reset option\(s\) \['intial_state'\]"):
+        env.reset(options={"intial_state": [0.0, 0.0]})
+    env.reset(options={"reset_mask": None})  # what the vector envs pass along
+    with pytest.raises(ValueError, match="true_step: states must be finite"):
+        env.true_step(np.array([[np.nan, 0.0]]), np.array([[1.0, 0.0]]))
+
+
+def test_collect_refuses_a_bad_noise(capsys) -> None:
+    for noise in ("-1", "nan"):
+        with pytest.raises(SystemExit):
+            main(["collect", "--policy", "p.zip", "--noise", noise])
+        assert "expected a finite number >= 0" in capsys.readouterr().err
+
+
+def test_data_of_another_action_box_is_refused(tmp_path, cli_error) -> None:
+    import numpy as np
+
+    from training.data import collect_random
+
+    run = tmp_path / "D"
+    data = collect_random("SafeLandNav-v0", 60, 0, progress=False)
+    data.actions[5] = [7.0, 0.0]  # v = 7 m/s: the box is [0, 1]
+    data.save(run / "data.npz")
+    before = digests(run)
+    cli_error(["train-model", "--env", "SafeLandNav-v0", "--samples", "60", "--out", str(run)],
+              r"1 of 60 actions lie outside SafeLandNav-v0's action box .* \(first \[7.0, 0.0\]\)")
+    data.actions = np.asarray(data.actions)[:, :1]
+    data.save(run / "data.npz")
+    cli_error(["train-model", "--env", "SafeLandNav-v0", "--samples", "60", "--out", str(run)],
+              r"its actions have 1 column\(s\) but SafeLandNav-v0 takes 2")
+    assert before.keys() <= digests(run).keys()
+
+
+def test_sweep_files_that_would_misbehave_are_refused(land_run, tmp_path) -> None:
+    from safe_nav.sweep import SweepConfig
+
+    cases = ((f"runs: [{land_run}]\nout: {land_run}\n", "is \\(or lies inside\\) the run folder"),
+             (f"runs: [{land_run}]\nout: {land_run / 'sweep'}\n", "lies inside\\) the run folder"),
+             ("envs: [SafeLandNav-v0]\nsamples: [0]\n", "samples must be a non-empty list of positive"),
+             ("envs: [SafeLandNav-v0]\nout: 5\n", "sweep out must be a folder path"))
+    for text, match in cases:
+        path = tmp_path / "sweep.yaml"
+        path.write_text(text)
+        with pytest.raises(ValueError, match=f"{path}: .*{match}"):
+            SweepConfig.load(path)

@@ -32,6 +32,7 @@ it is also checked on load: data, model and bounds record the configuration's ha
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from dataclasses import asdict, replace
@@ -160,6 +161,7 @@ def _load_or_collect(args: argparse.Namespace, out: Path) -> Any:
     path = Path(args.data) if getattr(args, "data", None) else out / "data.npz"
     if path.exists() or getattr(args, "data", None):  # existing data is never replaced
         data = TransitionData.load(path, env_id=args.env, env_config=_expected_config(args))
+        _check_actions(data, path, args)
         if len(data) > args.samples:
             return data.subset(args.samples)
         if len(data) < args.samples:
@@ -173,6 +175,39 @@ def _load_or_collect(args: argparse.Namespace, out: Path) -> Any:
     )
     data.save(out / "data.npz")
     return data
+
+
+def _check_actions(data: Any, path: Path, args: argparse.Namespace) -> None:
+    """The transitions' actions must be the env's: its number of columns, inside its action box."""
+    import numpy as np
+
+    from training.envs import env_spec
+
+    space = env_spec(args.env, args.env_config).action_space
+    low, high = np.asarray(space.low, dtype=np.float64), np.asarray(space.high, dtype=np.float64)
+    actions = np.asarray(data.actions, dtype=np.float64)
+    if actions.shape[1] != low.size:
+        raise ValueError(f"{path}: its actions have {actions.shape[1]} column(s) but {args.env} takes "
+                         f"{low.size} numbers per action: the file was not collected in this env "
+                         "(safe-nav collect)")
+    tol = 1e-6 * np.maximum(1.0, np.abs(high - low))
+    outside = np.any((actions < low - tol) | (actions > high + tol), axis=1)
+    if outside.any():
+        first = actions[np.flatnonzero(outside)[0]].tolist()
+        raise ValueError(f"{path}: {int(outside.sum())} of {len(actions)} actions lie outside {args.env}'s "
+                         f"action box [{low.tolist()}, {high.tolist()}] (first {first}): the file was not "
+                         "collected in this env (safe-nav collect)")
+
+
+def action_noise(text: str) -> float:
+    """``--noise``: a finite standard deviation >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, not {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0 (a noise std), got {text!r}")
+    return value
 
 
 def _train_model(args: argparse.Namespace, out: Path) -> tuple[Any, dict[str, Any], dict[str, Any]]:
@@ -394,7 +429,7 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     _common(p, "number of transitions")
     p.add_argument("--episode-steps", type=positive_int, default=10, help="random episodes' length")
     p.add_argument("--policy", type=Path, default=None, help="collect with this SB3 policy zip (from S0)")
-    p.add_argument("--noise", type=float, default=0.0, help="Gaussian action noise with --policy")
+    p.add_argument("--noise", type=action_noise, default=0.0, help="Gaussian action noise with --policy")
     p.set_defaults(func=cmd_collect)
 
     p = add_parser(subparsers, "train-model", "learn the dynamics model and its error bound")
