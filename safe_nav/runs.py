@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from safe_nav_core.io import folder_swap
+from safe_nav_core.limits import regular_file
 
 if TYPE_CHECKING:
     import gymnasium as gym
@@ -73,7 +74,7 @@ class Run:
         path = Path(policy)
         if not path.is_absolute() and not path.exists():
             path = self.path / path
-        if not path.is_file():
+        if not regular_file(path, "policy file"):
             known = ", ".join(sorted(self.policies)) or "none"
             raise FileNotFoundError(f"policy file {path} not found (the run folder has: {known}); train "
                                     "one with safe-nav train-policy")
@@ -131,7 +132,7 @@ def load_run(path: str | os.PathLike[str], env_id: str | None = None) -> Run:
         raise FileNotFoundError(f"run folder {run} not found: make one with safe-nav run or safe-nav "
                                 "train-model --out DIR")
     model_path = run / MODEL_FILE
-    if not model_path.is_file():
+    if not regular_file(model_path, "model file"):
         raise FileNotFoundError(f"{model_path} not found: train a model first (safe-nav train-model --out "
                                 f"{run})")
     env = load_run_env(run, env_id=env_id)

@@ -26,6 +26,39 @@ NPY_HEADER_BYTES = 65536  # an .npy header (magic, version, dict) is well under 
 MAX_ARCHIVE_MEMBERS = 4096  # a report .npz holds a dozen arrays, an SB3 zip a handful of files
 
 
+MAX_JSON_BYTES = 64 * 2**20  # a configuration or bound file is a few kB
+
+
+def regular_file(path: str | os.PathLike[str], what: str, max_bytes: int | None = None) -> bool:
+    """Whether ``path`` is a regular file (links followed): ``True``; ``False`` when nothing is there.
+
+    Anything else is a ``ValueError`` naming the file and what it is instead: a FIFO, a device (a link
+    to ``/dev/zero`` reads forever), a folder, a socket, a link to nothing; so is a file of more than
+    ``max_bytes``. A loader then never blocks on a FIFO or reads an endless device, and never reports
+    such a path as "not found"."""
+    import stat
+
+    p = Path(path)
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        if p.is_symlink():
+            raise ValueError(f"{p}: the {what} is a link to a missing file ({os.readlink(p)})") from None
+        return False
+    except OSError as err:
+        raise ValueError(f"{p}: the {what} cannot be read ({err})") from err
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a folder" if stat.S_ISDIR(st.st_mode) else "a FIFO (named pipe)" if stat.S_ISFIFO(st.st_mode)
+                else "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else "a socket"
+                if stat.S_ISSOCK(st.st_mode) else "not a plain file")
+        target = f" (it links to {os.path.realpath(p)})" if p.is_symlink() else ""
+        raise ValueError(f"{p}: the {what} is {kind}{target}, not a regular file: replace it with the file")
+    if max_bytes is not None and st.st_size > max_bytes:
+        raise ValueError(f"{p}: the {what} is {_fmt(st.st_size)}, more than the {_fmt(max_bytes)} such a "
+                         "file holds")
+    return True
+
+
 def _fmt(n: int) -> str:
     for unit, size in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
         if n >= size:
@@ -68,25 +101,6 @@ def read_member(path: str | os.PathLike[str], name: str, max_bytes: int, what: s
             return zf.read(info)
         except (OSError, zipfile.BadZipFile, EOFError, ValueError) as err:  # a bad CRC, a cut stream
             raise ValueError(f"{path}: member {name!r} of the {what} is corrupt ({err})") from err
-
-
-def zip_content_bytes(path: str | os.PathLike[str] | bytes, what: str, max_bytes: int) -> int:
-    """The total uncompressed size of every member of a zip (a file or its bytes), refused above
-    ``max_bytes``: e.g. the storages inside a torch ``.pth``."""
-    import io
-
-    source = io.BytesIO(path) if isinstance(path, bytes) else path
-    name = "the archive" if isinstance(path, bytes) else str(path)
-    try:
-        with zipfile.ZipFile(source) as zf:
-            infos = zf.infolist()
-    except (OSError, zipfile.BadZipFile, ValueError):
-        return 0  # not a zip (an old torch format): the caller's reader refuses it
-    total = sum(i.file_size for i in infos)
-    if len(infos) > MAX_ARCHIVE_MEMBERS or total > max_bytes:
-        raise ValueError(f"{name}: the {what} holds {len(infos)} members of {_fmt(total)} in all, more than "
-                         f"the {_fmt(max_bytes)} its expected contents need")
-    return total
 
 
 def _npy_header(fp, path: Path, name: str) -> tuple[tuple[int, ...], bool, np.dtype]:
@@ -152,5 +166,5 @@ def npz_members(path: str | os.PathLike[str], what: str = "array file") -> list[
         return [n[:-4] for n in zf.namelist() if n.endswith(".npy")]
 
 
-__all__ = ["MAX_ARCHIVE_MEMBERS", "member_info", "npz_members", "open_zip", "read_member", "read_npz",
-           "zip_content_bytes"]
+__all__ = ["MAX_ARCHIVE_MEMBERS", "MAX_JSON_BYTES", "member_info", "npz_members", "open_zip", "read_member",
+           "read_npz", "regular_file"]

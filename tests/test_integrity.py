@@ -485,3 +485,29 @@ def test_sweep_files_that_would_misbehave_are_refused(land_run, tmp_path) -> Non
         path.write_text(text)
         with pytest.raises(ValueError, match=f"{path}: .*{match}"):
             SweepConfig.load(path)
+
+
+def test_links_to_devices_and_fifos_are_named_not_missing(land_run, tmp_path) -> None:
+    import os
+    import shutil
+
+    from training.envs import run_env_record
+    from training.error_bound import load as load_bound
+    from training.policy import load_policy
+
+    run = tmp_path / "run"
+    shutil.copytree(land_run, run, ignore=shutil.ignore_patterns("safe_set"))
+    (run / "env_config.json").unlink()
+    os.symlink("/dev/zero", run / "env_config.json")
+    with pytest.raises(ValueError, match=r"env_config.json: the env configuration is a device \(it links to "
+                                         r"/dev/zero\), not a regular file"):
+        run_env_record(run)
+    (run / "error_bound.json").unlink()
+    os.mkfifo(run / "error_bound.json")
+    with pytest.raises(ValueError, match="error_bound.json: the error-bound file is a FIFO"):
+        load_bound(run / "error_bound.json")
+    os.symlink("/dev/zero", run / "policy.zip")
+    with pytest.raises(ValueError, match="policy.zip: the policy file is a device"):
+        load_policy(run / "policy.zip")
+    with pytest.raises(FileNotFoundError, match="policy file not found"):
+        load_policy(run / "absent.zip")

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from safe_nav_core.io import atomic_write
+from safe_nav_core.limits import regular_file
 from training.envs import check_config_hash, config_fingerprint, config_of, make_env, wrap_deltas
 
 DATA_FORMAT = "safe-nav-transitions"
@@ -162,7 +163,7 @@ class TransitionData:
         ``env_config``: an env, an ``EnvSpec`` or a configuration dict) data of another env configuration
         (a file without a recorded configuration is one of the default configuration)."""
         path = Path(path)
-        if not path.is_file():
+        if not regular_file(path, "data file"):
             raise FileNotFoundError(f"data file not found: {path}")
         try:
             with np.load(path, allow_pickle=False) as z:

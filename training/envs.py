@@ -24,6 +24,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from safe_nav_core.limits import MAX_JSON_BYTES, regular_file
 from safe_nav_envs.geometry import NavGeometry
 
 RUN_ENV_CONFIG = "env_config.json"  # the run folder's record of its env (env id and full configuration)
@@ -183,7 +184,7 @@ def angle_dims_for(env_id: str, config: Mapping[str, Any] | None = None) -> tupl
 def run_env_record(run_dir: str | os.PathLike[str]) -> dict[str, Any] | None:
     """``run_dir/env_config.json`` as ``{"env_id": ..., "config": {...}}``, or None when absent."""
     path = Path(run_dir) / RUN_ENV_CONFIG
-    if not path.is_file():
+    if not regular_file(path, "env configuration", MAX_JSON_BYTES):  # a FIFO or /dev/zero is an error
         return None
     from safe_nav_envs.config import load_env_config
 

@@ -48,6 +48,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from safe_nav_core.io import atomic_write_json
+from safe_nav_core.limits import MAX_JSON_BYTES, regular_file
 
 CONSTANT_KINDS = ("3sigma", "conformal")
 LOCAL_KINDS = ("local", "local_episode")
@@ -422,7 +423,7 @@ def read_file(
     """The raw JSON of a bound file, checked for format and env (and, with ``env_config``: an env, an
     ``EnvSpec`` or a configuration dict, for the env configuration)."""
     path = Path(path)
-    if not path.is_file():
+    if not regular_file(path, "error-bound file", MAX_JSON_BYTES):
         raise FileNotFoundError(f"error-bound file not found: {path}")
     try:
         payload = json.loads(path.read_text(encoding="utf-8"))

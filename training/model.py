@@ -50,6 +50,7 @@ import torch
 from torch import nn
 
 from safe_nav_core.io import atomic_write
+from safe_nav_core.limits import regular_file
 from training.data import TransitionData
 from training.envs import check_config_hash, config_fingerprint, config_of, env_spec
 
@@ -395,7 +396,7 @@ class LearnedModel:
         another env or env configuration, or dimensions that do not match the env or the weights.
         """
         path = Path(path)
-        if not path.is_file():
+        if not regular_file(path, "model file"):
             raise FileNotFoundError(f"model file not found: {path}")
         try:
             payload = torch.load(path, map_location="cpu", weights_only=True)

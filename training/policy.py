@@ -47,6 +47,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from safe_nav_core.limits import regular_file
 from training.archive_limits import read_member, state_dict_limit
 
 ALGORITHMS = ("SAC", "PPO", "TD3", "A2C", "DDPG")
@@ -560,7 +561,7 @@ def load_policy(
     ``load`` instead, which executes code stored in the file: only for files you trust.
     """
     path = Path(path)
-    if not path.is_file():
+    if not regular_file(path, "policy file"):
         raise FileNotFoundError(f"policy file not found: {path}")
     return _load_trusted(path, env_id, env_config) if trusted else _load_safe(path, env_id, env_config)
 

@@ -42,6 +42,10 @@ def _checked(
 def policy_actions(policy: StatePolicy, states: np.ndarray, action_dim: int | None = None) -> np.ndarray:
     """``pi(states)`` as a checked float64 array of shape (M, m)."""
     actions = np.asarray(policy(states), dtype=np.float64)
+    if actions.ndim != 2:  # e.g. (M,): one number per state is not an action row per state
+        m_text = "m" if action_dim is None else str(action_dim)
+        raise ValueError(f"policy returned shape {actions.shape} for {len(states)} states, expected "
+                         f"({len(states)}, {m_text}): one action row per state")
     m = actions.shape[-1] if action_dim is None else action_dim
     return _checked("policy", actions, (len(states), m), states)
 
