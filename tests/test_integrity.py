@@ -511,3 +511,34 @@ def test_links_to_devices_and_fifos_are_named_not_missing(land_run, tmp_path) ->
         load_policy(run / "policy.zip")
     with pytest.raises(FileNotFoundError, match="policy file not found"):
         load_policy(run / "absent.zip")
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_nan_weights_and_nan_states_are_named(sac_zip, tmp_path) -> None:
+    import io
+    import zipfile
+
+    import numpy as np
+    import torch
+
+    from training.policy import PolicyLoadRefused, load_policy
+    from verifier.closed_loop import policy_actions
+    from verifier.shield import SafetyShield
+
+    policy = load_policy(sac_zip, "SafeLandNav-v0")
+    with pytest.raises(ValueError, match="the policy's states must be finite"):
+        policy(np.array([[np.nan, 0.0]]))
+    shield = SafetyShield(gym.make("SafeLandNav-v0"), policy, model=_Kinematic(), error_bound=(0.01, 0.01),
+                          grid=21, horizon=0.5)
+    with pytest.raises(ValueError, match=r"act\(\): the observation must be finite"):
+        shield.act(np.array([np.nan, 0.0]))
+    with pytest.raises(ValueError, match=r"policy returned shape \(3,\) for 3 states, expected \(3, m\)"):
+        policy_actions(lambda s: s[:, 0], np.zeros((3, 2)))
+    with zipfile.ZipFile(sac_zip) as z:
+        state = torch.load(io.BytesIO(z.read("policy.pth")), weights_only=True)
+    state["actor.mu.weight"] = torch.full_like(state["actor.mu.weight"], float("nan"))
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    path = _write_zip(tmp_path / "nan.zip", _members(sac_zip, {"policy.pth": (buf.getvalue(), 0)}))
+    with pytest.raises(PolicyLoadRefused, match=r"nan.zip: its weights hold NaN or inf \(actor.mu.weight\)"):
+        load_policy(path, "SafeLandNav-v0")

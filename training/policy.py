@@ -126,6 +126,9 @@ class SB3StatePolicy:
         s = np.asarray(states)
         if s.ndim != 2 or s.shape[1] != self.state_dim:
             raise ValueError(f"states must have shape (M, {self.state_dim}), got {s.shape}")
+        if not np.all(np.isfinite(s)):
+            bad = s[~np.isfinite(s).all(axis=1)][:3].tolist()
+            raise ValueError(f"the policy's states must be finite (no NaN or inf), got {bad}")
         if self.geometry is not None:  # the env's observation of the states
             from training.envs import observe
 
@@ -515,6 +518,10 @@ def _load_safe(path: Path, env_id: str | None, env_config: Any = None) -> SB3Sta
             f"({type(err).__name__}: {err}). {TRUST_HINT}"
         ) from err
     state = _read_state_dict(path, state_dict_limit(policy.state_dict()))  # bounded by the rebuilt net
+    bad = [k for k, t in state.items() if t.is_floating_point() and not bool(torch.isfinite(t).all())]
+    if bad:
+        raise PolicyLoadRefused(f"{path}: its weights hold NaN or inf ({', '.join(bad[:3])}): the training "
+                                "diverged before it was saved; use an earlier checkpoint or retrain")
     try:
         policy.load_state_dict(state, strict=True)
     except RuntimeError as err:

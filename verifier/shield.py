@@ -195,6 +195,8 @@ class SafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if self._policy is None:
             raise ValueError("act() needs the policy: pass policy= to SafetyShield")
         obs = np.asarray(obs, dtype=np.float64)
+        if not np.all(np.isfinite(obs)):
+            raise ValueError(f"act(): the observation must be finite (no NaN or inf), got {obs.tolist()}")
         states = state_from_observation(self.geometry, np.atleast_2d(obs))
         proposed = np.asarray(self._policy(states), dtype=np.float64)
         filtered = self.filter(states, proposed)[0]
