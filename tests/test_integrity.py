@@ -271,7 +271,7 @@ def _write_zip(path: Path, members: list[tuple[str, bytes, int]]) -> Path:
 CAPPED = """
 import json, resource, sys, time
 import numpy, torch, gymnasium, stable_baselines3  # the imports' own memory is not capped
-import safe_nav_envs, training.policy, verifier.verification, safe_nav.runs
+import safe_nav_envs, training.policy, training.model, verifier.verification, safe_nav.runs
 vm = next(int(x.split()[1]) for x in open("/proc/self/status") if x.startswith("VmSize:")) * 1024
 resource.setrlimit(resource.RLIMIT_AS, (vm + {extra}, vm + {extra}))
 t = time.perf_counter()
@@ -542,3 +542,20 @@ def test_nan_weights_and_nan_states_are_named(sac_zip, tmp_path) -> None:
     path = _write_zip(tmp_path / "nan.zip", _members(sac_zip, {"policy.pth": (buf.getvalue(), 0)}))
     with pytest.raises(PolicyLoadRefused, match=r"nan.zip: its weights hold NaN or inf \(actor.mu.weight\)"):
         load_policy(path, "SafeLandNav-v0")
+
+
+def test_edited_model_metadata_is_refused(land_run, tmp_path) -> None:
+    import torch
+
+    from training.model import LearnedModel
+
+    payload = torch.load(land_run / "model.pt", weights_only=True)
+    huge = dict(payload, hidden=[10**10, 16])  # 40 GB of weights declared, 16-wide ones stored
+    torch.save(huge, tmp_path / "huge.pt")
+    got = _capped(f"    training.model.LearnedModel.load({str(tmp_path / 'huge.pt')!r})")
+    assert "exceed the stored weights (widest dimension" in got["error"] and got["seconds"] < 10, got
+    edited = dict(payload, env_config={**(payload["env_config"] or {}), "drift_speed": 0.5})
+    torch.save(edited, tmp_path / "edited.pt")
+    with pytest.raises(ValueError, match="edited.pt: its env configuration does not match the fingerprint"):
+        LearnedModel.load(tmp_path / "edited.pt")
+    assert LearnedModel.load(land_run / "model.pt").env_id == "SafeLandNav-v0"

@@ -233,6 +233,21 @@ class TrainReport:
         return d
 
 
+def _check_sizes(state_dim: int, action_dim: int, hidden: tuple, state_dicts: list) -> None:
+    """The declared sizes must fit the weights the file holds: no width may exceed the largest dimension
+    of any stored tensor (a metadata ``hidden`` of 10^10 would allocate before the weights are checked)."""
+    sizes = [state_dim, action_dim, *hidden]
+    if not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in sizes):
+        raise ValueError(f"state_dim, action_dim and hidden must be positive integers, got {sizes}")
+    dims = [int(d) for sd in state_dicts if isinstance(sd, dict) for t in sd.values()
+            if isinstance(t, torch.Tensor) for d in t.shape]
+    widest = max(dims, default=0)
+    if max(sizes) > widest:  # every width is a dimension of some weight matrix
+        raise ValueError(f"the declared sizes (state_dim {state_dim}, action_dim {action_dim}, hidden "
+                         f"{list(hidden)}) exceed the stored weights (widest dimension {widest}): the "
+                         "metadata was edited")
+
+
 class LearnedModel:
     """A trained ``DynamicsMLP`` or ensemble with its env id and time step; a ``DynamicsModel``.
 
@@ -425,6 +440,7 @@ class LearnedModel:
             if recorded_config is not None and not isinstance(recorded_config, dict):
                 raise TypeError(f"env_config must be a dict, got {type(recorded_config).__name__}")
             recorded_hash = payload.get("env_config_hash")
+            _check_sizes(state_dim, action_dim, hidden, state_dicts)  # before any net is allocated
             nets = [DynamicsMLP(state_dim, action_dim, angle_dims, hidden, periodic) for _ in state_dicts]
         except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f"{path}: incomplete model file ({err})") from err
@@ -462,6 +478,11 @@ class LearnedModel:
         except ValueError as err:
             raise ValueError(f"{path}: {err}") from err
         if isinstance(recorded_hash, str):  # the fingerprint it was saved with identifies it
+            if model.env_config_hash is not None and recorded_config is not None \
+                    and model.env_config_hash != recorded_hash:
+                raise ValueError(f"{path}: its env configuration does not match the fingerprint recorded "
+                                 f"with it ({model.env_config_hash} != {recorded_hash}): the file was edited;"
+                                 " retrain the model (safe-nav train-model)")
             model.env_config_hash = recorded_hash
         if env_config is not None:
             model.check_env(env_config, what=f"model {path}")
