@@ -16,6 +16,7 @@ once replace it one after the other (the last one wins) instead of failing half-
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import shutil
@@ -61,10 +62,33 @@ def atomic_path(path: str | os.PathLike[str], suffix: str | None = None) -> Iter
         if tmp.exists():
             os.chmod(tmp, 0o666 & ~current_umask())
         os.replace(tmp, target)
-    except BaseException:
+    except BaseException as err:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
+        if _write_failed(err):
+            free = shutil.disk_usage(target.parent).free / 2**20
+            message = (f"cannot write {target}: writing failed ({_one_line(err)}) with {free:.0f} MiB free "
+                       "on its disk: is the disk full (or a file size limit set)? Free some space and run "
+                       f"the command again; the previous {target.name}, if any, is unchanged")
+            raise OSError(getattr(err, "errno", None) or errno.ENOSPC, message) from err
         raise
+
+
+_WRITE_ERRNOS = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT)
+
+
+def _write_failed(err: BaseException) -> bool:
+    """A write that failed for want of space: ENOSPC/EFBIG/EDQUOT, or torch's zip writer failing
+    (``inline_container.cc``: "PytorchStreamWriter failed writing file", "unexpected pos")."""
+    if isinstance(err, OSError) and err.errno in _WRITE_ERRNOS:
+        return True
+    text = str(err)
+    return isinstance(err, RuntimeError) and ("PytorchStreamWriter" in text or "inline_container" in text)
+
+
+def _one_line(err: BaseException) -> str:
+    first = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {first[0][:200] if first else ''}"
 
 
 def atomic_write(

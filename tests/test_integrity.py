@@ -559,3 +559,26 @@ def test_edited_model_metadata_is_refused(land_run, tmp_path) -> None:
     with pytest.raises(ValueError, match="edited.pt: its env configuration does not match the fingerprint"):
         LearnedModel.load(tmp_path / "edited.pt")
     assert LearnedModel.load(land_run / "model.pt").env_id == "SafeLandNav-v0"
+
+
+def test_a_full_disk_while_saving_a_model_names_the_file_and_keeps_the_old_one(land_run, tmp_path) -> None:
+    import shutil
+    import subprocess
+    import sys
+
+    path = tmp_path / "model.pt"
+    shutil.copy(land_run / "model.pt", path)
+    before = digests(tmp_path)
+    code = ("import resource, signal, sys\n"
+            "from training.model import LearnedModel\n"
+            f"m = LearnedModel.load({str(path)!r})\n"
+            "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
+            "resource.setrlimit(resource.RLIMIT_FSIZE, (2048, 2048))  # every larger write fails\n"
+            f"m.save({str(path)!r})\n")
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=root,
+                          env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"})
+    assert done.returncode == 1
+    assert f"OSError: [Errno 28] cannot write {path}: writing failed" in done.stderr
+    assert "is the disk full" in done.stderr and "inline_container" in done.stderr
+    assert digests(tmp_path) == before  # the old model, whole; no temporary file left
