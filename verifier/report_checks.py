@@ -9,9 +9,10 @@ the check named, a report whose parts do not hold together:
   shapes before anything is decompressed (``safe_nav_core.limits.read_npz``), and each array must match
   its digest. Members not in the manifest are never read.
 - grid: ``grid_lo < grid_hi``, all finite.
-- a safety report's verdict "safe" needs its evidence: no counterexample, no failed self-check, no reason
-  against it, and an empty S_unsafe (every S0 node of the arrays in S_safe); ``safe_fraction`` must be
-  the share of S0 nodes in S_safe recomputed from the arrays.
+- a safety report's verdict "safe" needs its evidence: no counterexample, no failed self-check (of the
+  route that proved it, ``report.route``, and of no route), no reason against it, and an empty S_unsafe
+  (every S0 node of the arrays in S_safe); ``safe_fraction`` must be the share of S0 nodes in S_safe
+  recomputed from the arrays.
 - a safe-set report's ``s_star_fraction``, ``s0_nodes``, ``s_star_s0_nodes`` and ``s0_fraction`` must be
   recomputed from ``v_star`` and ``l_initial``.
 
@@ -34,6 +35,10 @@ DIGEST_KEY = "array_digests"
 MAX_ARRAYS = 256  # a report holds a dozen arrays (one BRT per obstacle)
 _KINDS = {"f": "f", "i": "iu", "u": "iu", "b": "b"}
 _TOL = 1e-9
+# the self-checks each route to "safe" rests on (verifier.verdict): a "safe" by the BRT route may stand
+# beside an unresolved FRT (its containment check failed), and the other way round
+ROUTE_CHECKS = {"frt": ("frt_contains_rollouts",),
+                "brt": ("brt_contains_colliding_starts", "brt_value_consistent")}
 
 
 def _sha256(arr: np.ndarray) -> str:
@@ -125,8 +130,12 @@ def check_safety_report(report: Any, path: Path) -> None:
         against.append("it holds a counterexample")
     failed = [c.get("name", "?") for c in report.self_checks
               if isinstance(c, dict) and not c.get("passed", True)]
+    route = getattr(report, "route", None)
+    if route in ROUTE_CHECKS:  # the proving route's own checks, and any check of no route, must pass
+        other = {name for r, names in ROUTE_CHECKS.items() if r != route for name in names}
+        failed = [name for name in failed if name not in other]
     if failed:
-        against.append(f"self-checks failed: {failed}")
+        against.append(f"self-checks failed: {failed}" + (f" (route {route})" if route else ""))
     if report.reasons:
         against.append(f"it gives reasons against it: {report.reasons[:2]}")
     if safe_nodes < n_s0:
