@@ -582,3 +582,12 @@ def test_a_full_disk_while_saving_a_model_names_the_file_and_keeps_the_old_one(l
     assert f"OSError: [Errno 28] cannot write {path}: writing failed" in done.stderr
     assert "is the disk full" in done.stderr and "inline_container" in done.stderr
     assert digests(tmp_path) == before  # the old model, whole; no temporary file left
+
+
+def test_mbrl_never_replaces_collected_data(tmp_path, cli_error) -> None:
+    run = tmp_path / "D"
+    env = ["--env", "SafeLandNav-v0", "--out", str(run)]
+    assert main(["collect", *env, "--samples", "40", "--no-progress"]) == 0
+    before = digests(run)
+    cli_error(["mbrl", *env], "already holds data.npz, which mbrl would")
+    assert digests(run) == before

@@ -378,6 +378,9 @@ def cmd_mbrl(args: argparse.Namespace) -> int:
 
     _set_threads(args.threads)
     out = _out(args)
+    if (out / "data.npz").exists():  # mbrl collects its own data: never over a user's
+        raise ValueError(f"{out} already holds data.npz, which mbrl would replace with its own collection: "
+                         f"use a fresh --out (or train on these data: safe-nav train-model --out {out})")
     config = MBRLConfig(
         env_id=args.env,
         env_config=args.env_config,
