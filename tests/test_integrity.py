@@ -272,6 +272,7 @@ CAPPED = """
 import json, resource, sys, time
 import numpy, torch, gymnasium, stable_baselines3  # the imports' own memory is not capped
 import safe_nav_envs, training.policy, training.model, verifier.verification, safe_nav.runs
+{setup}
 vm = next(int(x.split()[1]) for x in open("/proc/self/status") if x.startswith("VmSize:")) * 1024
 resource.setrlimit(resource.RLIMIT_AS, (vm + {extra}, vm + {extra}))
 t = time.perf_counter()
@@ -284,9 +285,9 @@ print(json.dumps({{"error": out, "seconds": time.perf_counter() - t}}))
 """
 
 
-def _capped(call: str, extra: int = 512 * 2**20) -> dict:
+def _capped(call: str, extra: int = 512 * 2**20, setup: str = "") -> dict:
     """Run ``call`` (indented code) in a fresh interpreter whose address space may grow by ``extra``
-    bytes only past the imports; returns its error line and seconds."""
+    bytes only past the imports and ``setup`` (a warm-up, untimed); returns its error line and seconds."""
     import json
     import os
     import subprocess
@@ -294,7 +295,7 @@ def _capped(call: str, extra: int = 512 * 2**20) -> dict:
 
     root = Path(__file__).resolve().parents[1]
     env = dict(os.environ, PYTHONPATH=str(root), OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    code = CAPPED.format(extra=extra, call=call)
+    code = CAPPED.format(extra=extra, call=call, setup=setup)
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env,
                           cwd=root)
     assert done.returncode == 0, done.stderr[-2000:]
@@ -328,7 +329,8 @@ def _members(src: Path, replace: dict[str, tuple[bytes, int]]) -> list[tuple[str
 def test_a_policy_zip_bomb_is_refused_before_it_inflates(sac_zip, tmp_path) -> None:
     bomb = _write_zip(tmp_path / "bomb.zip", _members(sac_zip, {"policy.pth": (b"", 1536)}))
     assert bomb.stat().st_size < 3 * 2**20  # 1.5 GiB inside
-    got = _capped(f"    training.policy.load_policy({str(bomb)!r}, 'SafeLandNav-v0')")
+    warm = f"training.policy.load_policy({str(sac_zip)!r}, 'SafeLandNav-v0')  # SB3's lazy imports, the env"
+    got = _capped(f"    training.policy.load_policy({str(bomb)!r}, 'SafeLandNav-v0')", setup=warm)
     assert "member 'policy.pth' of the SB3 model zip would inflate to 1.5 GiB" in got["error"], got
     assert str(bomb) in got["error"] and got["seconds"] < 10
 
