@@ -141,7 +141,21 @@ def test_grid_auto_refines_until_conclusive(monkeypatch) -> None:
     assert [s["grid"] for s in report.refinement] == [41, 201]
     assert [s["verdict"] for s in report.refinement] == ["inconclusive", "safe"]
     assert report.verdict == "safe" and report.grid_shape == [201, 201]
+    for step in report.refinement:  # what each step gave: both routes, and which came closer
+        assert set(step["routes"]) == {"frt", "brt"} and step["closer_route"] in ("frt", "brt")
+        assert all({"clearance", "band", "proves"} <= set(r) for r in step["routes"].values())
+    first = report.refinement[0]["routes"][report.refinement[0]["closer_route"]]
+    assert first["clearance"] <= first["band"] and not first["proves"]
+    assert report.refinement[1]["route"] == report.route
     assert any("grid='auto' refined" in n for n in report.notes)
+
+
+def test_grid_auto_stops_where_the_estimate_exceeds_the_caps(monkeypatch) -> None:
+    monkeypatch.setitem(verify_module.AUTO_RESOLUTIONS, 2, (41, 5000))
+    report = verify(land_env(), KinematicModel(), grazing, (0.0, 0.0), grid="auto")
+    assert report.grid_shape == [41, 41] and report.verdict == "inconclusive"
+    assert report.refinement[1]["grid"] == 5000 and "would take about" in report.refinement[1]["skipped"]
+    assert any("grid refinement stopped before 5000" in n for n in report.notes)
 
 
 def test_the_executed_actions_are_verified() -> None:
