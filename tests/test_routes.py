@@ -126,10 +126,12 @@ def assert_real_episodes_safe(env: gym.Env, policy, count: int, seed: int) -> No
 
 
 # ------------------------------------------------------------------------------ converging, safe
-def test_a_land_funnel_past_an_obstacle_corner_is_safe_by_the_brt_route() -> None:
+def test_a_land_funnel_past_an_obstacle_corner_is_safe_by_the_brt_route(tmp_path) -> None:
     env = gym.make("SafeLandNav-v0")
     report = verify(env, KinematicModel(), land_funnel, (0.0005, 0.0005))
     assert_safe_by_brt_with_a_collapsed_frt(report)
+    loaded = SafetyReport.load(report.save(tmp_path / "report.json"))  # its consistency checks accept it
+    assert (loaded.verdict, loaded.route, loaded.routes) == ("safe", "brt", report.routes)
     assert report.frt_true["verdict"] == "inconclusive"  # the true FRT collapses too (no BRT there)
     assert_real_episodes_safe(env, land_funnel, 20, seed=3)
 
@@ -173,8 +175,9 @@ def test_a_sliver_thinner_than_a_cell_is_never_safe(sliver) -> None:
     assert not report.routes["brt"]["proves"] and not report.routes["frt"]["proves"]
 
 
-def test_s_safe_holds_no_start_of_the_known_sliver(sliver) -> None:
+def test_s_safe_holds_no_start_of_the_known_sliver(sliver, tmp_path) -> None:
     env, policy, report = sliver
+    report = SafetyReport.load(report.save(tmp_path / "report.json"))  # exclusions survive the round trip
     g = env.unwrapped.geometry
     # the nominal sliver, traced densely: 40 000 starts on 200 vertical lines through S0
     xs = np.linspace(-0.69, 0.69, 200)
