@@ -61,6 +61,7 @@ import argparse
 import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import time
@@ -229,6 +230,257 @@ def run_per_node(ndim, n, scheme, dtype, repeat):
     return rows
 
 
+# --------------------------------------------------------------------------------------------- limits
+# Floating-point operations per node and RK stage of the kernels (multiply, add and compare 1 each, an FMA 2,
+# a division 1, abs 0), counted from the formulas: per axis the 2W differences (subtract, scale), the two
+# one-sided reconstructions, the LF terms (11); per node the tube and RK update (8).
+_ONE_SIDED_FLOPS = {"first": 0, "eno2": 5, "weno3": 19, "weno5": 66}
+_WIDTH = {"first": 1, "eno2": 2, "weno3": 2, "weno5": 3}
+
+
+def flops_per_node_stage(scheme: str, ndim: int) -> int:
+    """Floating-point operations of one node's stage update (see _ONE_SIDED_FLOPS)."""
+    per_axis = 2 * 2 * _WIDTH[scheme] + 2 * _ONE_SIDED_FLOPS[scheme] + 11
+    return ndim * per_axis + 8
+
+
+def bytes_per_node_stage(ndim: int, itemsize: int = 4) -> int:
+    """Bytes a stage must move per node at least: u, base, the n field components read, out written."""
+    return (3 + ndim) * itemsize
+
+
+_PEAK = r"""
+import json, statistics, sys, time
+import numpy as np
+from numba import njit, prange
+FM = {"nsz", "arcp", "contract", "afn"}
+
+
+@njit(fastmath=FM, error_model="numpy", parallel=True)
+def fma(xs, reps, a, b):
+    # 16 dependent FMAs per element and pass, independent across elements: 8-lane vectors, pipelined
+    for c in prange(xs.shape[0]):
+        x = xs[c]
+        for r in range(reps):
+            for j in range(x.shape[0]):
+                y = x[j]
+                for _ in range(16):
+                    y = y * a + b
+                x[j] = y
+
+
+@njit(fastmath=FM, error_model="numpy", parallel=True)
+def triad(out, x, y, a, reps):
+    for r in range(reps):
+        for i in prange(out.shape[0]):
+            out[i] = x[i] + a * y[i]
+
+
+a, b = np.float32(0.999), np.float32(0.001)
+res = {}
+for threads in (1, 2):
+    xs = np.ones((threads, 2048), np.float32)
+    fma(xs, 1, a, b)
+    walls = []
+    for _ in range(5):
+        t = time.perf_counter()
+        fma(xs, 4000, a, b)
+        walls.append(time.perf_counter() - t)
+    res[f"fma_gflops_{threads}t"] = round(threads * 2048 * 4000 * 32 / statistics.median(walls) / 1e9, 1)
+for size in (201 ** 2, 61 ** 3):
+    x, y, out = (np.ones(size, np.float32) for _ in range(3))
+    triad(out, x, y, a, 1)
+    walls = []
+    for _ in range(5):
+        t = time.perf_counter()
+        triad(out, x, y, a, 200)
+        walls.append(time.perf_counter() - t)
+    res[f"triad_gbytes_{size}"] = round(12 * size * 200 / statistics.median(walls) / 1e9, 1)
+print(json.dumps(res))
+"""
+
+
+def machine_limits() -> dict:
+    """The machine's limits as measured now (numba, 2 threads where it says so): FMA throughput (GFLOP/s,
+    1 and 2 threads) and triad bandwidth (GB/s) over arrays of the 201^2 and 61^3 grids."""
+    out = subprocess.run([sys.executable, "-c", _PEAK], capture_output=True, text=True)
+    if out.returncode != 0:
+        raise RuntimeError(out.stderr[-2000:])
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+# --------------------------------------------------------------------------------------------- alternating
+_SERVE = r"""
+import json, sys, time
+sys.path[:0] = [sys.argv[1]]
+from benchmarks import solver as bench
+kind, ndim, n, scheme, dtype = sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), sys.argv[5], sys.argv[6]
+run, finish = bench.server(kind, ndim, n, scheme, dtype)
+print("ready", flush=True)
+for line in sys.stdin:
+    if line.strip() == "finish":
+        print(json.dumps(finish()), flush=True)
+        break
+    t, c = time.perf_counter(), time.process_time()
+    run()
+    print(json.dumps({"wall": time.perf_counter() - t, "cpu": time.process_time() - c}), flush=True)
+"""
+
+
+def server(kind, ndim, n, scheme, dtype):
+    """(run, finish) for one solver and case: run() times one box solve, finish() the details (ball error,
+    tube sizes). Compiled and warmed up at full size before it returns."""
+    grid, a, field, target, exact = problem(ndim, n)
+    if kind == "ours":
+        from verifier import Ball, Box, brt
+
+        def solve(ball=False):
+            dist = Ball(DELTA) if ball else Box(DELTA)
+            return brt(grid, field, target, T, disturbance=dist, scheme=scheme, cfl=0.75, dtype=dtype).values
+
+        steps = brt(grid, field, target, T, disturbance=Box(DELTA), scheme=scheme, cfl=0.75,
+                    dtype=dtype).steps
+    else:
+        solve = _hj_solver(ndim, n, scheme, dtype, a, target)
+        steps = None
+    solve()
+    state = {}
+
+    def run():
+        state["values"] = solve()
+
+    def finish():
+        vball = solve(ball=True)
+        return {"steps": steps, "max_error": float(f"{band_error(vball, exact):.3e}"),
+                "inside": int(np.count_nonzero(state["values"] <= 0)), "nodes": grid.size}
+
+    return run, finish
+
+
+def _hj_solver(ndim, n, scheme, dtype, a, target):
+    """A function solving the problem with hj_reachability (box, or ball with ``ball=True``)."""
+    import jax
+
+    jax.config.update("jax_enable_x64", dtype == "float64")
+    import hj_reachability as hj
+    import jax.numpy as jnp
+
+    jdt = jnp.float64 if dtype == "float64" else jnp.float32
+
+    class Linear(hj.ControlAndDisturbanceAffineDynamics):
+        def __init__(self, dist_space):
+            super().__init__("max", "min", hj.sets.Box(jnp.zeros(1), jnp.zeros(1)), dist_space)
+
+        def open_loop_dynamics(self, state, time):
+            return jnp.asarray(a, dtype=jdt) @ state
+
+        def control_jacobian(self, state, time):
+            return jnp.zeros((ndim, 1), dtype=jdt)
+
+        def disturbance_jacobian(self, state, time):
+            return jnp.eye(ndim, dtype=jdt)
+
+    hgrid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
+        hj.sets.Box(jnp.full(ndim, -4.0, dtype=jdt), jnp.full(ndim, 4.0, dtype=jdt)), (n,) * ndim
+    )
+    settings = hj.SolverSettings.with_accuracy(
+        HJ_PRESET[scheme], hamiltonian_postprocessor=hj.solver.backwards_reachable_tube
+    )
+    box = Linear(hj.sets.Box(jnp.full(ndim, -DELTA, dtype=jdt), jnp.full(ndim, DELTA, dtype=jdt)))
+    ballsys = Linear(hj.sets.Ball(jnp.zeros(ndim, dtype=jdt), DELTA))
+    v0 = jnp.asarray(target, dtype=jdt)
+    compiled = set()
+
+    def solve(ball=False):
+        out = hj.step(settings, ballsys if ball else box, hgrid, 0.0, v0, -T, progress_bar=False)
+        if ball not in compiled:  # the first call of each system compiles
+            compiled.add(ball)
+            out = hj.step(settings, ballsys if ball else box, hgrid, 0.0, v0, -T, progress_bar=False)
+        return np.asarray(out.block_until_ready())
+
+    return solve
+
+
+def alternate(ndim, n, scheme, dtype, repeat) -> dict:
+    """SafeNav and hj_reachability on one case in two warm worker processes, timed alternately ``repeat``
+    times each (one solve of ours, one of hj, ...): medians and minima of the wall times, the ratio of the
+    medians, the load average before and after."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ)
+    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    load0 = os.getloadavg()[0]
+    procs = {}
+    for kind in ("ours", "hj"):
+        cmd = [sys.executable, "-c", _SERVE, root, kind, str(ndim), str(n), scheme, dtype]
+        procs[kind] = subprocess.Popen(cmd,
+                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+        line = procs[kind].stdout.readline().strip()
+        if line != "ready":
+            raise RuntimeError(f"{kind} worker failed for {n}^{ndim} {scheme}")
+    times = {"ours": [], "hj": []}
+    for _ in range(repeat):
+        for kind, proc in procs.items():
+            proc.stdin.write("run\n")
+            proc.stdin.flush()
+            times[kind].append(json.loads(proc.stdout.readline()))
+    details = {}
+    for kind, proc in procs.items():
+        proc.stdin.write("finish\n")
+        proc.stdin.flush()
+        details[kind] = json.loads(proc.stdout.readline())
+        proc.stdin.close()
+        proc.wait()
+    med = {k: statistics.median(t["wall"] for t in v) for k, v in times.items()}
+    steps = details["ours"]["steps"]
+    stages = {"first": 1, "eno2": 2}.get(scheme, 3)
+    node_stages = details["ours"]["nodes"] * steps * stages
+    return {
+        "grid": f"{n}^{ndim}", "scheme": scheme, "dtype": dtype, "steps": steps, "repeat": repeat,
+        "hj_s": round(med["hj"], 4), "ours_s": round(med["ours"], 4),
+        "hj_min_s": round(min(t["wall"] for t in times["hj"]), 4),
+        "ours_min_s": round(min(t["wall"] for t in times["ours"]), 4),
+        "ours_cpu_s": round(statistics.median(t["cpu"] for t in times["ours"]), 4),
+        "ratio": round(med["hj"] / med["ours"], 2),
+        "node_stages_per_s": float(f"{node_stages / med['ours']:.4g}"),
+        "gflops": round(node_stages * flops_per_node_stage(scheme, ndim) / med["ours"] / 1e9, 1),
+        "gbytes_s": round(node_stages * bytes_per_node_stage(ndim, np.dtype(dtype).itemsize) / med["ours"]
+                          / 1e9, 1),
+        "error_ours": details["ours"]["max_error"], "error_hj": details["hj"]["max_error"],
+        "inside_ours": details["ours"]["inside"], "inside_hj": details["hj"]["inside"],
+        "loadavg": [round(load0, 2), round(os.getloadavg()[0], 2)],
+    }
+
+
+GOALS = {("201^2", "weno5"): 8.0, ("61^3", "weno5"): 10.0, ("201^2", "first"): 15.0, ("61^3", "first"): 15.0}
+
+
+def vs_hj(cases, schemes, dtype, repeat) -> int:
+    """The side-by-side comparison (``--vs-hj``): one JSON line per case, then the summary with the ratios,
+    the goals of issue 21 and how far each case is from the machine's limits."""
+    limits = machine_limits()
+    print(json.dumps({"machine_limits": limits, "cpus": os.cpu_count(), "loadavg": os.getloadavg()}),
+          flush=True)
+    rows = []
+    for ndim, n in cases:
+        for scheme in schemes:
+            row = alternate(ndim, n, scheme, dtype, repeat)
+            peak = limits["fma_gflops_2t"]
+            bw = limits.get(f"triad_gbytes_{n ** ndim}")
+            row["pct_of_fma_peak_2t"] = round(100 * row["gflops"] / peak, 1)
+            if bw:
+                row["pct_of_triad_bandwidth"] = round(100 * row["gbytes_s"] / bw, 1)
+            goal = GOALS.get((row["grid"], scheme))
+            if goal:
+                row["goal"] = goal
+                row["goal_met"] = row["ratio"] >= goal
+            print(json.dumps(row), flush=True)
+            rows.append(row)
+    summary = {f"{r['grid']} {r['scheme']}": {"hj_s": r["hj_s"], "ours_s": r["ours_s"], "ratio": r["ratio"],
+                                              "goal": r.get("goal"), "met": r.get("goal_met")} for r in rows}
+    print(json.dumps({"summary": summary, "loadavg": os.getloadavg()}), flush=True)
+    return 0
+
+
 # --------------------------------------------------------------------------------------------- driver
 def _subprocess(kind, ndim, n, scheme, dtype, repeat):
     cmd = [sys.executable, __file__, "--_worker", kind, str(ndim), str(n), scheme, dtype, str(repeat)]
@@ -252,7 +504,7 @@ def main(argv=None):
     p.add_argument("--case", action="append", help="grid as N^d, e.g. 201^2, 61^3, 101^3 (repeatable)")
     p.add_argument("--schemes", default="weno5,first")
     p.add_argument("--dtype", default="float32", choices=["float32", "float64"])
-    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--repeat", type=int, default=5, help="timed runs per solver (alternating with --vs-hj)")
     p.add_argument("--per-node", action="store_true", help="time per-node vs constant box disturbances")
     p.add_argument("--_worker", nargs=6, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -268,6 +520,8 @@ def main(argv=None):
         print(json.dumps(fn(int(ndim), int(n), scheme, dtype, int(repeat))))
         return 0
     cases = [_parse_case(c) for c in (args.case or ["201^2", "61^3"])]
+    if args.vs_hj:
+        return vs_hj(cases, args.schemes.split(","), args.dtype, max(args.repeat, 1))
     for ndim, n in cases:
         for scheme in args.schemes.split(","):
             ours = _subprocess("ours", ndim, n, scheme, args.dtype, args.repeat)

@@ -129,7 +129,10 @@ def _make_pair(sid: int):
 # Hamiltonian variants (each its own machine code; see verifier.hamiltonian):
 #   0 "const": one field, a constant box (db) or ball;  1 "node": one field, a per-node box (dnode);
 #   2 "max" / 3 "min": a stack of K fields, the control maximising / minimising p_bar . F_k.
-VARIANTS = {"const": 0, "node": 1, "max": 2, "min": 3}
+#   4 "ball": one field, a constant ball (the fused kernels only; the per-axis ones take it as "const").
+VARIANTS = {"const": 0, "node": 1, "max": 2, "min": 3, "ball": 4}
+# Dimensions with fused kernels (every axis in one column loop; see _make_fused_rows).
+FUSED_DIMS = (2, 3)
 _VARIANT_NAMES = {i: name for name, i in VARIANTS.items()}
 
 
@@ -191,12 +194,12 @@ def _make_axis_terms(variant: int, pair):
 
 
 @njit(inline="always", **_JIT)
-def _gather_rows(u, r0, S, i, N, L, W, vb, per):
-    """vb[k * L + j] = u at index i + k - W along an axis of stride S, length N (ghost rows outside; on a
-    periodic axis, ``per`` != 0, the rows from the other end)."""
+def _gather_rows(u, r0, S, i, N, L, W, vb, per, o0):
+    """vb[o0 + k * L + j] = u at index i + k - W along an axis of stride S, length N (ghost rows outside; on
+    a periodic axis, ``per`` != 0, the rows from the other end)."""
     for k in range(2 * W + 1):
         e = i + k - W
-        o = k * L
+        o = o0 + k * L
         if per != 0 and (e < 0 or e >= N):
             e = e + N if e < 0 else e - N
         if e >= 0 and e < N:
@@ -213,14 +216,31 @@ def _gather_rows(u, r0, S, i, N, L, W, vb, per):
                 vb[o + j] = _ghost(u[b0 + j], u[b0 - S + j], e - (N - 1))
 
 
+@njit(inline="always", **_JIT)
+def _pad_row(u, r0, L, W, P, per):
+    """P[W + j] = u[r0 + j], j < L, with W ghost values per side (wrapped around when ``per`` != 0)."""
+    for j in range(L):
+        P[W + j] = u[r0 + j]
+    if per != 0:
+        for g in range(1, W + 1):
+            P[W - g] = u[r0 + L - g]
+            P[W + L - 1 + g] = u[r0 + g - 1]
+    else:
+        for g in range(1, W + 1):
+            P[W - g] = _ghost(u[r0], u[r0 + 1], g)
+            P[W + L - 1 + g] = _ghost(u[r0 + L - 1], u[r0 + L - 2], g)
+
+
 def _make_rows(sid: int, variant: int):
     """One RK stage on the rows m_lo..m_hi-1 for scheme ``sid`` and ``variant`` (see the module docstring;
     an inlined helper). ``variant`` is a constant of the closure: numba prunes the other variants' branches
     before typing."""
     axis_terms = _make_axis_terms(variant, _make_pair(sid))
 
-    def rows(m_lo, m_hi, u, base, out, prob, dt, ca, cb, chk, vb, P, acc, acc2, pb, acck, W):
+    def rows(m_lo, m_hi, u, base, out, prob, dt, ca, cb, chk, scratch, c, W):
         field, dims, strides, inv_dx, ae, db, dball, periodic, dnode, alpha, hd, nf = prob
+        vb, P, acc, acc2 = scratch[0][c], scratch[1][c], scratch[2][c], scratch[3][c]
+        pb, acck = scratch[4][c], scratch[5][c]
         n = dims.shape[0]
         L = dims[n - 1]
         size = u.shape[0]
@@ -237,16 +257,7 @@ def _make_rows(sid: int, variant: int):
             for d in range(n):
                 if d == n - 1:
                     # Last (contiguous) axis: padded copy of the row, stencil values P[j .. j + 2W].
-                    for j in range(L):
-                        P[W + j] = u[r0 + j]
-                    if periodic[d] != 0:
-                        for g in range(1, W + 1):
-                            P[W - g] = u[r0 + L - g]
-                            P[W + L - 1 + g] = u[r0 + g - 1]
-                    else:
-                        for g in range(1, W + 1):
-                            P[W - g] = _ghost(u[r0], u[r0 + 1], g)
-                            P[W + L - 1 + g] = _ghost(u[r0 + L - 1], u[r0 + L - 2], g)
+                    _pad_row(u, r0, L, W, P, periodic[d])
                     src, b0, ks = P, 0, 1
                 else:
                     # Other axes: the neighbour rows at stride S, read in place for interior rows.
@@ -256,7 +267,7 @@ def _make_rows(sid: int, variant: int):
                     if i >= W and i < N - W:
                         src, b0, ks = u, r0 - W * S, S
                     else:
-                        _gather_rows(u, r0, S, i, N, L, W, vb, periodic[d])
+                        _gather_rows(u, r0, S, i, N, L, W, vb, periodic[d], 0)
                         src, b0, ks = vb, 0, L
                 axis_terms(src, b0, ks, L, acc, acc2, pb, field, d * size + r0, inv_dx[d], ae[d], db[d],
                            dnode, alpha, hd)
@@ -299,66 +310,324 @@ def _make_rows(sid: int, variant: int):
     return njit(inline="always", **_JIT)(rows)
 
 
-def _make_stage(sid: int, variant: int, parallel: bool, key: str):
-    """One RK stage (a dispatcher of its own, cached): the rows split into as many chunks as scratch rows,
-    run in parallel, or all rows in this thread."""
-    rows = _make_rows(sid, variant)
+# ------------------------------------------------------------------------------------- fused 2-D / 3-D rows
+# One box (or ball) disturbance, constant or per node, on a 2-D or 3-D grid: every axis of a node in ONE
+# loop over the row's columns, the rate, the tube min{0, .}, the RK combination and the finiteness check in
+# the same iteration. Nothing goes through row buffers (no acc / acc2 passes): per node the loop reads its
+# stencil values, the n field components (and half-widths), base and u once, and writes out once. All
+# indices are unsigned, so every load is a plain vector load (a signed index makes numba emit the
+# negative-index wraparound select per lane, which LLVM turns into 8 scalar loads per vector).
+def _make_axis(sid: int, variant: int):
+    """One axis's term of the rate at one node (an inlined helper):
+
+        t = F p_bar + alpha (p+ - p-)/2 - d |p_bar|,   alpha = |F| + a,   returns (t, p_bar),
+
+    with (a, d) = (ae, db) ("const", "ball") or the node's own half-width a = d = delta(s) ("node"); the
+    stencil values are src[b + k ks], k = 0..2W, and fo the node's flat index in the per-axis arrays.
+    """
+    pair = _make_pair(sid)
+    half_widths = _make_half_widths(variant)
+
+    def axis(src, b, ks, inv_dx, field, dnode, fo, ae, db):
+        pm, pp = pair(src, b, ks, inv_dx)
+        f = field[fo]
+        a, d = half_widths(ae, db, dnode, fo)
+        lin, pbar = _lf(f, abs(f) + a, pm, pp)
+        return lin - d * abs(pbar), pbar
+
+    return njit(inline="always", **_JIT)(axis)
+
+
+def _make_update(ball: bool):
+    """The tube rate and the RK combination at one node (an inlined helper):
+
+        r = h - dball |p_bar|  (ball; h alone for a box),   v = ca base + cb (u + dt min{0, r}),
+
+    returned as v + 0 r: bitwise v (up to the sign of a zero) when r is finite, NaN when r is NaN or +-Inf,
+    so one finiteness test of the stored value covers the rate too (0 r is not folded: fastmath here does
+    not assume nnan/ninf).
+    """
+    if ball:
+
+        def update(h, s2, dball, b, x, ca, cb, dt, zero):
+            r = h - dball * math.sqrt(s2)
+            return ca * b + cb * (x + dt * (r if r < zero else zero)) + zero * r
+
+    else:
+
+        def update(h, s2, dball, b, x, ca, cb, dt, zero):
+            return ca * b + cb * (x + dt * (h if h < zero else zero)) + zero * h
+
+    return njit(inline="always", **_JIT)(update)
+
+
+@njit(inline="always", **_JIT)
+def _flag_row(out, r0, L, chk, m):
+    """Rare path of a fused row with non-finite stored values: count them in chk[m, 0] (the counts add up
+    over the stages of a step; the caller stops on any) and note the first bad column in chk[m, 1]."""
+    big = out.dtype.type(np.finfo(out.dtype).max)
+    first = -1
+    for j in range(L):
+        if not (abs(out[r0 + j]) <= big):
+            chk[m, 0] += 1
+            if first < 0:
+                first = j
+    chk[m, 1] = first
+
+
+def _make_fused_rows(sid: int, variant: int, ndim: int):
+    """One RK stage on the rows m_lo..m_hi-1 of a 2-D or 3-D grid (an inlined helper; ``variant`` "const",
+    "ball" or "node").
+
+    Rows run along the last axis (contiguous); axis d < n - 1 reads the neighbour rows in place at stride
+    S_d for interior rows and from the gathered rows vb[o_d + k L + j] (ghost rows) near its ends; the last
+    axis reads the padded row P. The column loops of a row are :func:`_make_columns`'s. A non-finite rate
+    makes the stored value NaN (see :func:`_make_update`), so the finiteness check and the rare path
+    (:func:`_flag_row`) look at the stored values only.
+    """
+    columns = _make_columns(sid, variant, ndim)
+
+    if ndim == 2:
+
+        def rows(m_lo, m_hi, u, base, out, prob, dt, ca, cb, chk, scratch, c, W):
+            field, dims, strides, inv_dx, ae, db, dball, periodic, dnode, alpha, hd, nf = prob
+            vb, P, acc, acc2 = scratch[0][c], scratch[1][c], scratch[2][c], scratch[3][c]
+            N0, L = dims[0], dims[1]
+            size = u.shape[0]
+            for m in range(m_lo, m_hi):
+                r0 = m * L
+                _pad_row(u, r0, L, W, P, periodic[1])
+                if m >= W and m < N0 - W:
+                    s0, b0 = u, r0 - W * L
+                else:
+                    _gather_rows(u, r0, L, m, N0, L, W, vb, periodic[0], 0)
+                    s0, b0 = vb, 0
+                ok = columns(L, s0, np.uint64(b0), np.uint64(L), s0, np.uint64(0), np.uint64(0), P, field,
+                              dnode, np.uint64(r0), size, inv_dx, ae, db, dball, base, u, out, acc, acc2, ca,
+                              cb, dt)
+                if not ok:
+                    _flag_row(out, r0, L, chk, m)
+
+        return njit(inline="always", **_JIT)(rows)
+
+    def rows3(m_lo, m_hi, u, base, out, prob, dt, ca, cb, chk, scratch, c, W):
+        field, dims, strides, inv_dx, ae, db, dball, periodic, dnode, alpha, hd, nf = prob
+        vb, P, acc, acc2 = scratch[0][c], scratch[1][c], scratch[2][c], scratch[3][c]
+        N0, N1, L = dims[0], dims[1], dims[2]
+        plane = N1 * L
+        wl = (2 * W + 1) * L  # the second axis's gathered rows start at vb[wl]
+        size = u.shape[0]
+        for m in range(m_lo, m_hi):
+            r0 = m * L
+            i0 = m // N1
+            i1 = m - i0 * N1
+            _pad_row(u, r0, L, W, P, periodic[2])
+            if i0 >= W and i0 < N0 - W:
+                s0, b0, k0 = u, r0 - W * plane, plane
+            else:
+                _gather_rows(u, r0, plane, i0, N0, L, W, vb, periodic[0], 0)
+                s0, b0, k0 = vb, 0, L
+            if i1 >= W and i1 < N1 - W:
+                s1, b1 = u, r0 - W * L
+            else:
+                _gather_rows(u, r0, L, i1, N1, L, W, vb, periodic[1], wl)
+                s1, b1 = vb, wl
+            ok = columns(L, s0, np.uint64(b0), np.uint64(k0), s1, np.uint64(b1), np.uint64(L), P, field,
+                         dnode, np.uint64(r0), size, inv_dx, ae, db, dball, base, u, out, acc, acc2, ca, cb,
+                         dt)
+            if not ok:
+                _flag_row(out, r0, L, chk, m)
+
+    return njit(inline="always", **_JIT)(rows3)
+
+
+# Schemes whose column loop takes every axis at once (FUSE_AXES); the others run one loop per axis. With
+# all axes of a wide stencil in one loop body LLVM vectorises it at half the width (4 lanes instead of 8:
+# too many live values), which costs more than the row buffers save; first order is the other way round.
+FUSE_AXES = ("first",)
+
+
+def _make_columns(sid: int, variant: int, ndim: int):
+    """The column loops of one row (an inlined helper): returns False if a stored value is not finite.
+
+    Per node j (stencil sources (s_d, b_d, k_d) for the axes d < n - 1, the padded row P for the last; fo =
+    d size + r0 + j the node's index in the per-axis arrays):
+
+        h = sum_d t_d,  s2 = sum_d p_bar_d^2 (ball),  out[r0 + j] = update(h, s2)  (_make_axis, _make_update),
+
+    the sum taken in axis order, either in one loop over the columns (FUSE_AXES) or in one loop per axis
+    with the partial sums in the row buffers acc (and acc2 for a ball, from 0) and a last loop for the
+    update: the same operations in the same order (0 + t_0 = t_0), so both give bitwise the same values.
+    """
+    axis = _make_axis(sid, variant)
+    ball = variant == VARIANTS["ball"]
+    update = _make_update(ball)
+    one = np.uint64(1)
+
+    if SCHEME_NAMES[sid] in FUSE_AXES:
+        if ndim == 2:
+
+            def rate(ju, s0, b0, k0, s1, b1, k1, P, field, dnode, f0, f1, f2, ix, ae, db):
+                t0, q0 = axis(s0, b0 + ju, k0, ix[0], field, dnode, f0 + ju, ae[0], db[0])
+                t1, q1 = axis(P, ju, one, ix[1], field, dnode, f1 + ju, ae[1], db[1])
+                return t0 + t1, q0 * q0 + q1 * q1
+
+        else:
+
+            def rate(ju, s0, b0, k0, s1, b1, k1, P, field, dnode, f0, f1, f2, ix, ae, db):
+                t0, q0 = axis(s0, b0 + ju, k0, ix[0], field, dnode, f0 + ju, ae[0], db[0])
+                t1, q1 = axis(s1, b1 + ju, k1, ix[1], field, dnode, f1 + ju, ae[1], db[1])
+                t2, q2 = axis(P, ju, one, ix[2], field, dnode, f2 + ju, ae[2], db[2])
+                return t0 + t1 + t2, q0 * q0 + q1 * q1 + q2 * q2
+
+        rate = njit(inline="always", **_JIT)(rate)
+
+        def columns(L, s0, b0, k0, s1, b1, k1, P, field, dnode, ru, size, inv_dx, ae, db, dball, base, u, out,
+                    acc, acc2, ca, cb, dt):
+            zero = u.dtype.type(0.0)
+            big = u.dtype.type(np.finfo(u.dtype).max)
+            ix = (inv_dx[0], inv_dx[1], inv_dx[ndim - 1])
+            aes = (ae[0], ae[1], ae[ndim - 1])
+            dbs = (db[0], db[1], db[ndim - 1])
+            f1 = ru + np.uint64(size)
+            f2 = f1 + np.uint64(size)
+            ok = True
+            for j in range(L):
+                ju = np.uint64(j)
+                h, s2 = rate(ju, s0, b0, k0, s1, b1, k1, P, field, dnode, ru, f1, f2, ix, aes, dbs)
+                v = update(h, s2, dball, base[ru + ju], u[ru + ju], ca, cb, dt, zero)
+                out[ru + ju] = v
+                # |v| <= max finite is False for NaN and +-Inf (fastmath here does not assume nnan/ninf); a
+                # boolean "and" keeps the loop 8 lanes wide (an int64 count would make it 4: LLVM sizes the
+                # vectors by the widest type in the loop)
+                ok = ok & (abs(v) <= big)
+            return ok
+
+        return njit(inline="always", **_JIT)(columns)
+
+    if ball:
+
+        def clear(acc, acc2, j, zero):
+            acc[j] = zero
+            acc2[j] = zero
+
+        def add(acc, acc2, j, t, q):
+            acc[j] += t
+            acc2[j] += q * q
+
+        def total(acc, acc2, j):
+            return acc[j], acc2[j]
+
+    else:
+
+        def clear(acc, acc2, j, zero):
+            acc[j] = zero
+
+        def add(acc, acc2, j, t, q):
+            acc[j] += t
+
+        def total(acc, acc2, j):
+            return acc[j], acc[j]
+
+    clear, add, total = (njit(inline="always", **_JIT)(f) for f in (clear, add, total))
+    zu = np.uint64(0)
+
+    def columns(L, s0, b0, k0, s1, b1, k1, P, field, dnode, ru, size, inv_dx, ae, db, dball, base, u, out,
+                acc, acc2, ca, cb, dt):
+        zero = u.dtype.type(0.0)
+        big = u.dtype.type(np.finfo(u.dtype).max)
+        for j in range(L):
+            clear(acc, acc2, np.uint64(j), zero)
+        # one loop per axis, at one call site of the stencil (its code is there once)
+        for d in range(ndim):
+            if d == 0:
+                src, b, ks = s0, b0, k0
+            elif d == ndim - 1:
+                src, b, ks = P, zu, one
+            else:
+                src, b, ks = s1, b1, k1
+            ixd, aed, dbd = inv_dx[d], ae[d], db[d]
+            fo = ru + np.uint64(d * size)
+            for j in range(L):
+                ju = np.uint64(j)
+                t, q = axis(src, b + ju, ks, ixd, field, dnode, fo + ju, aed, dbd)
+                add(acc, acc2, ju, t, q)
+        ok = True
+        for j in range(L):
+            ju = np.uint64(j)
+            h, s2 = total(acc, acc2, ju)
+            v = update(h, s2, dball, base[ru + ju], u[ru + ju], ca, cb, dt, zero)
+            out[ru + ju] = v
+            ok = ok & (abs(v) <= big)
+        return ok
+
+    return njit(inline="always", **_JIT)(columns)
+
+
+def _make_stage(sid: int, variant: int, ndim: int, parallel: bool):
+    """One RK stage (an inlined helper of the time loop): the rows split into as many chunks as scratch
+    rows, run in parallel, or all rows in this thread. The fused rows (:func:`_make_fused_rows`) for one box
+    or ball, constant or per node, in 2-D and 3-D; the per-axis rows (:func:`_make_rows`) otherwise."""
+    rows = _make_fused_rows(sid, variant, ndim) if is_fused(variant, ndim) else _make_rows(sid, variant)
     if parallel:
 
         def _stage_parallel(u, base, out, prob, dt, ca, cb, chk, scratch, W):
             dims = prob[1]
-            vb, P, acc, acc2, pb, acck = scratch
             L = dims[dims.shape[0] - 1]
             nrows = u.shape[0] // L
-            nchunks = P.shape[0]
+            nchunks = scratch[1].shape[0]
             per = (nrows + nchunks - 1) // nchunks
             for c in prange(nchunks):
                 lo = c * per
                 hi = min(nrows, lo + per)
-                rows(lo, hi, u, base, out, prob, dt, ca, cb, chk, vb[c], P[c], acc[c], acc2[c], pb[c],
-                     acck[c], W)
+                rows(lo, hi, u, base, out, prob, dt, ca, cb, chk, scratch, c, W)
 
-        return use_kernel_cache(njit(parallel=True, **_JIT)(_stage_parallel), key)
+        return njit(inline="always", **_JIT)(_stage_parallel)
 
     def _stage_serial(u, base, out, prob, dt, ca, cb, chk, scratch, W):
         dims = prob[1]
-        vb, P, acc, acc2, pb, acck = scratch
         L = dims[dims.shape[0] - 1]
-        rows(0, u.shape[0] // L, u, base, out, prob, dt, ca, cb, chk, vb[0], P[0], acc[0], acc2[0], pb[0],
-             acck[0], W)
+        rows(0, u.shape[0] // L, u, base, out, prob, dt, ca, cb, chk, scratch, 0, W)
 
-    return use_kernel_cache(njit(**_JIT)(_stage_serial), key)
+    return njit(inline="always", **_JIT)(_stage_serial)
 
 
-def _make_run(sid: int, variant: int, parallel: bool):
-    """The time loop for one (scheme, variant, parallel): a dispatcher of its own, cached on disk (its
-    stage kernel is a constant of the closure, compiled into it)."""
-    key = f"{SCHEME_NAMES[sid]}-{_VARIANT_NAMES[variant]}-{'parallel' if parallel else 'serial'}"
-    stage = _make_stage(sid, variant, parallel, key)
+def _make_run(sid: int, variant: int, ndim: int, parallel: bool):
+    """The time loop for one (scheme, variant, dimension, parallel): ONE dispatcher, cached on disk, with
+    its stage inlined (at a single call site, so its code is there once).
+
+    A stage in a dispatcher of its own would be optimised by LLVM twice: in its own module and again in
+    the time loop's module it is linked into (numba optimises a module after linking in its callees), which
+    was about a fifth of the first compile. ``ndim`` is 0 for the per-axis kernels, which serve any
+    dimension.
+    """
+    dim = f"-{ndim}d" if ndim else ""
+    key = f"{SCHEME_NAMES[sid]}-{_VARIANT_NAMES[variant]}{dim}-{'parallel' if parallel else 'serial'}"
+    stage = _make_stage(sid, variant, ndim, parallel)
 
     def _run(v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, W):
         """Steps k0..k1-1 of the schedule ``times``; returns (v, u1, u2, failed step or -1).
 
-        Shu-Osher stages U_k = a V + b (U_{k-1} + dt L(U_{k-1})): order 1 (0, 1); order 2 (0, 1), (1/2, 1/2);
-        order 3 (0, 1), (3/4, 1/4), (1/3, 2/3). The output of a stage never aliases its input or its base.
-        After step k, ``saved[save_flag[k+1] - 1] = V`` when save_flag[k+1] > 0.
+        Shu-Osher stages U_s = a_s V + b_s (U_{s-1} + dt L(U_{s-1})), U_0 = V (verifier.time_integration):
+        order 1 (0, 1); order 2 (0, 1), (1/2, 1/2); order 3 (0, 1), (3/4, 1/4), (1/3, 2/3). U_1 goes to u1,
+        U_2 to u2, U_3 to u1 again (U_1 is no longer needed): the output of a stage never aliases its input
+        or its base. After step k, ``saved[save_flag[k+1] - 1] = V`` when save_flag[k+1] > 0.
         """
         tp = v.dtype.type
-        one, zero = tp(1.0), tp(0.0)
         for k in range(k0, k1):
             h = tp(times[k + 1] - times[k])
-            if order == 1:
-                stage(v, v, u1, prob, h, zero, one, chk, scratch, W)
-                v, u1 = u1, v
-            elif order == 2:
-                stage(v, v, u1, prob, h, zero, one, chk, scratch, W)
-                stage(u1, v, u2, prob, h, tp(0.5), tp(0.5), chk, scratch, W)
+            for st in range(order):
+                if st == 0:
+                    src, dst, ca, cb = v, u1, tp(0.0), tp(1.0)
+                elif st == 1:
+                    src, dst = u1, u2
+                    ca, cb = (tp(0.5), tp(0.5)) if order == 2 else (tp(0.75), tp(0.25))
+                else:
+                    src, dst, ca, cb = u2, u1, tp(1.0 / 3.0), tp(2.0 / 3.0)
+                stage(src, v, dst, prob, h, ca, cb, chk, scratch, W)
+            if order == 2:
                 v, u2 = u2, v
             else:
-                stage(v, v, u1, prob, h, zero, one, chk, scratch, W)
-                stage(u1, v, u2, prob, h, tp(0.75), tp(0.25), chk, scratch, W)
-                third, two_thirds = tp(1.0 / 3.0), tp(2.0 / 3.0)
-                stage(u2, v, u1, prob, h, third, two_thirds, chk, scratch, W)
                 v, u1 = u1, v
             failed = False
             for m in range(chk.shape[0]):
@@ -376,7 +645,7 @@ def _make_run(sid: int, variant: int, parallel: bool):
                     row[j] = v[j]
         return v, u1, u2, -1
 
-    return use_kernel_cache(njit(error_model="numpy")(_run), key)
+    return use_kernel_cache(njit(parallel=parallel, **_JIT)(_run), key)
 
 
 def stage_arrays(shape):
@@ -388,10 +657,27 @@ def stage_arrays(shape):
     return dims, strides
 
 
-def scratch_arrays(shape, width: int, nchunks: int, dtype, nfields: int = 0):
-    """Per-chunk scratch rows, each (nchunks, .): vb ((2W+1) L), P (L + 2W), acc (L), acc2 (L), and for a
-    control stack of ``nfields`` candidates pb (L) and acck (nfields L) (empty otherwise)."""
+def is_fused(variant: int, ndim: int) -> bool:
+    """Whether (variant, ndim) runs on the fused kernels: a box or ball, constant or per node, 2-D or 3-D."""
+    return variant in (VARIANTS["const"], VARIANTS["node"], VARIANTS["ball"]) and ndim in FUSED_DIMS
+
+
+def scratch_arrays(shape, width: int, nchunks: int, dtype, nfields: int = 0, variant: int = 0):
+    """Per-chunk scratch rows, each (nchunks, .).
+
+    Fused kernels (:func:`is_fused`): vb ((n - 1)(2W+1) L, the gathered rows of every axis but the last),
+    P (L + 2W), acc (L) and acc2 (L for a ball, else empty). Per-axis kernels: vb ((2W+1) L), P (L + 2W),
+    acc (L), acc2 (L), and for a control stack of ``nfields`` candidates pb (L) and acck (nfields L) (empty
+    otherwise).
+    """
     L = int(shape[-1])
+    if is_fused(variant, len(shape)):
+        return (
+            np.zeros((nchunks, (len(shape) - 1) * (2 * width + 1) * L), dtype=dtype),
+            np.zeros((nchunks, L + 2 * width), dtype=dtype),
+            np.zeros((nchunks, L), dtype=dtype),
+            np.zeros((nchunks, L if variant == VARIANTS["ball"] else 0), dtype=dtype),
+        )
     extra = L if nfields > 0 else 0
     return (
         np.zeros((nchunks, (2 * width + 1) * L), dtype=dtype),
@@ -419,13 +705,19 @@ def problem_tuple(field, dims, strides, inv_dx, ae, db, dball, periodic, dnode, 
 _KERNELS: dict = {}
 
 
-def kernel(scheme_name: str, variant: int, parallel: bool):
-    """The time-loop dispatcher for one (scheme, variant, parallel), made on first use.
+def kernel(scheme_name: str, variant: int, parallel: bool, ndim: int = 0):
+    """The time-loop dispatcher for one (scheme, variant, parallel) on an ``ndim``-D grid, made on first use.
 
     Nothing is compiled here: the dispatcher compiles (or loads from the on-disk cache) on its first call,
-    for the dtype of that call only, and only its own stage kernel, serial or parallel.
+    for the dtype of that call only, and only its own stage kernel, serial or parallel. The fused kernels
+    are per dimension; the per-axis ones serve every dimension (and take "ball" as "const").
     """
-    key = (SCHEME_IDS[scheme_name], int(variant), bool(parallel))
+    variant = int(variant)
+    if is_fused(variant, ndim):
+        key = (SCHEME_IDS[scheme_name], variant, int(ndim), bool(parallel))
+    else:
+        v = VARIANTS["const"] if variant == VARIANTS["ball"] else variant
+        key = (SCHEME_IDS[scheme_name], v, 0, bool(parallel))
     fn = _KERNELS.get(key)
     if fn is None:
         fn = _KERNELS[key] = _make_run(*key)
@@ -433,9 +725,9 @@ def kernel(scheme_name: str, variant: int, parallel: bool):
 
 
 def run_steps(scheme_name, v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, parallel,
-              variant=0):
-    """Advance V over steps k0..k1-1 (see :func:`_run`; ``prob`` from :func:`problem_tuple`); returns
-    (v, u1, u2, failed step or -1)."""
-    fn = kernel(scheme_name, variant, parallel)
+              variant=0, ndim=0):
+    """Advance V over steps k0..k1-1 (see :func:`_run`; ``prob`` from :func:`problem_tuple`, ``scratch``
+    from :func:`scratch_arrays` for the same variant and grid); returns (v, u1, u2, failed step or -1)."""
+    fn = kernel(scheme_name, variant, parallel, ndim)
     return fn(v, u1, u2, prob, times, int(k0), int(k1), int(order), chk, save_flag, saved, tuple(scratch),
               _WIDTH[SCHEME_IDS[scheme_name]])

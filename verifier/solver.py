@@ -435,10 +435,12 @@ class _Problem:
 
     @property
     def variant(self) -> str:
-        """The kernels' Hamiltonian variant: "const", "node" (per-node box), "max" or "min"."""
+        """The kernels' Hamiltonian variant: "const" (box), "ball", "node" (per-node box), "max" or "min"."""
         if self.control is not None:
             return self.control
-        return "node" if np.ndim(self.dbox) > 1 else "const"
+        if np.ndim(self.dbox) > 1:
+            return "node"
+        return "ball" if self.dball > 0 else "const"
 
 
 def _solve(grid, F, l0, horizon, dist, sch, cfl, dtype, device, saves, progress, backend, threads, kind,
@@ -587,7 +589,7 @@ def _kernel_problem(prob: _Problem, dims, strides):
     empty = np.zeros(0, dtype=dtype)
     zeros = np.zeros(n, dtype=dtype)
     variant = prob.variant
-    if variant == "const":
+    if variant in ("const", "ball"):
         field = _per_axis_flat(prob.field, dtype)
         a_ex = np.asarray(prob.alpha_extra, dtype=dtype)
         db = np.asarray(prob.dbox, dtype=dtype)
@@ -623,6 +625,7 @@ def _run_numba(prob: _Problem, threads):
     dims, strides = stage_arrays(grid.shape)
     kernel_prob, nfields = _kernel_problem(prob, dims, strides)
     variant = VARIANTS[prob.variant]
+    n_dim = grid.ndim
     v = np.ascontiguousarray(prob.l0, dtype=dtype).reshape(-1).copy()
     u1 = np.empty_like(v)
     u2 = np.empty_like(v) if len(prob.stages) > 1 else u1[:0]
@@ -645,7 +648,7 @@ def _run_numba(prob: _Problem, threads):
         n_threads = min(int(threads), max_threads)
         parallel = n_threads > 1 and rows >= 2
     nchunks = int(min(rows, 4 * n_threads)) if parallel else 1
-    scratch = scratch_arrays(grid.shape, prob.scheme.WIDTH, nchunks, dtype, nfields)
+    scratch = scratch_arrays(grid.shape, prob.scheme.WIDTH, nchunks, dtype, nfields, variant)
     n_steps = len(times) - 1
     seg = segment_steps(v.size, order, n_steps, prob.bar is not None)
     previous = numba.get_num_threads()
@@ -657,7 +660,7 @@ def _run_numba(prob: _Problem, threads):
             while k < n_steps:
                 k1 = min(n_steps, k + seg)
                 v, u1, u2, failed = run_steps(prob.scheme.NAME, v, u1, u2, kernel_prob, times, k, k1, order,
-                                              chk, save_flag, save_buf, scratch, parallel, variant)
+                                              chk, save_flag, save_buf, scratch, parallel, variant, n_dim)
                 if failed >= 0:
                     m = int(np.flatnonzero(chk[:, 0])[0])
                     first = m * grid.shape[-1] + int(chk[m, 1])
