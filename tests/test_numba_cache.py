@@ -108,18 +108,19 @@ print(json.dumps({"runs": runs, "compiled": compiled}))
 
 
 def test_a_solve_compiles_only_the_kernel_it_uses(tmp_path):
-    """Issue 13: a serial float32 first-order solve compiles one time loop and its serial stage, for float32
-    only (no parallel stage, no other scheme, variant or dtype, no helper compiled on its own)."""
+    """Issue 13: a serial float32 first-order 2-D solve compiles one time loop, with its serial stage inlined
+    (issue 21), for float32 only (no parallel stage, no other scheme, variant, dimension or dtype, no helper
+    compiled on its own)."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba_cache"))
     out = subprocess.run([sys.executable, "-c", _ONLY_WHAT_IS_USED], capture_output=True, text=True, env=env,
                          timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
-    assert res["runs"] == {"(0, 0, False)": [1, 1]}
+    # key (scheme, variant, dimension, parallel): the time loop compiled once, its (inlined) stage never
+    assert res["runs"] == {"(0, 0, 2, False)": [1, 0]}
     kernels = [name for name in res["compiled"] if "_make_" in name]
-    want = ["_make_run.<locals>._run", "_make_stage.<locals>._stage_serial"]
-    assert sorted(kernels) == want, res["compiled"]
-    assert len(res["compiled"]) <= 8, res["compiled"]  # the two kernels and a few numba-internal helpers
+    assert kernels == ["_make_run.<locals>._run"], res["compiled"]
+    assert len(res["compiled"]) <= 8, res["compiled"]  # the kernel and a few numba-internal helpers
 
 
 _EDIT_WHILE_RUNNING = """

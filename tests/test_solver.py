@@ -1,5 +1,7 @@
 """brt / frt: duality, monotonicity, sampled trajectories, save times, backends, bad input."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -165,19 +167,65 @@ def test_parallel_stages_bitwise_equal_serial(scheme, dtype):
     assert np.array_equal(a.values, b.values)
 
 
+G3P = Grid.from_bounds((-2, -2, -np.pi), (2, 2, np.pi), (17, 15, 24), periodic_dims=(2,))
+
+
+@pytest.mark.parametrize("threads", [2, 3])
+def test_thread_counts_give_identical_values_per_node_and_periodic(threads):
+    """Issue 21: the values do not depend on the thread count (1, 2, 3: other row chunks) for a per-node box
+    on a 3-D grid with a periodic axis and a constant box in 2-D, in every scheme."""
+    numba = pytest.importorskip("numba")
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba has one thread")
+    pts = G3P.points
+    node = np.stack([0.05 + 0.05 * np.abs(pts[..., 0]), np.full(G3P.shape, 0.02), 0.03 + 0 * pts[..., 2]], -1)
+    target = disc((0.5, 0, 0), 0.8)
+    for scheme in ("first", "weno5"):
+        a = brt(G3P, f3, target, 0.4, disturbance=node, scheme=scheme, threads=1)
+        b = brt(G3P, f3, target, 0.4, disturbance=node, scheme=scheme, threads=threads)
+        assert np.array_equal(a.values, b.values), scheme
+        c = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, disturbance=(0.1, 0.05), scheme=scheme, threads=1)
+        d = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, disturbance=(0.1, 0.05), scheme=scheme,
+                threads=threads)
+        assert np.array_equal(c.values, d.values), scheme
+
+
+@pytest.mark.parametrize(("grid", "field", "target", "dist", "scheme"), [
+    (GRID, swirl, disc((0.5, 0.0), 0.6), (0.1, 0.05), "weno5"),
+    (GRID, swirl, disc((0.5, 0.0), 0.6), Ball(0.1), "eno2"),
+    (G3P, f3, disc((0.5, 0, 0), 0.8), Ball(0.1), "first"),
+    (G3, f3, disc((0.5, 0, 0), 0.8), (0.1, 0.0, 0.05), "weno3"),
+], ids=["2d-box-weno5", "2d-ball-eno2", "3d-periodic-ball-first", "3d-box-weno3"])
+def test_fused_kernels_equal_the_per_axis_kernels(monkeypatch, grid, field, target, dist, scheme):
+    """Issue 21: the fused 2-D/3-D kernels (all axes of a node in one pass, or one loop per axis without the
+    row buffers' extra passes) give bitwise the values of the per-axis kernels that serve every dimension."""
+    import verifier._numba_kernels as kern
+
+    fused = brt(grid, field, target, 0.4, disturbance=dist, scheme=scheme, threads=1, save_times=[0.2])
+    monkeypatch.setattr(kern, "FUSED_DIMS", ())
+    generic = brt(grid, field, target, 0.4, disturbance=dist, scheme=scheme, threads=1, save_times=[0.2])
+    assert any(key[2] == 0 for key in kern._KERNELS)  # the per-axis kernel ran
+    assert np.array_equal(fused.values, generic.values)
+    assert np.array_equal(fused.saved[0.2], generic.saved[0.2])
+
+
 def test_repeated_runs_identical_and_automatic_rule(monkeypatch):
     import verifier.solver as solver
 
     kw = dict(disturbance=(0.1, 0.05), scheme="weno5", save_times=[0.2])
     runs = [brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, **kw) for _ in range(2)]
     assert np.array_equal(runs[0].values, runs[1].values)
-    # the automatic choice is a function of the problem size only
-    assert not solver.parallel_rule((201, 201), "weno5", 2)  # 201^2 * 2 * 6 = 484,812 < 5e6
-    assert solver.parallel_rule((101, 101, 101), "weno5", 2)  # 18.5e6
-    assert not solver.parallel_rule((101, 101, 101), "first", 2)  # 3.1e6
-    assert not solver.parallel_rule((101, 101, 101), "weno5", 1)
+    # the automatic choice: the table's node count per scheme and dimension, and a spare core
+    spare, loaded = 0, os.cpu_count() or 1
+    assert solver.parallel_rule((201, 201), "weno5", 2, busy=spare) == ((os.cpu_count() or 1) >= 2)
+    assert not solver.parallel_rule((201, 201), "weno5", 2, busy=loaded)  # every core busy: serial
+    assert not solver.parallel_rule((101, 101), "first", 2, busy=spare)  # 10,201 < 50,000 nodes
+    assert not solver.parallel_rule((101, 101, 101), "weno5", 1, busy=spare)  # one thread
+    assert not solver.parallel_rule((1, 20000), "weno5", 2, busy=spare)  # one row
+    assert solver.parallel_rule((21, 21, 21, 21), "weno5", 4, busy=spare) == ((os.cpu_count() or 1) >= 2)
+    assert solver.busy_cpus() >= 0
     # forced parallel in automatic mode, many short segments with a progress bar: still the same values
-    monkeypatch.setattr(solver, "PARALLEL_MIN_WORK", 0)
+    monkeypatch.setattr(solver, "parallel_rule", lambda shape, scheme, n_threads, busy=None: n_threads > 1)
     monkeypatch.setattr(solver, "SEGMENT_WORK", 1)
     auto = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, progress=True, **kw)
     assert np.array_equal(runs[0].values, auto.values)

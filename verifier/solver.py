@@ -251,9 +251,9 @@ def brt(
         progress: show a tqdm progress bar.
         backend: "numba" (CPU default) or "torch" (default off the CPU; also runs on the CPU).
         threads: numba backend only. None (default): automatic, the stages run in parallel over numba's
-            threads when the grid is large enough (:func:`parallel_rule`, a function of the grid size, the
-            dimension and the scheme only); 1: one thread; k > 1: k threads. The values do not depend on
-            it: serial and parallel runs are bitwise equal, and two runs of the same problem too.
+            threads when the grid is large enough for the scheme and dimension and a core is spare
+            (:func:`parallel_rule`); 1: one thread; k > 1: k threads. The values do not depend on it:
+            serial and parallel runs are bitwise equal, and two runs of the same problem too.
 
         control: None (one field, no control), "max" (the control picks the candidate field that keeps away
             from the target; the disturbance helps reach it) or "min" (the control steers into the target;
@@ -493,31 +493,64 @@ def _nonfinite_error(grid, count, first, tau, step):
     )
 
 
-# Relative cost per node and axis of a stage for each scheme, and the work (nodes x axes x cost) above which
-# a stage runs in parallel in automatic mode. One parallel region's start-up and barrier costs tens of
-# microseconds on a quiet machine and milliseconds on a loaded one (threads waiting for a core): below
-# about 5 ms of serial work per stage (5e6 units, e.g. weno5 on 61^3 takes about 3 ms) one thread is
-# faster or as fast, and never hurt by the load.
-_SCHEME_COST = {"first": 1.0, "eno2": 2.0, "weno3": 3.0, "weno5": 6.0}
-PARALLEL_MIN_WORK = 5_000_000
+# Automatic serial/parallel rule (issue 21), from benchmarks/parallel_rule.py (threads=1 vs threads=2,
+# alternating, medians; float32, box, CFL 0.75) on the 2-core machine of the issue:
+#
+# * with no spare core (other processes running on every core), parallel stages were slower at EVERY size
+#   and scheme measured: serial / parallel wall time 0.006-0.6 for first order and WENO5, 2-D 41^2-451^2
+#   and 3-D 13^3-81^3, load average 9-10 (2026-12-17). A parallel region waits at its barrier for the
+#   thread that lost its core, one scheduler time slice per stage; one thread is never hurt that way.
+# * with a spare core, parallel was 1.7x (201^2 WENO5) and 2.0x (61^3 WENO5) faster (issue 21, quiet).
+#   The smallest grids that gain are where one serial stage takes about 0.1 ms, three times the start-up
+#   and barrier of a parallel region on a quiet machine (tens of microseconds): the table below is that
+#   node count from the serial cost per node measured here (first 2 / 2.5 ns, eno2 3 / 5 ns, weno3 4 / 6
+#   ns, weno5 9 / 14 ns per node and stage in 2-D / 3-D). It was not measured quiet: the machine had no
+#   quiet minute during this work; rerun the script on a quiet machine to refine it.
+#
+# PARALLEL_MIN_NODES[(scheme, ndim)]: grid nodes from which the stages run in parallel when a core is spare
+# (1-D uses the 2-D entry, 4-D and up the 3-D one).
+PARALLEL_MIN_NODES: dict[tuple[str, int], int] = {
+    ("first", 2): 50_000, ("first", 3): 40_000,
+    ("eno2", 2): 33_000, ("eno2", 3): 20_000,
+    ("weno3", 2): 25_000, ("weno3", 3): 17_000,
+    ("weno5", 2): 11_000, ("weno5", 3): 7_000,
+}
 # Node-stage updates per compiled segment of the time loop (about 0.1 s): the loop returns to Python between
 # segments, where a Ctrl-C is delivered and the progress bar moves. The results do not depend on it.
 SEGMENT_WORK = 1 << 24
 
 
-def parallel_rule(shape, scheme: str, n_threads: int) -> bool:
-    """Automatic mode (``threads=None``): whether the stages run in parallel, from the problem size only.
+def busy_cpus() -> int:
+    """Other tasks running right now: the fewest runnable tasks of three reads of /proc/loadavg (its fourth
+    field, "running/total", counts this thread too), minus this one; 0 where it cannot be read."""
+    counts = []
+    for _ in range(3):
+        try:
+            with open("/proc/loadavg") as fh:
+                counts.append(int(fh.read().split()[3].split("/")[0]))
+        except (OSError, ValueError, IndexError):
+            return 0
+        _time.sleep(0.0002)
+    return max(0, min(counts) - 1)
 
-    Parallel iff numba has more than one thread, the grid has at least two rows (lines along the last axis)
-    and the work per stage, nodes x dims x the scheme's relative cost (first 1, eno2 2, weno3 3, weno5 6),
-    is at least ``PARALLEL_MIN_WORK`` (5,000,000: weno5 from about 65^3 or 650^2 nodes, first order from
-    about 120^3 or 1600^2). The choice never changes the result: serial and parallel stages are bitwise
-    equal. Pass ``threads`` to choose yourself.
+
+def parallel_rule(shape, scheme: str, n_threads: int, busy: int | None = None) -> bool:
+    """Automatic mode (``threads=None``): whether the stages run in parallel (see PARALLEL_MIN_NODES).
+
+    Parallel iff numba has more than one thread, the grid has at least two rows (lines along the last
+    axis), at least ``PARALLEL_MIN_NODES[(scheme, ndim)]`` nodes, and a core is spare: ``busy`` (other
+    running tasks, :func:`busy_cpus` when None) is at most ``os.cpu_count() - 2``. The choice never changes
+    the result: serial and parallel stages are bitwise equal, so the values (and a verdict) do not depend on
+    the load either. Pass ``threads`` to choose yourself.
     """
     size = int(np.prod(shape))
     rows = size // int(shape[-1])
-    work = size * len(shape) * _SCHEME_COST[scheme]
-    return n_threads > 1 and rows >= 2 and work >= PARALLEL_MIN_WORK
+    ndim = min(max(len(shape), 2), 3)
+    if n_threads < 2 or rows < 2 or size < PARALLEL_MIN_NODES[(scheme, ndim)]:
+        return False
+    if busy is None:
+        busy = busy_cpus()
+    return busy <= (os.cpu_count() or 1) - 2
 
 
 def segment_steps(size: int, stages: int, n_steps: int, progress: bool) -> int:
@@ -614,8 +647,8 @@ def _kernel_problem(prob: _Problem, dims, strides):
 def _run_numba(prob: _Problem, threads):
     """The numba time loop, in compiled segments of :func:`segment_steps` steps.
 
-    threads=None: :func:`parallel_rule` decides serial or parallel from the problem size; threads=k: k
-    numba threads (1 = serial). Serial and parallel give bitwise equal values.
+    threads=None: :func:`parallel_rule` decides serial or parallel from the problem size and the load;
+    threads=k: k numba threads (1 = serial). Serial and parallel give bitwise equal values.
     """
     import numba
 
