@@ -21,9 +21,16 @@ reported ``peak_rss_delta_mb`` is the growth of the process's maximum resident s
 is the absolute peak of the subprocess, and ``est_mem_mb`` the solver's own allocation estimate.
 
 With --vs-hj the same problem is run with hj_reachability 0.7.0 (presets very_high = WENO5 + TVD-RK3 for
-"weno5", low = first order + Euler for "first", its backwards_reachable_tube postprocessor) in the same
-process tree, jax in the same dtype as ours (float32 unless --dtype float64, via jax_enable_x64), and the
-ratio hj_wall / our_wall is printed.
+"weno5", low = first order + Euler for "first", its backwards_reachable_tube postprocessor), jax in the
+same dtype as ours (float32 unless --dtype float64, via jax_enable_x64). Both solvers run in warm worker
+processes (compiled and warmed up at full size), timed alternately, one solve of ours then one of hj,
+--repeat times (issue 21): each case prints the medians (and minima), the ratio of the medians hj / ours,
+the ratio goal of issue 21 where there is one, and how far ours is from the machine's limits measured at
+the start of the run (``machine_limits``: FMA throughput on 1 and 2 threads, one thread's triad
+bandwidth): achieved GFLOP/s (``flops_per_node_stage``) as a percentage of the 2-thread FMA figure, and
+the bytes a stage must move (u, base, the field, out) per second against the triad bandwidth. A last
+line sums up the four ratios. On a loaded machine the wall times grow for both solvers; the load average
+before and after each case is printed with it.
 
     python benchmarks/solver.py                       # 201^2 and 61^3, weno5 and first
     python benchmarks/solver.py --vs-hj               # plus hj_reachability and the speed-up ratios
@@ -134,65 +141,6 @@ def run_ours(ndim, n, scheme, dtype, repeat):
     }
 
 
-# --------------------------------------------------------------------------------------------- hj
-def run_hj(ndim, n, scheme, dtype, repeat):
-    import jax
-
-    jax.config.update("jax_enable_x64", dtype == "float64")
-    import hj_reachability as hj
-    import jax.numpy as jnp
-
-    grid, a, field, target, exact = problem(ndim, n)
-    jdt = jnp.float64 if dtype == "float64" else jnp.float32
-
-    class Linear(hj.ControlAndDisturbanceAffineDynamics):
-        def __init__(self, dist_space):
-            super().__init__("max", "min", hj.sets.Box(jnp.zeros(1), jnp.zeros(1)), dist_space)
-
-        def open_loop_dynamics(self, state, time):
-            return jnp.asarray(a, dtype=jdt) @ state
-
-        def control_jacobian(self, state, time):
-            return jnp.zeros((ndim, 1), dtype=jdt)
-
-        def disturbance_jacobian(self, state, time):
-            return jnp.eye(ndim, dtype=jdt)
-
-    hgrid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
-        hj.sets.Box(jnp.full(ndim, -4.0, dtype=jdt), jnp.full(ndim, 4.0, dtype=jdt)), (n,) * ndim
-    )
-    settings = hj.SolverSettings.with_accuracy(
-        HJ_PRESET[scheme], hamiltonian_postprocessor=hj.solver.backwards_reachable_tube
-    )
-    box = Linear(hj.sets.Box(jnp.full(ndim, -DELTA, dtype=jdt), jnp.full(ndim, DELTA, dtype=jdt)))
-    ballsys = Linear(hj.sets.Ball(jnp.zeros(ndim, dtype=jdt), DELTA))
-    v0 = jnp.asarray(target, dtype=jdt)
-
-    def solve(dyn):
-        out = hj.step(settings, dyn, hgrid, 0.0, v0, -T, progress_bar=False)
-        return np.asarray(out.block_until_ready())
-
-    solve(box)  # compile
-    walls = []
-    vals = None
-    for _ in range(max(repeat, 1)):
-        t = time.perf_counter()
-        vals = solve(box)
-        walls.append(time.perf_counter() - t)
-    vball = solve(ballsys)
-    return {
-        "solver": f"hj_reachability {hj.__version__ if hasattr(hj, '__version__') else '0.7.0'}",
-        "preset": HJ_PRESET[scheme],
-        "grid": "x".join(map(str, grid.shape)),
-        "scheme": scheme,
-        "dtype": dtype,
-        "wall_s": round(min(walls), 4),
-        "max_error": float(f"{band_error(vball, exact):.3e}"),
-        "inside": int(np.count_nonzero(vals <= 0)),
-        "inside_ball": int(np.count_nonzero(vball <= 0)),
-    }
-
-
 # --------------------------------------------------------------------------------------------- per-node
 def run_per_node(ndim, n, scheme, dtype, repeat):
     """Constant box vs the same box per node vs a varying per-node box (see the module docstring)."""
@@ -269,10 +217,11 @@ def fma(xs, reps, a, b):
                 x[j] = y
 
 
-@njit(fastmath=FM, error_model="numpy", parallel=True)
+@njit(fastmath=FM, error_model="numpy")
 def triad(out, x, y, a, reps):
+    # one thread (a parallel region per pass would time the threads' start-up under load, not memory)
     for r in range(reps):
-        for i in prange(out.shape[0]):
+        for i in range(out.shape[0]):
             out[i] = x[i] + a * y[i]
 
 
@@ -295,14 +244,14 @@ for size in (201 ** 2, 61 ** 3):
         t = time.perf_counter()
         triad(out, x, y, a, 200)
         walls.append(time.perf_counter() - t)
-    res[f"triad_gbytes_{size}"] = round(12 * size * 200 / statistics.median(walls) / 1e9, 1)
+    res[f"triad_gbytes_1t_{size}"] = round(12 * size * 200 / statistics.median(walls) / 1e9, 1)
 print(json.dumps(res))
 """
 
 
 def machine_limits() -> dict:
-    """The machine's limits as measured now (numba, 2 threads where it says so): FMA throughput (GFLOP/s,
-    1 and 2 threads) and triad bandwidth (GB/s) over arrays of the 201^2 and 61^3 grids."""
+    """The machine's limits as measured now (numba): FMA throughput (GFLOP/s, 1 and 2 threads) and one
+    thread's triad bandwidth (GB/s, out = x + a y) over arrays of the 201^2 and 61^3 grids."""
     out = subprocess.run([sys.executable, "-c", _PEAK], capture_output=True, text=True)
     if out.returncode != 0:
         raise RuntimeError(out.stderr[-2000:])
@@ -465,10 +414,10 @@ def vs_hj(cases, schemes, dtype, repeat) -> int:
         for scheme in schemes:
             row = alternate(ndim, n, scheme, dtype, repeat)
             peak = limits["fma_gflops_2t"]
-            bw = limits.get(f"triad_gbytes_{n ** ndim}")
+            bw = limits.get(f"triad_gbytes_1t_{n ** ndim}")
             row["pct_of_fma_peak_2t"] = round(100 * row["gflops"] / peak, 1)
             if bw:
-                row["pct_of_triad_bandwidth"] = round(100 * row["gbytes_s"] / bw, 1)
+                row["pct_of_triad_bandwidth_1t"] = round(100 * row["gbytes_s"] / bw, 1)
             goal = GOALS.get((row["grid"], scheme))
             if goal:
                 row["goal"] = goal
@@ -516,8 +465,7 @@ def main(argv=None):
         return 0
     if args._worker:
         kind, ndim, n, scheme, dtype, repeat = args._worker
-        fn = run_ours if kind == "ours" else run_hj
-        print(json.dumps(fn(int(ndim), int(n), scheme, dtype, int(repeat))))
+        print(json.dumps(run_ours(int(ndim), int(n), scheme, dtype, int(repeat))))
         return 0
     cases = [_parse_case(c) for c in (args.case or ["201^2", "61^3"])]
     if args.vs_hj:
@@ -526,18 +474,6 @@ def main(argv=None):
         for scheme in args.schemes.split(","):
             ours = _subprocess("ours", ndim, n, scheme, args.dtype, args.repeat)
             print(json.dumps(ours), flush=True)
-            if args.vs_hj:
-                theirs = _subprocess("hj", ndim, n, scheme, args.dtype, args.repeat)
-                print(json.dumps(theirs), flush=True)
-                ratio = {
-                    "ratio": f"hj/ours {ours['grid']} {scheme}",
-                    "wall_ratio": round(theirs["wall_s"] / ours["wall_s"], 2),
-                    "error_ours": ours["max_error"],
-                    "error_hj": theirs["max_error"],
-                    "inside_ours": ours["inside"],
-                    "inside_hj": theirs["inside"],
-                }
-                print(json.dumps(ratio), flush=True)
     return 0
 
 
