@@ -57,7 +57,7 @@ def _add_verify_options(p: argparse.ArgumentParser) -> None:
                    "the model's validation split (error_bound.json)")
     p.add_argument("--grid", type=grid_option, default=None,
                    help="grid nodes per dimension (none: 201 in 2-D, 81 in 3-D), or 'auto': refine 201 -> "
-                   "301 -> 401 (2-D) or 81 -> 121 (3-D) until the verdict is conclusive")
+                   "... -> 801 (2-D) or 81 -> 121 -> 161 (3-D) until the verdict is conclusive")
     p.add_argument("--trust-policy-file", action="store_true",
                    help="load the policy with SB3's full loader, which runs code stored in the file")
     add_progress(p)
@@ -77,10 +77,19 @@ def _agreement(report: SafetyReport, gt: dict) -> str:
 CALIBRATION_KEYS = ("source", "alpha", "n", "n_episodes", "q")
 
 
+def _route(report: SafetyReport) -> str:
+    """`` by the BRT route (clearance 0.27 m > band 0.14 m)`` for a safe verdict, else nothing."""
+    route = report.routes.get(report.route or "")
+    if not route:
+        return ""
+    return (f" by the {report.route.upper()} route (clearance {route['clearance']:.4f} m > band "
+            f"{route['band']:.4f} m)")
+
+
 def format_report(report: SafetyReport) -> str:
     """A small text table of a report's answers."""
     rows = [
-        ("verdict (augmented learnt model)", report.verdict),
+        ("verdict (augmented learnt model)", report.verdict + _route(report)),
         ("FRT margin", f"{report.margin:.4f}"),
         ("FRT clearance / resolution band (m)", f"{report.clearance:.4f} / {report.resolution_band:.4f}"),
         ("FRT hits obstacles", ", ".join(map(str, report.hit_obstacles)) or "none"),
