@@ -8,7 +8,9 @@ grid (WENO5 + TVD-RK3, float32), timed:
 - ``cold_s``: the first call, empty numba cache (everything the call uses is compiled);
 - ``warm_s``: a second call in the same process (nothing compiled, nothing loaded);
 - ``cold_process_warm_cache_s``: the first call in another fresh subprocess reusing the now-filled cache
-  directory (the kernels are loaded from disk, not compiled).
+  directory (the kernels are loaded from disk, not compiled);
+- ``cold_cpu_s``: the CPU time of the first call (the process's, all threads): on a loaded machine the
+  wall time also counts the waits for a core, and this is about what the first call takes on a quiet one.
 
 ``compiles`` is the number of numba compilations during the first call (numba's ``numba:compile``
 events, nested ones included: the kernels and every jitted function they call); ``kernel_signatures``
@@ -68,11 +70,12 @@ def policy(states):
 
 bound = (0.01, 0.01)
 t_import = time.perf_counter() - t_start
-times = []
+times, cpu = [], []
 for _ in range(int(sys.argv[1])):
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     report = verify(env, model, policy, bound, grid=201)
     times.append(time.perf_counter() - t0)
+    cpu.append(time.process_time() - c0)
     if len(times) == 1:
         first_compiles = len(compiles)
 
@@ -92,7 +95,7 @@ for obj in found:
         key = getattr(obj.py_func, "_safenav_kernel_key", None)
         sigs[f"{name}[{key}]" if key else name] = len(obj.overloads)
         loads += sum(obj.stats.cache_hits.values())
-print(json.dumps({"times": times, "import_s": t_import, "compiles": first_compiles,
+print(json.dumps({"times": times, "cpu": cpu, "import_s": t_import, "compiles": first_compiles,
                   "compiled": sorted(set(compiles)), "kernel_signatures": sigs, "cache_loads": loads,
                   "verdict": report.verdict, "grid": list(report.grid_shape)}))
 """
@@ -114,6 +117,7 @@ def one_repeat() -> dict:
         again = _child(cache_dir, 1)
     return {
         "cold_s": first["times"][0],
+        "cold_cpu_s": first["cpu"][0],
         "warm_s": first["times"][1],
         "cold_process_warm_cache_s": again["times"][0],
         "import_s": first["import_s"],
@@ -132,7 +136,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=1, help="fresh caches to time (medians reported)")
     args = parser.parse_args()
     runs = [one_repeat() for _ in range(args.repeats)]
-    keys = ("cold_s", "warm_s", "cold_process_warm_cache_s", "import_s")
+    keys = ("cold_s", "warm_s", "cold_process_warm_cache_s", "import_s", "cold_cpu_s")
     row = {k: round(statistics.median(r[k] for r in runs), 3) for k in keys}
     row.update({f"{k}_all": [round(r[k], 3) for r in runs] for k in keys[:3]})
     last = runs[-1]
