@@ -48,18 +48,15 @@ Measured (same machine, load average 7-11, float32, --repeat 3; per-node / const
 
 (first order is memory bound: the per-node half-widths are one more array read per axis.)
 
-Measured (2 shared cores, Intel Xeon Sapphire Rapids VM, float32, `python benchmarks/solver.py --vs-hj`,
-one run; other jobs were running on the machine, load average 1-2, so absolute times vary by up to 2x):
+Measured with --vs-hj --repeat 3 (2 shared cores, AMD EPYC VM, float32, 2026-12-17) under heavy load
+(load average 8-12 from other jobs; wall times about 5x a quiet machine's, for both solvers):
 
-    grid      scheme  steps  ours (s)  hj 0.7.0 (s)  hj/ours  max error ours / hj   tube nodes ours / hj
-    201^2     weno5     547    0.280       2.494        8.9   3.446e-05 / 3.481e-05    13825 / 13825
-    201^2     first     547    0.045       0.636       14.1   1.760e-02 / 1.760e-02    12933 / 12933
-    61^3      weno5     246    2.651      12.173        4.6   4.691e-03 / 4.691e-03    36601 / 36601
-    61^3      first     246    0.175       4.389       25.1   9.013e-02 / 9.013e-02    18101 / 18101
-    101^3     weno5     410   17.02          -           -    peak RSS 284 MB (solve's own growth 56 MB)
+    grid   scheme  steps  ours (s)  ours CPU (s)  hj 0.7.0 (s)  hj/ours  max error ours / hj   tube nodes
+    201^2  weno5     547     3.42       0.54         13.06        3.8    3.475e-05 / 3.481e-05  13825 / 13825
+    201^2  first     547     0.275      0.058         4.59       16.7    1.760e-02 / 1.760e-02  12933 / 12933
 
-(61^3 takes 246 steps here because T / dt = 246 exactly; hj_reachability makes a 247th, float32-rounding
-step.) On a quiet machine 61^3 weno5 took 1.43 s (threads: 1.38 s with 2, 2.40 s with 1).
+Earlier release, quiet machine (Intel Xeon Sapphire Rapids VM): 101^3 weno5 410 steps 17.02 s, peak RSS
+284 MB (the solve's own growth 56 MB).
 """
 
 from __future__ import annotations
