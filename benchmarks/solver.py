@@ -54,6 +54,8 @@ Measured with --vs-hj --repeat 3 (2 shared cores, AMD EPYC VM, float32, 2026-12-
     grid   scheme  steps  ours (s)  ours CPU (s)  hj 0.7.0 (s)  hj/ours  max error ours / hj   tube nodes
     201^2  weno5     547     3.42       0.54         13.06        3.8    3.475e-05 / 3.481e-05  13825 / 13825
     201^2  first     547     0.275      0.058         4.59       16.7    1.760e-02 / 1.760e-02  12933 / 12933
+    61^3   weno5     246    20.55       3.92        145.13        7.1    4.691e-03 / 4.692e-03  36601 / 36601
+    61^3   first     246     1.158      0.364        23.84       20.6    9.013e-02 / 9.013e-02  18101 / 18101
 
 Earlier release, quiet machine (Intel Xeon Sapphire Rapids VM): 101^3 weno5 410 steps 17.02 s, peak RSS
 284 MB (the solve's own growth 56 MB).
