@@ -21,14 +21,14 @@ is written whole (report, then figures) or replaced whole: stale figures never s
 from __future__ import annotations
 
 import os
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from safe_nav_core.io import new_dir
+from safe_nav_core.io import folder_swap
+from safe_nav_core.limits import regular_file
 
 if TYPE_CHECKING:
     import gymnasium as gym
@@ -74,7 +74,7 @@ class Run:
         path = Path(policy)
         if not path.is_absolute() and not path.exists():
             path = self.path / path
-        if not path.is_file():
+        if not regular_file(path, "policy file"):
             known = ", ".join(sorted(self.policies)) or "none"
             raise FileNotFoundError(f"policy file {path} not found (the run folder has: {known}); train "
                                     "one with safe-nav train-policy")
@@ -132,7 +132,7 @@ def load_run(path: str | os.PathLike[str], env_id: str | None = None) -> Run:
         raise FileNotFoundError(f"run folder {run} not found: make one with safe-nav run or safe-nav "
                                 "train-model --out DIR")
     model_path = run / MODEL_FILE
-    if not model_path.is_file():
+    if not regular_file(model_path, "model file"):
         raise FileNotFoundError(f"{model_path} not found: train a model first (safe-nav train-model --out "
                                 f"{run})")
     env = load_run_env(run, env_id=env_id)
@@ -198,6 +198,11 @@ def verify_run(
     the report and the path of ``report.json``."""
     loaded = run if isinstance(run, Run) else load_run(run)
     try:
+        if gt_starts:  # its cost is known before the verification: refuse it now, not after
+            from verifier.ground_truth_cost import check_ground_truth_cost
+
+            geometry = loaded.geometry
+            check_ground_truth_cost(geometry, gt_starts, int(round(geometry.horizon / geometry.dt)))
         policy_path = loaded.policy_path(policy_file)
         policy = loaded.policy(policy_path, trusted=trusted)
         bound_file = loaded.bound_file(policy_path, calibration)
@@ -219,24 +224,12 @@ def verify_run(
 def write_report_folder(out: Path, report: SafetyReport, geometry: Any, truth: Any, plots: bool) -> Path:
     """Write the report (and figures) into a fresh sibling folder, then swap it in for ``out``: a folder
     holds one report and its own figures, never a mix of two runs."""
-    tmp = new_dir(out.parent, prefix=f".{out.name}.")
-    try:
+    with folder_swap(out) as tmp:
         report.save(tmp / "report.json")
         if plots:
             from verifier.plots import write_report_figures
 
             write_report_figures(report, geometry, tmp, *((truth.starts, truth.unsafe) if truth else ()))
-        if out.exists():
-            old = out.with_name(f".{out.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            out.rename(old)
-            tmp.rename(out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out / "report.json"
 
 

@@ -39,7 +39,6 @@ import logging
 import os
 import platform
 import time
-import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -53,6 +52,8 @@ from safe_nav_envs.geometry import NavGeometry
 from verifier import counterexample as cex_search
 from verifier import exclusions as excl
 from verifier import fingerprint as fp
+from verifier import report_checks, solve_cost
+from verifier.arguments import check_verify_arguments
 from verifier.closed_loop import ClosedLoop, TrueStep, disturbance_from_bound, periodic_difference
 from verifier.grid import Grid
 from verifier.ground_truth import sample_starts
@@ -224,7 +225,8 @@ class SafetyReport:
     def to_dict(self) -> dict[str, Any]:
         """The JSON part of the report (everything but the value functions)."""
         skip = ("values", "_eroded")
-        return copy.deepcopy({f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip})
+        out = copy.deepcopy({f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip})
+        return out | {report_checks.DIGEST_KEY: report_checks.array_manifest(self.values)}
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write ``path`` (JSON) and the value functions beside it (same name, ``.npz``), atomically."""
@@ -254,6 +256,7 @@ class SafetyReport:
             if not np.all(np.isfinite(arr)):
                 raise ValueError(f"{npz}: array {name!r} contains non-finite values")
         report.values = values
+        report_checks.check_safety_report(report, path)  # claims against the arrays
         return report
 
 
@@ -267,12 +270,7 @@ def read_report_files(cls: type, path: Path, what: str, version: int, validate) 
     if not isinstance(data, dict) or data.get("report_version") != version:
         raise ValueError(f"{path} is not a SafeNav {what} of version {version}")
     validate(data, path)
-    npz = path.with_suffix(".npz")
-    try:
-        with np.load(npz, allow_pickle=False) as z:
-            values = {k: np.asarray(z[k]) for k in z.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as err:
-        raise ValueError(f"cannot read the arrays of {path}: {npz}: {err}") from err
+    values = report_checks.read_report_arrays(data, path)  # bounded, digest-checked, manifest only
     known = {f.name for f in fields(cls) if f.init} - {"values"}
     try:
         report = cls(**{k: v for k, v in data.items() if k in known})
@@ -478,25 +476,26 @@ def fingerprints_of(env_or_geometry: Any, model: DynamicsModel | None, policy: S
 
 
 def estimate_cost(grid: Grid, geometry: NavGeometry, loop: ClosedLoop, horizon: float, scheme: str,
-                  cfl: float, dtype: str, with_true: bool) -> tuple[int, float]:
+                  cfl: float, dtype: str, with_true: bool, true_step: TrueStep | None = None
+                  ) -> tuple[int, float]:
     """Bytes and seconds the whole verification will take, before any grid-sized allocation.
 
     Memory: the grid points, both fields, the level sets and every stored value function, plus one
-    solve's working set. Time: solves x CFL steps x nodes x ``NODE_STEP_COST``, with the step from the
-    field's speed on 4096 probe states (the time is indicative, the memory an upper estimate).
+    solve's working set. Time: CFL steps x (nodes x ``NODE_STEP_COST`` + ``STEP_OVERHEAD``) summed over
+    the solves, the step counts from the speeds on 4096 probe states (``verifier.solve_cost``: the learnt
+    field and the bound for the learnt solves, the true field, given ``true_step``, for the true FRT);
+    the time is indicative, the memory an upper estimate.
     """
     n, size = grid.ndim, grid.size
     k = len(geometry.obstacles)
     solves = k + 2 + int(with_true)
     per_node = n * 8 * 3 + 8 * (k + 2) + 4 * (solves + 1)
     memory = size * per_node + estimate_memory(grid.shape, n, dtype, 0, callables=False)
-    rng = np.random.default_rng(0)
-    probe = np.asarray(grid.lo) + (np.asarray(grid.hi) - np.asarray(grid.lo)) * rng.random((4096, n))
-    probe = geometry.clamp_states(probe)
-    speed = np.abs(loop.field(probe)).max(axis=0) + loop.bound_at(probe).max(axis=0) / loop.dt
-    rate = float(np.sum(speed / np.asarray(grid.spacing)))
-    steps = 1 if rate == 0 else int(np.ceil(horizon * rate / cfl))
-    seconds = solves * steps * size * n * NODE_STEP_COST.get(scheme, 8e-9)
+    speed = solve_cost.speeds(grid, geometry, loop, true_step if with_true else None)
+    steps = solve_cost.solve_steps(speed, grid.spacing, horizon, cfl, k + 2)
+    if with_true and true_step is None:
+        steps += solve_cost.cfl_steps(speed.field, grid.spacing, horizon, cfl)
+    seconds = steps * (size * n * NODE_STEP_COST.get(scheme, 8e-9) + solve_cost.STEP_OVERHEAD)
     return int(memory), float(seconds)
 
 
@@ -561,6 +560,8 @@ def verify(
             estimated to take longer or to need more bytes (default: 90 % of the available memory).
             ``None`` for no time cap.
     """
+    check_verify_arguments(model=model, policy=policy, error_bound=error_bound, cfl=cfl,
+                           search_starts=search_starts, max_seconds=max_seconds)
     kw = dict(true_step=true_step, with_true_dynamics=with_true_dynamics,
               safe_start_margin_cells=safe_start_margin_cells, cfl=cfl, dtype=dtype, device=device,
               progress=progress, rng=rng, search_starts=search_starts, max_seconds=max_seconds,
@@ -692,14 +693,16 @@ def _verify_once(
 
     # -- the cost, before anything grid-sized is allocated
     with_true = with_true_dynamics and true_step is not None
-    memory, seconds = estimate_cost(grid, geometry, loop, horizon, scheme, cfl, dtype, with_true)
+    memory, seconds = estimate_cost(grid, geometry, loop, horizon, scheme, cfl, dtype, with_true, true_step)
     cap = 0.9 * _available_memory() if max_memory is None else float(max_memory)
     if memory > cap:
         raise GridTooLargeError(f"verifying on grid {grid.shape} would need about {_fmt_bytes(memory)} but "
                                 f"{_fmt_bytes(cap)} is allowed: use a coarser grid")
     if max_seconds is not None and seconds > max_seconds:
-        raise GridTooLargeError(f"verifying on grid {grid.shape} would take about {seconds:.0f} s "
-                                f"(> max_seconds={max_seconds:.0f}): use a coarser grid or raise max_seconds")
+        speed = solve_cost.speeds(grid, geometry, loop, true_step if with_true else None)
+        raise GridTooLargeError(f"verifying on grid {grid.shape} would take about {seconds:.3g} s "
+                                f"(> max_seconds={max_seconds:g}): "
+                                f"{solve_cost.slow_advice(speed, grid.spacing, geometry.dt)}")
 
     timings: dict[str, float] = {}
     solve = dict(scheme=scheme, cfl=cfl, dtype=dtype, device=device, progress=progress)

@@ -16,7 +16,8 @@ env configured by ``--env-config``)::
                         kinds with their coverage on held-out episodes (calibrate; mbrl from iteration 1 on)
 
 Each command reuses what the folder already holds (train-policy trains a model first when model.pt is
-missing, train-model collects data first when data.npz is missing or too small).
+missing, train-model collects data first when data.npz is missing; a data.npz with fewer transitions than
+--samples is trained on as it is, never replaced).
 
 The env is ``--env`` configured by ``--env-config FILE.json`` (``safe_nav_envs.load_env_config``: a plain
 dict of ``gym.make`` keywords, or a record ``{"env_id": ..., "config": {...}}`` whose env id is then the
@@ -31,6 +32,8 @@ it is also checked on load: data, model and bounds record the configuration's ha
 from __future__ import annotations
 
 import argparse
+import math
+import sys
 import time
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -156,18 +159,55 @@ def _load_or_collect(args: argparse.Namespace, out: Path) -> Any:
     from training.data import TransitionData, collect_random
 
     path = Path(args.data) if getattr(args, "data", None) else out / "data.npz"
-    if path.is_file():
+    if path.exists() or getattr(args, "data", None):  # existing data is never replaced
         data = TransitionData.load(path, env_id=args.env, env_config=_expected_config(args))
-        if len(data) >= args.samples:
-            return data.subset(args.samples) if len(data) > args.samples else data
-        if getattr(args, "data", None):
-            raise ValueError(f"{path} holds {len(data)} transitions, fewer than --samples {args.samples}: "
-                             "collect more (safe-nav collect) or lower --samples")
+        _check_actions(data, path, args)
+        if len(data) > args.samples:
+            return data.subset(args.samples)
+        if len(data) < args.samples:
+            command = getattr(args, "command", "train-model")
+            print(f"{command}: {path} holds {len(data)} transitions, fewer than --samples {args.samples}: "
+                  f"training on those {len(data)} (the file is kept; collect more with safe-nav collect)",
+                  file=sys.stderr)
+        return data
     data = collect_random(
         args.env, args.samples, args.seed, progress=progress_of(args), config=args.env_config
     )
     data.save(out / "data.npz")
     return data
+
+
+def _check_actions(data: Any, path: Path, args: argparse.Namespace) -> None:
+    """The transitions' actions must be the env's: its number of columns, inside its action box."""
+    import numpy as np
+
+    from training.envs import env_spec
+
+    space = env_spec(args.env, args.env_config).action_space
+    low, high = np.asarray(space.low, dtype=np.float64), np.asarray(space.high, dtype=np.float64)
+    actions = np.asarray(data.actions, dtype=np.float64)
+    if actions.shape[1] != low.size:
+        raise ValueError(f"{path}: its actions have {actions.shape[1]} column(s) but {args.env} takes "
+                         f"{low.size} numbers per action: the file was not collected in this env "
+                         "(safe-nav collect)")
+    tol = 1e-6 * np.maximum(1.0, np.abs(high - low))
+    outside = np.any((actions < low - tol) | (actions > high + tol), axis=1)
+    if outside.any():
+        first = actions[np.flatnonzero(outside)[0]].tolist()
+        raise ValueError(f"{path}: {int(outside.sum())} of {len(actions)} actions lie outside {args.env}'s "
+                         f"action box [{low.tolist()}, {high.tolist()}] (first {first}): the file was not "
+                         "collected in this env (safe-nav collect)")
+
+
+def action_noise(text: str) -> float:
+    """``--noise``: a finite standard deviation >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, not {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0 (a noise std), got {text!r}")
+    return value
 
 
 def _train_model(args: argparse.Namespace, out: Path) -> tuple[Any, dict[str, Any], dict[str, Any]]:
@@ -338,6 +378,9 @@ def cmd_mbrl(args: argparse.Namespace) -> int:
 
     _set_threads(args.threads)
     out = _out(args)
+    if (out / "data.npz").exists():  # mbrl collects its own data: never over a user's
+        raise ValueError(f"{out} already holds data.npz, which mbrl would replace with its own collection: "
+                         f"use a fresh --out (or train on these data: safe-nav train-model --out {out})")
     config = MBRLConfig(
         env_id=args.env,
         env_config=args.env_config,
@@ -389,7 +432,7 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     _common(p, "number of transitions")
     p.add_argument("--episode-steps", type=positive_int, default=10, help="random episodes' length")
     p.add_argument("--policy", type=Path, default=None, help="collect with this SB3 policy zip (from S0)")
-    p.add_argument("--noise", type=float, default=0.0, help="Gaussian action noise with --policy")
+    p.add_argument("--noise", type=action_noise, default=0.0, help="Gaussian action noise with --policy")
     p.set_defaults(func=cmd_collect)
 
     p = add_parser(subparsers, "train-model", "learn the dynamics model and its error bound")
