@@ -455,7 +455,7 @@ def _make_columns(sid: int, variant: int, ndim: int):
 
         h = sum_d t_d,  s2 = sum_d p_bar_d^2 (ball),  out[r0 + j] = update(h, s2)  (_make_axis, _make_update),
 
-    the sum taken in axis order, either in one loop over the columns (FUSE_AXES) or in one loop per axis
+    the sum taken in axis order, in one loop over the columns (FUSE_AXES, a box) or in one loop per axis
     with the partial sums in the row buffers acc (and acc2 for a ball, from 0) and a last loop for the
     update: the same operations in the same order (0 + t_0 = t_0), so both give bitwise the same values.
     """
@@ -464,7 +464,10 @@ def _make_columns(sid: int, variant: int, ndim: int):
     update = _make_update(ball)
     one = np.uint64(1)
 
-    if SCHEME_NAMES[sid] in FUSE_AXES:
+    # A ball's s2 = q0^2 + q1^2 (+ q2^2) in one expression leaves LLVM's "contract" free to fuse either
+    # product into the add (fma(q0, q0, q1^2) or fma(q1, q1, q0^2)), while the per-axis sum acc2 += q^2 has
+    # one choice; a ball therefore takes the per-axis loops, which give bitwise the per-axis kernels' values.
+    if SCHEME_NAMES[sid] in FUSE_AXES and not ball:
         if ndim == 2:
 
             def rate(ju, s0, b0, k0, s1, b1, k1, P, field, dnode, f0, f1, f2, ix, ae, db):
