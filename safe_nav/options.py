@@ -14,6 +14,10 @@ from typing import Any
 DEFAULT_ENV = "SafeLandNav-v0"
 SCHEMES = ("first", "eno2", "weno3", "weno5")
 BOUND_KINDS = ("3sigma", "conformal", "local", "local_episode")
+# verify / run: "calibrated" (the default) is the policy's closed-loop conformal bound
+# (safe_nav.runs.resolve_bound)
+VERIFY_BOUNDS = ("calibrated", *BOUND_KINDS)
+BOUND_COVERAGE_TARGET = 0.95  # the share of held-out closed-loop steps a bound should cover
 DTYPES = ("float32", "float64")
 
 
@@ -165,3 +169,9 @@ def resolve_env(args: argparse.Namespace) -> None:
     elif getattr(args, "env", None) is None:
         args.env = DEFAULT_ENV
     args.env_config = config
+
+
+def add_ensemble(p: argparse.ArgumentParser, default: int, help: str | None = None) -> None:
+    """``--ensemble E``: the learnt model's members."""
+    p.add_argument("--ensemble", type=positive_int, default=default,
+                   help=help or "ensemble members; their spread scales the local bound (1: one model)")

@@ -39,6 +39,10 @@ if TYPE_CHECKING:
     from verifier.verification import SafetyReport
 
 MODEL_FILE = "model.pt"
+# The default bound: calibrated on the policy's own closed-loop transitions in the real env (split conformal,
+# coverage measured on held-out episodes): "local" (q·σ(s, a)) for an ensemble, "conformal" for one model.
+CALIBRATED = "calibrated"
+CALIBRATION_EPISODES = 200
 BOUND_FILE = "error_bound.json"
 MODEL_REPORT = "model_report.json"  # validation MSE, std, max |residual| (training.mbrl and reproduce)
 CALIBRATIONS = ("auto", "validation")
@@ -107,6 +111,46 @@ class Run:
 
         path = self.bound_file(policy, calibration) if file is None else Path(file)
         return load(path, kind=kind, env_id=self.env_id, model=self.model, env_config=self.env)
+
+    def calibrated_kind(self) -> str:
+        """The kind ``bound="calibrated"`` stands for: ``local`` for an ensemble (σ from the members'
+        spread), ``conformal`` for a single model (its σ is a constant floor)."""
+        return "local" if self.model.ensemble_size > 1 else "conformal"
+
+    def closed_loop_bound_file(self, policy: str | os.PathLike[str], seed: int = 0,
+                               episodes: int = CALIBRATION_EPISODES, trusted: bool = False,
+                               loaded: Any = None) -> Path:
+        """The policy's closed-loop bound file (``error_bound_<policy stem>.json``), calibrated now
+        (``training.calibration.calibrate_policy``: ``episodes`` real-env episodes from S0, 30 % held out)
+        when it is missing or was made for another policy file (its recorded SHA-256 differs). ``loaded``:
+        the controller already loaded from that file, with its options (None: load it here)."""
+        from training.calibration import (
+            CalibrationConfig,
+            bound_file_for,
+            calibrate_policy,
+            is_calibrated_for,
+            save_result,
+        )
+
+        policy_path = self.policy_path(policy)
+        path = self.path / bound_file_for(policy_path)
+        if policy_path.resolve().parent != self.path.resolve():  # a file from elsewhere: its own bound file
+            from training.calibration import file_sha256
+
+            path = path.with_name(f"{path.stem}_{file_sha256(policy_path)[:8]}.json")
+        if not is_calibrated_for(path, policy_path):
+            import logging
+
+            logging.getLogger("safe_nav").info(
+                f"calibrating the bound of {policy_path.name} on {episodes} closed-loop episodes in the real "
+                f"env -> {path.name}")
+            rng = np.random.default_rng(np.random.SeedSequence([seed, 2]))
+            controller = self.policy(policy_path, trusted=trusted) if loaded is None else loaded
+            result = calibrate_policy(self.model, controller, self.env, rng,
+                                      CalibrationConfig(episodes=episodes))
+            save_result(path, result, self.model, self.path / MODEL_FILE, policy_path, {"seed": seed},
+                        self.path / BOUND_FILE)
+        return path
 
     def close(self) -> None:
         self.env.close()
@@ -179,10 +223,30 @@ def report_folder_name(policy_path: Path, report: SafetyReport, bound_kind: str,
     return f"verify_{policy_path.stem}_{report.fingerprints['policy'][:8]}{suffix}"
 
 
+def resolve_bound(run: Run, policy_path: Path, bound_kind: str = CALIBRATED, calibration: str = "auto",
+                  seed: int = 0, trusted: bool = False, policy: Any = None) -> tuple[ErrorBound, str, Path]:
+    """The bound to verify ``policy_path`` with, its kind and its file.
+
+    ``calibrated`` (the default): the closed-loop bound file of the policy (made now if missing, see
+    :meth:`Run.closed_loop_bound_file`), kind :meth:`Run.calibrated_kind`. Another kind: from
+    :meth:`Run.bound_file` (``calibration`` auto or validation), e.g. ``3sigma`` of the validation split
+    for the paper's reproduction."""
+    if bound_kind == CALIBRATED:
+        if calibration != "auto":
+            raise ValueError("the calibrated bound is calibrated on closed-loop data, not on the validation "
+                             "split: use calibration='auto' (--calibration auto), or name a kind (3sigma, "
+                             "conformal, local, local_episode)")
+        path = run.closed_loop_bound_file(policy_path, seed=seed, trusted=trusted, loaded=policy)
+        kind = run.calibrated_kind()
+        return run.bound(kind, file=path), kind, path
+    path = run.bound_file(policy_path, calibration)
+    return run.bound(bound_kind, policy_path, calibration), bound_kind, path
+
+
 def verify_run(
     run: str | os.PathLike[str] | Run,
     policy_file: str | os.PathLike[str],
-    bound_kind: str = "3sigma",
+    bound_kind: str = CALIBRATED,
     grid: int | str | None = None,
     scheme: str = "weno5",
     gt_starts: int = 2000,
@@ -198,7 +262,10 @@ def verify_run(
     """Verify one policy of a run folder and check it against ground truth (``gt_starts`` > 0); writes
     ``verify_<policy>_<fingerprint>[...]/report.json`` (+ .npz, figures) beside the run's files. Returns
     the report and the path of ``report.json``. ``policy_options``: ``load_policy``'s ``vecnormalize``
-    and ``action_rescale``."""
+    and ``action_rescale``.
+
+    ``bound_kind``: ``calibrated`` (the default: closed-loop, conformal, see :func:`resolve_bound`) or a
+    kind of the bound files (``3sigma``: the paper's)."""
     loaded = run if isinstance(run, Run) else load_run(run)
     try:
         if gt_starts:  # its cost is known before the verification: refuse it now, not after
@@ -208,8 +275,8 @@ def verify_run(
             check_ground_truth_cost(geometry, gt_starts, int(round(geometry.horizon / geometry.dt)))
         policy_path = loaded.policy_path(policy_file)
         policy = loaded.policy(policy_path, trusted=trusted, **(policy_options or {}))
-        bound_file = loaded.bound_file(policy_path, calibration)
-        bound = loaded.bound(bound_kind, policy_path, calibration)
+        bound, bound_kind, bound_file = resolve_bound(loaded, policy_path, bound_kind, calibration, seed,
+                                                      policy=policy)
         report = verify_policy(loaded, policy, bound, grid=grid, scheme=scheme, seed=seed, progress=progress,
                                device=device, dtype=dtype)
         truth = None

@@ -11,31 +11,40 @@ from verifier.verification import SafetyReport
 def test_run_then_verify_with_other_settings(tmp_path, capsys) -> None:
     run = tmp_path / "run"
     small = ["--grid", "41", "--gt-starts", "60"]
-    args = ["run", "SafeLandNav-v0", "--samples", "300", "--episodes", "1,5", "--out", str(run), *small]
+    args = ["run", "SafeLandNav-v0", "--samples", "300", "--episodes", "1,17", "--out", str(run), *small]
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "verdict (augmented learnt model)" in out and "false-safe rate" in out
-    (folder,) = run.glob("verify_policy_ep5_*_grid41")  # the name carries the policy's fingerprint
+    # the default bound: calibrated on closed-loop episodes in the real env (conformal: one model)
+    (folder,) = run.glob("verify_policy_ep17_*_conformal_grid41_closedloop")  # with the policy's fingerprint
     first = folder / "report.json"
     assert first.is_file() and (folder / "verification.png").is_file()
     report = SafetyReport.load(first)
-    assert folder.name == f"verify_policy_ep5_{report.fingerprints['policy'][:8]}_grid41"
+    fingerprint = report.fingerprints["policy"][:8]
+    assert folder.name == f"verify_policy_ep17_{fingerprint}_conformal_grid41_closedloop"
+    assert report.bound["source"] == "closed-loop" and (run / "error_bound_policy_ep17.json").is_file()
+    assert "bound" in out and "held-out coverage: steps" in out
     assert report.grid_shape == [41, 41] and report.ground_truth["sampled_starts"] == 60
     assert report.verdict in out and report.verdict in ("safe", "unsafe", "inconclusive")
 
-    # other settings write beside it, never over it
-    assert main(["verify", "--run", str(run), "--policy", "policy_ep5.zip", "--bound", "conformal",
-                 "--no-plots", *small]) == 0
-    (second,) = run.glob("verify_policy_ep5_*_conformal_grid41/report.json")
-    assert json.loads(second.read_text())["bound_kind"] == "conformal"
-    assert SafetyReport.load(first).bound_kind == "3sigma"
+    # other settings write beside it, never over it: the paper's 3-sigma bound of the validation split
+    assert main(["verify", "--run", str(run), "--policy", "policy_ep17.zip", "--bound", "3sigma",
+                 "--calibration", "validation", "--no-plots", *small]) == 0
+    (second,) = run.glob("verify_policy_ep17_*_grid41/report.json")
+    assert json.loads(second.read_text())["bound_kind"] == "3sigma"
+    assert SafetyReport.load(first).bound_kind == "conformal"
 
-    # a policy file of the same name from elsewhere (another checkpoint) never replaces this report
+    # a policy file of the same name from elsewhere (another checkpoint) never replaces this report, nor
+    # the bound file calibrated for this one
+    bound_bytes = (run / "error_bound_policy_ep17.json").read_bytes()
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
-    (elsewhere / "policy_ep5.zip").write_bytes((run / "policy_ep1.zip").read_bytes())
-    assert main(["verify", "--run", str(run), "--policy", str(elsewhere / "policy_ep5.zip"), *small]) == 0
-    assert len(list(run.glob("verify_policy_ep5_*_grid41"))) == 2
+    # policy_ep1 comes before SAC's first update (learning_starts: 1000 steps of 4 envs), ep17 after it
+    (elsewhere / "policy_ep17.zip").write_bytes((run / "policy_ep1.zip").read_bytes())
+    assert main(["verify", "--run", str(run), "--policy", str(elsewhere / "policy_ep17.zip"), *small]) == 0
+    assert len(list(run.glob("verify_policy_ep17_*_conformal_grid41_closedloop"))) == 2
+    assert (run / "error_bound_policy_ep17.json").read_bytes() == bound_bytes
+    assert len(list(run.glob("error_bound_policy_ep17_*.json"))) == 1  # its own, named by its hash
     assert SafetyReport.load(first).fingerprints == report.fingerprints
     assert (folder / "verification.png").is_file()
 

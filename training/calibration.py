@@ -24,6 +24,7 @@ Everything is a function of arrays and a ``numpy.random.Generator``; nothing glo
 
 from __future__ import annotations
 
+import hashlib
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -278,6 +279,26 @@ def calibrate_policy(
 bound_file_for = eb.policy_bound_name  # error_bound_<policy stem>.json
 
 
+def file_sha256(path: str | os.PathLike[str]) -> str:
+    """SHA-256 (hex) of a file's bytes: binds a closed-loop bound file to the policy file it was made for."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def is_calibrated_for(bound_path: str | os.PathLike[str], policy_path: str | os.PathLike[str]) -> bool:
+    """Whether ``bound_path`` is a closed-loop bound file made for this very policy file: it exists and
+    records the policy file's SHA-256 (a file without one, from before the hash was recorded, is taken
+    on its name)."""
+    path = Path(bound_path)
+    if not path.is_file():
+        return False
+    recorded = eb.read_file(path).get("policy_sha256")
+    return recorded is None or recorded == file_sha256(policy_path)
+
+
 def save_result(
     path: str | os.PathLike[str],
     result: CalibrationResult,
@@ -296,7 +317,8 @@ def save_result(
     path = Path(path)
     summary = result.summary()
     summary.pop("coverage")  # stored with each bound
-    info: dict[str, Any] = {"policy_file": Path(policy_path).name, "calibration": summary | dict(extra or {})}
+    info: dict[str, Any] = {"policy_file": Path(policy_path).name, "policy_sha256": file_sha256(policy_path),
+                            "calibration": summary | dict(extra or {})}
     if reference is not None and Path(reference).is_file():
         ref: dict[str, Any] = {}
         for kind in eb.KINDS:

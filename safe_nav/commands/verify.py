@@ -22,7 +22,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from safe_nav.options import (
-    BOUND_KINDS,
+    BOUND_COVERAGE_TARGET,
+    VERIFY_BOUNDS,
+    add_ensemble,
     add_env_config,
     add_episodes,
     add_parser,
@@ -62,6 +64,8 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("env", help="environment id, e.g. SafeLandNav-v0")
     add_env_config(p)
     p.add_argument("--samples", type=positive_int, default=1000, help="random transitions for the model")
+    add_ensemble(p, 1, help="model members (1: the paper's single model, verified under the constant "
+                 "conformal bound; more: the local bound q * sigma(s, a) from their spread)")
     add_episodes(p)
     p.add_argument("--out", type=Path, default=None,
                    help="run folder (none: runs/<env>/default, -cfg<hash> for a configured env)")
@@ -70,8 +74,11 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _add_verify_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--bound", choices=BOUND_KINDS, default="3sigma",
-                   help="error bound kind (local: q * sigma(s, a) of the model ensemble, per grid node)")
+    p.add_argument("--bound", choices=VERIFY_BOUNDS, default="calibrated",
+                   help="error bound: calibrated (split conformal on the policy's closed-loop steps in the "
+                   "real env, calibrated first if the run has no error_bound_<policy>.json: local "
+                   "q * sigma(s, a) for an ensemble, constant conformal for one model), or a kind of the "
+                   "bound files (3sigma: the paper's, on the validation split)")
     p.add_argument("--calibration", choices=("auto", "validation"), default="auto",
                    help="auto: the policy's closed-loop bound file (safe-nav calibrate) when it exists, else "
                    "the model's validation split (error_bound.json)")
@@ -121,10 +128,42 @@ def _route(report: SafetyReport) -> str:
             f"{route['band']:.4f} m)")
 
 
+def bound_coverage(report: SafetyReport) -> tuple[str, dict | None]:
+    """Where the bound's held-out coverage comes from and the coverage: the ground-truth episodes when they
+    were run (held out from any calibration), else the calibration's own held-out episodes."""
+    gt_cov = (report.ground_truth or {}).get("coverage")
+    if gt_cov:
+        return f"{report.ground_truth['starts']} G.T. episodes", gt_cov
+    cov = report.bound.get("coverage")
+    if cov and "episodes" in cov:
+        return f"{cov['episodes']} held-out calibration episodes", cov
+    return "", None
+
+
+def bound_rows(report: SafetyReport) -> list[tuple[str, str]]:
+    """The verdict's first line and the bound line beside it: which bound, and the share of held-out
+    closed-loop steps and episodes it covers. A "safe" whose bound covers fewer than 95 % of the held-out
+    steps says so on its first line."""
+    where, cov = bound_coverage(report)
+    source = report.bound.get("source") or "?"
+    verdict = report.verdict + _route(report)
+    if cov is None:
+        line = f"{report.bound_kind} ({source}); held-out coverage not measured"
+        if verdict == "safe":
+            verdict += " (under a bound whose coverage of the true errors was not measured)"
+    else:
+        line = (f"{report.bound_kind} ({source}); held-out coverage: steps {cov['step_coverage']:.3f}, "
+                f"episodes {cov['episode_coverage']:.3f} ({where})")
+        if verdict == "safe" and cov["step_coverage"] < BOUND_COVERAGE_TARGET:
+            verdict += (f" (but the bound covers only {cov['step_coverage']:.3f} of held-out steps, below "
+                        f"{BOUND_COVERAGE_TARGET}: safe for the learnt model, not shown for the true system)")
+    return [("verdict (augmented learnt model)", verdict), ("bound", line)]
+
+
 def format_report(report: SafetyReport) -> str:
     """A small text table of a report's answers."""
     rows = [
-        ("verdict (augmented learnt model)", report.verdict + _route(report)),
+        *bound_rows(report),
         ("FRT margin", f"{report.margin:.4f}"),
         ("FRT clearance / resolution band (m)", f"{report.clearance:.4f} / {report.resolution_band:.4f}"),
         ("FRT hits obstacles", ", ".join(map(str, report.hit_obstacles)) or "none"),
@@ -304,7 +343,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     make_run_folder(args, run)
     t0 = time.perf_counter()
     run_pipeline(args.env, run, samples=args.samples, episodes=args.episodes, seed=args.seed,
-                 env_config=args.env_config, progress=progress_of(args))
+                 ensemble=args.ensemble, env_config=args.env_config, progress=progress_of(args))
     report, path = verify_run(run, f"policy_ep{max(args.episodes)}.zip", **_verify_options(args))
     return _finish(report, path, args,
                    f"report: {path}; figures in {path.parent} ({time.perf_counter() - t0:.1f} s in all)")
