@@ -309,7 +309,8 @@ def save_result(
     reference: str | os.PathLike[str] | None = None,
 ) -> Path:
     """Write ``result`` as a bound file (``training.error_bound.save``) naming the model (relative path) and
-    its hash and the policy; ``extra`` goes into its "calibration" entry. With ``reference`` (a bound file
+    its hash and the policy (with the policy file's SHA-256 when it is a file: ``is_calibrated_for``);
+    ``extra`` goes into its "calibration" entry. With ``reference`` (a bound file
     such as error_bound.json) the coverage of that file's bounds on the same held-out episodes is stored
     too, under "reference_coverage" (kinds calibrated for another model are skipped)."""
     from training.envs import config_fingerprint, env_spec
@@ -317,8 +318,9 @@ def save_result(
     path = Path(path)
     summary = result.summary()
     summary.pop("coverage")  # stored with each bound
-    info: dict[str, Any] = {"policy_file": Path(policy_path).name, "policy_sha256": file_sha256(policy_path),
-                            "calibration": summary | dict(extra or {})}
+    info: dict[str, Any] = {"policy_file": Path(policy_path).name, "calibration": summary | dict(extra or {})}
+    if Path(policy_path).is_file():  # a controller in code (reproduce's "goal") has no file to hash
+        info["policy_sha256"] = file_sha256(policy_path)
     if reference is not None and Path(reference).is_file():
         ref: dict[str, Any] = {}
         for kind in eb.KINDS:
