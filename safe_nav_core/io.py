@@ -11,6 +11,10 @@ A folder of results (a verification report and its figures, a run's safe set) is
 ``folder_swap(out)`` yields a fresh sibling folder, and only once everything is written there it replaces
 ``out`` whole, under an exclusive lock on the parent folder, so that processes writing the same folder at
 once replace it one after the other (the last one wins) instead of failing half-way or mixing files.
+``folder_swap(out, carry=names)`` starts the fresh folder with those entries of ``out`` (hard links), for
+a folder that several steps fill one after the other. Where other writers add files and folders beside
+it at the same time (a run folder), ``move_in(tmp, folder)`` moves a complete folder's entries in under
+the same lock instead, the ``last`` of them (a cache record) after all the others.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import os
 import shutil
 import tempfile
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -133,30 +137,87 @@ def swap_in_dir(tmp: str | os.PathLike[str], out: str | os.PathLike[str]) -> Pat
     ``out`` at once never fail with "Directory not empty" and never leave a mix of both."""
     tmp, out = Path(tmp), Path(out)
     with _locked(out.parent):
-        old = None
-        if out.exists() or out.is_symlink():
-            old = out.with_name(f".{out.name}.old-{uuid.uuid4().hex[:12]}")
-            out.rename(old)
-        try:
-            tmp.rename(out)
-        except BaseException:
-            if old is not None:
-                old.rename(out)
-            raise
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        _swap_unlocked(tmp, out)
     return out
 
 
+def _swap_unlocked(tmp: Path, out: Path) -> None:
+    """:func:`swap_in_dir` without the lock (its caller holds the lock on ``out.parent``)."""
+    old = None
+    if out.exists() or out.is_symlink():
+        old = out.with_name(f".{out.name}.old-{uuid.uuid4().hex[:12]}")
+        out.rename(old)
+    try:
+        tmp.rename(out)
+    except BaseException:
+        if old is not None:
+            old.rename(out)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _link_or_copy(src: str, dst: str) -> None:
+    """``dst`` a hard link of the file ``src`` (no bytes copied), or a copy where links fail."""
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
+
+
+def _carry(src: Path, dst: Path, names: Collection[str]) -> None:
+    """Put the entries ``names`` of the folder ``src`` into ``dst``: files as hard links (every writer
+    here replaces a file, never edits it in place, so the link keeps the old bytes), folders as trees of
+    links, symbolic links as links to the same target."""
+    for name in names:
+        item = src / name
+        if item.is_symlink():
+            os.symlink(os.readlink(item), dst / name)
+        elif item.is_dir():
+            shutil.copytree(item, dst / name, symlinks=True, copy_function=_link_or_copy)
+        elif item.exists():
+            _link_or_copy(str(item), str(dst / name))
+
+
 @contextlib.contextmanager
-def folder_swap(out: str | os.PathLike[str]) -> Iterator[Path]:
-    """Yield a fresh, empty sibling folder of ``out``; when the block ends without an exception it replaces
-    ``out`` whole (:func:`swap_in_dir`), otherwise it is removed and ``out`` is left as it was."""
+def folder_swap(out: str | os.PathLike[str], carry: Collection[str] = ()) -> Iterator[Path]:
+    """Yield a fresh sibling folder of ``out``; when the block ends without an exception it replaces
+    ``out`` whole (:func:`swap_in_dir`), otherwise it is removed and ``out`` is left as it was.
+
+    The fresh folder starts empty, or with the entries ``carry`` of ``out`` (those that exist): the
+    files that other steps wrote there, kept beside what this block writes."""
     out = Path(out)
     tmp = new_dir(out.parent, prefix=f".{out.name}.")
     try:
+        if carry and out.is_dir():
+            _carry(out, tmp, carry)
         yield tmp
         swap_in_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def move_in(tmp: str | os.PathLike[str], folder: str | os.PathLike[str], last: Collection[str] = ()
+            ) -> list[Path]:
+    """Move every entry of the complete folder ``tmp`` into ``folder`` (created if needed), replacing
+    the entries of the same name (a file by ``os.replace``, a folder whole), under the exclusive lock on
+    ``folder`` that :func:`swap_in_dir` takes for its subfolders; returns the moved paths.
+
+    For a folder that other writers fill at the same time (a run folder, beside its report folders): the
+    entries written elsewhere stay. The entries ``last`` are moved after all the others, so a record of
+    what was written (a cache stamp) never appears before what it records."""
+    tmp, folder = Path(tmp), Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    names = sorted(p.name for p in tmp.iterdir())
+    order = [n for n in names if n not in last] + [n for n in names if n in last]
+    moved = []
+    with _locked(folder):
+        for name in order:
+            src, dst = tmp / name, folder / name
+            if src.is_dir() and not src.is_symlink():
+                _swap_unlocked(src, dst)
+            else:
+                os.replace(src, dst)
+            moved.append(dst)
+    return moved

@@ -194,24 +194,34 @@ def run_env_record(run_dir: str | os.PathLike[str]) -> dict[str, Any] | None:
     return {"env_id": env_id, "config": config}
 
 
-def record_run_env(run_dir: str | os.PathLike[str], env: gym.Env, env_id: str | None = None) -> Path:
+def record_run_env(run_dir: str | os.PathLike[str], env: gym.Env, env_id: str | None = None,
+                   into: str | os.PathLike[str] | None = None) -> Path:
     """Write ``run_dir/env_config.json`` for ``env`` (``safe_nav_envs.save_env_config``, atomically); when
     the folder already records an env, check it instead: ``ValueError`` if the env id or any
     configuration field differs (a run folder holds the files of one env configuration only). An old
     folder without the record but with a data.npz or model.pt is checked against what those files
-    record (the default configuration when they record none) before the record is written."""
+    record (the default configuration when they record none) before the record is written.
+
+    ``into``: check ``run_dir`` the same way but put the record into this folder instead (the fresh
+    folder a stage writes before it is moved into ``run_dir``): the existing record copied byte for byte,
+    or a new one; returns the path written."""
+    import shutil
+
     from safe_nav_core.io import atomic_write
     from safe_nav_envs.config import check_env_config, save_env_config
 
     run = Path(run_dir)
     path = run / RUN_ENV_CONFIG
+    target = path if into is None else Path(into) / RUN_ENV_CONFIG
     env_id = env_id or spec_of(env).env_id
     recorded = run_env_record(run)
     if recorded is not None:
         if recorded["env_id"] != env_id:
             raise ValueError(f"run folder {run} holds a run of {recorded['env_id']!r}, not {env_id!r}")
         check_env_config(recorded, env, what=f"run folder {run} ({path.name})")
-        return path
+        if into is not None:
+            atomic_write(target, lambda tmp: shutil.copyfile(path, tmp))
+        return target
     config = config_of(env)
     for name, (file_env, file_hash) in _files_env(run).items():
         if file_env != env_id:
@@ -219,7 +229,7 @@ def record_run_env(run_dir: str | os.PathLike[str], env: gym.Env, env_id: str | 
         check_config_hash(
             file_hash or config_fingerprint(file_env), config_fingerprint(env_id, config), f"{run / name}"
         )
-    return atomic_write(path, lambda tmp: save_env_config(tmp, env_id, config))
+    return atomic_write(target, lambda tmp: save_env_config(tmp, env_id, config))
 
 
 def _files_env(run: Path) -> dict[str, tuple[str, str | None]]:

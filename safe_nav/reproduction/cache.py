@@ -13,10 +13,17 @@ So changing a setting, an upstream output or a source file redoes exactly the st
 an edit to ``verifier/`` reruns verification and ground truth, an edit to ``training/`` the training
 stages and everything after them. A stage never reads the key of another stage, so executors (local or
 Ray) can run independent stages in any order and on any machine that sees the folder.
+
+A stage never writes its folder in place: it writes into a fresh sibling folder, its outputs are checked
+there and its stamp is written there last, and only then is the result put in place
+(:mod:`safe_nav_core.io`), the way its folder is shared (:data:`FolderMode`). A stage that fails or is
+interrupted leaves its folder as it was (or no folder), never a half-written one or a mix of two runs,
+and a stamp always describes the outputs beside it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import importlib.metadata
@@ -24,15 +31,16 @@ import importlib.util
 import inspect
 import json
 import os
+import shutil
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
-from safe_nav_core.io import atomic_write_text
+from safe_nav_core.io import atomic_write_text, folder_swap, move_in, new_dir
 
 STAMP_VERSION = 3
 
@@ -41,6 +49,21 @@ LIBRARIES = ("numpy", "torch", "stable_baselines3", "gymnasium", "pymunk", "numb
 
 TRAINING_PACKAGES = ("safe_nav_core", "safe_nav_envs", "training")
 VERIFIER_PACKAGES = (*TRAINING_PACKAGES, "verifier")
+
+FolderMode = Literal["own", "shared", "run", "direct"]
+"""How a stage puts what it wrote in place; each way leaves the folder as it was when the stage fails.
+
+- ``"own"``: the folder is the stage's alone (a safe set, the figures, a sweep point): written whole from
+  empty in a fresh sibling, swapped in (files of an older plan do not survive).
+- ``"shared"``: stages fill the folder one after the other, never side by side (a controller's
+  verification, then its ground truth): the fresh sibling starts with the other stages' files (hard
+  links) and is swapped in whole.
+- ``"run"``: a run folder that other stages fill at the same time, beside its report folders: the
+  outputs are written in a fresh sibling and moved in once complete, the stamp last
+  (:func:`safe_nav_core.io.move_in`).
+- ``"direct"``: a stage whose one output is a single file, written atomically straight into the folder
+  (a closed-loop bound file, which names the model by its path relative to the file).
+"""
 
 
 def file_hash(path: Path) -> str:
@@ -126,7 +149,11 @@ def code_version(packages: Sequence[str], *functions: Callable[..., Any]) -> dic
 
 @dataclass
 class Stage:
-    """One cached step: ``run()`` writes ``outputs`` (paths relative to ``folder``) from ``inputs``.
+    """One cached step: ``run(out)`` writes ``outputs`` (paths relative to ``out``) from ``inputs``.
+
+    ``out`` is the folder to write into: a fresh sibling of ``folder`` that replaces it (or whose files
+    are moved into it) once the outputs are all there, or ``folder`` itself for ``mode`` "direct"
+    (:data:`FolderMode`). Inputs are read from where they are (``inputs``, ``folder``).
 
     ``cpus``: the cores the stage keeps busy (a resource hint for executors that schedule stages side by
     side: a verification asks for its solver threads, training for one CPU).
@@ -137,8 +164,9 @@ class Stage:
     config: dict[str, Any]
     inputs: list[Path]
     outputs: list[str]
-    run: Callable[[], dict[str, Any] | None]
+    run: Callable[[Path], dict[str, Any] | None]
     cpus: int = 1
+    mode: FolderMode = "run"  # the default never removes a file that another stage wrote
     after: list[str] = field(default_factory=list)  # stages that must finish first (set by the plan)
 
     @property
@@ -175,34 +203,60 @@ class Stage:
                 return None
         return stamp
 
+    @contextlib.contextmanager
+    def writing(self) -> Iterator[Path]:
+        """The folder ``run`` writes into, put in place when the block ends without an exception and
+        removed otherwise (``folder`` then is as it was); see :data:`FolderMode`."""
+        if self.mode == "direct":
+            self.folder.mkdir(parents=True, exist_ok=True)
+            yield self.folder
+        elif self.mode == "run":
+            short = self.name.rsplit("/", 1)[-1]
+            scratch = new_dir(self.folder.parent, prefix=f".{self.folder.name}.{short}.")
+            try:
+                yield scratch
+                move_in(scratch, self.folder, last=[self.stamp_path.name])
+            finally:
+                shutil.rmtree(scratch, ignore_errors=True)
+        elif self.mode in ("own", "shared"):
+            carry: list[str] = []
+            if self.mode == "shared" and self.folder.is_dir():
+                mine = {self.stamp_path.name} | {Path(rel).parts[0] for rel in self.outputs}
+                carry = sorted(p.name for p in self.folder.iterdir() if p.name not in mine)
+            with folder_swap(self.folder, carry) as tmp:
+                yield tmp
+        else:
+            raise ValueError(f"stage {self.name}: unknown folder mode {self.mode!r}")
+
     def execute(self) -> tuple[dict[str, Any], bool]:
-        """Run unless cached; returns (stamp, cached)."""
+        """Run unless cached; returns (stamp, cached). The outputs are written whole and checked, and the
+        stamp beside them last, before anything is put in place (:meth:`writing`)."""
         stamp = self.cached_stamp()
         if stamp is not None:
             return stamp, True
         missing = [str(p) for p in self.inputs if not p.is_file()]
         if missing:
             raise RuntimeError(f"stage {self.name}: inputs missing {missing} (their stage did not run)")
-        self.folder.mkdir(parents=True, exist_ok=True)
-        t0 = time.perf_counter()
-        info = self.run() or {}
-        seconds = time.perf_counter() - t0
-        key, inputs = self.key()
-        missing = [rel for rel in self.outputs if not (self.folder / rel).is_file()]
-        if missing:
-            raise RuntimeError(f"stage {self.name} did not write {missing}")
-        stamp = {
-            "version": STAMP_VERSION,
-            "stage": self.name,
-            "key": key,
-            "config": self.config,
-            "inputs": inputs,
-            "outputs": {rel: file_hash(self.folder / rel) for rel in self.outputs},
-            "seconds": seconds,
-            "info": plain(info),
-            "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
-        }
-        write_json(self.stamp_path, stamp)
+        with self.writing() as out:
+            t0 = time.perf_counter()
+            info = self.run(out) or {}
+            seconds = time.perf_counter() - t0
+            key, inputs = self.key()
+            missing = [rel for rel in self.outputs if not (out / rel).is_file()]
+            if missing:
+                raise RuntimeError(f"stage {self.name} did not write {missing}")
+            stamp = {
+                "version": STAMP_VERSION,
+                "stage": self.name,
+                "key": key,
+                "config": self.config,
+                "inputs": inputs,
+                "outputs": {rel: file_hash(out / rel) for rel in self.outputs},
+                "seconds": seconds,
+                "info": plain(info),
+                "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            }
+            write_json(out / self.stamp_path.name, stamp)
         return stamp, False
 
 

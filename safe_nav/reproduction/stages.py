@@ -14,6 +14,12 @@ Layout (``--out``, default ``results/``)::
     results/<env>/figures/*.png
     results/tables/table1_validation_std.{md,csv}, controllers.{md,csv}, stage_times.{md,csv}
     results/summary.json
+
+Each stage writes into a fresh folder that is put in place only once its outputs are complete
+(:data:`~safe_nav.reproduction.cache.FolderMode`): the safe set, the figures and a sweep's report folders
+are written whole and swapped in; a controller's verification folder is swapped in whole with the files of
+its other stage kept; a model folder, which other stages fill beside it, gets a stage's files once they
+are all written.
 """
 
 from __future__ import annotations
@@ -70,22 +76,22 @@ def data_stage(plan: EnvPlan, n: int, folder: Path, seeds: Seeds) -> Stage:
         "code": code_version(TRAINING_PACKAGES, data_stage),
     }
 
-    def run() -> dict[str, Any]:
+    def run(out: Path) -> dict[str, Any]:
         from training.data import collect_random
         from training.envs import record_run_env
 
         env = plan.make_env()
         try:
-            record_run_env(folder, env, plan.env_id)
+            record_run_env(folder, env, plan.env_id, into=out)  # the folder's record checked, then kept
         finally:
             env.close()
         data = collect_random(plan.env_id, n, seed=seeds.data, episode_steps=plan.collect_episode_steps,
                               config=plan.env_config)
-        data.save(folder / "data.npz")
+        data.save(out / "data.npz")
         return {"counts": data.counts}
 
     return Stage(f"{plan.folder_name}/model_{n}/data", folder, config, [], ["env_config.json", "data.npz"],
-                 run)
+                 run, mode="run")
 
 
 def model_stage(plan: EnvPlan, n: int, folder: Path, seeds: Seeds) -> Stage:
@@ -94,16 +100,16 @@ def model_stage(plan: EnvPlan, n: int, folder: Path, seeds: Seeds) -> Stage:
     config = {"model": asdict(mcfg), "seed": seeds.model, "alpha": plan.alpha,
               "code": code_version(TRAINING_PACKAGES, model_stage)}
 
-    def run() -> dict[str, Any]:
+    def run(out: Path) -> dict[str, Any]:
         from training.data import TransitionData
         from training.mbrl import fit_and_save_model
 
         data = TransitionData.load(folder / "data.npz", env_id=plan.env_id, env_config=plan.env_config)
-        _, _, summary = fit_and_save_model(data, folder, mcfg, seeds.model, plan.alpha)
+        _, _, summary = fit_and_save_model(data, out, mcfg, seeds.model, plan.alpha)
         return {"val_std": summary["val_std"], "val_mse": summary["val_mse"]}
 
     return Stage(f"{plan.folder_name}/model_{n}/model", folder, config, [folder / "data.npz"],
-                 ["model.pt", "error_bound.json", MODEL_REPORT], run)
+                 ["model.pt", "error_bound.json", MODEL_REPORT], run, mode="run")
 
 
 def policy_stage(plan: EnvPlan, n: int, folder: Path, seeds: Seeds, progress: bool = False) -> Stage:
@@ -115,21 +121,24 @@ def policy_stage(plan: EnvPlan, n: int, folder: Path, seeds: Seeds, progress: bo
               "code": code_version(TRAINING_PACKAGES, policy_stage)}
     outputs = [checkpoint_name(k) for k in plan.episodes] + ["policy_report.json"]
 
-    def run() -> dict[str, Any]:
+    def run(out: Path) -> dict[str, Any]:
         from training.agent import train_policy
         from training.model import LearnedModel
 
         model = LearnedModel.load(folder / "model.pt", env_id=plan.env_id, env_config=plan.env_config)
-        _, report = train_policy(model, folder, pcfg, seed=seeds.policy, progress=progress)
+        _, report = train_policy(model, out, pcfg, seed=seeds.policy, progress=progress)
         if report.interrupted:
             raise KeyboardInterrupt
         summary = asdict(report)
-        write_json(folder / "policy_report.json", summary)
+        # the checkpoints where they will be once moved in, not in the fresh folder written now
+        summary["checkpoints"] = {k: str(folder / Path(v).name) for k, v in summary["checkpoints"].items()}
+        write_json(out / "policy_report.json", summary)
         keys = ("episodes", "timesteps", "mean_return_last100", "collisions_per_episode_last100",
                 "success_rate_last100")
         return {k: summary[k] for k in keys}
 
-    return Stage(f"{plan.folder_name}/model_{n}/policy", folder, config, [folder / "model.pt"], outputs, run)
+    return Stage(f"{plan.folder_name}/model_{n}/policy", folder, config, [folder / "model.pt"], outputs, run,
+                 mode="run")
 
 
 def controller_file(controller: str) -> str | None:
@@ -178,7 +187,7 @@ def calibrate_stage(plan: EnvPlan, n: int, controller: str, model_dir: Path, see
               "code": code_version(TRAINING_PACKAGES, calibrate_stage, controller_policy)}
     inputs = _controller_inputs(model_dir, controller, model_dir / "error_bound.json")
 
-    def run() -> dict[str, Any]:
+    def run(_out: Path) -> dict[str, Any]:  # "direct": one file, written atomically into model_dir
         from training.calibration import CalibrationConfig, calibrate_policy, save_result
 
         with load_run(model_dir, env_id=plan.env_id) as loaded:
@@ -194,7 +203,7 @@ def calibrate_stage(plan: EnvPlan, n: int, controller: str, model_dir: Path, see
         return {"summary": {k: v for k, v in result.summary().items() if k != "coverage"}}
 
     return Stage(f"{plan.folder_name}/model_{n}/calibrate_{controller}", model_dir, config, inputs, [out],
-                 run)
+                 run, mode="direct")
 
 
 def verify_stage(plan: EnvPlan, n: int, controller: str, folder: Path, variant: Variant | None = None,
@@ -208,18 +217,19 @@ def verify_stage(plan: EnvPlan, n: int, controller: str, folder: Path, variant: 
               "code": code_version(VERIFIER_PACKAGES, verify_stage, verify_policy, controller_policy)}
     inputs = _controller_inputs(model_dir, controller, bound_file)
 
-    def run() -> dict[str, Any]:
+    def run(out: Path) -> dict[str, Any]:
         with load_run(model_dir, env_id=plan.env_id) as loaded:
             policy = controller_policy(loaded, controller)
             bound = loaded.bound(kind, file=bound_file)
             report = verify_policy(loaded, policy, bound, grid=plan.grid, horizon=plan.horizon,
                                    scheme=plan.scheme, progress=progress)
-        report.save(folder / "verification.json")
+        report.save(out / "verification.json")
         return {"verdict": report.verdict, "hit_obstacles": report.hit_obstacles,
                 "safe_fraction": report.safe_fraction, "timings": report.timings}
 
     return Stage(f"{plan.folder_name}/model_{n}/verify_{controller}{plan.tag}{_suffix(variant)}", folder,
-                 config, inputs, ["verification.json", "verification.npz"], run, cpus=VERIFY_CPUS)
+                 config, inputs, ["verification.json", "verification.npz"], run, cpus=VERIFY_CPUS,
+                 mode="shared")
 
 
 def ground_truth_stage(plan: EnvPlan, n: int, controller: str, folder: Path, seeds: Seeds,
@@ -239,7 +249,7 @@ def ground_truth_stage(plan: EnvPlan, n: int, controller: str, folder: Path, see
     inputs = _controller_inputs(model_dir, controller, bound_file) + [folder / "verification.json",
                                                                       folder / "verification.npz"]
 
-    def run() -> dict[str, Any]:
+    def run(out: Path) -> dict[str, Any]:
         from safe_nav_core.io import atomic_write
         from verifier.verification import SafetyReport
 
@@ -251,13 +261,14 @@ def ground_truth_stage(plan: EnvPlan, n: int, controller: str, folder: Path, see
                                        seed=seeds.ground_truth,
                                        adversarial_sequences=plan.adversarial_sequences)
             claimed = report.is_safe_start(truth.starts, geometry=loaded.geometry)
-        atomic_write(folder / "ground_truth.npz", lambda tmp: np.savez_compressed(
+        atomic_write(out / "ground_truth.npz", lambda tmp: np.savez_compressed(
             tmp, starts=truth.starts, unsafe=truth.unsafe, claimed=claimed))
-        report.save(folder / "report.json")
+        report.save(out / "report.json")
         return {"ground_truth": report.ground_truth, "adversarial": report.adversarial}
 
     return Stage(f"{plan.folder_name}/model_{n}/ground_truth_{controller}{plan.tag}{_suffix(variant)}",
-                 folder, config, inputs, ["report.json", "report.npz", "ground_truth.npz"], run)
+                 folder, config, inputs, ["report.json", "report.npz", "ground_truth.npz"], run,
+                 mode="shared")
 
 
 def safe_set_stage(plan: EnvPlan, n: int, model_dir: Path) -> Stage:
@@ -269,7 +280,7 @@ def safe_set_stage(plan: EnvPlan, n: int, model_dir: Path) -> Stage:
               "code": code_version(VERIFIER_PACKAGES, safe_set_stage)}
     inputs = [model_dir / "env_config.json", model_dir / "model.pt", model_dir / "error_bound.json"]
 
-    def run() -> dict[str, Any]:
+    def run(out: Path) -> dict[str, Any]:
         from verifier.maximal_safe_set import action_lattice, safe_set
 
         with load_run(model_dir, env_id=plan.env_id) as loaded:
@@ -278,11 +289,11 @@ def safe_set_stage(plan: EnvPlan, n: int, model_dir: Path) -> Stage:
             actions = None if lattice is None else action_lattice(loaded.env, *lattice)
             report = safe_set(loaded.env, loaded.model, bound, actions=actions, grid=plan.safe_set_grid,
                               horizon=plan.horizon, scheme=plan.scheme)
-        report.save(folder / "safe_set.json")
+        report.save(out / "safe_set.json")
         return {"s0_fraction": report.s0_fraction, "actions": len(report.actions), "timings": report.timings}
 
     return Stage(f"{plan.folder_name}/model_{n}/safe_set", folder, config, inputs,
-                 ["safe_set.json", "safe_set.npz"], run, cpus=VERIFY_CPUS)
+                 ["safe_set.json", "safe_set.npz"], run, cpus=VERIFY_CPUS, mode="own")
 
 
 def _suffix(variant: Variant | None) -> str:
@@ -304,10 +315,11 @@ def figures_stage(plan: EnvPlan, env_dir: Path) -> Stage:
     config = {"env_id": plan.env_id, "samples": plan.samples, "episodes": plan.episodes,
               "code": figures_code(writer)}
 
-    def run() -> dict[str, Any]:
-        return {"figures": writer(plan, env_dir, folder)}
+    def run(out: Path) -> dict[str, Any]:
+        return {"figures": writer(plan, env_dir, out)}
 
-    return Stage(f"{plan.folder_name}/figures{plan.tag}", folder, config, inputs, figure_names(plan), run)
+    return Stage(f"{plan.folder_name}/figures{plan.tag}", folder, config, inputs, figure_names(plan), run,
+                 mode="own")
 
 
 def controller_folder(out: Path, plan: EnvPlan, n: int, controller: str, variant: Variant | None = None
@@ -384,14 +396,15 @@ def run_verify_stage(run_dir: Path, policy: str, bound_kind: str, grid: int | No
     if (run_dir / "env_config.json").is_file():
         inputs.append(run_dir / "env_config.json")
 
-    def run() -> dict[str, Any]:
+    def run(out: Path) -> dict[str, Any]:
         with load_run(run_dir) as loaded:
             pol = loaded.policy(policy)
             bound = loaded.bound(bound_kind, policy, calibration)
             report = verify_policy(loaded, pol, bound, grid=grid, scheme=scheme, seed=seed)
             if gt_starts > 0:
                 check_ground_truth(loaded, report, pol, bound, starts=gt_starts, seed=seed)
-        report.save(folder / "report.json")
+        report.save(out / "report.json")
         return {"verdict": report.verdict, "safe_fraction": report.safe_fraction}
 
-    return Stage(name, folder, config, inputs, ["report.json", "report.npz"], run, cpus=VERIFY_CPUS)
+    return Stage(name, folder, config, inputs, ["report.json", "report.npz"], run, cpus=VERIFY_CPUS,
+                 mode="own")

@@ -25,7 +25,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from safe_nav_core.io import atomic_write_text
+from safe_nav_core.io import atomic_write_text, folder_swap
 
 CONTROLLER_COLUMNS = (
     ("env", "env"),
@@ -294,9 +294,10 @@ def write_tables(
     models: dict[str, dict[int, dict[str, Any]]],
     stages: Sequence[Any] = (),
 ) -> list[Path]:
-    """Write table1_validation_std, controllers (and stage_times if given) as .md and .csv."""
+    """Write table1_validation_std, controllers (and stage_times if given) as .md and .csv into
+    ``out_dir``, which is written whole in a fresh folder and swapped in (``folder_swap``): tables of
+    one run, never a mix with an older run's; returns their paths in ``out_dir``."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     main = [c for c in controllers if getattr(c, "variant", "") == ""]
     rows = [controller_row(c) for c in main]
     t1_cols, t1_rows = table1_rows(models)
@@ -314,8 +315,9 @@ def write_tables(
         ]
         tables.append(("stage_times", list(STAGE_COLUMNS), stage_rows))
     paths = []
-    for name, cols, trows in tables:
-        paths += write_table(out / name, trows, cols)
+    with folder_swap(out) as tmp:
+        for name, cols, trows in tables:
+            paths += [out / p.name for p in write_table(tmp / name, trows, cols)]
     return paths
 
 
