@@ -98,6 +98,176 @@ def test_concurrent_swaps_of_one_folder_never_fail(tmp_path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["report"]
 
 
+def test_a_folder_filled_in_steps_keeps_the_other_files_and_a_failing_step_changes_nothing(tmp_path) -> None:
+    from safe_nav_core.io import folder_swap, move_in
+
+    out = tmp_path / "verify"
+    with folder_swap(out) as tmp:
+        (tmp / "first.txt").write_text("first step")
+        (tmp / "mine.txt").write_text("old")
+    before = digests(out)
+    with pytest.raises(RuntimeError), folder_swap(out, carry=["first.txt"]) as tmp:
+        (tmp / "mine.txt").write_text("half")
+        raise RuntimeError("interrupted")
+    assert digests(out) == before and sorted(p.name for p in tmp_path.iterdir()) == ["verify"]
+    with folder_swap(out, carry=["first.txt"]) as tmp:
+        (tmp / "mine.txt").write_text("new")
+    assert (out / "first.txt").read_text() == "first step" and (out / "mine.txt").read_text() == "new"
+
+    run = tmp_path / "run"  # a folder filled beside other writers: only the moved entries change
+    (run / "report").mkdir(parents=True)
+    (run / "report" / "r.json").write_text("another stage's")
+    (run / "a.txt").write_text("old a")
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    for name in ("a.txt", "b.txt", ".stamp.json"):
+        (scratch / name).write_text(f"new {name}")
+    moved = move_in(scratch, run, last=[".stamp.json"])
+    assert [p.name for p in moved] == ["a.txt", "b.txt", ".stamp.json"]  # the record after what it records
+    assert (run / "a.txt").read_text() == "new a.txt" and (run / "report" / "r.json").is_file()
+    assert list(scratch.iterdir()) == []
+
+
+def _tiny_plan() -> tuple:
+    """The quick land plan cut to about ten seconds: one small model, one checkpoint after one episode, a
+    closed-loop variant (so a calibrate stage), a 25^2 grid, the safe set and the figures."""
+    from dataclasses import replace
+
+    from safe_nav.reproduction import LAND, ReproduceConfig
+    from safe_nav.reproduction.plan import Variant
+
+    config = ReproduceConfig.create([LAND], quick=True, progress=False)
+    plan = replace(config.plans[0], samples=(200,), episodes=(1,), grid=25, gt_starts=40, model_epochs=5,
+                   model_ensemble=2, baselines=(), variants=(Variant("local", "closed_loop"),),
+                   calibration_episodes=30, safe_set_grid=25, adversarial_sequences=2,
+                   policy_learning_starts=50)
+    return config, plan
+
+
+@pytest.fixture(scope="module")
+def tiny_reproduce(tmp_path_factory) -> tuple:
+    """A tiny reproduce plan, run once: ``(config, out)``."""
+    from dataclasses import replace
+
+    import torch
+
+    from safe_nav.reproduction import reproduce
+
+    torch.set_num_threads(1)
+    config, plan = _tiny_plan()
+    config = replace(config, out=tmp_path_factory.mktemp("tiny_reproduce"), plans=(plan,))
+    assert not reproduce(config).all_cached
+    return config, Path(config.out)
+
+
+def _leftovers(out: Path) -> list[str]:
+    """Hidden entries under ``out`` that are not stamps: the fresh folders of an unfinished write."""
+    return sorted(str(p.relative_to(out)) for p in out.rglob(".*") if not p.name.endswith(".stamp.json"))
+
+
+def _failing(stages: list, suffix: str, error: BaseException) -> list:
+    """``stages`` with the one whose name ends with ``suffix`` made to rerun (a changed config, as after a
+    changed setting or source), write all its outputs and a stray file, then raise ``error`` (a crash, or
+    an interrupt, after a part of its work)."""
+    for stage in stages:
+        if stage.name.endswith(suffix):
+            run = stage.run
+
+            def broken(out: Path, run=run) -> dict:
+                run(out)
+                (out / "half_written.tmp").write_text("partial")
+                raise error
+
+            stage.run, stage.config = broken, {**stage.config, "changed": True}
+    return stages
+
+
+@pytest.mark.parametrize("stage, error", [
+    ("/data", KeyboardInterrupt()),  # the model folder, which other stages fill beside it
+    ("/model", RuntimeError("crash")),
+    ("/policy", KeyboardInterrupt()),
+    ("/verify_ep1", RuntimeError("crash")),  # a folder of two stages, one after the other
+    ("/ground_truth_ep1_local_closedloop", KeyboardInterrupt()),
+    ("/safe_set", RuntimeError("crash")),  # folders of their own
+    ("/figures", KeyboardInterrupt()),
+])
+def test_a_failing_reproduce_stage_leaves_every_folder_as_it_was(tiny_reproduce, monkeypatch, stage,
+                                                                 error) -> None:
+    from safe_nav.reproduction import pipeline, reproduce
+
+    config, out = tiny_reproduce
+    before = digests(out)
+    build = pipeline.build_stages
+    monkeypatch.setattr(pipeline, "build_stages", lambda c: _failing(build(c), stage, error))
+    with pytest.raises(type(error)):
+        reproduce(config)
+    assert digests(out) == before  # the old outputs and stamps, byte for byte
+    assert _leftovers(out) == []
+    monkeypatch.setattr(pipeline, "build_stages", build)
+    assert reproduce(config).all_cached  # the old folders are still whole: nothing to redo
+
+
+def test_a_failing_tables_write_leaves_the_old_tables(tiny_reproduce, monkeypatch) -> None:
+    from safe_nav.reproduction import reproduce, tables
+
+    config, out = tiny_reproduce
+    before = digests(out / "tables")
+    write = tables.write_table
+    calls = []
+
+    def second_fails(stem, rows, columns):
+        calls.append(stem)
+        if len(calls) == 2:
+            raise OSError(28, "No space left on device")
+        return write(stem, rows, columns)
+
+    monkeypatch.setattr(tables, "write_table", second_fails)
+    with pytest.raises(OSError):
+        reproduce(config)
+    assert digests(out / "tables") == before and _leftovers(out) == []
+
+
+def test_a_rerun_stage_replaces_only_what_it_owns(tiny_reproduce) -> None:
+    from safe_nav.reproduction import LAND, reproduce
+
+    config, out = tiny_reproduce
+    figures, verify = out / LAND / "figures", out / LAND / "model_200" / "verify_ep1"
+    (figures / "frt_grid.png").unlink()  # the figures stage reruns: its folder is written whole
+    (figures / "stale.png").write_bytes(b"of an older plan")
+    (verify / "ground_truth.npz").unlink()  # the ground truth reruns: the verification's files stay
+    kept = {k: v for k, v in digests(verify).items() if "verif" in k}  # the verify stage's files
+    redo = {s.name for s in reproduce(config).stages if not s.cached}
+    assert redo == {f"{LAND}/figures", f"{LAND}/model_200/ground_truth_ep1"}
+    assert not (figures / "stale.png").exists() and (figures / "frt_grid.png").is_file()
+    assert len(kept) == 3 and {k: v for k, v in digests(verify).items() if k in kept} == kept
+    assert _leftovers(out) == []
+
+
+def test_a_failing_sweep_point_leaves_its_folder_and_the_summary(tiny_reproduce, tmp_path, monkeypatch
+                                                                 ) -> None:
+    from dataclasses import replace
+
+    import safe_nav.sweep as sweep
+    from safe_nav.reproduction import LAND
+
+    _, out = tiny_reproduce
+    run = out / LAND / "model_200"
+    config = sweep.SweepConfig(out=tmp_path / "sweep", runs=(run,), episodes=(1,), grids=(25,), gt_starts=20)
+    sweep.run_sweep(config)
+    point = tmp_path / "sweep" / "runs" / "00-model_200" / "policy_ep1_grid25"
+    assert (point / "report.json").is_file()
+    before, run_before = digests(tmp_path / "sweep"), digests(run)
+
+    make = sweep.run_verify_stage
+    monkeypatch.setattr(sweep, "run_verify_stage",
+                        lambda *a, **k: _failing([make(*a, **k)], "", RuntimeError("crash"))[0])
+    with pytest.raises(RuntimeError, match="crash"):
+        sweep.run_sweep(replace(config, gt_starts=30))
+    assert digests(tmp_path / "sweep") == before and _leftovers(tmp_path / "sweep") == []
+    assert digests(run) == run_before  # a sweep only reads the run folder
+
+
+
 # ------------------------------------------------------------------------------ report consistency
 class _Kinematic:
     """Delta s = dt * v * (cos psi, sin psi): the nominal land kinematics."""
