@@ -205,8 +205,9 @@ class Stage:
 
     @contextlib.contextmanager
     def writing(self) -> Iterator[Path]:
-        """The folder ``run`` writes into, put in place when the block ends without an exception and
-        removed otherwise (``folder`` then is as it was); see :data:`FolderMode`."""
+        """The folder ``run`` writes into: a fresh one, put in place when the block ends without an
+        exception and removed otherwise (``folder`` then is as it was), or for "direct" ``folder`` itself
+        (its one output written atomically); see :data:`FolderMode`."""
         if self.mode == "direct":
             self.folder.mkdir(parents=True, exist_ok=True)
             yield self.folder
