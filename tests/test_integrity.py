@@ -506,6 +506,17 @@ def test_a_policy_zip_bomb_is_refused_before_it_inflates(sac_zip, tmp_path) -> N
 
 
 @pytest.mark.filterwarnings("ignore")
+def test_a_policy_zip_bomb_is_refused_on_the_trusted_path_too(sac_zip, tmp_path) -> None:
+    # 2000 MiB of zeros: more than the 1.55 GiB that the largest accepted net, its optimiser and data need
+    bomb = _write_zip(tmp_path / "bomb.zip", _members(sac_zip, {"policy.pth": (b"", 2000)}))
+    warm = f"training.policy.load_policy({str(sac_zip)!r}, 'SafeLandNav-v0', trusted=True)"
+    call = f"    training.policy.load_policy({str(bomb)!r}, 'SafeLandNav-v0', trusted=True)"
+    got = _capped(call, setup=warm)
+    assert "the SB3 model zip would inflate to 2.0 GiB" in got["error"], got
+    assert "even with trusted=True" in got["error"] and str(bomb) in got["error"] and got["seconds"] < 10
+
+
+@pytest.mark.filterwarnings("ignore")
 def test_policy_weights_larger_than_the_net_are_refused_unread(sac_zip, tmp_path) -> None:
     import io
     import zipfile

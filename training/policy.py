@@ -59,6 +59,9 @@ TRUST_HINT = (
 )
 MAX_DATA_BYTES = 64 * 2**20  # the JSON "data" of an SB3 zip is a few kB
 MAX_POLICY_PARAMETERS = 100_000_000  # a net_arch larger than this is not a controller but a memory bomb
+# trusted loads (SB3's own loader reads every member): float32 weights of the largest net, its optimiser's
+# two moments and a copy (target networks), and the data; a zip that inflates beyond it is refused unread
+MAX_TRUSTED_ZIP_BYTES = 4 * 4 * MAX_POLICY_PARAMETERS + MAX_DATA_BYTES
 
 
 class PolicyLoadRefused(ValueError):
@@ -640,10 +643,26 @@ def _load_safe(path: Path, env_id: str | None, env_config: Any = None,
                           obs_normalization=obs_norm, action_rescale=rescaled)
 
 
+def _check_inflated_size(path: Path) -> None:
+    """Refuse, before SB3's loader inflates anything, a zip whose members would together inflate to more
+    than ``MAX_TRUSTED_ZIP_BYTES`` (sizes from the central directory, which ``zipfile`` never reads past).
+    Trusting a file's code is not trusting it to fit in memory."""
+    from safe_nav_core.limits import open_zip
+
+    with open_zip(path, "SB3 model zip") as zf:
+        total = sum(info.file_size for info in zf.infolist())
+    if total > MAX_TRUSTED_ZIP_BYTES:
+        raise ValueError(f"{path}: the SB3 model zip would inflate to {total / 2**30:.1f} GiB, more than the "
+                         f"{MAX_TRUSTED_ZIP_BYTES / 2**30:.1f} GiB that the weights of a net of "
+                         f"{MAX_POLICY_PARAMETERS:,} parameters, their optimiser and the data need: refused "
+                         "before decompressing it, even with trusted=True")
+
+
 def _load_trusted(path: Path, env_id: str | None, env_config: Any = None,
                   obs_norm: ObsNormalization | None = None,
                   rescale: tuple[Any, Any] | None = None) -> SB3StatePolicy:
     cls = detect_algorithm(path, trusted=True)
+    _check_inflated_size(path)
     try:
         model = cls.load(path, device="cpu")
     except Exception as err:
