@@ -153,3 +153,37 @@ def test_an_edit_while_a_process_runs_never_leaves_stale_machine_code(tmp_path):
     assert edited != old
     shutil.rmtree(tmp_path / "numba_cache")
     assert _solve(tmp_path) == edited  # what the edited code computes without any cache
+
+
+_PER_NODE = """
+import sys
+import numpy as np
+from verifier.grid import Grid
+from verifier.solver import brt
+import verifier._numba_kernels as k
+assert k.__file__.startswith(sys.argv[1]), k.__file__
+g = Grid.from_bounds((-2.0, -2.0), (2.0, 2.0), (41, 41))
+x, y = g.points[..., 0], g.points[..., 1]
+field = np.stack([-y + 0.3, x], -1)
+node = np.stack([0.02 + 0.03 * np.abs(x), 0.01 + 0.02 * np.abs(y)], -1)  # a local bound: per-node box
+res = brt(g, field, np.hypot(x - 0.5, y) - 0.6, 0.6, disturbance=node, scheme=sys.argv[2], dtype="float32",
+          threads=1)
+print(res.values.tobytes().hex())
+"""
+
+
+def test_a_cached_kernel_gives_bitwise_the_values_of_a_freshly_compiled_one(tmp_path):
+    """Issue 20: a freshly compiled kernel and the same kernel loaded from the on-disk cache give the same
+    values to the bit (the previous kernels differed by about 1e-7 for a float32 per-node box), for the
+    local bound's variant in the fused (WENO5) and per-axis-fused (first order) column loops."""
+    _copy_package(tmp_path)
+    env = dict(os.environ, PYTHONPATH=str(tmp_path), NUMBA_CACHE_DIR=str(tmp_path / "numba_cache"))
+    for scheme in ("weno5", "first"):
+        got = []
+        for _ in range(2):  # the first compiles and writes the cache, the second loads it
+            out = subprocess.run([sys.executable, "-c", _PER_NODE, str(tmp_path), scheme],
+                                 capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600)
+            assert out.returncode == 0, out.stderr[-3000:]
+            got.append(out.stdout.strip().splitlines()[-1])
+        assert any((tmp_path / "numba_cache").rglob("*.nbc")), "nothing was cached"
+        assert got[0] == got[1], scheme
