@@ -55,13 +55,14 @@ def test_calibrated_bound_is_made_from_closed_loop_episodes(tmp_path, ensemble: 
             resolve_bound(run, path, "calibrated", "validation")
 
 
-def _report(verdict: str, step_coverage: float | None, gt: bool = True):
+def _report(verdict: str, step_coverage: float | None, gt: bool = True, route: str | None = None):
     cov = None if step_coverage is None else {"step_coverage": step_coverage, "episode_coverage": 0.5,
                                               "episodes": 60}
     truth = {"starts": 2000, "coverage": cov} if gt and cov else None
     bound = {"source": "closed-loop", "coverage": None if gt else cov}
-    return SimpleNamespace(verdict=verdict, bound_kind="local", bound=bound, ground_truth=truth, routes={},
-                           route=None)
+    routes = {} if route is None else {route: {"clearance": 0.117, "band": 0.0812}}
+    return SimpleNamespace(verdict=verdict, bound_kind="local", bound=bound, ground_truth=truth,
+                           routes=routes, route=route)
 
 
 def test_summary_names_the_bound_and_a_safe_verdict_says_when_it_does_not_cover() -> None:
@@ -74,3 +75,11 @@ def test_summary_names_the_bound_and_a_safe_verdict_says_when_it_does_not_cover(
     # without a ground truth: the calibration's held-out episodes
     assert "(60 held-out calibration episodes)" in bound_rows(_report("safe", 0.97, gt=False))[1][1]
     assert "not measured" in bound_rows(_report("safe", None))[0][1]
+    # a verdict proved by a route keeps the caveat after the route
+    v = bound_rows(_report("safe", 0.716, route="brt"))[0][1]
+    assert v == ("safe by the BRT route (clearance 0.1170 m > band 0.0812 m) (but the bound covers only "
+                 "0.716 of held-out steps, below 0.95: safe for the learnt model, not shown for the true "
+                 "system)")
+    assert bound_rows(_report("safe", 0.972, route="brt"))[0][1] == (
+        "safe by the BRT route (clearance 0.1170 m > band 0.0812 m)")
+    assert "not measured" in bound_rows(_report("safe", None, route="frt"))[0][1]

@@ -149,12 +149,12 @@ def bound_rows(report: SafetyReport) -> list[tuple[str, str]]:
     verdict = report.verdict + _route(report)
     if cov is None:
         line = f"{report.bound_kind} ({source}); held-out coverage not measured"
-        if verdict == "safe":
+        if report.verdict == "safe":
             verdict += " (under a bound whose coverage of the true errors was not measured)"
     else:
         line = (f"{report.bound_kind} ({source}); held-out coverage: steps {cov['step_coverage']:.3f}, "
                 f"episodes {cov['episode_coverage']:.3f} ({where})")
-        if verdict == "safe" and cov["step_coverage"] < BOUND_COVERAGE_TARGET:
+        if report.verdict == "safe" and cov["step_coverage"] < BOUND_COVERAGE_TARGET:
             verdict += (f" (but the bound covers only {cov['step_coverage']:.3f} of held-out steps, below "
                         f"{BOUND_COVERAGE_TARGET}: safe for the learnt model, not shown for the true system)")
     return [("verdict (augmented learnt model)", verdict), ("bound", line)]
