@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from safe_nav_core.io import folder_swap
+from safe_nav_core.io import file_sha256, folder_swap
 from safe_nav_core.limits import regular_file
 
 if TYPE_CHECKING:
@@ -135,8 +135,6 @@ class Run:
         policy_path = self.policy_path(policy)
         path = self.path / bound_file_for(policy_path)
         if policy_path.resolve().parent != self.path.resolve():  # a file from elsewhere: its own bound file
-            from training.calibration import file_sha256
-
             path = path.with_name(f"{path.stem}_{file_sha256(policy_path)[:8]}.json")
         if not is_calibrated_for(path, policy_path):
             import logging

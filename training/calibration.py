@@ -24,7 +24,6 @@ Everything is a function of arrays and a ``numpy.random.Generator``; nothing glo
 
 from __future__ import annotations
 
-import hashlib
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -33,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from safe_nav_core.io import file_sha256
 from training import error_bound as eb
 from training.envs import wrap_deltas
 
@@ -277,15 +277,6 @@ def calibrate_policy(
 
 # -------------------------------------------------------------------- files
 bound_file_for = eb.policy_bound_name  # error_bound_<policy stem>.json
-
-
-def file_sha256(path: str | os.PathLike[str]) -> str:
-    """SHA-256 (hex) of a file's bytes: binds a closed-loop bound file to the policy file it was made for."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def is_calibrated_for(bound_path: str | os.PathLike[str], policy_path: str | os.PathLike[str]) -> bool:

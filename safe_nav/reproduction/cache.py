@@ -40,7 +40,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from safe_nav_core.io import atomic_write_text, folder_swap, move_in, new_dir
+from safe_nav_core.io import atomic_write_text, file_sha256, folder_swap, move_in, new_dir
 
 STAMP_VERSION = 3
 
@@ -64,14 +64,6 @@ FolderMode = Literal["own", "shared", "run", "direct"]
 - ``"direct"``: a stage whose one output is a single file, written atomically straight into the folder
   (a closed-loop bound file, which names the model by its path relative to the file).
 """
-
-
-def file_hash(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _json_default(obj: Any) -> Any:
@@ -181,7 +173,7 @@ class Stage:
         """The cache key and the input hashes, each input named relative to the stage's folder: the same
         stage has the same key however its output folder is spelled (``results``, ``./results``, an
         absolute path) and wherever the folder is moved."""
-        inputs = {os.path.relpath(p, self.folder): file_hash(p) for p in self.inputs}
+        inputs = {os.path.relpath(p, self.folder): file_sha256(p) for p in self.inputs}
         digest = hashlib.sha256(canonical({"config": self.config, "inputs": inputs}).encode()).hexdigest()
         return digest, inputs
 
@@ -199,7 +191,7 @@ class Stage:
             return None
         for rel, digest in stamp.get("outputs", {}).items():
             p = self.folder / rel
-            if not p.is_file() or file_hash(p) != digest:
+            if not p.is_file() or file_sha256(p) != digest:
                 return None
         return stamp
 
@@ -252,7 +244,7 @@ class Stage:
                 "key": key,
                 "config": self.config,
                 "inputs": inputs,
-                "outputs": {rel: file_hash(out / rel) for rel in self.outputs},
+                "outputs": {rel: file_sha256(out / rel) for rel in self.outputs},
                 "seconds": seconds,
                 "info": plain(info),
                 "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
