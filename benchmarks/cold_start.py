@@ -84,6 +84,7 @@ from numba.core.dispatcher import Dispatcher
 
 # the kernel dispatchers: module-level ones and the per-variant time loops with their stage kernels
 found = [obj for obj in vars(kern).values() if isinstance(obj, Dispatcher)]
+found += list(getattr(kern, "_ROWS", {}).values())  # the rows kernels the time loops share
 for run in getattr(kern, "_KERNELS", {}).values():
     found.append(run)
     cells = [c.cell_contents for c in run.py_func.__closure__ or ()]

@@ -99,28 +99,35 @@ class _Count(event.Listener):
 event.register("numba:compile", _Count())
 g = Grid.from_bounds((-2.0, -2.0), (2.0, 2.0), (21, 21))
 brt(g, np.ones((21, 21, 2)), np.abs(g.points[..., 0]) - 0.5, 0.5, scheme="first", dtype="float32", threads=1)
+serial = list(compiled)
+brt(g, np.ones((21, 21, 2)), np.abs(g.points[..., 0]) - 0.5, 0.5, scheme="first", dtype="float32", threads=2)
 runs = {}
 for key, run in k._KERNELS.items():
     stages = [c.cell_contents for c in run.py_func.__closure__ if isinstance(c.cell_contents, Dispatcher)]
     runs[str(key)] = [len(run.overloads)] + [len(s.overloads) for s in stages]
-print(json.dumps({"runs": runs, "compiled": compiled}))
+rows = {str(key): len(fn.overloads) for key, fn in k._ROWS.items()}
+print(json.dumps({"runs": runs, "rows": rows, "serial": serial, "compiled": compiled}))
 """
 
 
 def test_a_solve_compiles_only_the_kernel_it_uses(tmp_path):
-    """Issue 13: a serial float32 first-order 2-D solve compiles one time loop, with its serial stage inlined
-    (issue 21), for float32 only (no parallel stage, no other scheme, variant, dimension or dtype, no helper
-    compiled on its own)."""
+    """Issue 13: a serial float32 first-order 2-D solve compiles one time loop, with its serial stage inlined,
+    and the rows kernel it calls, for float32 only (no parallel stage, no other scheme, variant, dimension
+    or dtype, no helper compiled on its own). A parallel solve of the same problem then compiles only its
+    own time loop: the rows kernel is shared (issue 21, the cold start)."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba_cache"))
     out = subprocess.run([sys.executable, "-c", _ONLY_WHAT_IS_USED], capture_output=True, text=True, env=env,
                          timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
-    # key (scheme, variant, dimension, parallel): the time loop compiled once, its (inlined) stage never
-    assert res["runs"] == {"(0, 0, 2, False)": [1, 0]}
-    kernels = [name for name in res["compiled"] if "_make_" in name]
-    assert kernels == ["_make_run.<locals>._run"], res["compiled"]
-    assert len(res["compiled"]) <= 8, res["compiled"]  # the kernel and a few numba-internal helpers
+    kernels = [name for name in res["serial"] if "_make_" in name]
+    assert kernels == ["_make_run.<locals>._run", "_make_fused_rows.<locals>.rows"], res["serial"]
+    assert len(res["serial"]) <= 8, res["serial"]  # the kernels and a few numba-internal helpers
+    # key (scheme, variant, dimension, parallel): each time loop compiled once, its (inlined) stage never
+    assert res["runs"] == {"(0, 0, 2, False)": [1, 0], "(0, 0, 2, True)": [1, 0]}
+    assert res["rows"] == {"(0, 0, 2)": 1}
+    later = [name for name in res["compiled"][len(res["serial"]):] if "_make_" in name]
+    assert later == ["_make_run.<locals>._run"], res["compiled"]
 
 
 _EDIT_WHILE_RUNNING = """

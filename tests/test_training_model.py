@@ -1,5 +1,7 @@
 """The learnt dynamics model: fit to a known system, bounded output, determinism, files and errors."""
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -138,6 +140,33 @@ def test_ensemble_predicts_the_mean_and_a_positive_sigma(ensemble):
     # the members disagree more far from the data than on it
     far = s + np.array([30.0, 30.0])
     assert np.median(model.sigma(far, a)) > 3 * np.median(sigma)
+
+
+def test_the_mean_and_sigma_of_one_batch_take_one_members_pass(ensemble):
+    """A rollout step asks for the mean (the step) and σ (a local bound) at the same batch: the second
+    answer comes from the first pass, equal to a fresh one; other inputs or changed weights pass again."""
+    model, _ = ensemble
+    model = LearnedModel(copy.deepcopy(model.members), model.env_id, model.dt, sigma_floor=model.sigma_floor)
+    rng = np.random.default_rng(5)
+    s = rng.uniform([-1.5, -1.5], [7.5, 6.5], size=(40, 2))
+    a = np.column_stack([np.full(40, 0.7), np.linspace(-3, 3, 40)])
+    passes = []
+    real_pass = model._members_pass
+    model._members_pass = lambda s32, a32: passes.append(len(s32)) or real_pass(s32, a32)
+    mean = model.predict(s, a)
+    sigma = model.sigma(s, a)
+    assert passes == [40]
+    fresh = real_pass(s.astype(np.float32), a.astype(np.float32))
+    np.testing.assert_array_equal(mean, fresh.mean(axis=0))
+    np.testing.assert_array_equal(sigma, np.sqrt(fresh.std(axis=0) ** 2 + model.sigma_floor**2))
+    model.predict(s[:39], a[:39])
+    model.predict(s, a + 1e-3)
+    assert passes == [40, 39, 40]
+    before = model.predict(s, a)
+    with torch.no_grad():
+        model.members[0].net[0].bias.add_(1.0)  # an in-place weight change, as an optimiser step makes
+    after = model.predict(s, a)
+    assert passes == [40, 39, 40, 40, 40] and not np.array_equal(before, after)
 
 
 def test_ensemble_is_deterministic_and_round_trips(ensemble, tmp_path):

@@ -287,6 +287,10 @@ class LearnedModel:
         if floor.shape != (self.state_dim,) or not np.all(np.isfinite(floor) & (floor > 0)):
             raise ValueError(f"sigma_floor must be {self.state_dim} finite values > 0, got {floor}")
         self.sigma_floor: np.ndarray = floor
+        # The last members' pass: (weights version, states, actions, predictions). A rollout asks for the
+        # mean (the step) and for σ (a local bound) at the same batch, one after the other: one pass serves
+        # both (issue 21: the per-step σ cost of the counterexample search).
+        self._last_pass: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
     def state_dim(self) -> int:
@@ -321,9 +325,28 @@ class LearnedModel:
             raise ValueError(f"{len(s)} states but {len(a)} actions")
         return s, a
 
+    def _weights_version(self) -> int:
+        """The sum of torch's in-place version counters of every member's parameters and buffers: it
+        changes whenever a weight is written (an optimiser step, ``load_state_dict``, ``copy_``)."""
+        return sum(t._version for m in self.members for t in (*m.parameters(), *m.buffers()))
+
     def predict_members(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """Every member's Δŝ, ``(E, M, n)`` float64 (computed in float32, in chunks)."""
+        """Every member's Δŝ, ``(E, M, n)`` float64 (computed in float32, in chunks).
+
+        The same batch (of at most ``_PREDICT_CHUNK`` pairs) asked again right after, with equal float32
+        states and actions and unchanged weights, is answered from the last pass, bitwise the same."""
         s, a = self._check(states, actions)
+        version = self._weights_version()
+        last = self._last_pass
+        if (last is not None and last[0] == version and last[1].shape == s.shape and last[2].shape == a.shape
+                and np.array_equal(last[1], s) and np.array_equal(last[2], a)):
+            return last[3].copy()
+        out = self._members_pass(s, a)
+        # kept for rollout-sized batches only: a grid's pass is asked once, and a copy would double it
+        self._last_pass = (version, s.copy(), a.copy(), out.copy()) if len(s) <= _PREDICT_CHUNK else None
+        return out
+
+    def _members_pass(self, s: np.ndarray, a: np.ndarray) -> np.ndarray:
         out = np.empty((len(self.members), *s.shape), dtype=np.float64)
         with torch.no_grad():
             for lo in range(0, len(s), _PREDICT_CHUNK):

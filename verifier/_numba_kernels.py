@@ -36,10 +36,12 @@ minimising ("min") p_bar . F_k (verifier.hamiltonian). On a periodic axis the gh
 from the other end of the axis.
 
 Compilation is lazy and compiles only what a solve uses (issue 13): each (scheme, variant, serial or
-parallel) has its own time loop, made on first use by :func:`kernel` from closures over the helpers it
-inlines (``_make_run`` -> ``_make_stage`` -> ``_make_rows`` -> ``_make_axis_terms`` / ``_make_pair``), and
-compiled (or loaded from the on-disk cache) on its first call for that call's dtype only, with only its
-own stage kernel. The choices are made in Python rather than by numba literals and ``@overload(inline=
+parallel) has its own time loop, made on first use by :func:`kernel` (``_make_run`` -> ``_make_stage``,
+inlined), which calls the rows kernel of its (scheme, variant, dimension) (:func:`_rows`: ``_make_rows``
+-> ``_make_axis_terms`` / ``_make_pair``, or ``_make_fused_rows`` -> ``_make_columns``, their helpers
+inlined), a dispatcher of its own shared by the serial and the parallel time loop. Each is compiled (or
+the time loop loaded from the on-disk cache, rows included) on its first call for that call's dtype only.
+The choices are made in Python rather than by numba literals and ``@overload(inline=
 "always")`` dispatch, which compiled every inlined implementation on its own (lowering included) before
 inlining a copy of it; with plain ``njit(inline="always")`` helpers and the variant a closure constant
 (its branches are constant-folded) the first compile of a kernel takes about a third of the time, with
@@ -233,8 +235,8 @@ def _pad_row(u, r0, L, W, P, per):
 
 def _make_rows(sid: int, variant: int):
     """One RK stage on the rows m_lo..m_hi-1 for scheme ``sid`` and ``variant`` (see the module docstring;
-    an inlined helper). ``variant`` is a constant of the closure: numba prunes the other variants' branches
-    before typing."""
+    the per-axis rows kernel of :func:`_rows`). ``variant`` is a constant of the closure: numba prunes the
+    other variants' branches before typing."""
     axis_terms = _make_axis_terms(variant, _make_pair(sid))
 
     def rows(m_lo, m_hi, u, base, out, prob, dt, ca, cb, chk, scratch, c, W):
@@ -307,7 +309,7 @@ def _make_rows(sid: int, variant: int):
                         chk[m, 1] = j
                         break
 
-    return njit(inline="always", **_JIT)(rows)
+    return njit(**_JIT)(rows)
 
 
 # ------------------------------------------------------------------------------------- fused 2-D / 3-D rows
@@ -376,8 +378,8 @@ def _flag_row(out, r0, L, chk, m):
 
 
 def _make_fused_rows(sid: int, variant: int, ndim: int):
-    """One RK stage on the rows m_lo..m_hi-1 of a 2-D or 3-D grid (an inlined helper; ``variant`` "const",
-    "ball" or "node").
+    """One RK stage on the rows m_lo..m_hi-1 of a 2-D or 3-D grid (the fused rows kernel of :func:`_rows`;
+    ``variant`` "const", "ball" or "node").
 
     Rows run along the last axis (contiguous); axis d < n - 1 reads the neighbour rows in place at stride
     S_d for interior rows and from the gathered rows vb[o_d + k L + j] (ghost rows) near its ends; the last
@@ -408,7 +410,7 @@ def _make_fused_rows(sid: int, variant: int, ndim: int):
                 if not ok:
                     _flag_row(out, r0, L, chk, m)
 
-        return njit(inline="always", **_JIT)(rows)
+        return njit(**_JIT)(rows)
 
     def rows3(m_lo, m_hi, u, base, out, prob, dt, ca, cb, chk, scratch, c, W):
         field, dims, strides, inv_dx, ae, db, dball, periodic, dnode, alpha, hd, nf = prob
@@ -438,7 +440,7 @@ def _make_fused_rows(sid: int, variant: int, ndim: int):
             if not ok:
                 _flag_row(out, r0, L, chk, m)
 
-    return njit(inline="always", **_JIT)(rows3)
+    return njit(**_JIT)(rows3)
 
 
 # Schemes whose column loop takes every axis at once (FUSE_AXES); the others run one loop per axis. With
@@ -567,11 +569,28 @@ def _make_columns(sid: int, variant: int, ndim: int):
     return njit(inline="always", **_JIT)(columns)
 
 
+_ROWS: dict = {}
+
+
+def _rows(sid: int, variant: int, ndim: int):
+    """The rows kernel of one (scheme, variant, dimension), made on first use: a dispatcher of its own,
+    called by the serial and the parallel time loop alike, so it is compiled once for both (issue 21: with
+    the rows inlined into each time loop, a verify whose solves ran serial and parallel compiled the rows
+    twice, and numba's IR-level inlining alone was over half of each compile). ``ndim`` is 0 for the
+    per-axis rows, which serve any dimension."""
+    key = (sid, variant, ndim)
+    fn = _ROWS.get(key)
+    if fn is None:
+        fn = _make_fused_rows(sid, variant, ndim) if is_fused(variant, ndim) else _make_rows(sid, variant)
+        _ROWS[key] = fn
+    return fn
+
+
 def _make_stage(sid: int, variant: int, ndim: int, parallel: bool):
     """One RK stage (an inlined helper of the time loop): the rows split into as many chunks as scratch
     rows, run in parallel, or all rows in this thread. The fused rows (:func:`_make_fused_rows`) for one box
     or ball, constant or per node, in 2-D and 3-D; the per-axis rows (:func:`_make_rows`) otherwise."""
-    rows = _make_fused_rows(sid, variant, ndim) if is_fused(variant, ndim) else _make_rows(sid, variant)
+    rows = _rows(sid, variant, ndim)
     if parallel:
 
         def _stage_parallel(u, base, out, prob, dt, ca, cb, chk, scratch, W):
@@ -581,28 +600,31 @@ def _make_stage(sid: int, variant: int, ndim: int, parallel: bool):
             nchunks = scratch[1].shape[0]
             per = (nrows + nchunks - 1) // nchunks
             for c in prange(nchunks):
-                lo = c * per
+                # int64 arguments throughout: the serial stage calls the same compiled rows
+                ci = np.int64(c)
+                lo = ci * per
                 hi = min(nrows, lo + per)
-                rows(lo, hi, u, base, out, prob, dt, ca, cb, chk, scratch, c, W)
+                rows(lo, hi, u, base, out, prob, dt, ca, cb, chk, scratch, ci, W)
 
         return njit(inline="always", **_JIT)(_stage_parallel)
 
     def _stage_serial(u, base, out, prob, dt, ca, cb, chk, scratch, W):
         dims = prob[1]
         L = dims[dims.shape[0] - 1]
-        rows(0, u.shape[0] // L, u, base, out, prob, dt, ca, cb, chk, scratch, 0, W)
+        first = np.int64(0)
+        rows(first, np.int64(u.shape[0] // L), u, base, out, prob, dt, ca, cb, chk, scratch, first, W)
 
     return njit(inline="always", **_JIT)(_stage_serial)
 
 
 def _make_run(sid: int, variant: int, ndim: int, parallel: bool):
-    """The time loop for one (scheme, variant, dimension, parallel): ONE dispatcher, cached on disk, with
-    its stage inlined (at a single call site, so its code is there once).
-
-    A stage in a dispatcher of its own would be optimised by LLVM twice: in its own module and again in
-    the time loop's module it is linked into (numba optimises a module after linking in its callees), which
-    was about a fifth of the first compile. ``ndim`` is 0 for the per-axis kernels, which serve any
-    dimension.
+    """The time loop for one (scheme, variant, dimension, parallel): ONE dispatcher, cached on disk (the
+    rows kernel it calls included), with its stage inlined (at a single call site, so its code is there
+    once). The rows kernel (:func:`_rows`) is not inlined: LLVM then optimises it twice, in its own module
+    and again in the time loop's (numba optimises a module after linking in its callees), but it is typed
+    and compiled once for the serial and the parallel loop, and numba's IR-level inlining of the rows cost
+    more than that second optimisation (measured, issue 21). ``ndim`` is 0 for the per-axis kernels,
+    which serve any dimension.
     """
     dim = f"-{ndim}d" if ndim else ""
     key = f"{SCHEME_NAMES[sid]}-{_VARIANT_NAMES[variant]}{dim}-{'parallel' if parallel else 'serial'}"
