@@ -111,10 +111,10 @@ print(json.dumps({"runs": runs, "rows": rows, "serial": serial, "compiled": comp
 
 
 def test_a_solve_compiles_only_the_kernel_it_uses(tmp_path):
-    """Issue 13: a serial float32 first-order 2-D solve compiles one time loop, with its serial stage inlined,
+    """A serial float32 first-order 2-D solve compiles one time loop, with its serial stage inlined,
     and the rows kernel it calls, for float32 only (no parallel stage, no other scheme, variant, dimension
     or dtype, no helper compiled on its own). A parallel solve of the same problem then compiles only its
-    own time loop: the rows kernel is shared (issue 21, the cold start)."""
+    own time loop: the rows kernel is shared."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba_cache"))
     out = subprocess.run([sys.executable, "-c", _ONLY_WHAT_IS_USED], capture_output=True, text=True, env=env,
                          timeout=600)

@@ -289,7 +289,7 @@ class LearnedModel:
         self.sigma_floor: np.ndarray = floor
         # The last members' pass: (weights version, states, actions, predictions). A rollout asks for the
         # mean (the step) and for σ (a local bound) at the same batch, one after the other: one pass serves
-        # both (issue 21: the per-step σ cost of the counterexample search).
+        # both (the per-step σ of a local bound in the counterexample search costs nothing).
         self._last_pass: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property

@@ -574,8 +574,8 @@ _ROWS: dict = {}
 
 def _rows(sid: int, variant: int, ndim: int):
     """The rows kernel of one (scheme, variant, dimension), made on first use: a dispatcher of its own,
-    called by the serial and the parallel time loop alike, so it is compiled once for both (issue 21: with
-    the rows inlined into each time loop, a verify whose solves ran serial and parallel compiled the rows
+    called by the serial and the parallel time loop alike, so it is compiled once for both (with the rows
+    inlined into each time loop, a verify whose solves ran serial and parallel compiled the rows
     twice, and numba's IR-level inlining alone was over half of each compile). ``ndim`` is 0 for the
     per-axis rows, which serve any dimension."""
     key = (sid, variant, ndim)
@@ -623,7 +623,7 @@ def _make_run(sid: int, variant: int, ndim: int, parallel: bool):
     once). The rows kernel (:func:`_rows`) is not inlined: LLVM then optimises it twice, in its own module
     and again in the time loop's (numba optimises a module after linking in its callees), but it is typed
     and compiled once for the serial and the parallel loop, and numba's IR-level inlining of the rows cost
-    more than that second optimisation (measured, issue 21). ``ndim`` is 0 for the per-axis kernels,
+    more than that second optimisation (measured). ``ndim`` is 0 for the per-axis kernels,
     which serve any dimension.
     """
     dim = f"-{ndim}d" if ndim else ""
