@@ -107,20 +107,55 @@ class EpisodeCheckpointCallback(BaseCallback):
 
 @dataclass(frozen=True)
 class PolicyConfig:
-    """SAC on ``n_envs`` learnt-model envs; sizes picked for a few CPU minutes per 600 episodes."""
+    """SAC on ``n_envs`` learnt-model envs stepped together (the module docstring says why these).
+
+    ``trainer``: ``"torch"`` (``training.sac.train_sac``: SB3's SAC losses in plain torch, the default)
+    or ``"sb3"`` (SB3's own ``SAC.learn``; what :meth:`paper` sets). Both make ``gradient_steps`` updates
+    after each step of all ``n_envs`` envs, once ``learning_starts`` transitions of uniform random
+    actions are in the buffer. ``shaping`` (torch trainer only): ``"geodesic"``, the potential-based
+    shaping of ``training.shaping`` in the transitions SAC learns from, or None (the env's rewards).
+    ``target_entropy``: SAC's entropy target (None: SB3's ``-dim(A)``)."""
 
     episodes: tuple[int, ...] = (100, 300, 600)
-    n_envs: int = 4
+    n_envs: int = 16
     learning_rate: float = 1e-3
     buffer_size: int = 100_000
     learning_starts: int = 1000
     batch_size: int = 256
-    gamma: float = 0.98
+    gamma: float = 0.99
     tau: float = 0.02
     train_freq: int = 1
-    gradient_steps: int = 2
+    gradient_steps: int = 4
     net_arch: tuple[int, ...] = (64, 64)
     threads: int | None = 1
+    trainer: str = "torch"
+    shaping: str | None = "geodesic"
+    target_entropy: float | None = None
+    explore_starts: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.trainer not in TRAINERS:
+            raise ValueError(f"PolicyConfig.trainer must be one of {TRAINERS}, got {self.trainer!r}")
+        if self.trainer == "sb3" and self.shaping is not None:
+            raise ValueError("PolicyConfig.shaping needs trainer='torch' (SB3's learn: the env's reward)")
+        if self.trainer == "torch" and self.train_freq != 1:
+            raise ValueError("the torch trainer updates after every vector step: train_freq must be 1")
+
+    @classmethod
+    def paper(cls, **overrides: Any) -> PolicyConfig:
+        """The configuration every controller of the README's Results tables was trained with (SB3's own
+        SAC loop, 4 envs, 2 updates per vector step, gamma 0.98, the env's rewards); ``safe-nav
+        reproduce`` uses it, so its policies stay bitwise what they were. ``overrides``: fields to set."""
+        return cls(**{**PAPER_POLICY, **overrides})
+
+
+TRAINERS = ("torch", "sb3")
+# the paper's (the reproduction's) SAC settings: PolicyConfig's defaults before the torch trainer
+PAPER_POLICY: dict[str, Any] = {
+    "n_envs": 4, "learning_rate": 1e-3, "buffer_size": 100_000, "learning_starts": 1000, "batch_size": 256,
+    "gamma": 0.98, "tau": 0.02, "train_freq": 1, "gradient_steps": 2, "net_arch": (64, 64), "threads": 1,
+    "trainer": "sb3", "shaping": None, "target_entropy": None, "explore_starts": 0.0,
+}
 
 
 @dataclass
@@ -166,11 +201,45 @@ def train_policy(
 ) -> tuple[SAC, PolicyReport]:
     """Train SAC on the learnt model; checkpoints ``out_dir/policy_ep{N}.zip`` for N in config.episodes.
 
-    ``spec`` None: the env the model was trained on (``env_spec(model.env_id, model.env_config)``)."""
+    ``config.trainer`` picks the loop (``training.sac.train_sac``, or SB3's ``learn`` for
+    ``PolicyConfig.paper()``). ``spec`` None: the env the model was trained on
+    (``env_spec(model.env_id, model.env_config)``)."""
     config = config or PolicyConfig()
     if config.threads is not None:
         torch.set_num_threads(config.threads)
     spec = resolve_spec(model, spec)
+    if config.trainer == "torch":
+        from training.sac import train_sac
+
+        agent, run = train_sac(model, out_dir, config, seed, spec, start_sampler, progress)
+        saved, returns, costs, successes = run["saved"], run["returns"], run["costs"], run["successes"]
+        episodes, timesteps, seconds, interrupted = (run["episodes"], run["timesteps"], run["seconds"],
+                                                     run["interrupted"])
+    else:
+        agent, saved, returns, costs, successes, seconds, interrupted = _train_sb3(
+            model, out_dir, config, seed, spec, start_sampler, progress)
+        episodes, timesteps = len(returns), int(agent.num_timesteps)
+    last = slice(-100, None)
+    report = PolicyReport(
+        checkpoints={k: str(v) for k, v in sorted(saved.items())},
+        episodes=episodes,
+        timesteps=timesteps,
+        seconds=seconds,
+        interrupted=interrupted,
+        mean_return_last100=float(np.mean(returns[last])) if returns else float("nan"),
+        collisions_per_episode_last100=float(np.mean(costs[last])) if costs else float("nan"),
+        success_rate_last100=float(np.mean(successes[last])) if successes else float("nan"),
+        config=asdict(config),
+    )
+    log.info("train-policy: %d episodes, %d steps in %.0f s%s; checkpoints %s", report.episodes,
+             report.timesteps, report.seconds, " (interrupted)" if interrupted else "",
+             sorted(report.checkpoints))
+    return agent, report
+
+
+def _train_sb3(model: DynamicsModel, out_dir: str | os.PathLike[str], config: PolicyConfig, seed: int,
+               spec: EnvSpec, start_sampler: StartSampler | None, progress: bool) -> tuple[Any, ...]:
+    """SB3's own ``SAC.learn`` (``trainer="sb3"``, the paper's path, unchanged)."""
     vec = LearnedModelVecEnv(model, config.n_envs, spec=spec, start_sampler=start_sampler, seed=seed)
     agent = make_agent(vec, config, seed)
     callback = EpisodeCheckpointCallback(config.episodes, out_dir, progress=progress)
@@ -182,24 +251,8 @@ def train_policy(
         agent.learn(total_timesteps=budget, callback=callback)
     except KeyboardInterrupt:
         interrupted = True
-    last = slice(-100, None)
-    report = PolicyReport(
-        checkpoints={k: str(v) for k, v in sorted(callback.saved.items())},
-        episodes=callback.episodes,
-        timesteps=int(agent.num_timesteps),
-        seconds=time.perf_counter() - start,
-        interrupted=interrupted,
-        mean_return_last100=float(np.mean(callback.returns[last])) if callback.returns else float("nan"),
-        collisions_per_episode_last100=float(np.mean(callback.costs[last]))
-        if callback.costs
-        else float("nan"),
-        success_rate_last100=float(np.mean(callback.successes[last])) if callback.successes else float("nan"),
-        config=asdict(config),
-    )
-    log.info("train-policy: %d episodes, %d steps in %.0f s%s; checkpoints %s", report.episodes,
-             report.timesteps, report.seconds, " (interrupted)" if interrupted else "",
-             sorted(report.checkpoints))
-    return agent, report
+    return (agent, callback.saved, callback.returns, callback.costs, callback.successes,
+            time.perf_counter() - start, interrupted)
 
 
 # -------------------------------------------------------------------- evaluation

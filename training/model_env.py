@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -36,7 +37,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from safe_nav_core.interfaces import DynamicsModel
 from safe_nav_envs.base import check_action, check_actions, check_initial_state
-from safe_nav_envs.task import step_info, step_outcome
+from safe_nav_envs.task import StepOutcome, step_info, step_outcome
 from training.envs import EnvSpec, check_config_hash, env_spec, observe
 
 StartSampler = Callable[[np.random.Generator, int], np.ndarray]
@@ -137,6 +138,27 @@ class LearnedModelEnv(gym.Env):
         return self.observation_from_state(s_next), float(out.reward[0]), terminated, truncated, info
 
 
+@dataclass(frozen=True)
+class BatchStep:
+    """One step of all the sub-envs of a ``LearnedModelVecEnv`` (``step_arrays``): the states and
+    observations the step ended in (before any auto-reset: the terminal ones for finished episodes), the
+    ``StepOutcome`` (the env's reward, collision, success, ...), the termination and time-limit flags,
+    and for each sub-env its episode's return, cost and length so far (this step included)."""
+
+    next_states: np.ndarray
+    next_obs: np.ndarray
+    outcome: StepOutcome
+    terminated: np.ndarray
+    truncated: np.ndarray
+    episode_return: np.ndarray
+    episode_cost: np.ndarray
+    episode_length: np.ndarray
+
+    @property
+    def dones(self) -> np.ndarray:
+        return self.terminated | self.truncated
+
+
 class LearnedModelVecEnv(VecEnv):
     """``num_envs`` learnt-model envs stepped together: one ``model.predict`` call per step."""
 
@@ -204,6 +226,28 @@ class LearnedModelVecEnv(VecEnv):
     # ---------------------------------------------------------------- steps
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions)
+
+    def step_arrays(self, actions: np.ndarray) -> BatchStep:
+        """One step of every sub-env, as arrays (no info dicts), then the auto-reset of the finished ones:
+        what ``step_wait`` computes, for a training loop that needs none of SB3's plumbing."""
+        a = check_actions(actions, self._a_low, self._a_high).reshape(self.num_envs, -1)
+        s = self.states
+        delta = np.asarray(self.model.predict(s, a), dtype=np.float64).reshape(s.shape)
+        s_next = next_states(self.spec_, s, delta)
+        out = step_outcome(self.geometry, s, s_next)
+        self.steps += 1
+        self.ep_cost += out.collision
+        self.ep_return += out.reward
+        terminated = out.terminated
+        truncated = ~terminated & (self.steps >= self.max_episode_steps)
+        dones = terminated | truncated
+        step = BatchStep(s_next, self.observation_from_state(s_next), out, terminated, truncated,
+                         self.ep_return.copy(), self.ep_cost.copy(), self.steps.copy())
+        self.states = s_next.copy()
+        for i in np.flatnonzero(dones):
+            self.episodes_done += 1
+            self._reset_one(int(i))
+        return step
 
     def step_wait(self) -> VecEnvStepReturn:
         if self._actions is None:

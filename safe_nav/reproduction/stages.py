@@ -57,7 +57,7 @@ def model_config(plan: EnvPlan) -> Any:
 def policy_config(plan: EnvPlan) -> Any:
     from training.agent import PolicyConfig
 
-    cfg = PolicyConfig(episodes=tuple(plan.episodes))
+    cfg = PolicyConfig.paper(episodes=tuple(plan.episodes))  # the Results tables' SAC, unchanged
     if plan.policy_n_envs is not None:
         cfg = replace(cfg, n_envs=plan.policy_n_envs)
     if plan.policy_learning_starts is not None:
