@@ -215,7 +215,7 @@ def test_the_paper_preset_is_the_sb3_loop_of_before():
     assert set(PAPER_POLICY) == set(PolicyConfig.__dataclass_fields__) - {"episodes"}
     with pytest.raises(ValueError, match="trainer"):
         PolicyConfig(trainer="jax")
-    with pytest.raises(ValueError, match="shaping"):
+    with pytest.raises(ValueError, match="shaping need trainer"):
         PolicyConfig.paper(shaping="geodesic")
 
 

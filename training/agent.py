@@ -1,26 +1,36 @@
-"""Policy training with stable-baselines3 on the learnt model, with episode-count checkpoints.
+"""Policy training on the learnt model: SAC, with episode-count checkpoints saved as SB3 zips.
 
-Algorithm: SAC, chosen by measurement (SafeLandNav-v0, a 1000-sample model, 64x64 networks, one torch
-thread, success = reaching the goal in the real env from 50 random S0 starts):
+``train_policy`` trains SAC (Haarnoja et al. 2018) on a learnt model with ``PolicyConfig``:
 
-- SAC, 4 learnt-model envs, 2 gradient steps per vector step, gamma 0.98 (the defaults below): 0% at
-  100 episodes, 100% at 300 and at 600 episodes for seeds 0 and 1; seed 2 stalls in front of obstacle 2
-  (0% at 600; with gamma 0.99 seed 2 reaches 100% but seed 0 stalls: the task sits on a local optimum
-  of the progress reward, and which seeds escape it varies). About 3.5 min for 600 episodes on 2 idle
-  cores. With 1 gradient step per vector step (4 or 8 envs) seed 0 stalled too (0% at 600).
-- PPO (64x64, batch 256): 100% at 600 episodes with 8 envs x 256 steps per rollout, but 0% even after
-  2000 episodes with 4 envs x 128 steps; and with on-policy rollouts of thousands of steps, its
-  checkpoints after 100 and 300 episodes have had only a handful of updates.
+- **the default** (``trainer="torch"``, ``training.sac.train_sac``): SB3's SAC losses in plain torch on
+  the networks of an SB3 ``SAC`` object, 16 learnt-model envs stepped together with one batched model
+  call, 2 updates per vector step, gamma 0.9, the entropy coefficient starting at 0.05, and the
+  progress term of the reward measured along the geodesic to the goal (``training.shaping``). Every
+  checkpoint is an ordinary SB3 zip (``SAC.load``, ``training.policy.load_policy``) whose
+  deterministic action is the trained actor's.
+- **the paper's** (``PolicyConfig.paper()``, ``trainer="sb3"``): SB3's own ``SAC.learn`` on 4 envs, 2
+  gradient steps per vector step, gamma 0.98, the env's reward. ``safe-nav reproduce`` trains with it,
+  so the README's Results tables stay what they were (its policies are bitwise those of before).
 
-SAC, off-policy, reuses every transition and learns the task within the paper's 600 episodes with one
-setting for most seeds, so it is the default; any SB3 algorithm can still be trained on
-``LearnedModelVecEnv`` by hand and verified through ``training.policy.load_policy``.
+Why the default changed (measured on SafeLandNav-v0, 1000-sample models, one torch thread, success =
+reaching the goal in the real env from 100 S0 starts; README, Training): with the paper's settings the
+5-member model's controller, and some seeds of the single model's, reach none of the starts. Two causes:
+(1) the Euclidean progress reward makes "straight at the goal, then along obstacle 2's face" a local
+optimum; (2) with gamma 0.98-0.99 a state's value is mostly progress still to come, which waiting only
+discounts, so driving at full speed beats slowing down by about (1 - gamma) of the value: SAC's critic
+errors are larger, and its controllers slow down and run out of the 100 steps. The geodesic progress
+removes (1) and makes the greedy route the right one, so a short horizon (gamma 0.9) loses nothing and
+widens the gap between hurrying and waiting (2); with the entropy coefficient starting at 0.05 instead
+of SB3's 1.0 the policy stops acting at random within the first 100 episodes instead of after 300.
+PPO was tried before SAC and needed settings that made it fragile (600 episodes with 8 envs x 256
+steps per rollout; 0 % after 2000 episodes with 4 envs x 128 steps).
 
-``train_policy`` runs SAC on a ``LearnedModelVecEnv`` (one batched model call per step for all its
-envs) and saves ``policy_ep{N}.zip`` atomically as soon as ``N`` episodes have ended in the learnt model
-(the paper samples policies after 100, 300 and 600 episodes). Ctrl-C stops training and keeps every
-checkpoint already written. Reward and termination are those of the real env (``step_outcome``); they
-are not changed here.
+``policy_ep{N}.zip`` is saved atomically as soon as ``N`` episodes have ended in the learnt model (the
+paper samples policies after 100, 300 and 600 episodes). Ctrl-C stops training and keeps every
+checkpoint already written. The reward, termination and ``info`` of the learnt-model envs are those of
+the real env (``step_outcome``); the shaping changes only what the critics learn from. Any SB3
+algorithm can still be trained on ``LearnedModelVecEnv`` by hand and verified through
+``training.policy.load_policy``.
 """
 
 from __future__ import annotations
@@ -112,9 +122,11 @@ class PolicyConfig:
     ``trainer``: ``"torch"`` (``training.sac.train_sac``: SB3's SAC losses in plain torch, the default)
     or ``"sb3"`` (SB3's own ``SAC.learn``; what :meth:`paper` sets). Both make ``gradient_steps`` updates
     after each step of all ``n_envs`` envs, once ``learning_starts`` transitions of uniform random
-    actions are in the buffer. ``shaping`` (torch trainer only): ``"geodesic"``, the potential-based
-    shaping of ``training.shaping`` in the transitions SAC learns from, or None (the env's rewards).
-    ``target_entropy``: SAC's entropy target (None: SB3's ``-dim(A)``)."""
+    actions are in the buffer. The torch trainer's own options: ``shaping`` (``"geodesic"``: the
+    progress term measured along the geodesic, ``training.shaping``, in the transitions SAC learns
+    from; None: the env's reward), ``target_entropy`` (None: SB3's ``-dim(A)``), ``initial_alpha`` (the
+    entropy coefficient's start; SB3's is 1.0) and ``explore_starts`` (the share of learnt-model
+    episodes that start anywhere in the free arena instead of in S0; ``training.sac.exploring_starts``)."""
 
     episodes: tuple[int, ...] = (100, 300, 600)
     n_envs: int = 16
@@ -122,22 +134,26 @@ class PolicyConfig:
     buffer_size: int = 100_000
     learning_starts: int = 1000
     batch_size: int = 256
-    gamma: float = 0.99
+    gamma: float = 0.9
     tau: float = 0.02
     train_freq: int = 1
-    gradient_steps: int = 4
+    gradient_steps: int = 2
     net_arch: tuple[int, ...] = (64, 64)
     threads: int | None = 1
     trainer: str = "torch"
     shaping: str | None = "geodesic"
     target_entropy: float | None = None
     explore_starts: float = 0.0
+    initial_alpha: float = 0.05
 
     def __post_init__(self) -> None:
         if self.trainer not in TRAINERS:
             raise ValueError(f"PolicyConfig.trainer must be one of {TRAINERS}, got {self.trainer!r}")
-        if self.trainer == "sb3" and self.shaping is not None:
-            raise ValueError("PolicyConfig.shaping needs trainer='torch' (SB3's learn: the env's reward)")
+        torch_only = {"shaping": None, "target_entropy": None, "initial_alpha": 1.0, "explore_starts": 0.0}
+        changed = [k for k, v in torch_only.items() if getattr(self, k) != v]
+        if self.trainer == "sb3" and changed:
+            raise ValueError(f"PolicyConfig.{', '.join(changed)} need trainer='torch' (SB3's learn takes "
+                             "SB3's defaults and the env's reward): start from PolicyConfig.paper()")
         if self.trainer == "torch" and self.train_freq != 1:
             raise ValueError("the torch trainer updates after every vector step: train_freq must be 1")
 
@@ -154,7 +170,7 @@ TRAINERS = ("torch", "sb3")
 PAPER_POLICY: dict[str, Any] = {
     "n_envs": 4, "learning_rate": 1e-3, "buffer_size": 100_000, "learning_starts": 1000, "batch_size": 256,
     "gamma": 0.98, "tau": 0.02, "train_freq": 1, "gradient_steps": 2, "net_arch": (64, 64), "threads": 1,
-    "trainer": "sb3", "shaping": None, "target_entropy": None, "explore_starts": 0.0,
+    "trainer": "sb3", "shaping": None, "target_entropy": None, "explore_starts": 0.0, "initial_alpha": 1.0,
 }
 
 

@@ -37,7 +37,7 @@ from training.model_env import LearnedModelVecEnv, StartSampler, resolve_spec
 
 log = logging.getLogger(__name__)
 
-SHAPINGS = (None, "geodesic", "geodesic-ng")
+SHAPINGS = (None, "geodesic")
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # SB3's clamp of the actor's log std
 SQUASH_EPS = 1e-6  # SB3's epsilon in the tanh correction of the log density
 
@@ -240,6 +240,7 @@ def make_sb3_sac(env: Any, config: Any, seed: int) -> SAC:
     return SAC("MlpPolicy", env, learning_rate=config.learning_rate, buffer_size=1,
                learning_starts=config.learning_starts, batch_size=config.batch_size, gamma=config.gamma,
                tau=config.tau, train_freq=1, gradient_steps=config.gradient_steps,
+               ent_coef=f"auto_{float(config.initial_alpha)!r}",
                policy_kwargs={"net_arch": list(config.net_arch)}, seed=seed, device="cpu", verbose=0)
 
 
@@ -273,7 +274,6 @@ def train_sac(
     if config.shaping not in SHAPINGS:
         raise ValueError(f"PolicyConfig.shaping must be one of {SHAPINGS}, got {config.shaping!r}")
     potential = geodesic_potential(geometry) if config.shaping is not None else None
-    shaping_gamma = config.gamma if config.shaping == "geodesic-ng" else 1.0
     gen = torch.Generator().manual_seed(seed)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
     sac = SACUpdater(agent, config.learning_rate, config.gamma, config.tau, gen, config.target_entropy)
@@ -307,7 +307,7 @@ def train_sac(
             step = vec.step_arrays(np.clip(low + 0.5 * (scaled + 1.0) * (high - low), low, high))
             reward = step.outcome.reward
             if potential is not None:
-                reward = potential.shaped_rewards(geometry, shaping_gamma, states, step.next_states, reward)
+                reward = potential.shaped_rewards(geometry, 1.0, states, step.next_states, reward)
             buffer.add(obs, scaled, reward, step.next_obs, config.gamma * ~step.terminated)
             steps += config.n_envs
             for i in np.flatnonzero(step.dones):

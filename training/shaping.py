@@ -1,29 +1,33 @@
-"""Potential-based reward shaping for training in the learnt model: the geodesic distance to the goal.
+"""Reward shaping for training in the learnt model: progress measured along the geodesic to the goal.
 
 The env's reward pays ``PROGRESS_SCALE`` (10) per metre gained towards the goal in a straight line
 (``safe_nav_envs.task.step_outcome``). On SafeLandNav-v0 the straight line from S0 runs into obstacle 2,
-and that reward makes "straight at the goal, then along obstacle 2's face" a local optimum that SAC does
-not leave within the 100-step episodes (README, Training). The trainer of ``training.sac`` therefore
-replaces the Euclidean progress term, in the transitions it learns from and nowhere else, by the
-potential-based shaping term of Ng, Harada and Russell (1999)::
+and that reward makes "straight at the goal, then along obstacle 2's face" a local optimum (README,
+Training). The trainer of ``training.sac`` therefore replaces the Euclidean progress term, in the
+transitions it learns from and nowhere else, by the same term measured along the obstacle-aware
+(geodesic) distance::
 
-    r' = r - PROGRESS_SCALE * (d_goal(s) - d_goal(s')) + gamma * Phi(s') - Phi(s),
+    r' = r - PROGRESS_SCALE * (d_goal(s) - d_goal(s')) + Phi(s') - Phi(s),
     Phi(s) = -PROGRESS_SCALE * d_geo(s)
 
-``d_geo`` is the obstacle-aware (geodesic) distance from the position of ``s`` to the goal, computed
-once per geometry on a grid of the arena (:func:`geodesic_potential`: Dijkstra over a 16-neighbour
-stencil in 2-D, 26 in 3-D, from the goal's cells outwards), and interpolated multilinearly. A term
-``gamma * Phi(s') - Phi(s)`` leaves the optimal policies of the discounted task unchanged (Ng et al.,
-Theorem 1) where an episode ends at the goal (``Phi`` = 0 there) or is cut by the time limit (the
-trainer bootstraps from ``s'``). At a collision or an exit, ``Phi(s')`` is kept: such a termination costs
-``PROGRESS_SCALE * gamma * d_geo(s')`` on top of the env's penalty, which only makes ending away from
-the goal worse. The env's own reward, termination and ``info`` are unchanged: the real env, the
-evaluations and the learnt-model envs (``training.model_env``) all report the env's reward.
+``F = Phi(s') - Phi(s)`` is potential-based shaping (Ng, Harada and Russell 1999) of the env's reward
+without its progress term; the env's progress term is the same with the Euclidean distance for
+``d_geo``. ``Phi`` is 0 at the goal, so an undiscounted episode's shaped return is the env's bonuses and
+penalties plus ``-Phi(start)`` plus, when it ends elsewhere, ``Phi(end)``: ending far from the goal (a
+collision, an exit, the time limit) costs ``PROGRESS_SCALE`` per geodesic metre left. With the discount
+``gamma < 1`` the trainer uses, progress made earlier is worth more: the reward asks for the fastest
+route, and following the geodesic downhill at full speed is that route (the low-grip patch aside). Ng's
+form ``gamma * Phi(s') - Phi(s)`` (``shaped_rewards(..., gamma)``) would leave the discounted task's
+optimal policies exactly unchanged, and with them its weak incentive to hurry (README, Training).
 
-The grid's cost per metre is 1 in free space, rises linearly to ``1 + margin_cost`` over the last
-``margin`` metres before the inflated obstacles (C: the obstacles grown by the robot's radius) so that
-the shortest route keeps some clearance, and is ``INSIDE_COST`` inside C (finite, so that the potential
-is defined and continuous everywhere; a state in C ends the episode anyway).
+``d_geo`` is computed once per geometry on a grid of the arena (:func:`geodesic_potential`: Dijkstra
+over a 16-neighbour stencil in 2-D, 26 in 3-D, from the goal's cells outwards) and interpolated
+multilinearly. The grid's cost per metre is 1 in free space, rises linearly to ``1 + margin_cost`` over
+the last ``margin`` metres before the inflated obstacles (C: the obstacles grown by the robot's radius)
+so that the shortest route keeps some clearance, and is ``INSIDE_COST`` inside C (finite, so that the
+potential is defined and continuous everywhere; a state in C ends the episode anyway). The env's own
+reward, termination and ``info`` are unchanged: the real env, the evaluations and the learnt-model envs
+(``training.model_env``) all report the env's reward.
 """
 
 from __future__ import annotations
@@ -73,7 +77,7 @@ class GeodesicPotential:
     def shaped_rewards(self, geometry: NavGeometry, gamma: float, states: np.ndarray,
                        next_states: np.ndarray, rewards: np.ndarray) -> np.ndarray:
         """The env's rewards of ``states -> next_states`` with the Euclidean progress term replaced by
-        ``gamma * Phi(s') - Phi(s)`` (see the module docstring)."""
+        ``gamma * Phi(s') - Phi(s)`` (the trainer's ``gamma`` is 1: see the module docstring)."""
         euclid = np.maximum(geometry.sdf_goal(states), 0.0) - np.maximum(geometry.sdf_goal(next_states), 0.0)
         return (np.asarray(rewards, dtype=np.float64) - PROGRESS_SCALE * euclid
                 + gamma * self(next_states) - self(states))

@@ -9,7 +9,7 @@ env configured by ``--env-config``)::
     error_bound.json    modeling-error bounds on the validation split: "3sigma" (default), "conformal",
                         "local" (q · σ(s, a), σ from the ensemble; names model.pt and its hash)
     model_report.json   validation MSE, std and max |residual| per dimension, epochs, seconds
-    policy_ep100.zip    SB3 SAC checkpoints after 100, 300, 600 episodes in the learnt model (train-policy)
+    policy_ep100.zip    SB3 SAC zips after 100, 300, 600 episodes in the learnt model (train-policy)
     policy_report.json  episodes, timesteps, seconds, returns; evaluation in the learnt model and the real env
     error_bound_policy_ep600.json
                         bounds calibrated on that policy's closed-loop transitions in the real env, all four
@@ -269,7 +269,9 @@ def cmd_train_policy(args: argparse.Namespace) -> int:
     else:
         model, _, _ = _train_model(args, out)
     spec = env_spec(args.env, args.env_config)
-    config = replace(ag.PolicyConfig(), episodes=args.episodes, n_envs=args.n_envs, threads=args.threads)
+    config = replace(ag.PolicyConfig(), episodes=args.episodes, threads=args.threads)
+    if args.n_envs is not None:
+        config = replace(config, n_envs=args.n_envs)
     agent, report = ag.train_policy(model, out, config, args.seed, spec=spec, progress=progress_of(args))
     policy = SB3StatePolicy(agent, env_id=args.env, geometry=spec.geometry)
     starts = ag.initial_states(spec, args.eval_starts, args.seed + 12345)
@@ -445,7 +447,8 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     add_episodes(p)
     p.add_argument("--model", type=Path, default=None, help="model file (none: <out>/model.pt)")
     _add_model_options(p, hidden=True)
-    p.add_argument("--n-envs", type=positive_int, default=4, help="learnt-model envs stepped together")
+    p.add_argument("--n-envs", type=positive_int, default=None,
+                   help="learnt-model envs stepped together (none: PolicyConfig's, 16)")
     p.add_argument("--eval-starts", type=positive_int, default=50, help="S0 starts for the final evaluation")
     p.set_defaults(func=cmd_train_policy)
 
