@@ -4,7 +4,7 @@
 
 - **the default** (``trainer="torch"``, ``training.sac.train_sac``): SB3's SAC losses in plain torch on
   the networks of an SB3 ``SAC`` object, 16 learnt-model envs stepped together with one batched model
-  call, 2 updates per vector step, gamma 0.9, the entropy coefficient starting at 0.05, and the
+  call, 1 update per vector step, gamma 0.9, the entropy coefficient starting at 0.05, and the
   progress term of the reward measured along the geodesic to the goal (``training.shaping``). Every
   checkpoint is an ordinary SB3 zip (``SAC.load``, ``training.policy.load_policy``) whose
   deterministic action is the trained actor's.
@@ -137,7 +137,7 @@ class PolicyConfig:
     gamma: float = 0.9
     tau: float = 0.02
     train_freq: int = 1
-    gradient_steps: int = 2
+    gradient_steps: int = 1
     net_arch: tuple[int, ...] = (64, 64)
     threads: int | None = 1
     trainer: str = "torch"
