@@ -39,7 +39,7 @@ def test_run_then_verify_with_other_settings(tmp_path, capsys) -> None:
     bound_bytes = (run / "error_bound_policy_ep17.json").read_bytes()
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
-    # policy_ep1 comes before SAC's first update (learning_starts: 1000 steps of 4 envs), ep17 after it
+    # policy_ep1 is an earlier checkpoint than ep17: another file under the same name
     (elsewhere / "policy_ep17.zip").write_bytes((run / "policy_ep1.zip").read_bytes())
     assert main(["verify", "--run", str(run), "--policy", str(elsewhere / "policy_ep17.zip"), *small]) == 0
     assert len(list(run.glob("verify_policy_ep17_*_conformal_grid41_closedloop"))) == 2
