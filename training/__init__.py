@@ -17,6 +17,8 @@ Modules (one concept each; the public names below are imported on first use, PEP
   with a restricted unpickler or from an ``.npz``);
 - ``onnx_policy``: ``OnnxStatePolicy`` (onnxruntime, standard operators only, a torch twin of the graph);
 - ``agent``: ``train_policy`` (SAC, ``policy_ep{N}.zip`` checkpoints), ``evaluate_real``, ``evaluate_model``;
+- ``sac``: the default SAC trainer (SB3's losses in plain torch on batched learnt-model envs, SB3 zips);
+- ``shaping``: the geodesic progress SAC learns from (``geodesic_potential``);
 - ``mbrl``: ``run_mbrl`` (Algorithm 1 of the paper);
 - ``analytic``: ``NominalModel``, a kinematic ``DynamicsModel`` for tests and baselines (unicycle for
   SafeDubinsNav-v0).
