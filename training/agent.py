@@ -48,21 +48,12 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 
 from safe_nav_core.interfaces import DynamicsModel, StatePolicy
-from safe_nav_core.io import atomic_write
+from training.checkpoints import checkpoint_name, save_sb3_atomic
 from training.envs import EnvSpec, config_of, make_env
 from training.model_env import LearnedModelVecEnv, StartSampler, resolve_spec
 from training.policy import SB3StatePolicy
 
 log = logging.getLogger(__name__)
-
-
-def checkpoint_name(episodes: int) -> str:
-    return f"policy_ep{episodes}.zip"
-
-
-def save_sb3_atomic(model: Any, path: str | os.PathLike[str]) -> Path:
-    """``model.save`` to a temporary ``.zip`` next to ``path``, then rename onto ``path``."""
-    return atomic_write(path, lambda tmp: model.save(tmp), suffix=".zip")
 
 
 class EpisodeCheckpointCallback(BaseCallback):

@@ -32,6 +32,7 @@ import torch.nn.functional as F
 from stable_baselines3 import SAC
 
 from safe_nav_core.interfaces import DynamicsModel
+from training.checkpoints import checkpoint_name, save_sb3_atomic
 from training.envs import EnvSpec
 from training.model_env import LearnedModelVecEnv, StartSampler, resolve_spec
 
@@ -258,7 +259,6 @@ def train_sac(
     saved (with ``save(agent, path)``) as soon as N episodes of all the envs have ended, for N in
     ``config.episodes``; training stops at the last one (or on Ctrl-C, keeping what was saved).
     Returns the SB3 object and the figures of ``training.agent.PolicyReport``."""
-    from training.agent import checkpoint_name, save_sb3_atomic
     from training.shaping import geodesic_potential
 
     save = save or save_sb3_atomic
