@@ -79,7 +79,7 @@ for _ in range(int(sys.argv[1])):
     if len(times) == 1:
         first_compiles = len(compiles)
 
-import verifier._numba_kernels as kern
+import verifier.levelset._numba_kernels as kern
 from numba.core.dispatcher import Dispatcher
 
 # the kernel dispatchers: module-level ones and the per-variant time loops with their stage kernels

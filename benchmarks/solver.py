@@ -104,8 +104,8 @@ def _maxrss_mb() -> float:
 # --------------------------------------------------------------------------------------------- ours
 def run_ours(ndim, n, scheme, dtype, repeat):
     from verifier import Ball, Box, brt
-    from verifier.schemes import get_scheme
-    from verifier.solver import estimate_memory
+    from verifier.levelset.schemes import get_scheme
+    from verifier.levelset.solver import estimate_memory
 
     grid, _a, field, target, exact = problem(ndim, n)
     # Warm-up (numba compilation, page faults of the first arrays) on a tiny grid, then the baseline RSS.

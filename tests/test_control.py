@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from verifier import Ball, Box, Grid, brt, frt
-from verifier.disturbance import NodeBox
+from verifier.levelset.disturbance import NodeBox
 
 
 def swirl(s):
@@ -267,7 +267,7 @@ def test_control_bad_inputs():
 
 
 def test_memory_estimate_counts_per_node_and_control_arrays():
-    from verifier.solver import estimate_memory
+    from verifier.levelset.solver import estimate_memory
 
     base = estimate_memory((101, 101), 2, "float32", callables=False)
     node = estimate_memory((101, 101), 2, "float32", callables=False, per_node=True)

@@ -73,7 +73,7 @@ def test_periodic_axis_nodes_spacing_and_wrap():
 
 
 def test_central_gradient_wraps_on_periodic_axes():
-    from verifier.grid import central_gradient
+    from verifier.levelset.grid import central_gradient
 
     g = Grid.from_bounds((0.0, -1.0), (2 * np.pi, 1.0), (64, 41), periodic_dims=0)
     v = np.sin(g.points[..., 0]) + g.points[..., 1] ** 2

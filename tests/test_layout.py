@@ -52,3 +52,10 @@ def test_every_package_exports_its_api(package: str) -> None:
     assert module.__all__, package
     for name in module.__all__:
         assert getattr(module, name) is not None, f"{package}.{name}"
+
+
+def test_the_solver_core_imports_nothing_else_of_the_verifier() -> None:
+    for path in sorted((ROOT / "verifier" / "levelset").rglob("*.py")):
+        ours = {n for n in _imports(path) if n == "verifier" or n.startswith("verifier.")}
+        bad = {n for n in ours if not n.startswith("verifier.levelset")}
+        assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"

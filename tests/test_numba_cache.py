@@ -19,9 +19,9 @@ import verifier
 _SCRIPT = """
 import json, sys
 import numpy as np
-from verifier.grid import Grid
-from verifier.solver import brt
-import verifier._numba_kernels as k
+from verifier.levelset.grid import Grid
+from verifier.levelset.solver import brt
+import verifier.levelset._numba_kernels as k
 assert k.__file__.startswith(sys.argv[1]), k.__file__
 g = Grid.from_bounds((-2.0,), (2.0,), (41,))
 res = brt(g, np.ones((41, 1)), np.abs(g.points[:, 0]) - 0.5, 0.5, scheme="first", dtype="float64", threads=1)
@@ -47,7 +47,7 @@ def _solve(tmp: Path) -> list:
 
 
 def test_editing_a_scheme_file_recompiles_the_kernels(tmp_path):
-    pkg = _copy_package(tmp_path)
+    pkg = _copy_package(tmp_path) / "levelset"
     before = _solve(tmp_path)
     assert list((tmp_path / "numba_cache").rglob("*_run*.nbi")), "nothing was cached"
     scheme = pkg / "schemes" / "first.py"
@@ -61,9 +61,9 @@ def test_editing_a_scheme_file_recompiles_the_kernels(tmp_path):
 
 
 def test_source_hash_covers_every_kernel_source(tmp_path):
-    from verifier._numba_cache import kernel_source_hash
+    from verifier.levelset._numba_cache import kernel_source_hash
 
-    pkg = _copy_package(tmp_path)
+    pkg = _copy_package(tmp_path) / "levelset"
     base = kernel_source_hash(pkg)
     for rel in ("schemes/weno5.py", "boundary.py", "hamiltonian.py", "_numba_compat.py", "_numba_kernels.py"):
         path = pkg / rel
@@ -81,9 +81,9 @@ import json
 import numpy as np
 from numba.core import event
 from numba.core.dispatcher import Dispatcher
-from verifier.grid import Grid
-from verifier.solver import brt
-import verifier._numba_kernels as k
+from verifier.levelset.grid import Grid
+from verifier.levelset.solver import brt
+import verifier.levelset._numba_kernels as k
 
 compiled = []
 
@@ -127,10 +127,10 @@ _EDIT_WHILE_RUNNING = """
 import json, sys
 from pathlib import Path
 import numpy as np
-import verifier._numba_kernels as k  # the kernels as they are now
-from verifier.grid import Grid
-from verifier.solver import brt
-scheme = Path(sys.argv[1]) / "verifier" / "schemes" / "first.py"
+import verifier.levelset._numba_kernels as k  # the kernels as they are now
+from verifier.levelset.grid import Grid
+from verifier.levelset.solver import brt
+scheme = Path(sys.argv[1]) / "verifier" / "levelset" / "schemes" / "first.py"
 text = scheme.read_text()
 scheme.write_text(text.replace("    return v1\\n", "    return v1 * 0.5\\n"))  # edited while this runs
 g = Grid.from_bounds((-2.0,), (2.0,), (41,))
@@ -158,9 +158,9 @@ def test_an_edit_while_a_process_runs_never_leaves_stale_machine_code(tmp_path):
 _PER_NODE = """
 import sys
 import numpy as np
-from verifier.grid import Grid
-from verifier.solver import brt
-import verifier._numba_kernels as k
+from verifier.levelset.grid import Grid
+from verifier.levelset.solver import brt
+import verifier.levelset._numba_kernels as k
 assert k.__file__.startswith(sys.argv[1]), k.__file__
 g = Grid.from_bounds((-2.0, -2.0), (2.0, 2.0), (41, 41))
 x, y = g.points[..., 0], g.points[..., 1]

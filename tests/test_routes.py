@@ -24,10 +24,10 @@ from tests.test_verify_aerial import Kinematics3D
 from tests.test_verify_dubins import Unicycle
 from verifier.closed_loop import ClosedLoop
 from verifier.counterexample import Counterexample, replay, sdf_gradient
-from verifier.grid import Grid
+from verifier.levelset.grid import Grid
+from verifier.levelset.solver import brt
 from verifier.rollouts import rollout
 from verifier.self_checks import brt_value_consistency
-from verifier.solver import brt
 from verifier.value_adversary import ValueAdversary, save_times
 from verifier.verification import SafetyReport, default_grid, verify
 

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from verifier.boundary import ghost_value, pad_axis
-from verifier.hamiltonian import lf_axis_terms
-from verifier.schemes import SCHEMES, get_scheme, left_right
+from verifier.levelset.boundary import ghost_value, pad_axis
+from verifier.levelset.hamiltonian import lf_axis_terms
+from verifier.levelset.schemes import SCHEMES, get_scheme, left_right
 
 
 def _derivs(scheme, u, dx):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from verifier import Ball, Box, Grid, ReachResult, brt, frt
-from verifier.solver import GridTooLargeError, NonFiniteValueError
+from verifier.levelset.solver import GridTooLargeError, NonFiniteValueError
 
 GRID = Grid.from_bounds((-3.0, -3.0), (3.0, 3.0), (61, 61))
 
@@ -199,7 +199,7 @@ def test_thread_counts_give_identical_values_per_node_and_periodic(threads):
 def test_fused_kernels_equal_the_per_axis_kernels(monkeypatch, grid, field, target, dist, scheme):
     """Issue 21: the fused 2-D/3-D kernels (all axes of a node in one pass, or one loop per axis without the
     row buffers' extra passes) give bitwise the values of the per-axis kernels that serve every dimension."""
-    import verifier._numba_kernels as kern
+    import verifier.levelset._numba_kernels as kern
 
     fused = brt(grid, field, target, 0.4, disturbance=dist, scheme=scheme, threads=1, save_times=[0.2])
     monkeypatch.setattr(kern, "FUSED_DIMS", ())
@@ -210,7 +210,7 @@ def test_fused_kernels_equal_the_per_axis_kernels(monkeypatch, grid, field, targ
 
 
 def test_repeated_runs_identical_and_automatic_rule(monkeypatch):
-    import verifier.solver as solver
+    import verifier.levelset.solver as solver
 
     kw = dict(disturbance=(0.1, 0.05), scheme="weno5", save_times=[0.2])
     runs = [brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, **kw) for _ in range(2)]
@@ -235,7 +235,7 @@ def test_repeated_runs_identical_and_automatic_rule(monkeypatch):
 
 
 def test_interrupt_between_segments_is_a_plain_keyboard_interrupt(monkeypatch):
-    import verifier.solver as solver
+    import verifier.levelset.solver as solver
 
     calls = []
 

@@ -17,7 +17,7 @@ from tests.test_verify import KinematicModel, segment_fraction
 from tests.test_verify_aerial import Kinematics3D
 from verifier.closed_loop import ClosedLoop
 from verifier.counterexample import Counterexample, replay
-from verifier.solver import GridTooLargeError
+from verifier.levelset.solver import GridTooLargeError
 from verifier.verification import SafetyReport, verify
 from verifier.wrapper import VerifiedPolicy
 

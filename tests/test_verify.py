@@ -195,7 +195,7 @@ def test_a_float32_solve_that_overflows_is_redone_in_float64(monkeypatch) -> Non
     import safe_nav_envs  # noqa: F401
     from training.analytic import GoToGoal, NominalModel
     from verifier import verification as verify_module
-    from verifier.solver import NonFiniteValueError
+    from verifier.levelset.solver import NonFiniteValueError
 
     env = gym.make("SafeLandNav-v0")
     model, policy = NominalModel.for_env(env), GoToGoal(env.unwrapped.geometry)

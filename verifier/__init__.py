@@ -12,13 +12,13 @@ from safe_nav_core.lazy import lazy_exports
 
 # public name -> the module that defines it
 _EXPORTS = {
-    "Ball": "verifier.disturbance",
-    "Box": "verifier.disturbance",
-    "NodeBox": "verifier.disturbance",
-    "Grid": "verifier.grid",
-    "ReachResult": "verifier.solver",
-    "brt": "verifier.solver",
-    "frt": "verifier.solver",
+    "Ball": "verifier.levelset.disturbance",
+    "Box": "verifier.levelset.disturbance",
+    "NodeBox": "verifier.levelset.disturbance",
+    "Grid": "verifier.levelset.grid",
+    "ReachResult": "verifier.levelset.solver",
+    "brt": "verifier.levelset.solver",
+    "frt": "verifier.levelset.solver",
     "SafetyReport": "verifier.verification",
     "verify": "verifier.verification",
     "EmptySafeSetError": "verifier.wrapper",
@@ -35,11 +35,11 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
-    from verifier.disturbance import Ball, Box, NodeBox
-    from verifier.grid import Grid
+    from verifier.levelset.disturbance import Ball, Box, NodeBox
+    from verifier.levelset.grid import Grid
+    from verifier.levelset.solver import ReachResult, brt, frt
     from verifier.maximal_safe_set import SafeSetReport, safe_set
     from verifier.shield import SafetyShield
-    from verifier.solver import ReachResult, brt, frt
     from verifier.verification import SafetyReport, verify
     from verifier.wrapper import EmptySafeSetError, VerifiedPolicy
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from verifier.solver import GridTooLargeError
+from verifier.levelset.solver import GridTooLargeError
 
 # seconds per rollout step of one start (true and adversarial rollouts, policy and model evaluated in
 # batches), measured on the 2-core project machine: 3.4e-6 s for the land task
@@ -33,7 +33,7 @@ def check_ground_truth_cost(geometry: Any, starts: Any, steps: int, sequences: i
     """Refuse (``GridTooLargeError``, a ``ValueError``) a ground truth whose estimate exceeds the memory
     (default: 90 % of the available memory) or ``max_seconds``; a count that is not an integer >= 0 is a
     ``ValueError`` too. Both name ``gt_starts`` and the fix."""
-    from verifier.solver import _available_memory, _fmt_bytes
+    from verifier.levelset.solver import _available_memory, _fmt_bytes
 
     if isinstance(starts, bool) or not isinstance(starts, int) or starts < 0:
         raise ValueError(f"gt_starts must be an integer >= 0 (0: no ground truth), got {starts!r}")

@@ -42,8 +42,8 @@ from safe_nav_core.interfaces import DynamicsModel
 from safe_nav_core.io import atomic_write, atomic_write_text
 from safe_nav_envs.geometry import NavGeometry
 from verifier import report_checks
-from verifier.grid import Grid
-from verifier.solver import GridTooLargeError, brt, estimate_memory
+from verifier.levelset.grid import Grid
+from verifier.levelset.solver import GridTooLargeError, brt, estimate_memory
 from verifier.verification import (
     FIELD_CHUNK,
     _versions,
@@ -367,11 +367,11 @@ def safe_set(
         actions: the finite action set ``(K, m)``; default :func:`action_lattice`.
         grid: a ``Grid``, a number of nodes per axis or None (``verifier.verification.default_grid``).
         horizon: T in seconds (default the env's time limit).
-        scheme, cfl, dtype, device: passed to ``verifier.solver.brt``.
+        scheme, cfl, dtype, device: passed to ``verifier.levelset.solver.brt``.
         max_memory: refuse (``GridTooLargeError``) a solve estimated to need more bytes (default 90 % of
             the available memory).
     """
-    from verifier.solver import _available_memory, _fmt_bytes
+    from verifier.levelset.solver import _available_memory, _fmt_bytes
 
     unwrapped = getattr(env, "unwrapped", env)
     geometry = getattr(unwrapped, "geometry", None)

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from verifier.grid import Grid
+from verifier.levelset.grid import Grid
 from verifier.rollouts import Rollouts
 
 MAX_LISTED = 5  # failures listed in the report per check

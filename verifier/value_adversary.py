@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from verifier.grid import Grid
+from verifier.levelset.grid import Grid
 
 SAVES = 24  # time-to-go slices of V kept for the adversary (V between them is the nearest slice)
 FLAT = 1e-9  # |dV/ds_i| below this is "flat": fall back to -grad l_C

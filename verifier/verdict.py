@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from safe_nav_envs.geometry import NavGeometry
-from verifier.grid import Grid
+from verifier.levelset.grid import Grid
 
 ROUTES = ("frt", "brt")
 

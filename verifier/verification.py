@@ -26,9 +26,9 @@ then a gradient attack. S_safe agrees with every rollout seen: a colliding start
 removes its traced sliver, widened by the band, from S_safe (``verifier.exclusions``).
 
 Level sets: ``l_C`` and ``l_0`` are the signed distances to C and S0 (negative inside); the FRT is
-``{W <= 0}`` and the BRT ``{V <= 0}`` (solver conventions in ``verifier.solver``). The closed loop is the
-one the env executes (``verifier.closed_loop.ClosedLoop``): actions processed as the env processes them,
-states clamped at the env's hard bounds, and the grid never extends past those bounds.
+``{W <= 0}`` and the BRT ``{V <= 0}`` (solver conventions in ``verifier.levelset.solver``). The closed
+loop is the one the env executes (``verifier.closed_loop.ClosedLoop``): actions processed as the env
+processes them, states clamped at the env's hard bounds, and the grid never extends past those bounds.
 """
 
 from __future__ import annotations
@@ -56,11 +56,11 @@ from verifier import fingerprint as fp
 from verifier import report_checks, solve_cost
 from verifier.arguments import check_verify_arguments
 from verifier.closed_loop import ClosedLoop, TrueStep, disturbance_from_bound, periodic_difference
-from verifier.grid import Grid
 from verifier.ground_truth import sample_starts
+from verifier.levelset.grid import Grid
+from verifier.levelset.solver import GridTooLargeError, NonFiniteValueError, brt, estimate_memory, frt
 from verifier.rollouts import corner_signs
 from verifier.self_checks import brt_completeness, brt_value_consistency, frt_containment
-from verifier.solver import GridTooLargeError, NonFiniteValueError, brt, estimate_memory, frt
 from verifier.value_adversary import ValueAdversary, save_times
 from verifier.verdict import (
     TubeCheck,
@@ -577,8 +577,8 @@ def verify(
 def _verify_finite(*args: Any, **kw: Any) -> SafetyReport:
     """``_verify_once``; when a float32 solve becomes non-finite (a value overflowed: with a large
     per-node disturbance the edge extrapolation can grow a positive value geometrically, see
-    ``verifier.boundary``), the whole verification is redone in float64, with the same generator state,
-    and the report says so in its notes. Any other dtype re-raises the ``NonFiniteValueError``."""
+    ``verifier.levelset.boundary``), the whole verification is redone in float64, with the same generator
+    state, and the report says so in its notes. Any other dtype re-raises the ``NonFiniteValueError``."""
     retry_rng = copy.deepcopy(kw.get("rng"))
     try:
         return _verify_once(*args, **kw)
@@ -674,7 +674,7 @@ def _verify_once(
     """One verification on one grid, in three phases: solve the tubes (:func:`_solve_tubes`), search and
     self-check with rollouts of the same augmented model (:func:`_search_and_judge`), then the same
     analysis over the true dynamics (:func:`_true_dynamics`)."""
-    from verifier.solver import _available_memory, _fmt_bytes
+    from verifier.levelset.solver import _available_memory, _fmt_bytes
 
     env = _env_of(env_or_geometry)
     geometry = env.geometry

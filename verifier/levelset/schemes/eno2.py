@@ -10,7 +10,7 @@ the one with the smaller second difference (ENO: the smoother stencil), i.e.
 The right derivative is the mirror image, ``p+ = one_sided(D_{i+2}, D_{i+1}, D_i)``.
 """
 
-from verifier._numba_compat import const_like, select
+from verifier.levelset._numba_compat import const_like, select
 
 NAME = "eno2"
 WIDTH = 2

@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from verifier._numba_compat import const_like
+from verifier.levelset._numba_compat import const_like
 
 __all__ = ["lf_axis_terms", "lf_dissipation", "best_control"]
 

@@ -14,7 +14,7 @@ source runs compiled by numba (CPU) and on torch tensors (GPU).
 
 from types import ModuleType
 
-from verifier.schemes import eno2, first, weno3, weno5
+from verifier.levelset.schemes import eno2, first, weno3, weno5
 
 SCHEMES: dict[str, ModuleType] = {m.NAME: m for m in (first, eno2, weno3, weno5)}
 SCHEME_IDS: dict[str, int] = {name: i for i, name in enumerate(SCHEMES)}

@@ -18,7 +18,7 @@ The right derivative is the mirror image, ``p+ = one_sided(D_{i+3}, D_{i+2}, D_{
 eps is an absolute 1e-6 on indicators in derivative units (as hj_reachability; ToolboxLS scales it).
 """
 
-from verifier._numba_compat import const_like
+from verifier.levelset._numba_compat import const_like
 
 NAME = "weno5"
 WIDTH = 3

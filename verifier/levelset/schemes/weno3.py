@@ -14,7 +14,7 @@ smoothness indicators beta0 = (v2 - v1)^2, beta1 = (v3 - v2)^2, and
 The right derivative is the mirror image, ``p+ = one_sided(D_{i+2}, D_{i+1}, D_i)``.
 """
 
-from verifier._numba_compat import const_like
+from verifier.levelset._numba_compat import const_like
 
 NAME = "weno3"
 WIDTH = 2

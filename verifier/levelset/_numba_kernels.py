@@ -55,10 +55,10 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from verifier._numba_cache import use_kernel_cache
-from verifier.boundary import ghost_value
-from verifier.hamiltonian import lf_axis_terms, lf_dissipation
-from verifier.schemes import SCHEME_IDS, SCHEMES
+from verifier.levelset._numba_cache import use_kernel_cache
+from verifier.levelset.boundary import ghost_value
+from verifier.levelset.hamiltonian import lf_axis_terms, lf_dissipation
+from verifier.levelset.schemes import SCHEME_IDS, SCHEMES
 
 __all__ = ["run_steps", "kernel", "stage_arrays", "scratch_arrays", "problem_tuple", "VARIANTS"]
 

@@ -48,11 +48,11 @@ from dataclasses import field as dc_field
 
 import numpy as np
 
-from verifier.disturbance import Ball, Box, NodeBox, as_disturbance
-from verifier.grid import Grid, central_gradient
-from verifier.hamiltonian import best_control
-from verifier.schemes import get_scheme
-from verifier.time_integration import RK_STAGES, step_schedule
+from verifier.levelset.disturbance import Ball, Box, NodeBox, as_disturbance
+from verifier.levelset.grid import Grid, central_gradient
+from verifier.levelset.hamiltonian import best_control
+from verifier.levelset.schemes import get_scheme
+from verifier.levelset.time_integration import RK_STAGES, step_schedule
 
 __all__ = ["ReachResult", "brt", "frt", "NonFiniteValueError", "GridTooLargeError", "estimate_memory"]
 
@@ -615,7 +615,7 @@ def _per_axis_flat(a: np.ndarray, dtype) -> np.ndarray:
 def _kernel_problem(prob: _Problem, dims, strides):
     """The numba kernels' problem tuple for ``prob`` (see ``problem_tuple``) and the number of candidate
     fields (0 without a control)."""
-    from verifier._numba_kernels import problem_tuple
+    from verifier.levelset._numba_kernels import problem_tuple
 
     grid, dtype, n = prob.grid, prob.dtype, prob.grid.ndim
     inv_dx = (1.0 / grid.spacing).astype(dtype)
@@ -653,7 +653,7 @@ def _run_numba(prob: _Problem, threads):
     """
     import numba
 
-    from verifier._numba_kernels import VARIANTS, run_steps, scratch_arrays, stage_arrays
+    from verifier.levelset._numba_kernels import VARIANTS, run_steps, scratch_arrays, stage_arrays
 
     grid, dtype, times = prob.grid, prob.dtype, prob.times
     dims, strides = stage_arrays(grid.shape)
@@ -712,7 +712,7 @@ def _run_numba(prob: _Problem, threads):
 
 
 def _run_torch(prob: _Problem, device):
-    from verifier._torch_backend import TorchStepper
+    from verifier.levelset._torch_backend import TorchStepper
 
     grid, times = prob.grid, prob.times
     stepper = TorchStepper(prob.field, prob.alpha_extra, prob.dbox, prob.dball, prob.dball > 0, prob.scheme,

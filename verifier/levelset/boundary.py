@@ -18,7 +18,7 @@ the nodes from the other end: u_{-g} = u_{N-g}, u_{N-1+g} = u_{g-1}.
 
 from __future__ import annotations
 
-from verifier._numba_compat import const_like, select
+from verifier.levelset._numba_compat import const_like, select
 
 __all__ = ["ghost_value", "pad_axis"]
 

@@ -17,9 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from verifier.boundary import pad_axis
-from verifier.hamiltonian import lf_axis_terms, lf_dissipation
-from verifier.schemes import left_right
+from verifier.levelset.boundary import pad_axis
+from verifier.levelset.hamiltonian import lf_axis_terms, lf_dissipation
+from verifier.levelset.schemes import left_right
 
 __all__ = ["TorchStepper"]
 
