@@ -65,11 +65,11 @@ def air3d_problem():
 
 
 def solve_ours(dtype="float32", threads=None):
-    from verifier import brt
+    from verifier import SolverSettings, brt
 
     grid, fields, delta, target = air3d_problem()
-    return brt(grid, fields, target, T, disturbance=delta, control="max", scheme="weno5", dtype=dtype,
-               threads=threads)
+    return brt(grid, fields, target, T, disturbance=delta, control="max",
+               solver=SolverSettings(scheme="weno5", dtype=dtype, threads=threads))
 
 
 def hj_solver(dtype="float32"):

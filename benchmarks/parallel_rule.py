@@ -38,16 +38,16 @@ def _busy(stop) -> None:
 
 def measure(ndim: int, n: int, scheme: str, repeat: int, horizon: float) -> dict:
     from benchmarks.solver import DELTA, problem
-    from verifier import Box, brt
+    from verifier import Box, SolverSettings, brt
 
     grid, _a, field, target, _exact = problem(ndim, n)
-    kw = dict(disturbance=Box(DELTA), scheme=scheme, cfl=0.75, dtype="float32")
+    settings = SolverSettings(scheme=scheme, cfl=0.75, dtype="float32")
     walls: dict[int, list[float]] = {1: [], 2: []}
     values = {}
     for rep in range(repeat + 1):  # round 0 warms up (compilation, page faults)
         for threads in (1, 2):
             t = time.perf_counter()
-            res = brt(grid, field, target, horizon, threads=threads, **kw)
+            res = brt(grid, field, target, horizon, Box(DELTA), solver=settings.replace(threads=threads))
             if rep > 0:
                 walls[threads].append(time.perf_counter() - t)
             values[threads] = res.values

@@ -48,6 +48,7 @@ def one(env_id: str, grid: int, headings: int, bound: float, device: str, speeds
 
     from training.analytic import NominalModel
     from training.envs import make_env
+    from verifier import SolverSettings
     from verifier.maximal_safe_set import action_lattice, safe_set
 
     torch.set_num_threads(1)
@@ -55,12 +56,14 @@ def one(env_id: str, grid: int, headings: int, bound: float, device: str, speeds
     model = NominalModel(env_id=env_id)
     dim = env.unwrapped.geometry.dim
     t0 = time.perf_counter()
-    safe_set(env, model, [bound] * dim, grid=17, horizon=0.2, device=device)  # compile the kernels
+    safe_set(env, model, [bound] * dim, grid=17, horizon=0.2,
+             solver=SolverSettings(device=device))  # compile the kernels
     compile_s = time.perf_counter() - t0
     acts = action_lattice(env, speeds=speeds, headings=headings)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     cpu0 = time.process_time()
-    rep = safe_set(env, model, [bound] * dim, actions=acts, grid=grid, device=device)
+    rep = safe_set(env, model, [bound] * dim, actions=acts, grid=grid,
+                   solver=SolverSettings(device=device))
     cpu = time.process_time() - cpu0
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {"env": env_id, "grid": rep.grid_shape, "K": len(acts), "steps": rep.steps, "device": device,

@@ -103,24 +103,26 @@ def _maxrss_mb() -> float:
 
 # --------------------------------------------------------------------------------------------- ours
 def run_ours(ndim, n, scheme, dtype, repeat):
-    from verifier import Ball, Box, brt
+    from verifier import Ball, Box, SolverSettings, brt
     from verifier.levelset.schemes import get_scheme
     from verifier.levelset.solver import estimate_memory
 
     grid, _a, field, target, exact = problem(ndim, n)
     # Warm-up (numba compilation, page faults of the first arrays) on a tiny grid, then the baseline RSS.
     g0, _, f0, t0, _ = problem(ndim, 9)
-    brt(g0, f0, t0, T, disturbance=Box(DELTA), scheme=scheme, dtype=dtype)
-    brt(g0, f0, t0, T, disturbance=Ball(DELTA), scheme=scheme, dtype=dtype)
+    brt(g0, f0, t0, T, disturbance=Box(DELTA), solver=SolverSettings(scheme=scheme, dtype=dtype))
+    brt(g0, f0, t0, T, disturbance=Ball(DELTA), solver=SolverSettings(scheme=scheme, dtype=dtype))
     base = _maxrss_mb()
     walls = []
     res = None
     for _ in range(repeat + 1):  # first run: warm-up at full size
         t = time.perf_counter()
-        res = brt(grid, field, target, T, disturbance=Box(DELTA), scheme=scheme, cfl=0.75, dtype=dtype)
+        res = brt(grid, field, target, T, disturbance=Box(DELTA), solver=SolverSettings(scheme=scheme,
+                  cfl=0.75, dtype=dtype))
         walls.append(time.perf_counter() - t)
     peak = _maxrss_mb()
-    ball = brt(grid, field, target, T, disturbance=Ball(DELTA), scheme=scheme, cfl=0.75, dtype=dtype)
+    ball = brt(grid, field, target, T, disturbance=Ball(DELTA), solver=SolverSettings(scheme=scheme,
+               cfl=0.75, dtype=dtype))
     wall = min(walls[1:]) if repeat > 0 else walls[0]
     stages = get_scheme(scheme).RK_ORDER
     return {
@@ -143,7 +145,7 @@ def run_ours(ndim, n, scheme, dtype, repeat):
 # --------------------------------------------------------------------------------------------- per-node
 def run_per_node(ndim, n, scheme, dtype, repeat):
     """Constant box vs the same box per node vs a varying per-node box (see the module docstring)."""
-    from verifier import Box, brt
+    from verifier import Box, SolverSettings, brt
 
     grid, _a, field, target, _exact = problem(ndim, n)
     boxes = {
@@ -160,8 +162,8 @@ def run_per_node(ndim, n, scheme, dtype, repeat):
         for rep in range(repeat + 1):  # the first round warms up (compilation, page faults)
             for name, dist in boxes.items():
                 t = time.perf_counter()
-                res = brt(grid, field, target, T, disturbance=dist, scheme=scheme, dtype=dtype,
-                          threads=threads)
+                res = brt(grid, field, target, T, disturbance=dist, solver=SolverSettings(scheme=scheme,
+                          dtype=dtype, threads=threads))
                 if rep > 0:
                     walls[name].append(time.perf_counter() - t)
                 values[name] = res.values
@@ -280,14 +282,15 @@ def server(kind, ndim, n, scheme, dtype):
     tube sizes). Compiled and warmed up at full size before it returns."""
     grid, a, field, target, exact = problem(ndim, n)
     if kind == "ours":
-        from verifier import Ball, Box, brt
+        from verifier import Ball, Box, SolverSettings, brt
 
         def solve(ball=False):
             dist = Ball(DELTA) if ball else Box(DELTA)
-            return brt(grid, field, target, T, disturbance=dist, scheme=scheme, cfl=0.75, dtype=dtype).values
+            return brt(grid, field, target, T, disturbance=dist, solver=SolverSettings(scheme=scheme,
+                       cfl=0.75, dtype=dtype)).values
 
-        steps = brt(grid, field, target, T, disturbance=Box(DELTA), scheme=scheme, cfl=0.75,
-                    dtype=dtype).steps
+        steps = brt(grid, field, target, T, disturbance=Box(DELTA), solver=SolverSettings(scheme=scheme,
+                    cfl=0.75, dtype=dtype)).steps
     else:
         solve = _hj_solver(ndim, n, scheme, dtype, a, target)
         steps = None

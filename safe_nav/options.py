@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from verifier import SolverSettings
 
 DEFAULT_ENV = "SafeLandNav-v0"
 SCHEMES = ("first", "eno2", "weno3", "weno5")
@@ -136,6 +139,13 @@ def add_solver(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", type=device_option, default="cpu",
                    help="cpu (numba kernels) or cuda[:N] (torch kernels on a GPU)")
     p.add_argument("--dtype", choices=DTYPES, default="float32", help="floating point type of the solve")
+
+
+def solver_settings(args: argparse.Namespace) -> SolverSettings:
+    """The ``SolverSettings`` of the options :func:`add_solver` added."""
+    from verifier import SolverSettings
+
+    return SolverSettings(scheme=args.scheme, device=args.device, dtype=args.dtype)
 
 
 def add_progress(p: argparse.ArgumentParser) -> None:

@@ -36,7 +36,8 @@ if TYPE_CHECKING:
     from training.error_bound import ErrorBound
     from training.model import LearnedModel
     from verifier.ground_truth import TrueRollouts
-    from verifier.verification import SafetyReport
+    from verifier.levelset.settings import SolverSettings
+    from verifier.report import SafetyReport
 
 MODEL_FILE = "model.pt"
 # The default bound: calibrated on the policy's own closed-loop transitions in the real env (split conformal,
@@ -46,6 +47,7 @@ CALIBRATION_EPISODES = 200
 BOUND_FILE = "error_bound.json"
 MODEL_REPORT = "model_report.json"  # validation MSE, std, max |residual| (training.mbrl and reproduce)
 CALIBRATIONS = ("auto", "validation")
+SAFE_SET_DIR = "safe_set"  # <run>/safe_set/: safe-nav safe-set's S* and its figures
 
 
 @dataclass
@@ -189,14 +191,14 @@ def load_run(path: str | os.PathLike[str], env_id: str | None = None) -> Run:
 
 
 def verify_policy(run: Run, policy: Any, bound: Any, *, grid: int | str | None = None,
-                  horizon: float | None = None, scheme: str = "weno5", seed: int = 0,
-                  progress: bool = False, device: str = "cpu", dtype: str = "float32") -> SafetyReport:
+                  horizon: float | None = None, solver: SolverSettings | None = None, seed: int = 0,
+                  progress: bool = False) -> SafetyReport:
     """``verifier.verification`` of a loaded policy on the run's model and env (its action processing and
     hard state bounds are part of what is verified)."""
     from verifier.verification import verify
 
-    return verify(run.env, run.model, policy, bound, grid=grid, horizon=horizon, scheme=scheme,
-                  progress=progress, rng=np.random.default_rng(seed), device=device, dtype=dtype)
+    return verify(run.env, run.model, policy, bound, grid=grid, horizon=horizon, solver=solver,
+                  progress=progress, rng=np.random.default_rng(seed))
 
 
 def check_ground_truth(run: Run, report: SafetyReport, policy: Any, bound: Any = None, *,
@@ -246,15 +248,14 @@ def verify_run(
     policy_file: str | os.PathLike[str],
     bound_kind: str = CALIBRATED,
     grid: int | str | None = None,
-    scheme: str = "weno5",
+    *,
+    solver: SolverSettings | None = None,
     gt_starts: int = 2000,
     seed: int = 0,
     plots: bool = True,
     trusted: bool = False,
     progress: bool = False,
     calibration: str = "auto",
-    device: str = "cpu",
-    dtype: str = "float32",
     policy_options: dict[str, Any] | None = None,
 ) -> tuple[SafetyReport, Path]:
     """Verify one policy of a run folder and check it against ground truth (``gt_starts`` > 0); writes
@@ -275,13 +276,13 @@ def verify_run(
         policy = loaded.policy(policy_path, trusted=trusted, **(policy_options or {}))
         bound, bound_kind, bound_file = resolve_bound(loaded, policy_path, bound_kind, calibration, seed,
                                                       policy=policy)
-        report = verify_policy(loaded, policy, bound, grid=grid, scheme=scheme, seed=seed, progress=progress,
-                               device=device, dtype=dtype)
+        report = verify_policy(loaded, policy, bound, grid=grid, solver=solver, seed=seed, progress=progress)
         truth = None
         if gt_starts > 0:
             truth = check_ground_truth(loaded, report, policy, bound, starts=gt_starts, seed=seed,
                                        progress=progress)
-        out = loaded.path / report_folder_name(policy_path, report, bound_kind, grid, bound_file, scheme)
+        out = loaded.path / report_folder_name(policy_path, report, bound_kind, grid, bound_file,
+                                               report.scheme)
         paths = None
         if plots:  # the counterexample's evidence, drawn in the figures
             from verifier.ground_truth import counterexample_trajectories
@@ -294,6 +295,38 @@ def verify_run(
         if not isinstance(run, Run):
             loaded.close()
     return report, path
+
+
+def safe_set_run(run: str | os.PathLike[str], grid=None, bound_kind: str = "3sigma",
+                 horizon: float | None = None, *, solver: SolverSettings | None = None,
+                 report_path: Path | None = None, plots: bool = True, progress: bool = False):
+    """Compute and write ``<run>/safe_set/`` (``safe-nav safe-set``); returns ``(SafeSetReport, path of
+    safe_set.json, coverage)``.
+
+    ``grid``: nodes per axis, a ``Grid`` or None (the report's grid with ``report_path``, else the default).
+    """
+    import torch
+
+    from verifier.maximal_safe_set import coverage, safe_set
+    from verifier.report import SafetyReport
+
+    torch.set_num_threads(1)
+    safety = SafetyReport.load(report_path) if report_path is not None else None
+    if safety is not None and grid is None:
+        grid = safety.grid  # coverage needs S* on the controller's grid
+    with load_run(run) as loaded:
+        bound = loaded.bound(bound_kind, calibration="validation")
+        report = safe_set(loaded.env, loaded.model, bound, grid=grid, horizon=horizon, solver=solver,
+                          progress=progress)
+        cov = None if safety is None else coverage(safety, report, check_bound=False)  # checked first
+        out = loaded.path / SAFE_SET_DIR
+        with folder_swap(out) as tmp:  # written whole, then swapped in: no stale S* or figures
+            report.save(tmp / "safe_set.json")
+            if plots:
+                from verifier.safe_set_plots import write_safe_set_figures
+
+                write_safe_set_figures(report, loaded.geometry, tmp, safety)
+    return report, out / "safe_set.json", cov
 
 
 def write_report_folder(out: Path, report: SafetyReport, geometry: Any, truth: Any, plots: bool,

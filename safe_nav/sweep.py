@@ -32,9 +32,10 @@ from typing import Any
 from safe_nav.options import BOUND_KINDS, SCHEMES
 from safe_nav.reproduction.cache import Stage, write_json
 from safe_nav.reproduction.executors import make_executor
+from safe_nav.reproduction.naming import controller_folder
 from safe_nav.reproduction.pipeline import _log_stage, collect_results
 from safe_nav.reproduction.plan import EXECUTORS, ReproduceConfig, Seeds, default_plan
-from safe_nav.reproduction.stages import controller_folder, merge_stages, plan_stages, run_verify_stage
+from safe_nav.reproduction.stages import merge_stages, plan_stages, run_verify_stage
 from safe_nav.reproduction.tables import write_table
 
 SUMMARY_COLUMNS = (

@@ -61,7 +61,7 @@ def test_nothing_edited_nothing_changes(copy: Path) -> None:
 
 def test_a_verifier_edit_redoes_verification_and_ground_truth_only(copy: Path) -> None:
     before = _keys(copy)
-    _edit(copy / "verifier" / "hamiltonian.py")
+    _edit(copy / "verifier" / "levelset" / "hamiltonian.py")
     changed = _changed(before, _keys(copy))
     verifier_stages = {n for n in before if any(k in n for k in ("verify_", "ground_truth_", "safe_set"))}
     assert changed == verifier_stages, changed  # not data, model, policy, calibration or figures

@@ -10,7 +10,7 @@ N = 101 and 3.60e-5 at N = 201 in 2-D; this solver reproduces those values to 1e
 import numpy as np
 import pytest
 
-from verifier import Ball, Grid, brt
+from verifier import Ball, Grid, SolverSettings, brt
 
 W, DELTA, R, T = 0.5, 0.1, 0.25, 2.0
 
@@ -34,7 +34,8 @@ def _errors(ndim, sizes, scheme, dtype="float64"):
     out = []
     for n in sizes:
         grid, field, target, exact = closed_form_problem(ndim, n)
-        res = brt(grid, field, target, T, disturbance=Ball(DELTA), scheme=scheme, dtype=dtype, threads=1)
+        res = brt(grid, field, target, T, disturbance=Ball(DELTA), solver=SolverSettings(scheme=scheme,
+                  dtype=dtype, threads=1))
         out.append(band_error(res.values, exact))
     return out
 
@@ -61,7 +62,8 @@ def test_intermediate_schemes_accurate(scheme, bound):
 
 def test_float32_close_to_float64():
     grid, field, target, exact = closed_form_problem(2, 101)
-    r32 = brt(grid, field, target, T, disturbance=Ball(DELTA), scheme="weno5", dtype="float32", threads=1)
+    r32 = brt(grid, field, target, T, disturbance=Ball(DELTA), solver=SolverSettings(scheme="weno5",
+              dtype="float32", threads=1))
     assert r32.values.dtype == np.float32
     assert band_error(r32.values, exact) < 1.2 * 7.0e-4
 

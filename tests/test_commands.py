@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 from safe_nav.cli import main
-from verifier.verification import SafetyReport
+from verifier.report import SafetyReport
 
 
 def test_run_then_verify_with_other_settings(tmp_path, capsys) -> None:

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from verifier import Ball, Box, Grid, brt, frt
+from verifier import Ball, Box, Grid, SolverSettings, brt, frt
 from verifier.levelset.disturbance import NodeBox
 
 
@@ -65,7 +65,8 @@ def _growing_disturbance_problem(n=81):
 @pytest.mark.parametrize("backend", ["numba", "torch"])
 def test_disturbance_growing_with_x_matches_hand_derived_tube(backend):
     grid, field, target, horizon, delta, exact, check = _growing_disturbance_problem()
-    res = brt(grid, field, target, horizon, disturbance=delta, dtype="float64", backend=backend)
+    res = brt(grid, field, target, horizon, disturbance=delta, solver=SolverSettings(dtype="float64",
+              backend=backend))
     err = np.abs(res.values - exact)[check]
     assert err.max() < 0.5 * grid.spacing[0], err.max()  # first order at the kink of |x|, far below dx
     # the tube boundary y*(x0) = k I(x0, T) within a cell
@@ -73,19 +74,22 @@ def test_disturbance_growing_with_x_matches_hand_derived_tube(backend):
         res.tube[check & (exact > grid.spacing[1])]
     )
     # a constant box with the largest half-width gives a larger tube (smaller values)
-    big = brt(grid, field, target, horizon, disturbance=delta.max(axis=(0, 1)), dtype="float64")
+    big = brt(grid, field, target, horizon, disturbance=delta.max(axis=(0, 1)),
+              solver=SolverSettings(dtype="float64"))
     assert np.all(big.values[check] <= res.values[check] + 1e-12)
 
 
 def test_per_node_torch_matches_numba():
     delta = np.stack([0.05 + 0.05 * np.abs(GRID.points[..., 1]), 0.1 * np.abs(GRID.points[..., 0])], axis=-1)
     for scheme in ("first", "weno5"):
-        a = brt(GRID, swirl, TARGET, 0.5, disturbance=delta, scheme=scheme, dtype="float64")
-        b = brt(GRID, swirl, TARGET, 0.5, disturbance=delta, scheme=scheme, dtype="float64", backend="torch")
+        a = brt(GRID, swirl, TARGET, 0.5, disturbance=delta, solver=SolverSettings(scheme=scheme,
+                dtype="float64"))
+        b = brt(GRID, swirl, TARGET, 0.5, disturbance=delta, solver=SolverSettings(scheme=scheme,
+                dtype="float64", backend="torch"))
         assert a.dt == b.dt
         np.testing.assert_allclose(a.values, b.values, atol=1e-12)
-    f = frt(GRID, swirl, TARGET, 0.5, disturbance=delta, dtype="float64")
-    g = brt(GRID, lambda s: -swirl(s), TARGET, 0.5, disturbance=delta, dtype="float64")
+    f = frt(GRID, swirl, TARGET, 0.5, disturbance=delta, solver=SolverSettings(dtype="float64"))
+    g = brt(GRID, lambda s: -swirl(s), TARGET, 0.5, disturbance=delta, solver=SolverSettings(dtype="float64"))
     assert np.array_equal(f.values, g.values)
 
 
@@ -145,7 +149,7 @@ def test_rotation_on_periodic_axis_sweeps_the_interval_with_wrap(backend, axis):
     field = np.zeros((*grid.shape, 2))
     field[..., axis] = 1.0
     target = _wrapped_distance(theta, c) - w
-    res = brt(grid, field, target, horizon, dtype="float64", backend=backend)
+    res = brt(grid, field, target, horizon, solver=SolverSettings(dtype="float64", backend=backend))
     # distance to the arc [c - T, c]: 0 inside, else the wrapped distance to the nearer end
     mid = c - horizon / 2
     exact = np.maximum(_wrapped_distance(theta, mid) - horizon / 2, 0.0) - w
@@ -162,9 +166,10 @@ def test_periodic_numba_equals_torch_and_grid_wrap():
     field = np.stack([np.ones(grid.shape), -0.5 * x + 0.3 * np.sin(th)], axis=-1)
     target = np.hypot(_wrapped_distance(th, 0.2), x) - 0.5
     for scheme in ("first", "eno2", "weno5"):
-        a = brt(grid, field, target, 1.0, disturbance=(0.0, 0.1), scheme=scheme, dtype="float64")
-        b = brt(grid, field, target, 1.0, disturbance=(0.0, 0.1), scheme=scheme, dtype="float64",
-                backend="torch")
+        a = brt(grid, field, target, 1.0, disturbance=(0.0, 0.1), solver=SolverSettings(scheme=scheme,
+                dtype="float64"))
+        b = brt(grid, field, target, 1.0, disturbance=(0.0, 0.1), solver=SolverSettings(scheme=scheme,
+                dtype="float64", backend="torch"))
         np.testing.assert_allclose(a.values, b.values, atol=1e-12)
     # V at theta and theta + 2 pi is the same point
     s = np.array([[6.2, 0.3], [6.2 - 2 * np.pi, 0.3], [6.2 + 2 * np.pi, 0.3]])
@@ -178,8 +183,8 @@ def _game(delta, control, backend="numba", n=201, horizon=1.0):
     grid = Grid.from_bounds((-4.0,), (4.0,), (n,))
     fields = np.stack([np.ones((n, 1)), -np.ones((n, 1))])
     s = grid.points[..., 0]
-    res = brt(grid, fields, np.abs(s) - 1.0, horizon, disturbance=delta, control=control, dtype="float64",
-              backend=backend)
+    res = brt(grid, fields, np.abs(s) - 1.0, horizon, disturbance=delta, control=control,
+              solver=SolverSettings(dtype="float64", backend=backend))
     return grid, s, res
 
 
@@ -227,28 +232,35 @@ def test_control_numba_matches_torch_2d_and_frt_reverses_every_field():
     delta = np.stack([0.05 * np.abs(pts[..., 0]), np.full(GRID.shape, 0.05)], axis=-1)
     for control in ("max", "min"):
         for dist in (delta, Box(0.1), Ball(0.1)):
-            a = brt(GRID, fields, TARGET, 0.5, disturbance=dist, control=control, dtype="float64")
-            b = brt(GRID, fields, TARGET, 0.5, disturbance=dist, control=control, dtype="float64",
-                    backend="torch")
+            a = brt(GRID, fields, TARGET, 0.5, disturbance=dist, control=control,
+                    solver=SolverSettings(dtype="float64"))
+            b = brt(GRID, fields, TARGET, 0.5, disturbance=dist, control=control,
+                    solver=SolverSettings(dtype="float64", backend="torch"))
             np.testing.assert_allclose(a.values, b.values, atol=1e-10)
             assert np.array_equal(a.control_index, b.control_index)
-    f = frt(GRID, fields, TARGET, 0.5, disturbance=0.05, control="max", dtype="float64")
-    g = brt(GRID, -fields, TARGET, 0.5, disturbance=0.05, control="max", dtype="float64")
+    f = frt(GRID, fields, TARGET, 0.5, disturbance=0.05, control="max",
+            solver=SolverSettings(dtype="float64"))
+    g = brt(GRID, -fields, TARGET, 0.5, disturbance=0.05, control="max",
+            solver=SolverSettings(dtype="float64"))
     assert np.array_equal(f.values, g.values) and f.kind == "frt"
     # the control can only help: max over candidates gives a sub-tube of each candidate's own BRT
     for k in range(3):
-        own = brt(GRID, -fields[k], TARGET, 0.5, disturbance=0.05, dtype="float64").tube
+        own = brt(GRID, -fields[k], TARGET, 0.5, disturbance=0.05,
+                  solver=SolverSettings(dtype="float64")).tube
         assert not np.any(g.tube & ~own)
 
 
 def test_control_single_field_equals_plain_brt_and_stack_callables():
-    a = brt(GRID, swirl, TARGET, 0.5, disturbance=(0.1, 0.05), dtype="float64")
-    b = brt(GRID, swirl, TARGET, 0.5, disturbance=(0.1, 0.05), dtype="float64", control="max")
+    a = brt(GRID, swirl, TARGET, 0.5, disturbance=(0.1, 0.05), solver=SolverSettings(dtype="float64"))
+    b = brt(GRID, swirl, TARGET, 0.5, disturbance=(0.1, 0.05), control="max",
+            solver=SolverSettings(dtype="float64"))
     np.testing.assert_allclose(a.values, b.values, atol=1e-12)
     assert a.control is None and a.control_index is None and np.all(b.control_index == 0)
-    c = brt(GRID, lambda s: np.stack([swirl(s), -swirl(s)]), TARGET, 0.5, control="min", dtype="float64")
+    c = brt(GRID, lambda s: np.stack([swirl(s), -swirl(s)]), TARGET, 0.5, control="min",
+            solver=SolverSettings(dtype="float64"))
     stack = swirl(GRID.points.reshape(-1, 2)).reshape(*GRID.shape, 2)
-    d = brt(GRID, np.stack([stack, -stack]), TARGET, 0.5, control="min", dtype="float64")
+    d = brt(GRID, np.stack([stack, -stack]), TARGET, 0.5, control="min",
+            solver=SolverSettings(dtype="float64"))
     assert np.array_equal(c.values, d.values)
 
 

@@ -319,7 +319,7 @@ def _edit_json(path: Path, **changes) -> None:
 
 
 def test_a_verdict_edited_to_safe_is_refused(unsafe_report, tmp_path) -> None:
-    from verifier.verification import SafetyReport
+    from verifier.report import SafetyReport
 
     assert SafetyReport.load(unsafe_report).verdict == "unsafe"
     path = _copy(unsafe_report, tmp_path)
@@ -336,8 +336,8 @@ def test_edited_arrays_are_refused(unsafe_report, tmp_path) -> None:
 
     import numpy as np
 
+    from verifier.report import SafetyReport
     from verifier.report_checks import DIGEST_KEY, array_manifest
-    from verifier.verification import SafetyReport
 
     path = _copy(unsafe_report, tmp_path)
     good = SafetyReport.load(path)
@@ -386,8 +386,7 @@ def test_an_edited_safe_set_report_is_refused(tmp_path) -> None:
 
 # ------------------------------------------------------------------------------------------ crashes
 @pytest.mark.parametrize(("change", "error", "match"), [
-    ({"cfl": 0}, ValueError, r"cfl must be a number in \(0, 1\]"),
-    ({"cfl": float("nan")}, ValueError, "cfl must be"),
+    ({"solver": {"cfl": 0.5}}, TypeError, "solver must be a SolverSettings, got dict"),
     ({"model": None}, TypeError, "model must be a dynamics model"),
     ({"error_bound": "abc"}, TypeError, "error_bound must be an ErrorBound .* got 'abc'"),
     ({"error_bound": [[0.1, 0.1]]}, ValueError, "error_bound must be one number or one per state dimension"),
@@ -400,6 +399,19 @@ def test_verify_names_a_bad_argument(change, error, match) -> None:
     args = {"model": _Kinematic(), "policy": _east, "error_bound": (0.01, 0.01)} | change
     with pytest.raises(error, match=f"verify\\(\\): {match}"):
         verify(LAND_GEOMETRY, grid=21, horizon=0.5, **args)
+
+
+@pytest.mark.parametrize(("change", "match"), [
+    ({"cfl": 0}, r"cfl must be a number in \(0, 1\]"),
+    ({"cfl": float("nan")}, "cfl must be"),
+    ({"threads": 0}, "threads must be None or a positive integer"),
+    ({"scheme": "weno7"}, "unknown scheme"),
+])
+def test_solver_settings_name_a_bad_setting(change, match) -> None:
+    from verifier import SolverSettings
+
+    with pytest.raises(ValueError, match=match):
+        SolverSettings(**change)
 
 
 # ------------------------------------------------------------------------------ bounded work
@@ -548,11 +560,11 @@ def test_a_report_npz_bomb_is_never_read(unsafe_report, tmp_path) -> None:
     real = [(f"{k}.npy", _npy(v), 0) for k, v in arrays.items()]
     _write_zip(npz, [*real, ("extra.npy", header, 1098)])  # an extra 12000^2 float array
     assert npz.stat().st_size < 3 * 2**20
-    got = _capped(f"    verifier.verification.SafetyReport.load({str(path)!r})")
+    got = _capped(f"    verifier.report.SafetyReport.load({str(path)!r})")
     assert "holds arrays the report does not record: ['extra']" in got["error"] and got["seconds"] < 10, got
     # an expected array whose member would inflate past the grid's size
     _write_zip(npz, [*[m for m in real if m[0] != "brt_union.npy"], ("brt_union.npy", header, 1098)])
-    got = _capped(f"    verifier.verification.SafetyReport.load({str(path)!r})")
+    got = _capped(f"    verifier.report.SafetyReport.load({str(path)!r})")
     assert "member 'brt_union.npy' of the report array file would inflate to 1.1 GiB" in got["error"], got
     assert got["seconds"] < 10
 
@@ -601,7 +613,8 @@ def test_the_time_estimate_follows_the_true_fields_speed() -> None:
     import numpy as np
 
     from safe_nav_envs.geometry import LAND_GEOMETRY
-    from verifier.verification import GridTooLargeError, verify
+    from verifier.levelset.solver import GridTooLargeError
+    from verifier.verification import verify
 
     fast = gym.make("SafeLandNav-v0", drift_speed=10.0)  # the learnt model knows nothing of the drift
     kw = {"grid": 61, "horizon": 2.0}

@@ -18,7 +18,7 @@ import pytest
 from safe_nav.commands.reproduce import add_commands
 from safe_nav.reproduction import LAND, ReproduceConfig, ReproduceResult, default_plan, reproduce, tables
 from safe_nav.reproduction.figures import figure_names
-from verifier.verification import SafetyReport
+from verifier.report import SafetyReport
 
 
 @pytest.fixture(scope="module")

@@ -26,10 +26,12 @@ from verifier.closed_loop import ClosedLoop
 from verifier.counterexample import Counterexample, replay, sdf_gradient
 from verifier.levelset.grid import Grid
 from verifier.levelset.solver import brt
+from verifier.problem import default_grid
+from verifier.report import SafetyReport
 from verifier.rollouts import rollout
 from verifier.self_checks import brt_value_consistency
 from verifier.value_adversary import ValueAdversary, save_times
-from verifier.verification import SafetyReport, default_grid, verify
+from verifier.verification import verify
 
 GOAL = np.array([6.0, 4.5])
 

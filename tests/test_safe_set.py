@@ -13,6 +13,7 @@ import safe_nav_envs  # noqa: F401  (registers the envs)
 from safe_nav_envs.geometry import Ball, Box, NavGeometry
 from tests.test_verify import KinematicModel, heading
 from verifier.levelset.grid import Grid
+from verifier.levelset.settings import SolverSettings
 from verifier.maximal_safe_set import SafeSetReport, action_lattice, coverage, coverage_details, safe_set
 from verifier.verification import verify
 
@@ -168,7 +169,8 @@ def test_matches_a_brute_force_dynamic_programme() -> None:
     env = ToyEnv(BLOCK)
     acts = action_lattice(env, speeds=2, headings=8)
     d = (0.01, 0.01)
-    rep = safe_set(env, SwirlModel(), d, actions=acts, grid=grid, horizon=HORIZON, scheme="weno5")
+    rep = safe_set(env, SwirlModel(), d, actions=acts, grid=grid, horizon=HORIZON,
+                   solver=SolverSettings(scheme="weno5"))
     v_dp = brute_force_dp(grid, BLOCK, SwirlModel(), acts, d, HORIZON, h=0.02)
     cell = float(np.max(grid.spacing))
     away = np.abs(v_dp) > 2 * cell

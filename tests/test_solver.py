@@ -5,7 +5,7 @@ import os
 import numpy as np
 import pytest
 
-from verifier import Ball, Box, Grid, ReachResult, brt, frt
+from verifier import Ball, Box, Grid, ReachResult, SolverSettings, brt, frt
 from verifier.levelset.solver import GridTooLargeError, NonFiniteValueError
 
 GRID = Grid.from_bounds((-3.0, -3.0), (3.0, 3.0), (61, 61))
@@ -23,7 +23,8 @@ def disc(c, r):
 
 
 def test_result_fields_and_step_count():
-    res = brt(GRID, swirl, disc((1, 0), 0.5), 0.5, disturbance=(0.1, 0.05), scheme="weno5")
+    res = brt(GRID, swirl, disc((1, 0), 0.5), 0.5, disturbance=(0.1, 0.05),
+              solver=SolverSettings(scheme="weno5"))
     assert isinstance(res, ReachResult)
     assert res.values.shape == GRID.shape and res.values.dtype == np.float32
     assert res.times[0] == 0.0 and res.times[-1] == 0.5 and len(res.times) == res.steps + 1
@@ -38,21 +39,23 @@ def test_result_fields_and_step_count():
 def test_array_and_callable_inputs_agree():
     f = swirl(GRID.points.reshape(-1, 2)).reshape(61, 61, 2)
     l0 = disc((1, 0), 0.5)(GRID.points.reshape(-1, 2)).reshape(61, 61)
-    a = brt(GRID, f, l0, 0.3, disturbance=0.1, dtype="float64")
-    b = brt(GRID, swirl, disc((1, 0), 0.5), 0.3, disturbance=Box(0.1), dtype="float64")
+    a = brt(GRID, f, l0, 0.3, disturbance=0.1, solver=SolverSettings(dtype="float64"))
+    b = brt(GRID, swirl, disc((1, 0), 0.5), 0.3, disturbance=Box(0.1), solver=SolverSettings(dtype="float64"))
     np.testing.assert_array_equal(a.values, b.values)
 
 
 def test_frt_is_brt_of_reversed_field():
-    a = frt(GRID, swirl, disc((-1, 0), 0.4), 0.6, disturbance=0.05, dtype="float64")
-    b = brt(GRID, lambda s: -swirl(s), disc((-1, 0), 0.4), 0.6, disturbance=0.05, dtype="float64")
+    a = frt(GRID, swirl, disc((-1, 0), 0.4), 0.6, disturbance=0.05, solver=SolverSettings(dtype="float64"))
+    b = brt(GRID, lambda s: -swirl(s), disc((-1, 0), 0.4), 0.6, disturbance=0.05,
+            solver=SolverSettings(dtype="float64"))
     np.testing.assert_array_equal(a.values, b.values)
     assert a.kind == "frt"
 
 
 def test_tube_contains_target_and_grows_with_horizon():
     target = disc((0.5, 0.5), 0.4)
-    res = brt(GRID, swirl, target, 1.0, disturbance=0.05, save_times=[0.25, 0.5], dtype="float64")
+    res = brt(GRID, swirl, target, 1.0, disturbance=0.05, save_times=[0.25, 0.5],
+              solver=SolverSettings(dtype="float64"))
     l0 = target(GRID.points.reshape(-1, 2)).reshape(GRID.shape)
     assert np.all(res.values <= l0 + 1e-12)  # V never increases: the target stays in the tube
     v25, v50 = res.saved[0.25], res.saved[0.5]
@@ -60,19 +63,22 @@ def test_tube_contains_target_and_grows_with_horizon():
     assert res.tube.sum() > (v50 <= 0).sum() > (v25 <= 0).sum() > (l0 <= 0).sum()
     assert 0.25 in res.times and 0.5 in res.times
     # a separate, shorter solve gives a sub-tube too
-    short = brt(GRID, swirl, target, 0.5, disturbance=0.05, dtype="float64")
+    short = brt(GRID, swirl, target, 0.5, disturbance=0.05, solver=SolverSettings(dtype="float64"))
     assert not np.any(short.tube & ~res.tube)
 
 
 def test_larger_disturbance_never_shrinks_the_tube():
     tubes = [
-        brt(GRID, swirl, disc((0.5, 0.5), 0.4), 0.8, disturbance=d, dtype="float64").tube
+        brt(GRID, swirl, disc((0.5, 0.5), 0.4), 0.8, disturbance=d,
+            solver=SolverSettings(dtype="float64")).tube
         for d in (0.0, 0.1, 0.3)
     ]
     for small, big in zip(tubes[:-1], tubes[1:], strict=True):
         assert not np.any(small & ~big) and big.sum() > small.sum()
-    ball = brt(GRID, swirl, disc((0.5, 0.5), 0.4), 0.8, disturbance=Ball(0.1), dtype="float64").tube
-    boxed = brt(GRID, swirl, disc((0.5, 0.5), 0.4), 0.8, disturbance=Box(0.1), dtype="float64").tube
+    ball = brt(GRID, swirl, disc((0.5, 0.5), 0.4), 0.8, disturbance=Ball(0.1),
+               solver=SolverSettings(dtype="float64")).tube
+    boxed = brt(GRID, swirl, disc((0.5, 0.5), 0.4), 0.8, disturbance=Box(0.1),
+                solver=SolverSettings(dtype="float64")).tube
     # the ball lies inside the box of the same radius
     assert not np.any(tubes[0] & ~ball) and not np.any(ball & ~boxed)
 
@@ -103,7 +109,8 @@ def test_frt_brt_duality_on_non_symmetric_field():
 def test_sampled_disturbed_trajectories_stay_in_frt():
     horizon, delta = 1.0, np.array([0.1, 0.05])
     start = disc((-1.0, -0.5), 0.3)
-    res = frt(GRID, swirl, start, horizon, disturbance=delta, scheme="weno5", dtype="float64")
+    res = frt(GRID, swirl, start, horizon, disturbance=delta, solver=SolverSettings(scheme="weno5",
+              dtype="float64"))
     rng = np.random.default_rng(1)
     ang, rad = rng.uniform(0, 2 * np.pi, 300), 0.3 * np.sqrt(rng.uniform(0, 1, 300))
     s = np.stack([-1.0 + rad * np.cos(ang), -0.5 + rad * np.sin(ang)], axis=1)
@@ -131,15 +138,15 @@ def test_sampled_disturbed_trajectories_stay_in_frt():
 
 @pytest.mark.parametrize("scheme", ["first", "eno2", "weno3", "weno5"])
 def test_torch_backend_matches_numba(scheme):
-    kw = dict(disturbance=Ball(0.1), scheme=scheme, dtype="float64")
-    a = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.4, **kw)
-    b = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.4, backend="torch", **kw)
+    cpu = SolverSettings(scheme=scheme, dtype="float64")
+    torch = cpu.replace(backend="torch")
+    a = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.4, Ball(0.1), solver=cpu)
+    b = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.4, Ball(0.1), solver=torch)
     assert b.backend == "torch" and a.steps == b.steps
     np.testing.assert_allclose(a.values, b.values, atol=1e-12)
     g3 = Grid.from_bounds((-2, -2, -2), (2, 2, 2), (13, 11, 9))
-    kw3 = dict(disturbance=(0.1, 0.0, 0.05), scheme=scheme, dtype="float64")
-    c = brt(g3, f3, disc((0.5, 0, 0), 0.8), 0.5, **kw3)
-    d = brt(g3, f3, disc((0.5, 0, 0), 0.8), 0.5, backend="torch", **kw3)
+    c = brt(g3, f3, disc((0.5, 0, 0), 0.8), 0.5, (0.1, 0.0, 0.05), solver=cpu)
+    d = brt(g3, f3, disc((0.5, 0, 0), 0.8), 0.5, (0.1, 0.0, 0.05), solver=torch)
     np.testing.assert_allclose(c.values, d.values, atol=1e-12)
 
 
@@ -156,14 +163,15 @@ def test_parallel_stages_bitwise_equal_serial(scheme, dtype):
     numba = pytest.importorskip("numba")
     if numba.config.NUMBA_NUM_THREADS < 2:
         pytest.skip("numba has one thread")
-    kw = dict(disturbance=(0.1, 0.05), scheme=scheme, dtype=dtype, save_times=[0.2])
-    one = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, threads=1, **kw)
-    two = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, threads=2, **kw)
+    serial = SolverSettings(scheme=scheme, dtype=dtype, threads=1)
+    parallel = serial.replace(threads=2)
+    kw = dict(disturbance=(0.1, 0.05), save_times=[0.2])
+    one = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, solver=serial, **kw)
+    two = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, solver=parallel, **kw)
     assert np.array_equal(one.values, two.values)
     assert np.array_equal(one.saved[0.2], two.saved[0.2])
-    ball = dict(disturbance=Ball(0.1), scheme=scheme, dtype=dtype)
-    a = brt(G3, f3, disc((0.5, 0, 0), 0.8), 0.5, threads=1, **ball)
-    b = brt(G3, f3, disc((0.5, 0, 0), 0.8), 0.5, threads=2, **ball)
+    a = brt(G3, f3, disc((0.5, 0, 0), 0.8), 0.5, Ball(0.1), solver=serial)
+    b = brt(G3, f3, disc((0.5, 0, 0), 0.8), 0.5, Ball(0.1), solver=parallel)
     assert np.array_equal(a.values, b.values)
 
 
@@ -181,12 +189,13 @@ def test_thread_counts_give_identical_values_per_node_and_periodic(threads):
     node = np.stack([0.05 + 0.05 * np.abs(pts[..., 0]), np.full(G3P.shape, 0.02), 0.03 + 0 * pts[..., 2]], -1)
     target = disc((0.5, 0, 0), 0.8)
     for scheme in ("first", "weno5"):
-        a = brt(G3P, f3, target, 0.4, disturbance=node, scheme=scheme, threads=1)
-        b = brt(G3P, f3, target, 0.4, disturbance=node, scheme=scheme, threads=threads)
+        a = brt(G3P, f3, target, 0.4, disturbance=node, solver=SolverSettings(scheme=scheme, threads=1))
+        b = brt(G3P, f3, target, 0.4, disturbance=node, solver=SolverSettings(scheme=scheme, threads=threads))
         assert np.array_equal(a.values, b.values), scheme
-        c = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, disturbance=(0.1, 0.05), scheme=scheme, threads=1)
-        d = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, disturbance=(0.1, 0.05), scheme=scheme,
-                threads=threads)
+        c = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, disturbance=(0.1, 0.05),
+                solver=SolverSettings(scheme=scheme, threads=1))
+        d = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, disturbance=(0.1, 0.05),
+                solver=SolverSettings(scheme=scheme, threads=threads))
         assert np.array_equal(c.values, d.values), scheme
 
 
@@ -201,9 +210,11 @@ def test_fused_kernels_equal_the_per_axis_kernels(monkeypatch, grid, field, targ
     row buffers' extra passes) give bitwise the values of the per-axis kernels that serve every dimension."""
     import verifier.levelset._numba_kernels as kern
 
-    fused = brt(grid, field, target, 0.4, disturbance=dist, scheme=scheme, threads=1, save_times=[0.2])
+    fused = brt(grid, field, target, 0.4, disturbance=dist, save_times=[0.2],
+                solver=SolverSettings(scheme=scheme, threads=1))
     monkeypatch.setattr(kern, "FUSED_DIMS", ())
-    generic = brt(grid, field, target, 0.4, disturbance=dist, scheme=scheme, threads=1, save_times=[0.2])
+    generic = brt(grid, field, target, 0.4, disturbance=dist, save_times=[0.2],
+                  solver=SolverSettings(scheme=scheme, threads=1))
     assert any(key[2] == 0 for key in kern._KERNELS)  # the per-axis kernel ran
     assert np.array_equal(fused.values, generic.values)
     assert np.array_equal(fused.saved[0.2], generic.saved[0.2])
@@ -231,7 +242,7 @@ def test_repeated_runs_identical_and_automatic_rule(monkeypatch):
     assert np.array_equal(runs[0].values, auto.values)
     assert np.array_equal(runs[0].saved[0.2], auto.saved[0.2])
     with pytest.raises(ValueError, match="threads"):
-        brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, threads=0)
+        brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, solver=SolverSettings(threads=0))
 
 
 def test_interrupt_between_segments_is_a_plain_keyboard_interrupt(monkeypatch):
@@ -284,7 +295,8 @@ def test_sigint_during_compiled_loop_subprocess():
 
 def test_torch_float32_and_progress_and_saves(capsys):
     a = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.3, disturbance=0.1, save_times=[0.1], progress=True)
-    b = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.3, disturbance=0.1, save_times=[0.1], backend="torch")
+    b = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.3, disturbance=0.1, save_times=[0.1],
+            solver=SolverSettings(backend="torch"))
     np.testing.assert_allclose(a.values, b.values, atol=2e-5)
     np.testing.assert_allclose(a.saved[0.1], b.saved[0.1], atol=2e-5)
     assert a.saved[0.1].shape == GRID.shape
@@ -323,6 +335,11 @@ TARGET = np.ones(GRID.shape)
 def test_bad_inputs_raise_value_error(kwargs, match):
     args = dict(grid=GRID, field=FIELD, target=TARGET, horizon=1.0)
     args.update(kwargs)
+    settings = {k: args.pop(k) for k in ("scheme", "cfl", "dtype", "backend", "device") if k in args}
+    if settings:  # the solver settings are checked when they are made
+        with pytest.raises(ValueError, match=match):
+            brt(**args, solver=SolverSettings(**settings))
+        return
     if match is None:  # an un-initialised Ball (no radius) also fails cleanly
         with pytest.raises((ValueError, AttributeError)):
             brt(**args)
@@ -363,6 +380,6 @@ def test_nan_during_solve_names_time_and_index():
     t[30, 30] = -3e38
     t[30, 31] = 3e38
     with pytest.raises(NonFiniteValueError, match=r"time t = -[0-9.e-]+ .*step 1.*grid index \(\d+, \d+\)"):
-        brt(GRID, swirl, t, 1.0, dtype="float32")
+        brt(GRID, swirl, t, 1.0, solver=SolverSettings(dtype="float32"))
     with pytest.raises(FloatingPointError):
-        brt(GRID, swirl, t, 1.0, dtype="float32", backend="torch")
+        brt(GRID, swirl, t, 1.0, solver=SolverSettings(dtype="float32", backend="torch"))

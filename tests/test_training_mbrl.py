@@ -69,7 +69,7 @@ def test_two_iterations_append_policy_data_and_retrain(tmp_path, capsys, monkeyp
     assert set(payload["reference_coverage"]["coverage"]) == {"3sigma", "local"}  # 36 val: no conformal
     cli_error([*args, "--episodes", "20", "--out", str(tmp_path / "c.json")], "needs at least")
     # --report: starts only in the report's S_safe (here: a stand-in report, S_safe = the half x > 0)
-    from verifier.verification import SafetyReport
+    from verifier.report import SafetyReport
 
     class HalfSafe:
         def is_safe_start(self, states, geometry=None):

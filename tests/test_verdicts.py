@@ -18,7 +18,8 @@ from tests.test_verify_aerial import Kinematics3D
 from verifier.closed_loop import ClosedLoop
 from verifier.counterexample import Counterexample, replay
 from verifier.levelset.solver import GridTooLargeError
-from verifier.verification import SafetyReport, verify
+from verifier.report import SafetyReport
+from verifier.verification import verify
 from verifier.wrapper import VerifiedPolicy
 
 verify_module = importlib.import_module("verifier.verification")  # the module, not the function it exports

@@ -13,7 +13,9 @@ from verifier.ground_truth import (
     sample_starts,
     true_rollouts,
 )
-from verifier.verification import SafetyReport, default_grid, verify
+from verifier.problem import default_grid
+from verifier.report import SafetyReport
+from verifier.verification import verify
 
 GEOM = LAND_GEOMETRY
 HORIZON = 5.0  # s: long enough to reach obstacle 2 from S0 at 1 m/s
@@ -194,6 +196,7 @@ def test_a_float32_solve_that_overflows_is_redone_in_float64(monkeypatch) -> Non
 
     import safe_nav_envs  # noqa: F401
     from training.analytic import GoToGoal, NominalModel
+    from verifier import SolverSettings
     from verifier import verification as verify_module
     from verifier.levelset.solver import NonFiniteValueError
 
@@ -203,8 +206,8 @@ def test_a_float32_solve_that_overflows_is_redone_in_float64(monkeypatch) -> Non
     calls = []
 
     def overflowing(*args, **kw):
-        calls.append(kw["dtype"])
-        if kw["dtype"] == "float32":
+        calls.append(kw["solver"].dtype)
+        if kw["solver"].dtype == "float32":
             raise NonFiniteValueError("non-finite values (NaN/Inf) appeared during the solve at step 3")
         return real(*args, **kw)
 
@@ -212,8 +215,8 @@ def test_a_float32_solve_that_overflows_is_redone_in_float64(monkeypatch) -> Non
     report = verify_module.verify(env, model, policy, [0.01, 0.01], grid=41, rng=np.random.default_rng(5))
     assert calls == ["float32", "float64"]
     assert any("redone in float64" in note for note in report.notes)
-    direct = verify_module.verify(env, model, policy, [0.01, 0.01], grid=41, dtype="float64",
-                                  rng=np.random.default_rng(5))
+    direct = verify_module.verify(env, model, policy, [0.01, 0.01], grid=41,
+                                  solver=SolverSettings(dtype="float64"), rng=np.random.default_rng(5))
     assert report.verdict == direct.verdict and report.counterexample == direct.counterexample
 
     def always(*args, **kw):
@@ -221,5 +224,6 @@ def test_a_float32_solve_that_overflows_is_redone_in_float64(monkeypatch) -> Non
 
     monkeypatch.setattr(verify_module, "_verify_once", always)
     with pytest.raises(NonFiniteValueError):  # float64 itself: nothing to fall back to
-        verify_module.verify(env, model, policy, [0.01, 0.01], grid=41, dtype="float64")
+        verify_module.verify(env, model, policy, [0.01, 0.01], grid=41,
+                             solver=SolverSettings(dtype="float64"))
     env.close()

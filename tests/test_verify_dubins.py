@@ -8,7 +8,8 @@ import pytest
 
 import safe_nav_envs  # noqa: F401  (registers the envs)
 from tests.test_verify import segment_fraction
-from verifier.verification import default_grid, verify
+from verifier.problem import default_grid
+from verifier.verification import verify
 
 GRID = (61, 61, 24)
 HORIZON = 7.0

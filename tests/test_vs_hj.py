@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from verifier import Ball, Box, Grid, brt
+from verifier import Ball, Box, Grid, SolverSettings, brt
 
 hj = pytest.importorskip("hj_reachability")
 jax = pytest.importorskip("jax")
@@ -60,15 +60,8 @@ def test_same_tube_as_hj_reachability(preset, scheme, disturbance, x64):
     grid = Grid.from_bounds((-4, -4), (4, 4), (n, n))
     a = np.array([[-1.0, -W], [W, -1.0]])
     dist = Ball(DELTA) if disturbance == "ball" else Box(DELTA)
-    ours = brt(
-        grid,
-        grid.points @ a.T,
-        np.linalg.norm(grid.points, axis=-1) - R,
-        T,
-        disturbance=dist,
-        scheme=scheme,
-        dtype="float64" if x64 else "float32",
-    ).values
+    ours = brt(grid, grid.points @ a.T, np.linalg.norm(grid.points, axis=-1) - R, T, disturbance=dist,
+               solver=SolverSettings(scheme=scheme, dtype="float64" if x64 else "float32")).values
     theirs = _hj_values(n, preset, disturbance, x64)
     assert abs(int((ours <= 0).sum()) - int((theirs <= 0).sum())) <= 2
     np.testing.assert_allclose(ours, theirs, atol=1e-10 if x64 else 2e-5)

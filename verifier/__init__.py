@@ -17,9 +17,10 @@ _EXPORTS = {
     "NodeBox": "verifier.levelset.disturbance",
     "Grid": "verifier.levelset.grid",
     "ReachResult": "verifier.levelset.solver",
+    "SolverSettings": "verifier.levelset.settings",
     "brt": "verifier.levelset.solver",
     "frt": "verifier.levelset.solver",
-    "SafetyReport": "verifier.verification",
+    "SafetyReport": "verifier.report",
     "verify": "verifier.verification",
     "EmptySafeSetError": "verifier.wrapper",
     "VerifiedPolicy": "verifier.wrapper",
@@ -29,7 +30,7 @@ _EXPORTS = {
 }
 
 __all__ = [
-    "Grid", "brt", "frt", "Box", "Ball", "NodeBox", "ReachResult",
+    "Grid", "brt", "frt", "SolverSettings", "Box", "Ball", "NodeBox", "ReachResult",
     "verify", "SafetyReport", "VerifiedPolicy", "EmptySafeSetError",
     "safe_set", "SafeSetReport", "SafetyShield",
 ]
@@ -37,10 +38,12 @@ __all__ = [
 if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
     from verifier.levelset.disturbance import Ball, Box, NodeBox
     from verifier.levelset.grid import Grid
+    from verifier.levelset.settings import SolverSettings
     from verifier.levelset.solver import ReachResult, brt, frt
     from verifier.maximal_safe_set import SafeSetReport, safe_set
+    from verifier.report import SafetyReport
     from verifier.shield import SafetyShield
-    from verifier.verification import SafetyReport, verify
+    from verifier.verification import verify
     from verifier.wrapper import EmptySafeSetError, VerifiedPolicy
 
 

@@ -8,30 +8,32 @@ from typing import Any
 
 import numpy as np
 
+from safe_nav_core.interfaces import ErrorBound
+from verifier.levelset.settings import SolverSettings
+
 
 def _finite_number(value: Any) -> bool:
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool) \
         and math.isfinite(float(value))
 
 
-def check_verify_arguments(*, model: Any, policy: Any, error_bound: Any, cfl: Any, search_starts: Any,
+def check_verify_arguments(*, model: Any, policy: Any, error_bound: Any, solver: Any, search_starts: Any,
                            max_seconds: Any) -> None:
-    """Raise on an argument ``verify`` cannot work with (the model, policy, bound, CFL number, search
+    """Raise on an argument ``verify`` cannot work with (the model, policy, bound, solver settings, search
     size or time cap), naming the argument."""
     if model is None or not callable(getattr(model, "predict", None)) or not hasattr(model, "dt"):
         raise TypeError(f"verify(): model must be a dynamics model with predict(states, actions) and dt (a "
                         f"LearnedModel), got {type(model).__name__}")
     if policy is None or not callable(policy):
         raise TypeError(f"verify(): policy must be a callable (M, n) -> (M, m), got {type(policy).__name__}")
-    if not _finite_number(cfl) or not 0.0 < float(cfl) <= 1.0:
-        raise ValueError(f"verify(): cfl must be a number in (0, 1] (the solver's CFL number, default 0.75), "
-                         f"got {cfl!r}")
+    if not isinstance(solver, SolverSettings):
+        raise TypeError(f"verify(): solver must be a SolverSettings, got {type(solver).__name__}")
     integer = isinstance(search_starts, (int, np.integer)) and not isinstance(search_starts, bool)
     if not integer or search_starts < 0:
         raise ValueError(f"verify(): search_starts must be an integer >= 0, got {search_starts!r}")
     if max_seconds is not None and (not _finite_number(max_seconds) or float(max_seconds) <= 0):
         raise ValueError(f"verify(): max_seconds must be a number > 0 or None, got {max_seconds!r}")
-    raw = getattr(error_bound, "d", error_bound)
+    raw = error_bound.d if isinstance(error_bound, ErrorBound) else error_bound
     if isinstance(raw, (str, bytes)) or raw is None:
         raise TypeError(f"verify(): error_bound must be an ErrorBound (training.error_bound.load) or the "
                         f"per-dimension bound d as numbers, got {raw!r}")

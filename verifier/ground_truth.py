@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from safe_nav_core.interfaces import DynamicsModel, StatePolicy
+from safe_nav_core.interfaces import DynamicsModel, ErrorBound, StatePolicy
 from safe_nav_core.progress import progress_bar
 from safe_nav_envs.geometry import NavGeometry
 from verifier.closed_loop import ActionMap, BoundMap, ClosedLoop, TrueStep, policy_actions
@@ -328,7 +328,7 @@ def evaluate(
     steps = int(round(report.horizon / geometry.dt))
     truth = None
     bound = np.asarray(report.error_bound)
-    local = error_bound is not None and bool(getattr(error_bound, "is_local", False))
+    local = isinstance(error_bound, ErrorBound) and bool(error_bound.is_local)
     bound_map = error_bound.at if local else None
     adv, closest = _adversarial(
         geometry, model, policy, bound_map or bound, points[claimed], rng,

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from safe_nav_core.system import format_bytes, memory_cap
 from verifier.levelset.solver import GridTooLargeError
 
 # seconds per rollout step of one start (true and adversarial rollouts, policy and model evaluated in
@@ -33,15 +34,14 @@ def check_ground_truth_cost(geometry: Any, starts: Any, steps: int, sequences: i
     """Refuse (``GridTooLargeError``, a ``ValueError``) a ground truth whose estimate exceeds the memory
     (default: 90 % of the available memory) or ``max_seconds``; a count that is not an integer >= 0 is a
     ``ValueError`` too. Both name ``gt_starts`` and the fix."""
-    from verifier.levelset.solver import _available_memory, _fmt_bytes
-
     if isinstance(starts, bool) or not isinstance(starts, int) or starts < 0:
         raise ValueError(f"gt_starts must be an integer >= 0 (0: no ground truth), got {starts!r}")
     memory, seconds = estimate_ground_truth(geometry, starts, steps, sequences)
-    cap = 0.9 * _available_memory() if max_memory is None else float(max_memory)
+    cap = memory_cap(max_memory)
     if memory > cap:
         raise GridTooLargeError(f"the ground truth from gt_starts={starts} starts would need about "
-                                f"{_fmt_bytes(memory)} but {_fmt_bytes(cap)} is allowed: lower --gt-starts")
+                                f"{format_bytes(memory)} but {format_bytes(cap)} is allowed: lower "
+                                "--gt-starts")
     if max_seconds is not None and seconds > max_seconds:
         raise GridTooLargeError(f"the ground truth from gt_starts={starts} starts would take about "
                                 f"{seconds:.0f} s (> {max_seconds:.0f} s): lower --gt-starts")

@@ -27,32 +27,24 @@ Files: ``SafeSetReport.save(path)`` writes ``path`` (JSON) and ``path.npz`` (V*,
 
 from __future__ import annotations
 
-import copy
-import json
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
-from safe_nav_core.interfaces import DynamicsModel
-from safe_nav_core.io import atomic_write, atomic_write_text
+from safe_nav_core.interfaces import DynamicsModel, ErrorBound
+from safe_nav_core.system import format_bytes, memory_cap, versions
 from safe_nav_envs.geometry import NavGeometry
 from verifier import report_checks
 from verifier.levelset.grid import Grid
+from verifier.levelset.settings import SolverSettings
 from verifier.levelset.solver import GridTooLargeError, brt, estimate_memory
-from verifier.verification import (
-    FIELD_CHUNK,
-    _versions,
-    bound_values,
-    check_problem,
-    default_grid,
-    fingerprints_of,
-    read_report_files,
-)
+from verifier.problem import FIELD_CHUNK, bound_values, check_problem, default_grid, fingerprints_of
+from verifier.report import ArrayReport
 
 SAFE_SET_VERSION = 1
 DEFAULT_SPEEDS = 3  # values of a non-angle action dimension: low, mid, high ({0, 0.5, 1} for a speed)
@@ -146,12 +138,13 @@ def candidate_fields(
     return out
 
 
-def node_bound(bound: Any, states: np.ndarray, actions: np.ndarray) -> np.ndarray | None:
+def node_bound(bound: ErrorBound | Sequence[float], states: np.ndarray, actions: np.ndarray
+               ) -> np.ndarray | None:
     """``max_k d(s, a_k)`` per state, ``(M, n)``, for a bound with ``.at`` whose value depends on the state
     or the action (a local bound); None for a constant bound."""
-    at = getattr(bound, "at", None)
-    if at is None or not getattr(bound, "is_local", True):
+    if not isinstance(bound, ErrorBound) or not bound.is_local:
         return None
+    at = bound.at
     out = np.zeros(states.shape, dtype=np.float64)
     for a in actions:
         for lo in range(0, len(states), FIELD_CHUNK):
@@ -166,7 +159,7 @@ def node_bound(bound: Any, states: np.ndarray, actions: np.ndarray) -> np.ndarra
 
 
 def safe_set_grid(geometry: NavGeometry, resolution: int | Sequence[int] | None = None) -> Grid:
-    """``verifier.verification.default_grid``, with every periodic state dimension (a heading) made a periodic
+    """``verifier.problem.default_grid``, with every periodic state dimension (a heading) made a periodic
     grid axis over exactly one period ``[arena_lo, arena_hi)``."""
     grid = default_grid(geometry, resolution)
     if not geometry.periodic_dims:
@@ -179,7 +172,7 @@ def safe_set_grid(geometry: NavGeometry, resolution: int | Sequence[int] | None 
 
 # ---------------------------------------------------------------------------------------------- report
 @dataclass
-class SafeSetReport:
+class SafeSetReport(ArrayReport):
     """The answer of :func:`safe_set`, serialised as ``safe_set.json`` with the arrays in ``.npz``.
 
     Arrays (``values``): ``v_star`` (V*), ``l_unsafe`` (l_C), ``l_initial`` (l_0) on the grid, and
@@ -188,6 +181,9 @@ class SafeSetReport:
     S0 nodes in S* (``|S* n S0| / |S0|``); ``s_star_s0_measure`` its volume (that share times vol(S0)).
     ``disturbance``: delta = d/dt (the largest per-node value when ``per_node_disturbance``).
     """
+
+    WHAT: ClassVar[str] = "safe-set report"
+    VERSION: ClassVar[int] = SAFE_SET_VERSION
 
     env_id: str
     grid_lo: list[float]
@@ -248,12 +244,7 @@ class SafeSetReport:
     def eroded_values(self, cells: int = 1) -> np.ndarray:
         """V* lowered to its minimum over the ``(2 cells + 1)^n`` nodes around each node (wrapping on the
         periodic axes): a conservative V* between the nodes, for multilinear interpolation."""
-        if cells <= 0:
-            return self.v_star
-        from scipy.ndimage import minimum_filter
-
-        modes = ["wrap" if i in self.periodic_dims else "nearest" for i in range(len(self.grid_shape))]
-        return minimum_filter(self.v_star, size=2 * int(cells) + 1, mode=modes)
+        return self.eroded("v_star", int(cells), self.periodic_dims)
 
     def value_at(self, states: np.ndarray, cells: int = 1) -> np.ndarray:
         """The (eroded by ``cells``) V* interpolated at ``(M, n)`` states, ``(M,)``."""
@@ -265,25 +256,12 @@ class SafeSetReport:
         return self.action_array[self.control_index[tuple(idx.T)]]
 
     # -- persistence -----------------------------------------------------------------------------
-    def to_dict(self) -> dict[str, Any]:
-        """The JSON part of the report (everything but the arrays)."""
-        out = copy.deepcopy({f.name: getattr(self, f.name) for f in fields(self) if f.name != "values"})
-        return out | {report_checks.DIGEST_KEY: report_checks.array_manifest(self.values)}
-
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write ``path`` (JSON) and the arrays beside it (same name, ``.npz``), atomically."""
-        path = Path(path)
-        atomic_write(path.with_suffix(".npz"), lambda tmp: np.savez_compressed(tmp, **self.values),
-                     suffix=".npz")
-        atomic_write_text(path, json.dumps(self.to_dict(), indent=2))
-        return path
-
     @classmethod
     def load(cls, path: str | os.PathLike) -> SafeSetReport:
         """Read a report and its arrays, validating every field and array (no pickle is ever loaded);
         every error names the file."""
         path = Path(path)
-        report, values = read_report_files(cls, path, "safe-set report", SAFE_SET_VERSION, _validate_fields)
+        report, values = cls.read_files(path, _validate_fields)
         npz = path.with_suffix(".npz")
         _validate_arrays(values, tuple(report.grid_shape), len(report.actions), npz)
         report.values = values
@@ -345,15 +323,12 @@ def _validate_arrays(values: dict[str, np.ndarray], shape: tuple[int, ...], k: i
 def safe_set(
     env: Any,
     model: DynamicsModel,
-    error_bound: Any,
+    error_bound: ErrorBound | Sequence[float],
     actions: np.ndarray | None = None,
     grid: Grid | int | Sequence[int] | None = None,
     horizon: float | None = None,
-    scheme: str = "weno5",
     *,
-    cfl: float = 0.75,
-    dtype: str = "float32",
-    device: str = "cpu",
+    solver: SolverSettings | None = None,
     progress: bool = False,
     max_memory: int | None = None,
 ) -> SafeSetReport:
@@ -365,14 +340,13 @@ def safe_set(
         error_bound: the per-step bound ``d`` (an ``ErrorBound``, whose ``.at`` gives a per-node box when
             it is local, or a sequence).
         actions: the finite action set ``(K, m)``; default :func:`action_lattice`.
-        grid: a ``Grid``, a number of nodes per axis or None (``verifier.verification.default_grid``).
+        grid: a ``Grid``, a number of nodes per axis or None (``verifier.problem.default_grid``).
         horizon: T in seconds (default the env's time limit).
-        scheme, cfl, dtype, device: passed to ``verifier.levelset.solver.brt``.
-        max_memory: refuse (``GridTooLargeError``) a solve estimated to need more bytes (default 90 % of
-            the available memory).
+        solver: the :class:`SolverSettings` of the solve (default ``SolverSettings()``).
+        max_memory: refuse (``GridTooLargeError``) a solve estimated to need more bytes (default
+            ``safe_nav_core.system.memory_cap``: 90 % of the available memory).
     """
-    from verifier.levelset.solver import _available_memory, _fmt_bytes
-
+    solver = SolverSettings() if solver is None else solver
     unwrapped = getattr(env, "unwrapped", env)
     geometry = getattr(unwrapped, "geometry", None)
     if not isinstance(geometry, NavGeometry):
@@ -383,13 +357,14 @@ def safe_set(
     d, kind = bound_values(error_bound, geometry.dim)
     n, k = grid.ndim, len(lattice)
 
-    memory = estimate_memory(grid.shape, n, dtype, 0, callables=True, n_fields=k, per_node=True, control=True)
+    memory = estimate_memory(grid.shape, n, solver.dtype, 0, callables=True, n_fields=k, per_node=True,
+                             control=True)
     memory += grid.size * (k * n * 8 + 3 * 8)  # the stack as computed here, l_C, l_0 and V* in float64
-    cap = 0.9 * _available_memory() if max_memory is None else float(max_memory)
+    cap = memory_cap(max_memory)
     if memory > cap:
         raise GridTooLargeError(f"the safe set on grid {grid.shape} with {k} actions would need about "
-                                f"{_fmt_bytes(memory)} but {_fmt_bytes(cap)} is allowed: use a coarser grid "
-                                "or fewer actions")
+                                f"{format_bytes(memory)} but {format_bytes(cap)} is allowed: use a coarser "
+                                "grid or fewer actions")
 
     t0 = time.perf_counter()
     points = grid.points.reshape(-1, n)
@@ -406,9 +381,9 @@ def safe_set(
     l_c = geometry.sdf_unsafe(grid.points)
     l_0 = geometry.sdf_initial(grid.points)
     t0 = time.perf_counter()
-    res = brt(grid, fields_k, l_c, horizon, disturbance=delta, scheme=scheme, cfl=cfl, dtype=dtype,
-              device=device, progress=f"controlled BRT of C, V* ({k} actions, learnt model)"
-              if progress else False, control="max")
+    label = f"controlled BRT of C, V* ({k} actions, learnt model)"
+    res = brt(grid, fields_k, l_c, horizon, disturbance=delta, solver=solver,
+              progress=label if progress else False, control="max")
     timings["solve"] = time.perf_counter() - t0
     del fields_k
     v_star = np.asarray(res.values, dtype=np.float64)
@@ -428,13 +403,13 @@ def safe_set(
     return SafeSetReport(
         env_id=geometry.name, grid_lo=[float(x) for x in grid.lo], grid_hi=[float(x) for x in grid.hi],
         grid_shape=list(grid.shape), periodic_dims=list(grid.periodic_dims), horizon=horizon,
-        dt=geometry.dt, scheme=scheme, error_bound=d.tolist(), bound_kind=kind,
+        dt=geometry.dt, scheme=solver.scheme, error_bound=d.tolist(), bound_kind=kind,
         disturbance=(np.max(delta.reshape(-1, n), axis=0) if per_node is not None else delta).tolist(),
         actions=lattice.tolist(), action_names=names, per_node_disturbance=per_node is not None,
         s_star_fraction=float(s_star.mean()), s0_fraction=float(s0_fraction), s0_nodes=n_s0,
         s_star_s0_nodes=n_both, s0_measure=s0_measure, s_star_s0_measure=float(s0_fraction * s0_measure),
         steps=int(res.steps), fingerprints=fingerprints_of(env, model, None, (d, kind)), timings=timings,
-        memory_bytes=int(memory), versions=_versions(), notes=notes,
+        memory_bytes=int(memory), versions=versions(), notes=notes,
         values={"v_star": v_star, "l_unsafe": l_c, "l_initial": l_0, "control_index": index},
     )
 

@@ -35,17 +35,24 @@ a_policy|_2 with angle differences wrapped into [-pi, pi]); at an episode's end
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from safe_nav_core.interfaces import DynamicsModel, StatePolicy
+from safe_nav_core.interfaces import DynamicsModel, ErrorBound, StatePolicy
 from safe_nav_envs.base import check_initial_state
-from verifier.maximal_safe_set import SafeSetReport, safe_set
-from verifier.verification import fingerprints_of
+from verifier.levelset.grid import Grid
+from verifier.levelset.settings import SolverSettings
+from verifier.maximal_safe_set import SafeSetReport
+from verifier.maximal_safe_set import safe_set as compute_safe_set
+from verifier.problem import fingerprints_of
+from verifier.safe_starts import REJECTION_TRIES, draw_start, first_mismatch, seed_env
 
-REJECTION_TRIES = 256  # S0 samples tried per reset before falling back to the grid nodes of S0 n S*
+__all__ = ["EROSION_CELLS", "FALLBACKS", "REJECTION_TRIES", "SafetyShield", "default_threshold",
+           "state_from_observation"]
+
 EROSION_CELLS = 1
 FALLBACKS = ("max", "nearest")
 
@@ -79,12 +86,13 @@ class SafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         policy: the controller, batched over states (``(M, n) -> (M, m)``); ``act(obs)`` filters its
             action. ``step(action)`` filters whatever action it is given (an agent's).
         safe_set: a :class:`~verifier.maximal_safe_set.SafeSetReport` of this env and model; computed
-            here from ``model`` and ``error_bound`` (and ``**safe_set_kwargs``) when None.
-        model: the learnt model (``predict``, ``dt``) that predicts the next states.
+            here from ``model`` and ``error_bound`` when None.
+        model: the learnt model (``predict``, ``dt``) that predicts the next states (required).
         threshold: the least V_ at the predicted next state that lets an action pass; default
             :func:`default_threshold`.
         fail_closed: refuse (``ValueError``) starts outside S*; draw starts from ``S0 n S*``.
-        error_bound: only to compute the safe set here.
+        error_bound, actions, grid, horizon, solver, progress: only to compute the safe set here
+            (:func:`verifier.maximal_safe_set.safe_set`'s).
         fallback: the replacement of a blocked action: ``"max"`` (default, design.md sec. 7) the lattice
             action of largest V_ at its predicted next state; ``"nearest"`` the lattice action closest to
             the proposed one (``intervention``) among those whose V_ exceeds the threshold, else ``"max"``'s
@@ -96,18 +104,24 @@ class SafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def __init__(
         self,
         env: gym.Env,
-        policy: StatePolicy | None = None,
+        policy: StatePolicy | None,
         safe_set: SafeSetReport | None = None,
-        model: DynamicsModel | None = None,
+        *,
+        model: DynamicsModel,
         threshold: float | None = None,
         fail_closed: bool = True,
-        error_bound: Any = None,
         fallback: str = "max",
-        **safe_set_kwargs: Any,
+        error_bound: ErrorBound | Sequence[float] | None = None,
+        actions: np.ndarray | None = None,
+        grid: Grid | int | Sequence[int] | None = None,
+        horizon: float | None = None,
+        solver: SolverSettings | None = None,
+        progress: bool = False,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self, policy=policy, safe_set=safe_set, model=model, threshold=threshold, fail_closed=fail_closed,
-            error_bound=error_bound, fallback=fallback, **safe_set_kwargs,
+            fallback=fallback, error_bound=error_bound, actions=actions, grid=grid, horizon=horizon,
+            solver=solver, progress=progress,
         )
         gym.Wrapper.__init__(self, env)
         unwrapped = env.unwrapped
@@ -123,7 +137,8 @@ class SafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if safe_set is None:
             if error_bound is None:
                 raise ValueError("SafetyShield needs a safe_set report or an error_bound to compute it")
-            safe_set = _compute(env, model, error_bound, safe_set_kwargs)
+            safe_set = compute_safe_set(env, model, error_bound, actions=actions, grid=grid, horizon=horizon,
+                                        solver=solver, progress=progress)
         _check_report(safe_set, env, model)
         self.geometry = geometry
         self.model = model
@@ -235,9 +250,7 @@ class SafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not self.fail_closed:
             obs, info = self.env.reset(seed=seed, options=options)
             return obs, {**info, "shield": self._start_info(self._state())}
-        unwrapped = self.env.unwrapped
-        if seed is not None:  # seed the env's generator as Env.reset(seed=...) does, without a reset
-            unwrapped.np_random, _ = gym.utils.seeding.np_random(seed)
+        seed_env(self.env, seed)
         if options.get("initial_state") is not None:
             s0 = check_initial_state(self.geometry, options["initial_state"])
             if not self.in_safe_set(s0):
@@ -245,7 +258,7 @@ class SafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
                                  f"{float(self.value(s0)[0]):.4g} <= 0): no controller can be kept safe from "
                                  "there; pass fail_closed=False to start anyway")
         else:
-            s0 = self._draw_start(unwrapped.np_random)
+            s0 = self._draw_start(self.env.unwrapped.np_random)
         options["initial_state"] = s0
         obs, info = self.env.reset(options=options)
         return obs, {**info, "shield": self._start_info(s0)}
@@ -263,19 +276,11 @@ class SafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return self._start_nodes
 
     def _draw_start(self, rng: np.random.Generator) -> np.ndarray:
-        candidates = self.geometry.initial_set.sample(rng, REJECTION_TRIES)
-        ok = np.flatnonzero(np.asarray(self.in_safe_set(candidates)))
-        if ok.size:
-            return np.asarray(candidates[ok[0]], dtype=np.float64)
-        nodes = self.start_nodes()
-        if len(nodes) == 0:
-            raise ValueError(f"S0 n S* is empty on {self.geometry.name}: from no start in S0 can any "
-                             "controller be kept safe under the model error; refusing to start an episode")
-        return nodes[rng.integers(len(nodes))].copy()
+        def empty() -> ValueError:
+            return ValueError(f"S0 n S* is empty on {self.geometry.name}: from no start in S0 can any "
+                              "controller be kept safe under the model error; refusing to start an episode")
 
-
-def _compute(env: gym.Env, model: DynamicsModel, error_bound: Any, kwargs: dict[str, Any]) -> SafeSetReport:
-    return safe_set(env, model, error_bound, **kwargs)
+        return draw_start(rng, self.geometry, self.in_safe_set, self.start_nodes, empty)
 
 
 def _check_report(report: SafeSetReport, env: gym.Env, model: DynamicsModel) -> None:
@@ -287,7 +292,7 @@ def _check_report(report: SafeSetReport, env: gym.Env, model: DynamicsModel) -> 
         raise ValueError(f"the safe set is for {report.env_id}, the env is {geometry.name}")
     stored = report.fingerprints or {}
     mine = fingerprints_of(env, model, None, None)
-    for key in ("env", "env_config", "model"):
-        if key in stored and key in mine and stored[key] != mine[key]:
-            raise ValueError(f"the safe set was made for another {key} ({key} fingerprint {stored[key]}, "
-                             f"this one {mine[key]}): compute the safe set for this env and model")
+    key = first_mismatch(stored, mine, ("env", "env_config", "model"))
+    if key is not None:
+        raise ValueError(f"the safe set was made for another {key} ({key} fingerprint {stored[key]}, "
+                         f"this one {mine[key]}): compute the safe set for this env and model")

@@ -7,15 +7,21 @@ controller only from S_safe is the paper's practical answer to an "unsafe" verdi
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from safe_nav_core.interfaces import DynamicsModel, StatePolicy
-from verifier.verification import SafetyReport, fingerprints_of, verify
+from safe_nav_core.interfaces import DynamicsModel, ErrorBound, StatePolicy
+from verifier.levelset.grid import Grid
+from verifier.levelset.settings import SolverSettings
+from verifier.problem import fingerprints_of
+from verifier.report import SafetyReport
+from verifier.safe_starts import REJECTION_TRIES, draw_start, first_mismatch, seed_env
+from verifier.verification import verify
 
-REJECTION_TRIES = 256  # S0 samples tried per reset before falling back to the safe grid nodes
+__all__ = ["EmptySafeSetError", "REJECTION_TRIES", "VerifiedPolicy"]
 
 
 class EmptySafeSetError(RuntimeError):
@@ -28,10 +34,12 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
     Args:
         env: a SafeNav env (its unwrapped env has ``geometry`` and honours ``options["initial_state"]``).
         policy: the controller that was (or is to be) verified, batched over states.
-        model: the learnt dynamics model; needed only when ``report`` is not given.
-        error_bound: the model's per-step error bound; needed only when ``report`` is not given.
-        report: an existing :class:`~verifier.verification.SafetyReport` for this env and controller.
-        **verify_kwargs: passed to :func:`verifier.verification.verify` when the report is computed here.
+        report: an existing :class:`~verifier.report.SafetyReport` for this env and controller; None:
+            verified here, from ``model`` and ``error_bound``.
+        model, error_bound: the learnt dynamics model and its per-step error bound; needed only when
+            ``report`` is None.
+        grid, horizon, solver, with_true_dynamics, progress: :func:`verifier.verification.verify`'s, when
+            the report is computed here.
 
     ``reset(seed=..., options=...)`` draws s0 from S_safe with the env's ``np_random``: rejection
     sampling from S0 against ``is_safe_start`` (at most ``REJECTION_TRIES`` samples), then a uniform pick
@@ -48,13 +56,19 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self,
         env: gym.Env,
         policy: StatePolicy,
-        model: DynamicsModel | None = None,
-        error_bound: Any = None,
         report: SafetyReport | None = None,
-        **verify_kwargs: Any,
+        *,
+        model: DynamicsModel | None = None,
+        error_bound: ErrorBound | Sequence[float] | None = None,
+        grid: Grid | int | Sequence[int] | str | None = None,
+        horizon: float | None = None,
+        solver: SolverSettings | None = None,
+        with_true_dynamics: bool = True,
+        progress: bool = False,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
-            self, policy=policy, model=model, error_bound=error_bound, report=report, **verify_kwargs
+            self, policy=policy, report=report, model=model, error_bound=error_bound, grid=grid,
+            horizon=horizon, solver=solver, with_true_dynamics=with_true_dynamics, progress=progress,
         )
         gym.Wrapper.__init__(self, env)
         geometry = getattr(env.unwrapped, "geometry", None)
@@ -67,7 +81,8 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if report is None:
             if model is None or error_bound is None:
                 raise ValueError("VerifiedPolicy needs either a report or both a model and an error_bound")
-            report = verify(env, model, policy, error_bound, **verify_kwargs)
+            report = verify(env, model, policy, error_bound, grid=grid, horizon=horizon, solver=solver,
+                            with_true_dynamics=with_true_dynamics, progress=progress)
         elif report.env_id != geometry.name:
             raise ValueError(f"the report is for {report.env_id}, the env is {geometry.name}")
         _check_report_matches(report, env, policy)
@@ -99,9 +114,7 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
     # -- gymnasium ------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         options = dict(options or {})
-        unwrapped = self.env.unwrapped
-        if seed is not None:  # seed the env's generator as Env.reset(seed=...) does, without a reset
-            unwrapped.np_random, _ = gym.utils.seeding.np_random(seed)
+        seed_env(self.env, seed)
         if options.get("initial_state") is not None:
             try:
                 s0 = np.asarray(options["initial_state"], dtype=np.float64)
@@ -113,7 +126,7 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
             if not self.is_safe_start(s0):
                 raise ValueError(f"initial_state {s0.tolist()} is not in the verified safe set S_safe")
         else:
-            s0 = self._draw_safe_start(unwrapped.np_random)
+            s0 = self._draw_safe_start(self.env.unwrapped.np_random)
         options["initial_state"] = s0
         return self.env.reset(options=options)
 
@@ -124,11 +137,8 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 f"S_safe is empty for this controller on {self.geometry.name}: every start in S0 can reach "
                 "the unsafe set under the verified model error; refusing to start an episode"
             )
-        candidates = self.geometry.initial_set.sample(rng, REJECTION_TRIES)
-        ok = np.flatnonzero(self.report.is_safe_start(candidates, geometry=self.geometry))
-        if ok.size:
-            return candidates[ok[0]]
-        return nodes[rng.integers(len(nodes))].copy()
+        return draw_start(rng, self.geometry, lambda s: self.report.is_safe_start(s, geometry=self.geometry),
+                          lambda: nodes, lambda: EmptySafeSetError("S_safe is empty"))
 
 
 def _check_report_matches(report: SafetyReport, env: gym.Env, policy: StatePolicy) -> None:
@@ -138,10 +148,10 @@ def _check_report_matches(report: SafetyReport, env: gym.Env, policy: StatePolic
         raise ValueError("the report carries no policy/env fingerprints (made by an older SafeNav): "
                          "verify the policy again")
     mine = fingerprints_of(env, None, policy, None)
-    for key in ("env", "env_config"):
-        if key in stored and mine.get(key) != stored[key]:
-            raise ValueError(f"the report was made for another env configuration ({key} fingerprint "
-                             f"{stored[key]}, this env {mine.get(key)}): verify the policy on this env")
+    key = first_mismatch(stored, mine, ("env", "env_config"), missing_differs=True)
+    if key is not None:
+        raise ValueError(f"the report was made for another env configuration ({key} fingerprint "
+                         f"{stored[key]}, this env {mine.get(key)}): verify the policy on this env")
     if mine["policy"] != stored["policy"]:
         raise ValueError(f"the report verified another policy (fingerprint {stored['policy']}, this policy "
                          f"{mine['policy']}): verify this policy, or pass the report made for it")

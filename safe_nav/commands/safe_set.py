@@ -17,9 +17,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from safe_nav.options import BOUND_KINDS, add_parser, add_progress, add_solver, grid_nodes, progress_of
-
-SAFE_SET_DIR = "safe_set"
+from safe_nav.options import (
+    BOUND_KINDS,
+    add_parser,
+    add_progress,
+    add_solver,
+    grid_nodes,
+    progress_of,
+    solver_settings,
+)
 
 
 def add_commands(subparsers: argparse._SubParsersAction) -> None:
@@ -35,39 +41,6 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     add_progress(p)
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.set_defaults(func=cmd_safe_set)
-
-
-def safe_set_run(run: Path, grid=None, bound_kind: str = "3sigma", horizon: float | None = None,
-                 scheme: str = "weno5", report_path: Path | None = None, plots: bool = True,
-                 progress: bool = False, device: str = "cpu", dtype: str = "float32"):
-    """Compute and write ``<run>/safe_set/``; returns ``(SafeSetReport, path of safe_set.json, coverage)``.
-
-    ``grid``: nodes per axis, a ``Grid`` or None (the report's grid with ``report_path``, else the default).
-    """
-    import torch
-
-    from safe_nav.runs import load_run
-    from safe_nav_core.io import folder_swap
-    from verifier.maximal_safe_set import coverage, safe_set
-    from verifier.verification import SafetyReport
-
-    torch.set_num_threads(1)
-    safety = SafetyReport.load(report_path) if report_path is not None else None
-    if safety is not None and grid is None:
-        grid = safety.grid  # coverage needs S* on the controller's grid
-    with load_run(run) as loaded:
-        bound = loaded.bound(bound_kind, calibration="validation")
-        report = safe_set(loaded.env, loaded.model, bound, grid=grid, horizon=horizon, scheme=scheme,
-                          progress=progress, device=device, dtype=dtype)
-        cov = None if safety is None else coverage(safety, report, check_bound=False)  # checked first
-        out = loaded.path / SAFE_SET_DIR
-        with folder_swap(out) as tmp:  # written whole, then swapped in: no stale S* or figures
-            report.save(tmp / "safe_set.json")
-            if plots:
-                from verifier.safe_set_plots import write_safe_set_figures
-
-                write_safe_set_figures(report, loaded.geometry, tmp, safety)
-    return report, out / "safe_set.json", cov
 
 
 def format_summary(report, cov: float | None) -> str:
@@ -90,9 +63,11 @@ def format_summary(report, cov: float | None) -> str:
 
 
 def cmd_safe_set(args: argparse.Namespace) -> int:
-    report, path, cov = safe_set_run(args.run, args.grid, args.bound, args.horizon, args.scheme, args.report,
-                                     plots=not args.no_plots, progress=progress_of(args), device=args.device,
-                                     dtype=args.dtype)
+    from safe_nav.runs import safe_set_run
+
+    report, path, cov = safe_set_run(args.run, args.grid, args.bound, args.horizon,
+                                     solver=solver_settings(args), report_path=args.report,
+                                     plots=not args.no_plots, progress=progress_of(args))
     print(format_summary(report, cov))
     print(f"wrote {path}")
     return 0

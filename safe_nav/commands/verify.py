@@ -36,10 +36,11 @@ from safe_nav.options import (
     positive_int,
     progress_of,
     resolve_env,
+    solver_settings,
 )
 
 if TYPE_CHECKING:
-    from verifier.verification import SafetyReport
+    from verifier.report import SafetyReport
 
 EXIT_VERDICT = 3  # the verdict is at or below --fail-on
 VERDICT_ORDER = ("unsafe", "inconclusive", "safe")  # worst first
@@ -308,9 +309,9 @@ def _finish(report: SafetyReport, path: Path, args: argparse.Namespace, tail: st
 
 
 def _verify_options(args: argparse.Namespace) -> dict:
-    return {"bound_kind": args.bound, "grid": args.grid, "scheme": args.scheme, "gt_starts": args.gt_starts,
-            "seed": args.seed, "plots": not args.no_plots, "progress": progress_of(args),
-            "calibration": args.calibration, "device": args.device, "dtype": args.dtype}
+    return {"bound_kind": args.bound, "grid": args.grid, "solver": solver_settings(args),
+            "gt_starts": args.gt_starts, "seed": args.seed, "plots": not args.no_plots,
+            "progress": progress_of(args), "calibration": args.calibration}
 
 
 def cmd_verify(args: argparse.Namespace) -> int:

@@ -17,6 +17,13 @@ from typing import Any
 
 import numpy as np
 
+from safe_nav.reproduction.naming import (
+    controller_bound_file,
+    controller_folder,
+    controller_label,
+    controller_policy,
+    model_folder,
+)
 from safe_nav.reproduction.plan import EnvPlan, Variant
 
 FigureWriter = Callable[[EnvPlan, Path, Path], list[str]]
@@ -35,11 +42,6 @@ def _load_gt(folder: Path) -> tuple[np.ndarray, np.ndarray]:
         return z["starts"], z["unsafe"]
 
 
-def _folder(plan: EnvPlan, env_dir: Path, n: int, controller: str, variant: Variant | None = None) -> Path:
-    suffix = "" if variant is None else variant.suffix
-    return env_dir / f"model_{n}" / f"verify_{controller}{plan.tag}{suffix}"
-
-
 def _suffixes(plan: EnvPlan) -> list[tuple[int, str, str]]:
     """``(samples, controller, file suffix)`` per controller; no suffix when there is only one."""
     single = len(plan.samples) * len(plan.controllers) == 1
@@ -50,21 +52,18 @@ def _local_variants(plan: EnvPlan) -> list[Variant]:
     return [v for v in plan.variants if v.kind.startswith("local")]
 
 
-def _label(controller: str) -> str:
-    return "go-to-goal" if controller == "goal" else f"SAC {controller}"
-
-
 def _safe_set_figures(plan: EnvPlan, env_dir: Path, out_dir: Path, geometry: Any) -> list[str]:
     """S* of the largest model, with its last controller's S_safe inside (``verifier.safe_set_plots``)."""
     if plan.safe_set_grid is None or not plan.samples:
         return []
     from verifier.maximal_safe_set import SafeSetReport
+    from verifier.report import SafetyReport
     from verifier.safe_set_plots import write_safe_set_figures
-    from verifier.verification import SafetyReport
 
     n = max(plan.samples)
-    star = SafeSetReport.load(env_dir / f"model_{n}" / "safe_set" / "safe_set.json")
-    safety = SafetyReport.load(_folder(plan, env_dir, n, plan.controllers[-1]) / "report.json")
+    star = SafeSetReport.load(model_folder(env_dir, n) / "safe_set" / "safe_set.json")
+    last = controller_folder(env_dir.parent, plan, n, plan.controllers[-1])
+    safety = SafetyReport.load(last / "report.json")
     same_grid = list(safety.grid_shape) == list(star.grid_shape)
     paths = write_safe_set_figures(star, geometry, out_dir / f"safe_set_model{n}",
                                    safety if same_grid else None)
@@ -82,12 +81,11 @@ def _safe_set_names(plan: EnvPlan, dim: int) -> list[str]:
 def bound_field(plan: EnvPlan, model_dir: Path, controller: str, variant: Variant, grid: Any) -> np.ndarray:
     """|d(s, a)|_2 at each node of ``grid`` with a = the env-processed action of the controller: the
     state-dependent bound the verifier used, evaluated as ``verify`` does."""
-    from safe_nav.reproduction.stages import _bound_file, controller_policy
     from safe_nav.runs import load_run
 
     with load_run(model_dir, env_id=plan.env_id) as run:
         policy = controller_policy(run, controller)
-        bound = run.bound(variant.kind, file=_bound_file(model_dir, controller, variant))
+        bound = run.bound(variant.kind, file=controller_bound_file(model_dir, controller, variant))
         points = grid.points.reshape(-1, grid.ndim)
         actions = run.env.unwrapped.process_actions(policy(points))
         d = np.asarray(bound.at(points, actions), dtype=np.float64)
@@ -107,7 +105,7 @@ def write_land_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[str]
         save_figure,
         zoom_on_initial_set,
     )
-    from verifier.verification import SafetyReport
+    from verifier.report import SafetyReport
 
     geometry = _geometry(plan)
     written = []
@@ -116,7 +114,7 @@ def write_land_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[str]
     save_figure(fig, out_dir / "environment.png")
     written.append("environment.png")
     rows, cols = len(plan.samples), len(plan.controllers)
-    reports = {(n, c): SafetyReport.load(_folder(plan, env_dir, n, c) / "report.json")
+    reports = {(n, c): SafetyReport.load(controller_folder(env_dir.parent, plan, n, c) / "report.json")
                for n in plan.samples for c in plan.controllers}
     for kind in ("frt", "brt"):
         fig = Figure(figsize=(4.4 * cols, 4.2 * rows))
@@ -124,13 +122,13 @@ def write_land_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[str]
         for i, n in enumerate(plan.samples):
             for j, c in enumerate(plan.controllers):
                 report, ax = reports[(n, c)], axes[i, j]
-                tag = f"{n} samples, {_label(c)}"
+                tag = f"{n} samples, {controller_label(c)}"
                 if kind == "frt":
                     true = (report.frt_true or {}).get("verdict", "n/a")
                     plot_frt(ax, report, geometry,
                              title=f"{tag}: learnt {report.verdict}{report.hit_obstacles or ''}, true {true}")
                 else:
-                    starts, unsafe = _load_gt(_folder(plan, env_dir, n, c))
+                    starts, unsafe = _load_gt(controller_folder(env_dir.parent, plan, n, c))
                     gt = report.ground_truth or {}
                     plot_brt(ax, report, geometry, starts, unsafe,
                              title=f"{tag}: S_safe {report.safe_fraction:.2f}, "
@@ -148,8 +146,8 @@ def write_land_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[str]
         fields = {}
         for v in local:
             for c in plan.controllers:
-                report = SafetyReport.load(_folder(plan, env_dir, n, c, v) / "report.json")
-                fields[(v, c)] = (report, bound_field(plan, env_dir / f"model_{n}", c, v, report.grid))
+                report = SafetyReport.load(controller_folder(env_dir.parent, plan, n, c, v) / "report.json")
+                fields[(v, c)] = (report, bound_field(plan, model_folder(env_dir, n), c, v, report.grid))
         vmax = max(float(f.max()) for _, f in fields.values())
         fig = Figure(figsize=(4.4 * cols, 4.0 * len(local)))
         axes = np.atleast_2d(fig.subplots(len(local), cols, squeeze=False))
@@ -159,7 +157,8 @@ def write_land_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[str]
                 report, field = fields[(v, c)]
                 source = "closed loop" if v.calibration == "closed_loop" else "validation"
                 image = plot_bound_field(axes[i, j], report, geometry, field, vmax=vmax,
-                                         title=f"{_label(c)}, {v.kind} ({source}): {report.verdict}")
+                                         title=f"{controller_label(c)}, {v.kind} ({source}): "
+                                               f"{report.verdict}")
         fig.colorbar(image, ax=axes, shrink=0.8, label="|d(s, pi(s))| per step (m)")
         save_figure(fig, out_dir / "bound_field.png")
         written.append("bound_field.png")
@@ -171,7 +170,7 @@ def write_aerial_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[st
     from matplotlib.figure import Figure
 
     from verifier.plots import figure_3d, plot_environment, save_figure
-    from verifier.verification import SafetyReport
+    from verifier.report import SafetyReport
 
     geometry = _geometry(plan)
     fig = Figure(figsize=(5.5, 5))
@@ -179,14 +178,14 @@ def write_aerial_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[st
     save_figure(fig, out_dir / "environment.png")
     written = ["environment.png"]
     for n, c, suffix in _suffixes(plan):
-        folder = _folder(plan, env_dir, n, c)
+        folder = controller_folder(env_dir.parent, plan, n, c)
         report = SafetyReport.load(folder / "report.json")
         starts, unsafe = _load_gt(folder)
         names = ["frt_learnt"] + (["frt_true"] if "frt_true" in report.values else [])
-        fig = figure_3d(report, geometry, names, title=f"{_label(c)}: FRT ({report.verdict})")
+        fig = figure_3d(report, geometry, names, title=f"{controller_label(c)}: FRT ({report.verdict})")
         save_figure(fig, out_dir / f"frt_3d{suffix}.png")
         fig = figure_3d(report, geometry, ["brt_union"], starts=starts, unsafe=unsafe,
-                        title=f"{_label(c)}: BRT (S_safe {report.safe_fraction:.2f})")
+                        title=f"{controller_label(c)}: BRT (S_safe {report.safe_fraction:.2f})")
         save_figure(fig, out_dir / f"brt_3d{suffix}.png")
         written += [f"frt_3d{suffix}.png", f"brt_3d{suffix}.png"]
     return written + _safe_set_figures(plan, env_dir, out_dir, geometry)
@@ -196,12 +195,12 @@ def write_dubins_figures(plan: EnvPlan, env_dir: Path, out_dir: Path) -> list[st
     """Per controller: (x, y) slices of the tubes and S_safe at a few headings, and the isosurfaces of
     the FRT and the BRT in (x, y, theta)."""
     from verifier.plots import figure_heading_slices, figure_state_isosurface, save_figure
-    from verifier.verification import SafetyReport
+    from verifier.report import SafetyReport
 
     geometry = _geometry(plan)
     written = []
     for n, c, suffix in _suffixes(plan):
-        report = SafetyReport.load(_folder(plan, env_dir, n, c) / "report.json")
+        report = SafetyReport.load(controller_folder(env_dir.parent, plan, n, c) / "report.json")
         save_figure(figure_heading_slices(report, geometry), out_dir / f"slices{suffix}.png")
         save_figure(figure_state_isosurface(report, ["frt_learnt"], f"FRT ({report.verdict})"),
                     out_dir / f"frt_3d{suffix}.png")

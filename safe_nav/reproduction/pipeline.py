@@ -21,8 +21,9 @@ from safe_nav.reproduction import tables
 from safe_nav.reproduction.cache import Stage, StageRecord, write_json
 from safe_nav.reproduction.executors import StageOutcome, make_executor
 from safe_nav.reproduction.figures import figure_names
+from safe_nav.reproduction.naming import controller_folder, model_folder
 from safe_nav.reproduction.plan import ReproduceConfig
-from safe_nav.reproduction.stages import build_stages, controller_folder
+from safe_nav.reproduction.stages import build_stages
 from safe_nav.runs import MODEL_REPORT
 
 log = logging.getLogger("safe_nav.reproduction")
@@ -95,7 +96,7 @@ def _coverage(folder: Path, star: Any) -> float | None:
     if star is None:
         return None
     from verifier.maximal_safe_set import coverage
-    from verifier.verification import SafetyReport
+    from verifier.report import SafetyReport
 
     report = SafetyReport.load(folder / "report.json")
     if list(report.grid_shape) != list(star.grid_shape):
@@ -130,7 +131,7 @@ def collect_results(config: ReproduceConfig, stages: list[Stage], outcomes: dict
         env, env_dir = plan.folder_name, out / plan.folder_name
         models.setdefault(env, {})
         for n in plan.samples:
-            mdir, prefix = env_dir / f"model_{n}", f"{config.stage_prefix}{env}/model_{n}"
+            mdir, prefix = model_folder(env_dir, n), f"{config.stage_prefix}{env}/model_{n}"
             models[env][n] = {
                 "model_report": json.loads((mdir / MODEL_REPORT).read_text()),
                 "error_bound": json.loads((mdir / "error_bound.json").read_text()),

@@ -40,6 +40,17 @@ from safe_nav.reproduction.cache import (
     write_json,
 )
 from safe_nav.reproduction.figures import figure_names, figure_writer, figures_code
+from safe_nav.reproduction.naming import (
+    closed_loop_bound_name,
+    controller_bound_file,
+    controller_file,
+    controller_folder,
+    controller_folder_name,
+    controller_inputs,
+    controller_policy,
+    model_folder,
+    variant_suffix,
+)
 from safe_nav.reproduction.plan import EnvPlan, ReproduceConfig, Seeds, Variant
 from safe_nav.runs import MODEL_REPORT, check_ground_truth, load_run, verify_policy
 
@@ -141,51 +152,13 @@ def policy_stage(plan: EnvPlan, n: int, folder: Path, seeds: Seeds, progress: bo
                  mode="run")
 
 
-def controller_file(controller: str) -> str | None:
-    """The policy file of a controller in its model folder (None for a baseline: it is code)."""
-    from training.agent import checkpoint_name
-
-    return checkpoint_name(int(controller[2:])) if controller.startswith("ep") else None
-
-
-def controller_policy(run: Any, controller: str) -> Any:
-    """The controller as a ``StatePolicy``: a checkpoint of the run, or a baseline built for its env."""
-    name = controller_file(controller)
-    if name is not None:
-        return run.policy(name)
-    if controller == "goal":
-        from training.analytic import GoToGoal
-
-        return GoToGoal(run.geometry)
-    raise ValueError(f"unknown controller {controller!r}")
-
-
-def closed_loop_bound_name(controller: str) -> str:
-    """``error_bound_<policy stem>.json``: the file ``safe-nav calibrate`` writes for that policy."""
-    from training.error_bound import policy_bound_name
-
-    return policy_bound_name(controller_file(controller) or controller)
-
-
-def _bound_file(model_dir: Path, controller: str, variant: Variant | None) -> Path:
-    if variant is None or variant.calibration == "validation":
-        return model_dir / "error_bound.json"
-    return model_dir / closed_loop_bound_name(controller)
-
-
-def _controller_inputs(model_dir: Path, controller: str, bound_file: Path) -> list[Path]:
-    name = controller_file(controller)
-    return [model_dir / "env_config.json", model_dir / "model.pt", bound_file] + (
-        [model_dir / name] if name else [])
-
-
 def calibrate_stage(plan: EnvPlan, n: int, controller: str, model_dir: Path, seeds: Seeds) -> Stage:
     """The controller's closed-loop bound: ``calibration_episodes`` real-env episodes from S0, 30 % held
     out (``training.calibration``), written as ``error_bound_<policy stem>.json`` beside the model."""
     out = closed_loop_bound_name(controller)
     config = {"episodes": plan.calibration_episodes, "alpha": plan.alpha, "holdout": 0.3, "seed": seeds.data,
               "code": code_version(TRAINING_PACKAGES, calibrate_stage, controller_policy)}
-    inputs = _controller_inputs(model_dir, controller, model_dir / "error_bound.json")
+    inputs = controller_inputs(model_dir, controller, model_dir / "error_bound.json")
 
     def run(_out: Path) -> dict[str, Any]:  # "direct": one file, written atomically into model_dir
         from training.calibration import CalibrationConfig, calibrate_policy, save_result
@@ -212,22 +185,24 @@ def verify_stage(plan: EnvPlan, n: int, controller: str, folder: Path, variant: 
     the plan's bound (``variant`` None) or a variant's."""
     model_dir = folder.parent
     kind = plan.bound_kind if variant is None else variant.kind
-    bound_file = _bound_file(model_dir, controller, variant)
+    bound_file = controller_bound_file(model_dir, controller, variant)
     config = {"grid": plan.grid, "scheme": plan.scheme, "horizon": plan.horizon, "bound": kind,
               "code": code_version(VERIFIER_PACKAGES, verify_stage, verify_policy, controller_policy)}
-    inputs = _controller_inputs(model_dir, controller, bound_file)
+    inputs = controller_inputs(model_dir, controller, bound_file)
 
     def run(out: Path) -> dict[str, Any]:
+        from verifier import SolverSettings
+
         with load_run(model_dir, env_id=plan.env_id) as loaded:
             policy = controller_policy(loaded, controller)
             bound = loaded.bound(kind, file=bound_file)
             report = verify_policy(loaded, policy, bound, grid=plan.grid, horizon=plan.horizon,
-                                   scheme=plan.scheme, progress=progress)
+                                   solver=SolverSettings(scheme=plan.scheme), progress=progress)
         report.save(out / "verification.json")
         return {"verdict": report.verdict, "hit_obstacles": report.hit_obstacles,
                 "safe_fraction": report.safe_fraction, "timings": report.timings}
 
-    return Stage(f"{plan.folder_name}/model_{n}/verify_{controller}{plan.tag}{_suffix(variant)}", folder,
+    return Stage(controller_folder_name(plan, n, controller, variant), folder,
                  config, inputs, ["verification.json", "verification.npz"], run, cpus=VERIFY_CPUS,
                  mode="shared")
 
@@ -238,7 +213,7 @@ def ground_truth_stage(plan: EnvPlan, n: int, controller: str, folder: Path, see
     augmented model (``safe_nav.runs``)."""
     model_dir = folder.parent
     kind = plan.bound_kind if variant is None else variant.kind
-    bound_file = _bound_file(model_dir, controller, variant)
+    bound_file = controller_bound_file(model_dir, controller, variant)
     config = {
         "starts": plan.gt_starts,
         "seed": seeds.ground_truth,
@@ -246,12 +221,12 @@ def ground_truth_stage(plan: EnvPlan, n: int, controller: str, folder: Path, see
         "bound": kind,
         "code": code_version(VERIFIER_PACKAGES, ground_truth_stage, check_ground_truth, controller_policy),
     }
-    inputs = _controller_inputs(model_dir, controller, bound_file) + [folder / "verification.json",
+    inputs = controller_inputs(model_dir, controller, bound_file) + [folder / "verification.json",
                                                                       folder / "verification.npz"]
 
     def run(out: Path) -> dict[str, Any]:
         from safe_nav_core.io import atomic_write
-        from verifier.verification import SafetyReport
+        from verifier.report import SafetyReport
 
         report = SafetyReport.load(folder / "verification.json")
         with load_run(model_dir, env_id=plan.env_id) as loaded:
@@ -266,7 +241,7 @@ def ground_truth_stage(plan: EnvPlan, n: int, controller: str, folder: Path, see
         report.save(out / "report.json")
         return {"ground_truth": report.ground_truth, "adversarial": report.adversarial}
 
-    return Stage(f"{plan.folder_name}/model_{n}/ground_truth_{controller}{plan.tag}{_suffix(variant)}",
+    return Stage(f"{plan.folder_name}/model_{n}/ground_truth_{controller}{plan.tag}{variant_suffix(variant)}",
                  folder, config, inputs, ["report.json", "report.npz", "ground_truth.npz"], run,
                  mode="shared")
 
@@ -281,6 +256,7 @@ def safe_set_stage(plan: EnvPlan, n: int, model_dir: Path) -> Stage:
     inputs = [model_dir / "env_config.json", model_dir / "model.pt", model_dir / "error_bound.json"]
 
     def run(out: Path) -> dict[str, Any]:
+        from verifier import SolverSettings
         from verifier.maximal_safe_set import action_lattice, safe_set
 
         with load_run(model_dir, env_id=plan.env_id) as loaded:
@@ -288,16 +264,12 @@ def safe_set_stage(plan: EnvPlan, n: int, model_dir: Path) -> Stage:
             lattice = plan.safe_set_actions
             actions = None if lattice is None else action_lattice(loaded.env, *lattice)
             report = safe_set(loaded.env, loaded.model, bound, actions=actions, grid=plan.safe_set_grid,
-                              horizon=plan.horizon, scheme=plan.scheme)
+                              horizon=plan.horizon, solver=SolverSettings(scheme=plan.scheme))
         report.save(out / "safe_set.json")
         return {"s0_fraction": report.s0_fraction, "actions": len(report.actions), "timings": report.timings}
 
     return Stage(f"{plan.folder_name}/model_{n}/safe_set", folder, config, inputs,
                  ["safe_set.json", "safe_set.npz"], run, cpus=VERIFY_CPUS, mode="own")
-
-
-def _suffix(variant: Variant | None) -> str:
-    return "" if variant is None else variant.suffix
 
 
 def figures_stage(plan: EnvPlan, env_dir: Path) -> Stage:
@@ -310,7 +282,7 @@ def figures_stage(plan: EnvPlan, env_dir: Path) -> Stage:
                 v = controller_folder(env_dir.parent, plan, n, c, variant)
                 inputs += [v / "report.json", v / "report.npz", v / "ground_truth.npz"]
         if plan.safe_set_grid is not None:
-            inputs += [env_dir / f"model_{n}" / "safe_set" / f"safe_set.{ext}" for ext in ("json", "npz")]
+            inputs += [model_folder(env_dir, n) / "safe_set" / f"safe_set.{ext}" for ext in ("json", "npz")]
     writer = figure_writer(plan)
     config = {"env_id": plan.env_id, "samples": plan.samples, "episodes": plan.episodes,
               "code": figures_code(writer)}
@@ -322,13 +294,6 @@ def figures_stage(plan: EnvPlan, env_dir: Path) -> Stage:
                  mode="own")
 
 
-def controller_folder(out: Path, plan: EnvPlan, n: int, controller: str, variant: Variant | None = None
-                      ) -> Path:
-    """Where the verification and ground truth of one controller of the plan go (``variant`` None: the
-    main verification, with the plan's bound)."""
-    return Path(out) / plan.folder_name / f"model_{n}" / f"verify_{controller}{plan.tag}{_suffix(variant)}"
-
-
 def plan_stages(plan: EnvPlan, out: Path, seeds: Seeds, figures: bool = True,
                 progress: bool = False, prefix: str = "") -> list[Stage]:
     """The stages of one env's plan, in an order where each stage's inputs come before it (their names
@@ -336,7 +301,7 @@ def plan_stages(plan: EnvPlan, out: Path, seeds: Seeds, figures: bool = True,
     stages: list[Stage] = []
     env_dir = Path(out) / plan.folder_name
     for n in plan.samples:
-        model_dir = env_dir / f"model_{n}"
+        model_dir = model_folder(env_dir, n)
         stages.append(data_stage(plan, n, model_dir, seeds))
         stages.append(model_stage(plan, n, model_dir, seeds))
         stages.append(policy_stage(plan, n, model_dir, seeds, progress))
@@ -397,10 +362,13 @@ def run_verify_stage(run_dir: Path, policy: str, bound_kind: str, grid: int | No
         inputs.append(run_dir / "env_config.json")
 
     def run(out: Path) -> dict[str, Any]:
+        from verifier import SolverSettings
+
         with load_run(run_dir) as loaded:
             pol = loaded.policy(policy)
             bound = loaded.bound(bound_kind, policy, calibration)
-            report = verify_policy(loaded, pol, bound, grid=grid, scheme=scheme, seed=seed)
+            report = verify_policy(loaded, pol, bound, grid=grid, solver=SolverSettings(scheme=scheme),
+                                   seed=seed)
             if gt_starts > 0:
                 check_ground_truth(loaded, report, pol, bound, starts=gt_starts, seed=seed)
         report.save(out / "report.json")

@@ -48,15 +48,16 @@ from dataclasses import field as dc_field
 
 import numpy as np
 
+from safe_nav_core.system import MEMORY_FRACTION, available_memory, format_bytes, memory_cap
 from verifier.levelset.disturbance import Ball, Box, NodeBox, as_disturbance
 from verifier.levelset.grid import Grid, central_gradient
 from verifier.levelset.hamiltonian import best_control
 from verifier.levelset.schemes import get_scheme
+from verifier.levelset.settings import SolverSettings
 from verifier.levelset.time_integration import RK_STAGES, step_schedule
 
 __all__ = ["ReachResult", "brt", "frt", "NonFiniteValueError", "GridTooLargeError", "estimate_memory"]
 
-BACKENDS = ("numba", "torch")
 CONTROLS = (None, "max", "min")
 
 
@@ -164,21 +165,6 @@ def _level_set_array(grid: Grid, target, name: str) -> np.ndarray:
     return out
 
 
-def _available_memory() -> int:
-    """Bytes of memory available to a new allocation (MemAvailable, else free physical pages)."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
-    except (ValueError, OSError, AttributeError):
-        return 1 << 62
-
-
 def estimate_memory(shape, ndim: int, dtype="float32", n_saved: int = 0, callables: bool = True,
                     n_fields: int = 1, per_node: bool = False, control: bool = False) -> int:
     """Bytes the solve allocates for a grid of ``shape``: inputs in float64, working copies in ``dtype``.
@@ -208,14 +194,6 @@ def estimate_memory(shape, ndim: int, dtype="float32", n_saved: int = 0, callabl
     return size * node
 
 
-def _fmt_bytes(b: float) -> str:
-    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
-        if b < 1024 or unit == "TiB":
-            return f"{b:.1f} {unit}"
-        b /= 1024
-    return f"{b:.1f} TiB"
-
-
 # ---------------------------------------------------------------------------------------------- solver
 def brt(
     grid: Grid,
@@ -223,14 +201,10 @@ def brt(
     target,
     horizon: float,
     disturbance=0.0,
-    scheme: str = "weno5",
-    cfl: float = 0.75,
-    dtype="float32",
-    device="cpu",
+    *,
+    solver: SolverSettings | None = None,
     save_times=None,
     progress: bool | str = False,
-    backend: str | None = None,
-    threads: int | None = None,
     control: str | None = None,
 ) -> ReachResult:
     """Backward reachable tube of the target {target <= 0} over ``horizon`` (see the module docstring).
@@ -243,18 +217,10 @@ def brt(
         horizon: T > 0.
         disturbance: per-axis box half-widths (a sequence, a scalar, or ``Box``), ``Ball(delta)``, or
             per-node box half-widths, an array (*grid.shape, n) (or ``NodeBox``), finite and >= 0.
-        scheme: "first" (+ Euler), "eno2" (+ RK2), "weno3" / "weno5" (+ TVD-RK3).
-        cfl: CFL number in (0, 1]; dt = cfl / max_s sum_i alpha_i(s) / dx_i.
-        dtype: "float32" or "float64" for the time loop.
-        device: "cpu", or a torch device such as "cuda" / "cuda:1" (uses the torch backend).
+        solver: the :class:`SolverSettings` (scheme, CFL, dtype, device, backend, threads); default
+            ``SolverSettings()``: WENO5 + TVD-RK3, CFL 0.75, float32, numba on the CPU, automatic threads.
         save_times: backward times tau in [0, horizon] at which to keep V(., -tau) in ``res.saved``.
         progress: show progress (a bar in a terminal, lines otherwise); a str names the solve in it.
-        backend: "numba" (CPU default) or "torch" (default off the CPU; also runs on the CPU).
-        threads: numba backend only. None (default): automatic, the stages run in parallel over numba's
-            threads when the grid is large enough for the scheme and dimension and a core is spare
-            (:func:`parallel_rule`); 1: one thread; k > 1: k threads. The values do not depend on it:
-            serial and parallel runs are bitwise equal, and two runs of the same problem too.
-
         control: None (one field, no control), "max" (the control picks the candidate field that keeps away
             from the target; the disturbance helps reach it) or "min" (the control steers into the target;
             the disturbance opposes it); see the module docstring. Required for a stack of fields.
@@ -265,25 +231,17 @@ def brt(
     if not isinstance(grid, Grid):
         raise ValueError(f"grid must be a verifier.Grid, got {type(grid).__name__}")
     n = grid.ndim
-    sch = get_scheme(scheme)
+    solver = SolverSettings() if solver is None else solver
+    if not isinstance(solver, SolverSettings):
+        raise TypeError(f"solver must be a SolverSettings, got {type(solver).__name__}")
+    sch = get_scheme(solver.scheme)
     try:
         horizon = float(horizon)
     except (TypeError, ValueError):
         raise ValueError(f"horizon must be a number > 0, got {horizon!r}") from None
     if not np.isfinite(horizon) or horizon <= 0:
         raise ValueError(f"horizon must be finite and > 0, got {horizon}")
-    try:
-        cfl = float(cfl)
-    except (TypeError, ValueError):
-        raise ValueError(f"cfl must be a number in (0, 1], got {cfl!r}") from None
-    if not (0.0 < cfl <= 1.0):
-        raise ValueError(f"cfl must be in (0, 1], got {cfl}")
-    try:
-        dtype = np.dtype(dtype)
-    except TypeError:
-        raise ValueError(f"dtype must be 'float32' or 'float64', got {dtype!r}") from None
-    if dtype not in (np.float32, np.float64):
-        raise ValueError(f"dtype must be 'float32' or 'float64', got {dtype}")
+    cfl, dtype = solver.cfl, np.dtype(solver.dtype)
     if control not in CONTROLS:
         raise ValueError(f"control must be None, 'max' or 'min', got {control!r}")
     dist = as_disturbance(disturbance, n, grid.shape)
@@ -291,15 +249,7 @@ def brt(
     for s in saves:
         if not (0.0 <= s <= horizon) or not np.isfinite(s):
             raise ValueError(f"save_times must lie in [0, horizon={horizon}], got {s}")
-    if threads is not None and (not isinstance(threads, (int, np.integer)) or threads < 1):
-        raise ValueError(f"threads must be None or a positive integer, got {threads!r}")
-    dev = str(device)
-    if backend is None:
-        backend = "numba" if dev == "cpu" else "torch"
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
-    if backend == "numba" and dev != "cpu":
-        raise ValueError(f"the numba backend runs on the CPU only; use backend='torch' for device={dev!r}")
+    dev, backend, threads = solver.device, solver.resolved_backend, solver.threads
     if backend == "torch" and dev.startswith("cuda"):
         import torch
 
@@ -310,21 +260,21 @@ def brt(
     n_fields = int(np.shape(field)[0]) if (not callable(field) and np.ndim(field) == n + 2) else 1
     need = estimate_memory(grid.shape, n, dtype, len(saves), callables=callable(field) or callable(target),
                            n_fields=n_fields, per_node=isinstance(dist, NodeBox), control=control is not None)
-    avail = _available_memory()
-    if need > 0.9 * avail:
+    avail = available_memory()
+    if need > memory_cap():
         raise GridTooLargeError(
-            f"grid {grid.shape} ({grid.size:,} nodes, {n}-D, {dtype}) would need about {_fmt_bytes(need)} "
-            f"for the solve but only {_fmt_bytes(avail)} of memory is available; use a coarser grid"
+            f"grid {grid.shape} ({grid.size:,} nodes, {n}-D, {dtype}) would need about {format_bytes(need)} "
+            f"for the solve but only {format_bytes(avail)} of memory is available; use a coarser grid"
         )
     if backend == "torch" and dev.startswith("cuda"):
         import torch
 
         free, _total = torch.cuda.mem_get_info(torch.device(dev))
         need_dev = grid.size * np.dtype(dtype).itemsize * ((n_fields + 2) * n + 12)
-        if need_dev > 0.9 * free:
+        if need_dev > MEMORY_FRACTION * free:
             raise GridTooLargeError(
-                f"grid {grid.shape} would need about {_fmt_bytes(need_dev)} on {dev} but only "
-                f"{_fmt_bytes(free)} is free there"
+                f"grid {grid.shape} would need about {format_bytes(need_dev)} on {dev} but only "
+                f"{format_bytes(free)} is free there"
             )
 
     F = _field_array(grid, field)
@@ -346,17 +296,14 @@ def frt(
     initial,
     horizon: float,
     disturbance=0.0,
-    scheme: str = "weno5",
-    cfl: float = 0.75,
-    dtype="float32",
-    device="cpu",
+    *,
+    solver: SolverSettings | None = None,
     save_times=None,
     progress: bool | str = False,
-    backend: str | None = None,
-    threads: int | None = None,
     control: str | None = None,
 ) -> ReachResult:
-    """Forward reachable tube of {initial <= 0}: the BRT of the reversed field -F (same disturbance set).
+    """Forward reachable tube of {initial <= 0}: the BRT of the reversed field -F (same disturbance set,
+    same arguments as :func:`brt`).
 
     A state s is in the FRT over T iff some disturbed trajectory from the initial set reaches s within T;
     reversing time, s -> initial set under ds/dt = -F(s) - e, and -E = E for a box, a ball or a per-node
@@ -372,22 +319,8 @@ def frt(
         rev = reversed_field
     else:
         rev = -np.asarray(field, dtype=np.float64)
-    res = brt(
-        grid,
-        rev,
-        initial,
-        horizon,
-        disturbance=disturbance,
-        scheme=scheme,
-        cfl=cfl,
-        dtype=dtype,
-        device=device,
-        save_times=save_times,
-        progress="frt" if progress is True else progress,
-        backend=backend,
-        threads=threads,
-        control=control,
-    )
+    res = brt(grid, rev, initial, horizon, disturbance, solver=solver, save_times=save_times,
+              progress="frt" if progress is True else progress, control=control)
     res.kind = "frt"
     return res
 
