@@ -26,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 SIZES = {2: (41, 61, 91, 131, 201, 301, 451), 3: (13, 17, 23, 31, 41, 61, 81)}
 

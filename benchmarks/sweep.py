@@ -1,7 +1,8 @@
 """Benchmark a sweep of 8 land verifications on the Ray executor against the local one.
 
 Two existing run folders x two checkpoints x two bound kinds (3 sigma and conformal), each verified at
-201^2 and checked against 2000 ground-truth starts (``safe_nav.sweep``, the ``runs:`` source), once with
+201^2 and checked against 2000 ground-truth starts (``safe_nav.reproduction.sweep``, the ``runs:``
+source), once with
 ``--executor local`` and once with ``--executor ray`` on a local Ray instance of ``--num-cpus`` CPUs,
 each into a fresh output folder (nothing cached). The numba kernels are compiled once before (one
 verification at 201^2), so both read them from the disk cache. Prints one JSON line per executor (wall
@@ -38,7 +39,7 @@ def main() -> None:
     import torch
 
     from safe_nav import load_run, verify_policy
-    from safe_nav.sweep import SweepConfig, run_sweep
+    from safe_nav.reproduction.sweep import SweepConfig, run_sweep
 
     torch.set_num_threads(1)
     with load_run(args.runs[0]) as run:  # compile the kernels of a 201^2 verification (disk cache) first

@@ -23,12 +23,12 @@ import gymnasium as gym
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import safe_nav_envs  # noqa: E402, F401
-from tests.test_routes import SLIVER_OBSTACLES, land_funnel, saddle, split  # noqa: E402
-from tests.test_verdicts import stream  # noqa: E402
-from tests.test_verify import KinematicModel  # noqa: E402
-from verifier import counterexample as cex_search  # noqa: E402
-from verifier.verification import verify  # noqa: E402
+import safe_nav_envs  # noqa: F401
+from tests.helpers import KinematicModel
+from tests.test_routes import SLIVER_OBSTACLES, land_funnel, saddle, split
+from tests.test_verdicts import stream
+from verifier import counterexample as cex_search
+from verifier.verification import verify
 
 CASES = {
     "land funnel (safe, BRT route)": (lambda: gym.make("SafeLandNav-v0"), land_funnel, (0.0005, 0.0005)),

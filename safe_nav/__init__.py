@@ -37,8 +37,8 @@ _EXPORTS = {
     "ReproduceConfig": "safe_nav.reproduction",
     "EnvPlan": "safe_nav.reproduction",
     "reproduce": "safe_nav.reproduction",
-    "SweepConfig": "safe_nav.sweep",
-    "run_sweep": "safe_nav.sweep",
+    "SweepConfig": "safe_nav.reproduction.sweep",
+    "run_sweep": "safe_nav.reproduction.sweep",
 }
 
 __all__ = [
@@ -58,8 +58,8 @@ __all__ = [
 
 if TYPE_CHECKING:
     from safe_nav.reproduction import EnvPlan, ReproduceConfig, reproduce
+    from safe_nav.reproduction.sweep import SweepConfig, run_sweep
     from safe_nav.runs import Run, check_ground_truth, load_run, run_pipeline, verify_policy, verify_run
-    from safe_nav.sweep import SweepConfig, run_sweep
 
 
 __getattr__, __dir__ = lazy_exports("safe_nav", _EXPORTS, globals())

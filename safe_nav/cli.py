@@ -57,7 +57,7 @@ class _StderrHandler(logging.StreamHandler):
         super().__init__(sys.stderr)
 
     @property
-    def stream(self):  # noqa: D102
+    def stream(self):
         return sys.stderr
 
     @stream.setter
@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit:
         _remove_new_empty_folders(args)
         raise
-    except Exception as err:  # noqa: BLE001 (every error ends as one line; -v shows the traceback)
+    except Exception as err:  # every error ends as one line; -v shows the traceback
         _remove_new_empty_folders(args)
         if args.verbosity > 0:
             traceback.print_exc()

@@ -162,6 +162,25 @@ class Run:
         self.close()
 
 
+def make_run_folder(out: Path, env_id: str, env_config: dict[str, Any] | None = None,
+                    created: list[Path] | None = None) -> Path:
+    """Create the run folder ``out`` (appended to ``created`` when new: the CLI removes it again if the
+    command fails before writing anything into it) and write or check its ``env_config.json``."""
+    from training.envs import make_env, record_run_env
+
+    out = Path(out)
+    if not out.exists():
+        out.mkdir(parents=True)
+        if created is not None:
+            created.append(out)
+    env = make_env(env_id, env_config)
+    try:
+        record_run_env(out, env, env_id)
+    finally:
+        env.close()
+    return out
+
+
 def load_run(path: str | os.PathLike[str], env_id: str | None = None) -> Run:
     """Load a run folder (see the module docstring).
 
@@ -305,12 +324,11 @@ def safe_set_run(run: str | os.PathLike[str], grid=None, bound_kind: str = "3sig
 
     ``grid``: nodes per axis, a ``Grid`` or None (the report's grid with ``report_path``, else the default).
     """
-    import torch
-
+    from training.threads import set_torch_threads
     from verifier.maximal_safe_set import coverage, safe_set
     from verifier.report import SafetyReport
 
-    torch.set_num_threads(1)
+    set_torch_threads(1)
     safety = SafetyReport.load(report_path) if report_path is not None else None
     if safety is not None and grid is None:
         grid = safety.grid  # coverage needs S* on the controller's grid

@@ -341,8 +341,9 @@ def config_class(env_id: str) -> type[NavConfig]:
     """The configuration class of a registered SafeNav env id (``"pkg:Id-v0"`` accepted)."""
     import gymnasium as gym
 
-    import safe_nav_envs  # noqa: F401  (registration)
+    from safe_nav_envs.registration import register_envs
 
+    register_envs()
     spec = gym.spec(env_id)
     entry = spec.entry_point
     if isinstance(entry, str):
@@ -378,13 +379,22 @@ def config_hash(env_id: str, config: Mapping[str, Any] | NavConfig | None = None
 
 def make_env(env_id: str, config: Mapping[str, Any] | NavConfig | None = None, **kwargs: Any) -> Any:
     """``gym.make(env_id, **config, **kwargs)`` with the configuration validated first; other
-    ``gym.make`` arguments (``render_mode``, ``disable_env_checker``) may be among ``kwargs``."""
+    ``gym.make`` arguments (``render_mode``, ``disable_env_checker``) may be among ``kwargs``.
+
+    ``config`` None, or the env's default configuration, with no parameter among ``kwargs``: exactly
+    ``gym.make(env_id, **kwargs)``. An env id that is not a configurable SafeNav env (an env registered
+    by a user): ``gym.make(env_id, **config, **kwargs)`` as given."""
     import gymnasium as gym
 
-    cls = config_class(env_id)
+    try:
+        cls = config_class(env_id)
+    except (ValueError, gym.error.Error):
+        return gym.make(env_id, **dict(config or {}), **kwargs)
     names = set(cls.parameter_names())
     params = {k: v for k, v in kwargs.items() if k in names}
     rest = {k: v for k, v in kwargs.items() if k not in names}
+    if not params and (config is None or config_hash(env_id, config) == config_hash(env_id)):
+        return gym.make(env_id, **rest)
     return gym.make(env_id, **env_config(env_id, config, **params), **rest)
 
 

@@ -1,7 +1,8 @@
 """Air3D, hj_reachability's quickstart control game (benchmarks/air3d.py), against hj_reachability 0.7.0.
 
 The comparison with hj_reachability is skipped when it is not installed (the `bench` extra); the checks
-of the problem itself need nothing but SafeNav. Not timed here: see the benchmark.
+of the problem and of our own solve need nothing but SafeNav and always run. Not timed here: see the
+benchmark.
 """
 
 import importlib.util
@@ -31,21 +32,32 @@ def test_air3d_problem_is_the_hamiltonian_of_the_game():
     assert grid.spacing[2] == pytest.approx(2 * np.pi / 50) and grid.axes[0][-1] == 20.0
 
 
-def test_air3d_brt_agrees_with_hj_reachability():
+@pytest.fixture(scope="module")
+def ours():
+    return air3d.solve_ours("float32")
+
+
+def test_air3d_brt_without_hj_reachability(ours):
+    """Our solve alone: the tube holds the target and never shrinks (V <= l), it is neither empty nor
+    everything, and the evader's best turn per node is one of the two candidates, both used somewhere."""
+    _grid, _fields, _delta, target = air3d.air3d_problem()
+    assert np.all(ours.values <= target + 1e-5)  # float32 rounding of the RK stages: about 1e-6
+    assert ours.tube[target <= 0].all() and 0 < ours.tube.mean() < 1
+    assert set(np.unique(ours.control_index)) == {0, 1}
+
+
+def test_air3d_brt_agrees_with_hj_reachability(ours):
     pytest.importorskip("hj_reachability")
     jax = pytest.importorskip("jax")
     try:
         theirs = air3d.hj_solver("float32")()
     finally:
         jax.config.update("jax_enable_x64", False)
-    ours = air3d.solve_ours("float32")
     stats = air3d.compare(ours.values, theirs)
     assert stats["sign_agreement_outside_band"] >= 0.999, stats
     assert stats["sign_agreement"] >= 0.995, stats
     assert abs(stats["inside_ours"] - stats["inside_hj"]) <= 0.005 * stats["inside_hj"], stats
     assert stats["max_abs_diff"] < 0.05, stats
-    # the evader's best turn per node is one of the two candidates, both used somewhere
-    assert set(np.unique(ours.control_index)) == {0, 1}
 
 
 def test_band_of_the_zero_level_wraps_in_psi():

@@ -1,4 +1,4 @@
-"""Closed form (issue 3): ds/dt = A s + e, A = -I + w J, |e| <= delta (ball), target |s| <= r.
+"""Closed form: ds/dt = A s + e, A = -I + w J, |e| <= delta (ball), target |s| <= r.
 
     V(s, -T) = max(exp(-T) |s| - delta (1 - exp(-T)), 0) - r
 

@@ -25,7 +25,10 @@ def test_run_then_verify_with_other_settings(tmp_path, capsys) -> None:
     assert report.bound["source"] == "closed-loop" and (run / "error_bound_policy_ep17.json").is_file()
     assert "bound" in out and "held-out coverage: steps" in out
     assert report.grid_shape == [41, 41] and report.ground_truth["sampled_starts"] == 60
-    assert report.verdict in out and report.verdict in ("safe", "unsafe", "inconclusive")
+    label = "verdict (augmented learnt model)"
+    (row,) = [line for line in out.splitlines() if line.startswith(label)]
+    assert row[len(label):].split()[0] == report.verdict  # the printed verdict is the report's
+    assert report.verdict in ("safe", "unsafe", "inconclusive")
 
     # other settings write beside it, never over it: the paper's 3-sigma bound of the validation split
     assert main(["verify", "--run", str(run), "--policy", "policy_ep17.zip", "--bound", "3sigma",

@@ -18,6 +18,7 @@ from safe_nav_envs import (
     SafeDubinsNavEnv,
     SafeLandNavEnv,
 )
+from tests.helpers import WARNING_WHITELIST
 
 ENV_IDS = ["SafeLandNav-v0", "SafeAerialNav-v0", "SafeDubinsNav-v0"]
 GEOMETRY = {
@@ -57,12 +58,6 @@ def _drive(env_id, start, heading):
     return start, np.array([1.0, heading, 0.0][: _act_dim(env_id)])
 
 
-# Warnings the checkers may give, and why they are acceptable; anything else fails the test.
-WARNING_WHITELIST = [
-    # Both checkers recommend a normalised [-1, 1] action box. Our actions are physical units
-    # (speed in m/s, heading and pitch in rad) on purpose: the verifier and the learnt model use them.
-    r"symmetric and normalized",
-]
 
 
 def _unexpected(records):

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from safe_nav.reproduction import LAND, ReproduceConfig, reproduce, tables
-from safe_nav.sweep import SweepConfig, run_sweep
+from safe_nav.reproduction.sweep import SweepConfig, run_sweep
 
 ray = pytest.importorskip("ray")
 

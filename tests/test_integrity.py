@@ -85,7 +85,7 @@ def test_concurrent_swaps_of_one_folder_never_fail(tmp_path) -> None:
                 with folder_swap(out) as tmp:
                     (tmp / "a.txt").write_text(f"{k} {i}")
                     (tmp / "b.txt").write_text(f"{k} {i}")
-        except BaseException as err:  # noqa: BLE001
+        except BaseException as err:
             errors.append(err)
 
     threads = [threading.Thread(target=write, args=(k,)) for k in range(4)]
@@ -247,7 +247,7 @@ def test_a_failing_sweep_point_leaves_its_folder_and_the_summary(tiny_reproduce,
                                                                  ) -> None:
     from dataclasses import replace
 
-    import safe_nav.sweep as sweep
+    import safe_nav.reproduction.sweep as sweep
     from safe_nav.reproduction import LAND
 
     _, out = tiny_reproduce
@@ -670,7 +670,7 @@ def test_data_of_another_action_box_is_refused(tmp_path, cli_error) -> None:
 
 
 def test_sweep_files_that_would_misbehave_are_refused(land_run, tmp_path) -> None:
-    from safe_nav.sweep import SweepConfig
+    from safe_nav.reproduction.sweep import SweepConfig
 
     cases = ((f"runs: [{land_run}]\nout: {land_run}\n", "is \\(or lies inside\\) the run folder"),
              (f"runs: [{land_run}]\nout: {land_run / 'sweep'}\n", "lies inside\\) the run folder"),

@@ -1,4 +1,4 @@
-"""The kernels' on-disk cache follows every kernel source file, not only _numba_kernels.py (issue 13).
+"""The kernels' on-disk cache follows every kernel source file, not only _numba_kernels.py.
 
 In a temporary copy of the verifier package (own __pycache__, own NUMBA_CACHE_DIR), a fresh subprocess
 solves a small first-order problem; then the first-order scheme's formula is changed (p = D -> p = D / 2)
@@ -108,8 +108,8 @@ print(json.dumps({"runs": runs, "compiled": compiled}))
 
 
 def test_a_solve_compiles_only_the_kernel_it_uses(tmp_path):
-    """Issue 13: a serial float32 first-order 2-D solve compiles one time loop, with its serial stage inlined
-    (issue 21), for float32 only (no parallel stage, no other scheme, variant, dimension or dtype, no helper
+    """A serial float32 first-order 2-D solve compiles one time loop, with its serial stage inlined, for
+    float32 only (no parallel stage, no other scheme, variant, dimension or dtype, no helper
     compiled on its own)."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba_cache"))
     out = subprocess.run([sys.executable, "-c", _ONLY_WHAT_IS_USED], capture_output=True, text=True, env=env,

@@ -18,10 +18,7 @@ import numpy as np
 import pytest
 
 import safe_nav_envs  # noqa: F401  (registers the envs)
-from tests.test_verdicts import real_episode_collides
-from tests.test_verify import KinematicModel
-from tests.test_verify_aerial import Kinematics3D
-from tests.test_verify_dubins import Unicycle
+from tests.helpers import KinematicModel, Kinematics3D, Unicycle, real_episode_collides
 from verifier.closed_loop import ClosedLoop
 from verifier.counterexample import Counterexample, replay, sdf_gradient
 from verifier.levelset.grid import Grid

@@ -11,7 +11,7 @@ from gymnasium import spaces
 
 import safe_nav_envs  # noqa: F401  (registers the envs)
 from safe_nav_envs.geometry import Ball, Box, NavGeometry
-from tests.test_verify import KinematicModel, heading
+from tests.helpers import KinematicModel, heading
 from verifier.levelset.grid import Grid
 from verifier.levelset.settings import SolverSettings
 from verifier.maximal_safe_set import SafeSetReport, action_lattice, coverage, coverage_details, safe_set

@@ -12,7 +12,7 @@ import pytest
 
 import safe_nav_envs  # noqa: F401  (registers the envs)
 from safe_nav_envs.geometry import LAND_GEOMETRY
-from tests.test_verify import KinematicModel, towards
+from tests.helpers import KinematicModel, towards
 from verifier.maximal_safe_set import safe_set
 from verifier.shield import SafetyShield, default_threshold, state_from_observation
 
@@ -189,7 +189,7 @@ def test_check_env_passes(star) -> None:
     from gymnasium.utils.env_checker import check_env
 
     from safe_nav_envs.land_nav import SafeLandNavEnv
-    from tests.test_envs_common import WARNING_WHITELIST
+    from tests.helpers import WARNING_WHITELIST
 
     whitelist = WARNING_WHITELIST + [r"is different from the unwrapped version"]  # said of every wrapper
     with warnings.catch_warnings(record=True) as records:

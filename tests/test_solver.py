@@ -246,21 +246,26 @@ def test_repeated_runs_identical_and_automatic_rule(monkeypatch):
 
 
 def test_interrupt_between_segments_is_a_plain_keyboard_interrupt(monkeypatch):
+    import safe_nav_core.progress
     import verifier.levelset.solver as solver
 
     calls = []
 
-    def hook(k, n_steps):
-        calls.append(k)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
+    class Bar:  # the progress bar moves between compiled segments: interrupted at the second
+        def update(self, n):
+            calls.append(n)
+            if len(calls) == 2:
+                raise KeyboardInterrupt
+
+        def close(self):
+            pass
 
     monkeypatch.setattr(solver, "SEGMENT_WORK", 1)
-    monkeypatch.setattr(solver, "_segment_hook", hook)
+    monkeypatch.setattr(safe_nav_core.progress, "progress_bar", lambda *args, **kw: Bar())
     with pytest.raises(KeyboardInterrupt) as err:
-        brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5)
+        brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, progress=True)
     assert err.value.__context__ is None and err.value.__cause__ is None
-    assert calls == [1, 2]
+    assert calls == [1, 1]
     import signal
 
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is restored

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from safe_nav.reproduction.plan import LAND
-from safe_nav.sweep import SweepConfig
+from safe_nav.reproduction.sweep import SweepConfig
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "sweep.yaml"
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from safe_nav_envs.geometry import LAND_GEOMETRY
+from safe_nav_envs.starts import sample_starts
 from training import calibration as cal
 from training import error_bound as eb
 
@@ -39,7 +40,7 @@ class NominalModel:
 
 def test_rollout_steps_all_episodes_together_and_stops_at_the_goal_or_obstacles():
     rng = np.random.default_rng(0)
-    starts = cal.sample_starts(LAND_GEOMETRY, rng, 40)
+    starts = sample_starts(LAND_GEOMETRY, 40, rng)
     assert starts.shape == (40, 2) and np.all(LAND_GEOMETRY.sdf_initial(starts) <= 1e-12)
     r = cal.rollout(
         towards_goal, drift_step, LAND_GEOMETRY, starts, 150, lambda a: np.clip(a, [0, -np.pi], [1, np.pi])
@@ -64,10 +65,10 @@ def test_rollout_steps_all_episodes_together_and_stops_at_the_goal_or_obstacles(
 
 def test_sample_starts_with_accept_and_an_empty_set():
     rng = np.random.default_rng(1)
-    right = cal.sample_starts(LAND_GEOMETRY, rng, 50, accept=lambda s: s[:, 0] > 0)
+    right = sample_starts(LAND_GEOMETRY, 50, rng, accept=lambda s: s[:, 0] > 0)
     assert np.all(right[:, 0] > 0) and len(right) == 50
     with pytest.raises(ValueError, match="empty or tiny"):
-        cal.sample_starts(LAND_GEOMETRY, rng, 10, accept=lambda s: np.zeros(len(s), bool))
+        sample_starts(LAND_GEOMETRY, 10, rng, accept=lambda s: np.zeros(len(s), bool))
 
 
 def test_split_episodes_is_seeded_disjoint_and_keeps_some_held_out():
@@ -82,7 +83,7 @@ def test_split_episodes_is_seeded_disjoint_and_keeps_some_held_out():
 
 def test_calibrate_gives_every_kind_with_held_out_coverage(tmp_path):
     rng = np.random.default_rng(4)
-    starts = cal.sample_starts(LAND_GEOMETRY, rng, 150)
+    starts = sample_starts(LAND_GEOMETRY, 150, rng)
     r = cal.rollout(towards_goal, drift_step, LAND_GEOMETRY, starts, 100)
     model = NominalModel()
     res = cal.calibrate(model, r, rng, alpha=0.1, holdout_fraction=0.3)
@@ -116,7 +117,7 @@ def test_local_episode_coverage_over_many_seeds_on_closed_loop_rollouts():
     episodes >= 1 - alpha (within the sampling error of the mean over seeds)."""
     alpha = 0.1
     rng = np.random.default_rng(5)
-    starts = cal.sample_starts(LAND_GEOMETRY, rng, 2000)
+    starts = sample_starts(LAND_GEOMETRY, 2000, rng)
     r = cal.rollout(towards_goal, drift_step, LAND_GEOMETRY, starts, 100)
     model = NominalModel()
     # a noisy residual so that episode scores differ: add a known heteroscedastic noise to the deltas

@@ -13,8 +13,13 @@ import numpy as np
 import pytest
 
 import safe_nav_envs  # noqa: F401  (registers the envs)
-from tests.test_verify import KinematicModel, segment_fraction
-from tests.test_verify_aerial import Kinematics3D
+from tests.helpers import (
+    KinematicModel,
+    Kinematics3D,
+    assert_counterexample_replays,
+    real_episode_collides,
+    segment_fraction,
+)
 from verifier.closed_loop import ClosedLoop
 from verifier.counterexample import Counterexample, replay
 from verifier.levelset.solver import GridTooLargeError
@@ -47,30 +52,6 @@ stream = policy_of(lambda x, y: np.where(x < 3.6, np.arctan2(2.0 * (3.3 - y), 1.
 switching = policy_of(lambda x, y: np.where(x < 1.0, np.pi / 4, 0.0))
 # South-east until x = 2, then east, far below obstacle 2 (y <= -1.0), out of the arena: safe.
 detour = policy_of(lambda x, y: np.where(x < 2.0, -np.pi / 4, 0.0))
-
-
-def real_episode_collides(env: gym.Env, policy, start, steps: int) -> bool:
-    obs, _ = env.reset(options={"initial_state": np.asarray(start, dtype=np.float64)})
-    state = np.asarray(start, dtype=np.float64)
-    for _ in range(steps):
-        obs, _, terminated, truncated, info = env.step(policy(state[None])[0].astype(np.float32))
-        state = np.asarray(env.unwrapped.state, dtype=np.float64)
-        if info["collision"]:
-            return True
-        if terminated or truncated:
-            return False
-    return False
-
-
-def assert_counterexample_replays(report: SafetyReport, env: gym.Env, model, policy, steps: int) -> None:
-    cex = Counterexample.from_dict(report.counterexample)
-    loop = ClosedLoop(model, policy, bound=lambda s, a: np.asarray(report.error_bound),
-                      process=env.unwrapped.process_actions, clamp=env.unwrapped.geometry.clamp_states)
-    traj = replay(cex, loop, env.unwrapped.geometry)
-    assert env.unwrapped.geometry.sdf_unsafe(traj[-1]) <= 0
-    assert cex.obstacle in (1, 2) and cex.collision_step <= steps
-    assert np.all(np.abs(np.asarray(cex.disturbance)) <= np.asarray(report.error_bound) + 1e-12)
-    assert cex.true_dynamics_collides == real_episode_collides(env, policy, cex.start, steps)
 
 
 @pytest.fixture(scope="module")

@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from safe_nav_envs.geometry import LAND_GEOMETRY
+from safe_nav_envs.starts import sample_starts
+from tests.helpers import GRID, HORIZON, KinematicModel, heading, segment_fraction, towards
 from verifier.ground_truth import (
     adversarial_rollouts,
     compare_with_claim,
     evaluate,
-    sample_starts,
     true_rollouts,
 )
 from verifier.problem import default_grid
@@ -18,46 +19,11 @@ from verifier.report import SafetyReport
 from verifier.verification import verify
 
 GEOM = LAND_GEOMETRY
-HORIZON = 5.0  # s: long enough to reach obstacle 2 from S0 at 1 m/s
-GRID = 101
-
-
-class KinematicModel:
-    """Delta s = dt * v * (cos psi, sin psi): the nominal land kinematics, exact for the tests below."""
-
-    dt = GEOM.dt
-
-    def predict(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        v, psi = actions[:, 0], actions[:, 1]
-        return self.dt * np.stack([v * np.cos(psi), v * np.sin(psi)], axis=-1)
-
-
-def heading(psi: float):
-    """A policy that drives at full speed with a fixed heading."""
-
-    def policy(states: np.ndarray) -> np.ndarray:
-        return np.tile([1.0, psi], (len(states), 1))
-
-    return policy
-
-
-def towards(point: tuple[float, float]):
-    def policy(states: np.ndarray) -> np.ndarray:
-        d = np.asarray(point) - states
-        return np.stack([np.ones(len(states)), np.arctan2(d[:, 1], d[:, 0])], axis=-1)
-
-    return policy
+# Driving along +x, a start is unsafe iff it meets obstacle 2 inflated by 0.1: y0 >= 0.4 (x range is met).
 
 
 def kinematic_true_step(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
     return states + KinematicModel().predict(states, actions)
-
-
-# Driving along +x, a start is unsafe iff it meets obstacle 2 inflated by 0.1: y0 >= 0.4 (x range is met).
-def segment_fraction(r: float, h: float) -> float:
-    """Share of a disc of radius r above the chord at distance h from its centre."""
-    area = r * r * np.arccos(h / r) - h * np.sqrt(r * r - h * h)
-    return area / (np.pi * r * r)
 
 
 @pytest.fixture(scope="module")
@@ -114,7 +80,7 @@ def test_report_round_trips(east_report: SafetyReport, tmp_path) -> None:
     assert set(loaded.values) == set(east_report.values)
     for k, v in east_report.values.items():
         np.testing.assert_array_equal(loaded.values[k], v)
-    states = sample_starts(GEOM, 200, np.random.default_rng(1))
+    states = sample_starts(GEOM, 200, np.random.default_rng(1), lattice=True)
     np.testing.assert_array_equal(loaded.is_safe_start(states, geometry=GEOM),
                                   east_report.is_safe_start(states, geometry=GEOM))
 
@@ -144,7 +110,7 @@ def test_bad_inputs() -> None:
 
 def test_ground_truth_and_adversarial(east_report: SafetyReport) -> None:
     rng = np.random.default_rng(0)
-    starts = sample_starts(GEOM, 400, rng)
+    starts = sample_starts(GEOM, 400, rng, lattice=True)
     assert starts.shape == (400, 2) and np.all(GEOM.sdf_initial(starts) <= 1e-12)
     truth = true_rollouts(GEOM, kinematic_true_step, heading(0.0), starts,
                           steps=int(HORIZON / GEOM.dt), model=KinematicModel())

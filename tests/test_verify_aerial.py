@@ -6,23 +6,13 @@ import numpy as np
 import pytest
 
 from safe_nav_envs.geometry import AERIAL_GEOMETRY
+from tests.helpers import Kinematics3D
 from verifier.plots import write_report_figures
 from verifier.verification import verify
 
 GEOM = AERIAL_GEOMETRY
 GRID = 41
 HORIZON = 6.0
-
-
-class Kinematics3D:
-    """Delta s = dt * v * (cos phi cos psi, cos phi sin psi, sin phi): the nominal UAV kinematics."""
-
-    dt = GEOM.dt
-
-    def predict(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        v, psi, phi = actions.T
-        return self.dt * v[:, None] * np.stack(
-            [np.cos(phi) * np.cos(psi), np.cos(phi) * np.sin(psi), np.sin(phi)], axis=-1)
 
 
 def fly_towards(point):
@@ -102,7 +92,7 @@ def test_aerial_counterexamples_replay_and_s_safe_starts_do_not_collide_in_the_r
     import gymnasium as gym
 
     import safe_nav_envs  # noqa: F401
-    from tests.test_verdicts import assert_counterexample_replays, real_episode_collides
+    from tests.helpers import assert_counterexample_replays, real_episode_collides
 
     env = gym.make("SafeAerialNav-v0")
     policy = fixed_heading(np.arctan2(3.73, 2.54), 0.1)

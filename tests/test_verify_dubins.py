@@ -7,22 +7,13 @@ import numpy as np
 import pytest
 
 import safe_nav_envs  # noqa: F401  (registers the envs)
-from tests.test_verify import segment_fraction
+from tests.helpers import Unicycle, segment_fraction
 from verifier.problem import default_grid
 from verifier.verification import verify
 
 GRID = (61, 61, 24)
 HORIZON = 7.0
 BOUND = (0.001, 0.001, 0.001)
-
-
-class Unicycle:
-    """Delta s = dt (v cos theta, v sin theta, omega): the nominal Dubins kinematics."""
-
-    dt = 0.1
-
-    def predict(self, s: np.ndarray, a: np.ndarray) -> np.ndarray:
-        return self.dt * np.stack([a[:, 0] * np.cos(s[:, 2]), a[:, 0] * np.sin(s[:, 2]), a[:, 1]], axis=1)
 
 
 def constant(v: float, omega: float):

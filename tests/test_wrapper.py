@@ -11,7 +11,7 @@ import pytest
 
 import safe_nav_envs  # noqa: F401  (registers the envs)
 from safe_nav_envs.geometry import LAND_GEOMETRY
-from tests.test_verify import GRID, HORIZON, KinematicModel, heading, towards
+from tests.helpers import GRID, HORIZON, KinematicModel, heading, towards
 from verifier.verification import verify
 from verifier.wrapper import EmptySafeSetError, VerifiedPolicy
 
@@ -103,7 +103,7 @@ def test_check_env_passes(east_report) -> None:
     from gymnasium.utils.env_checker import check_env
 
     from safe_nav_envs.land_nav import SafeLandNavEnv
-    from tests.test_envs_common import WARNING_WHITELIST
+    from tests.helpers import WARNING_WHITELIST
 
     whitelist = WARNING_WHITELIST + [
         # check_env always says so of a wrapper: the wrapper is what is being checked here.

@@ -3,7 +3,7 @@
 Modules (one concept each; the public names below are imported on first use, PEP 562, so that
 ``safe-nav --help`` loads neither torch nor SB3):
 
-- ``envs``: ``make_env(env_id, config)``, ``env_spec`` (geometry, spaces, time limit, configuration and its
+- ``envs``: ``env_spec`` (geometry, spaces, time limit, configuration and its
   hash, action facts, all read from the env), ``load_run_env`` / ``record_run_env`` (a run folder's
   ``env_config.json``), ``wrap_deltas``;
 - ``data``: ``collect_random``, ``collect_policy``, ``TransitionData`` (``data.npz``);
@@ -33,7 +33,6 @@ from safe_nav_core.lazy import lazy_exports
 
 # public name -> the module that defines it
 _EXPORTS = {
-    "make_env": "training.envs",
     "env_spec": "training.envs",
     "load_run_env": "training.envs",
     "TransitionData": "training.data",
@@ -89,7 +88,6 @@ __all__ = [
     "load_policy",
     "load_run_env",
     "load_vecnormalize",
-    "make_env",
     "run_mbrl",
     "train_model",
     "train_policy",
@@ -100,7 +98,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
     from training.analytic import GoToGoal, NominalModel
     from training.calibration import CalibrationConfig, calibrate_policy
     from training.data import TransitionData, collect_policy, collect_random
-    from training.envs import env_spec, load_run_env, make_env
+    from training.envs import env_spec, load_run_env
     from training.error_bound import ErrorBound
     from training.error_bound import load as load_bound
     from training.mbrl import MBRLConfig, run_mbrl

@@ -33,7 +33,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 
@@ -168,8 +167,9 @@ def train_policy(
 
     ``spec`` None: the env the model was trained on (``env_spec(model.env_id, model.env_config)``)."""
     config = config or PolicyConfig()
-    if config.threads is not None:
-        torch.set_num_threads(config.threads)
+    from training.threads import set_torch_threads
+
+    set_torch_threads(config.threads)
     spec = resolve_spec(model, spec)
     vec = LearnedModelVecEnv(model, config.n_envs, spec=spec, start_sampler=start_sampler, seed=seed)
     agent = make_agent(vec, config, seed)
@@ -296,8 +296,10 @@ def _eval_report(ret, length, success, collision, out) -> EvalReport:  # noqa: A
 
 def initial_states(spec_or_geometry: Any, count: int, seed: int) -> np.ndarray:
     """``count`` starts drawn uniformly from S0 (seeded)."""
+    from safe_nav_envs.starts import sample_starts
+
     geometry = getattr(spec_or_geometry, "geometry", spec_or_geometry)
-    return np.asarray(geometry.initial_set.sample(np.random.default_rng(seed), count), dtype=np.float64)
+    return sample_starts(geometry, count, np.random.default_rng(seed))
 
 
 __all__ = [

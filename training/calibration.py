@@ -4,8 +4,8 @@ A bound calibrated on the model's validation split (random actions over the aren
 states and actions a trained controller visits: there the model may err more (distribution shift). This
 module rolls the controller out in the real environment and calibrates the bound on those transitions:
 
-1. ``sample_starts``: i.i.d. starts from S0 (optionally only those an ``accept`` test keeps, e.g. S_safe of
-   a previous verifier report).
+1. ``safe_nav_envs.starts.sample_starts``: i.i.d. starts from S0 (optionally only those an ``accept``
+   test keeps, e.g. S_safe of a previous verifier report).
 2. ``rollout``: all episodes stepped together with the env's batched ``true_step`` (equal to the simulator
    in free space) and ``process_actions`` (the action clipping of ``step``); an episode stops after the step
    that ends in a collision, in the goal or outside the arena, or at the time limit. That last transition
@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from safe_nav_core.io import file_sha256
+from safe_nav_envs.starts import sample_starts
 from training import error_bound as eb
 from training.envs import wrap_deltas
 
@@ -83,36 +84,6 @@ class Rollouts:
             self.step[keep],
             self.starts[ids],
         )
-
-
-def sample_starts(
-    geometry: Any,
-    rng: np.random.Generator,
-    count: int,
-    accept: Callable[[np.ndarray], np.ndarray] | None = None,
-    max_draws: int | None = None,
-) -> np.ndarray:
-    """``count`` i.i.d. starts from ``geometry.initial_set`` (S0); with ``accept`` ((M, n) -> (M,) bools) only
-    accepted ones (rejection sampling: i.i.d. from S0 restricted to the accepted part)."""
-    if count < 1:
-        raise ValueError(f"count must be >= 1, got {count}")
-    if accept is None:
-        return np.asarray(geometry.initial_set.sample(rng, count), dtype=np.float64)
-    limit = max_draws if max_draws is not None else 200 * count
-    out: list[np.ndarray] = []
-    have = drawn = 0
-    while have < count and drawn < limit:
-        batch = np.asarray(geometry.initial_set.sample(rng, 2 * count), dtype=np.float64)
-        drawn += len(batch)
-        kept = batch[np.asarray(accept(batch), dtype=bool)]
-        out.append(kept)
-        have += len(kept)
-    if have < count:
-        raise ValueError(
-            f"only {have} of {drawn} starts drawn from S0 were accepted ({count} needed): the accepted set "
-            "(S_safe?) is empty or tiny; calibrate from all of S0 instead (no report)"
-        )
-    return np.concatenate(out)[:count]
 
 
 def rollout(
@@ -268,7 +239,7 @@ def calibrate_policy(
     config = config or CalibrationConfig()
     unwrapped = getattr(env, "unwrapped", env)
     geometry = unwrapped.geometry
-    starts = sample_starts(geometry, rng, config.episodes, accept_start)
+    starts = sample_starts(geometry, config.episodes, rng, accept=accept_start)
     steps = config.max_steps or int(geometry.max_episode_steps)
     process = getattr(unwrapped, "process_actions", None)
     rolls = rollout(policy, unwrapped.true_step, geometry, starts, steps, process)

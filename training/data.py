@@ -25,6 +25,7 @@ import numpy as np
 
 from safe_nav_core.io import atomic_write
 from safe_nav_core.limits import regular_file
+from safe_nav_core.progress import progress_bar
 from training.envs import check_config_hash, config_fingerprint, config_of, make_env, wrap_deltas
 
 DATA_FORMAT = "safe-nav-transitions"
@@ -237,14 +238,6 @@ def _env_state(env: Any, obs: np.ndarray) -> np.ndarray:
     return np.asarray(obs, dtype=np.float64).reshape(-1).copy()
 
 
-def _progress(total: int, enabled: bool, desc: str):  # noqa: ANN202
-    if not enabled:
-        return None
-    from safe_nav_core.progress import progress_bar
-
-    return progress_bar(total, desc, "sample", leave=False)
-
-
 def _run_episodes(
     env: Any,
     env_id: str,
@@ -263,7 +256,7 @@ def _run_episodes(
     low, high = env.action_space.low, env.action_space.high  # type: ignore[attr-defined]
     states, actions, deltas = [], [], []
     counts = dict.fromkeys(_COUNT_KEYS, 0)
-    bar = _progress(samples, progress, f"collect {source}")
+    bar = progress_bar(samples, f"collect {source}", "sample", enabled=progress, leave=False)
     try:
         episode = 0
         while len(states) < samples:

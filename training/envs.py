@@ -25,27 +25,10 @@ import gymnasium as gym
 import numpy as np
 
 from safe_nav_core.limits import MAX_JSON_BYTES, regular_file
+from safe_nav_envs.config import make_env  # the one make_env; training's modules import it from here
 from safe_nav_envs.geometry import NavGeometry
 
 RUN_ENV_CONFIG = "env_config.json"  # the run folder's record of its env (env id and full configuration)
-
-
-def make_env(env_id: str, config: Mapping[str, Any] | None = None, **kwargs: Any) -> gym.Env:
-    """``gym.make(env_id, **config, **kwargs)`` after importing ``safe_nav_envs`` (the registration).
-
-    ``config``: the env's configuration (a partial or full dict of ``gym.make`` keywords, validated by
-    ``safe_nav_envs.make_env``); None, or the default configuration: exactly ``gym.make(env_id, **kwargs)``.
-    """
-    import safe_nav_envs
-
-    if config is None:
-        return gym.make(env_id, **kwargs)
-    default = config_fingerprint(env_id)
-    if default is None:  # not a SafeNav env: its keywords as they are
-        return gym.make(env_id, **dict(config), **kwargs)
-    if config_fingerprint(env_id, config) == default:
-        return gym.make(env_id, **kwargs)
-    return safe_nav_envs.make_env(env_id, dict(config), **kwargs)
 
 
 def config_of(source: Any) -> dict[str, Any] | None:
@@ -101,8 +84,8 @@ def wrap_deltas(geometry: NavGeometry, deltas: np.ndarray) -> np.ndarray:
 
 def observe(geometry: NavGeometry, states: np.ndarray) -> np.ndarray:
     """``observation_from_state(geometry, states)``; without periodic dimensions (the observation is the
-    state) as ``states.astype(float32)`` itself, the same numbers in the same one allocation as before
-    periodic states existed (SB3's float32 matmuls can differ in the last bit with the memory layout)."""
+    state) as ``states.astype(float32)`` itself, in one contiguous allocation (SB3's float32 matmuls can
+    differ in the last bit with the memory layout, so the layout is kept fixed)."""
     if not geometry.periodic_dims:
         return np.asarray(states).astype(np.float32)
     from safe_nav_envs.base import observation_from_state
@@ -243,7 +226,7 @@ def _files_env(run: Path) -> dict[str, tuple[str, str | None]]:
         try:
             payload = torch.load(model, map_location="cpu", weights_only=True)
             out["model.pt"] = (str(payload["env_id"]), payload.get("env_config_hash"))
-        except Exception:  # noqa: BLE001, S110 (an unreadable model: LearnedModel.load says why)
+        except Exception:  # an unreadable model: LearnedModel.load says why
             pass
     data = run / "data.npz"
     if data.is_file():
@@ -251,7 +234,7 @@ def _files_env(run: Path) -> dict[str, tuple[str, str | None]]:
             with np.load(data, allow_pickle=False) as z:
                 meta = json.loads(str(z["meta"]))
             out["data.npz"] = (str(meta["env_id"]), meta.get("env_config_hash"))
-        except Exception:  # noqa: BLE001, S110 (TransitionData.load says why)
+        except Exception:  # TransitionData.load says why
             pass
     return out
 
@@ -294,7 +277,6 @@ __all__ = [
     "config_of",
     "env_spec",
     "load_run_env",
-    "make_env",
     "observe",
     "record_run_env",
     "run_env_record",

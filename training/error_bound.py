@@ -53,7 +53,6 @@ from safe_nav_core.limits import MAX_JSON_BYTES, regular_file
 CONSTANT_KINDS = ("3sigma", "conformal")
 LOCAL_KINDS = ("local", "local_episode")
 KINDS = CONSTANT_KINDS + LOCAL_KINDS
-SOURCES = ("validation", "closed-loop", "given")
 BOUND_FORMAT = "safe-nav-error-bound"
 BOUND_VERSION = 2  # 2: local kinds, model_file / model_hash, coverage; version-1 files (no "version") load
 

@@ -33,7 +33,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from safe_nav_core.io import atomic_write_json
 from training import error_bound as eb
@@ -43,6 +42,7 @@ from training.data import TransitionData, collect_policy, collect_random
 from training.envs import config_fingerprint, env_spec, make_env, record_run_env, spec_of
 from training.model import LearnedModel, ModelConfig, train_model
 from training.policy import SB3StatePolicy, load_policy
+from training.threads import set_torch_threads
 
 
 @dataclass(frozen=True)
@@ -147,8 +147,7 @@ def run_mbrl(config: MBRLConfig, out_dir: str | os.PathLike[str], progress: bool
     """Run Algorithm 1 (see the module docstring); returns the per-iteration report (also as JSON)."""
     if config.iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {config.iterations}")
-    if config.policy.threads is not None:
-        torch.set_num_threads(config.policy.threads)
+    set_torch_threads(config.policy.threads)
     out = Path(out_dir)
     env = make_env(config.env_id, config.env_config)
     try:

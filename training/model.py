@@ -26,7 +26,7 @@ scale per state dimension is
     σ_i(s, a) = sqrt(spread_i(s, a)² + floor_i²),   spread_i = std_k f̂_k,i(s, a)  (over members, ddof=0)
 
 with ``floor_i = sigma_floor · std_i`` (the training-split residual std of the mean model), so σ > 0
-everywhere; for E = 1 the spread is 0 and σ is the constant floor. E = 1 trains exactly as before.
+everywhere; for E = 1 the spread is 0 and σ is the constant floor (a single model).
 One file (``model.pt``, ``torch.load(weights_only=True)``) holds all members, the periodic state
 dimensions and the env configuration the data came from (``env_config`` and its ``env_config_hash``,
 ``safe_nav_envs.config_hash``): ``LearnedModel.load(path, env_config=env)`` refuses a model made for another
@@ -51,6 +51,7 @@ from torch import nn
 
 from safe_nav_core.io import atomic_write
 from safe_nav_core.limits import regular_file
+from safe_nav_core.progress import progress_bar
 from training.data import TransitionData
 from training.envs import check_config_hash, config_fingerprint, config_of, env_spec
 
@@ -359,7 +360,7 @@ class LearnedModel:
     def weights_hash(self) -> str:
         """SHA-256 (hex) of env id, dt, every member's weights and buffers, and the σ floor; for a
         model of a non-default env configuration also the configuration's hash and the periodic state
-        dimensions (a default-configuration model's hash is what it was before configurations).
+        dimensions (a default-configuration model's hash leaves them out).
 
         A bound file records it: a bound is only valid for the model it was calibrated with.
         """
@@ -552,7 +553,7 @@ def _fit_member(
     batch = n_tr if (config.batch_size is None or use_lbfgs) else min(config.batch_size, n_tr)
     best_val, best_epoch, best_state = math.inf, -1, None
     epochs_run = 0
-    bar = _progress(config.epochs, progress, desc)
+    bar = progress_bar(config.epochs, desc, "epoch", enabled=progress, leave=False)
     patience = config.lbfgs_patience if use_lbfgs else config.patience
 
     def full_batch_loss() -> torch.Tensor:
@@ -694,11 +695,3 @@ def train_model(
     )
     model.info["train_report"] = report.summary()
     return model, report
-
-
-def _progress(total: int, enabled: bool, desc: str):  # noqa: ANN202 (tqdm's type is private)
-    if not enabled:
-        return None
-    from safe_nav_core.progress import progress_bar
-
-    return progress_bar(total, desc, "epoch", leave=False)

@@ -35,7 +35,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from training.policy import ActionRescale, PolicyLoadRefused, observations, torch_observations
+from training.policy_io import ActionRescale, PolicyLoadRefused, observations, torch_observations
 from training.vecnormalize import ObsNormalization
 
 log = logging.getLogger(__name__)
@@ -79,7 +79,7 @@ def read_onnx(path: str | os.PathLike[str]) -> Any:
         raise ValueError(f"{path}: {size} bytes is too large for a controller's ONNX graph")
     try:
         model = onnx.load_model_from_string(path.read_bytes())
-    except Exception as err:  # noqa: BLE001 (protobuf's decode errors)
+    except Exception as err:  # protobuf's decode errors
         raise ValueError(f"{path}: not an ONNX model ({type(err).__name__}: {err})") from err
     custom = sorted({f"{n.domain}::{n.op_type}" for n in _nodes(model.graph)
                      if n.domain not in STANDARD_DOMAINS})
@@ -99,7 +99,7 @@ def read_onnx(path: str | os.PathLike[str]) -> Any:
                                 "(onnx.save(model, path, save_as_external_data=False))")
     try:
         onnx.checker.check_model(model)
-    except Exception as err:  # noqa: BLE001 (onnx.checker.ValidationError and friends)
+    except Exception as err:  # onnx.checker.ValidationError and friends
         raise ValueError(f"{path}: not a valid ONNX model ({type(err).__name__}: {err})") from err
     return model
 
@@ -389,7 +389,7 @@ def load_onnx_policy(path: str | os.PathLike[str], env_id: str | None = None, *,
     try:
         session = ort.InferenceSession(model.SerializeToString(), sess_options=options,
                                        providers=["CPUExecutionProvider"])
-    except Exception as err:  # noqa: BLE001 (onnxruntime's own exceptions)
+    except Exception as err:  # onnxruntime's own exceptions
         raise ValueError(f"{path}: onnxruntime cannot run the graph ({type(err).__name__}: {err})") from err
     common = dict(path=path, geometry=geometry, env_id=env_id, obs_normalization=vecnormalize,
                   action_rescale=rescaled, action_space=act_space)

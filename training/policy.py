@@ -49,6 +49,7 @@ from gymnasium import spaces
 
 from safe_nav_core.limits import regular_file
 from training.archive_limits import read_member, state_dict_limit
+from training.policy_io import ActionRescale, PolicyLoadRefused, observations, torch_observations
 from training.vecnormalize import ObsNormalization, load_vecnormalize, recorded_normalization
 
 ALGORITHMS = ("SAC", "PPO", "TD3", "A2C", "DDPG")
@@ -62,10 +63,6 @@ MAX_POLICY_PARAMETERS = 100_000_000  # a net_arch larger than this is not a cont
 # trusted loads (SB3's own loader reads every member): float32 weights of the largest net, its optimiser's
 # two moments and a copy (target networks), and the data; a zip that inflates beyond it is refused unread
 MAX_TRUSTED_ZIP_BYTES = 4 * 4 * MAX_POLICY_PARAMETERS + MAX_DATA_BYTES
-
-
-class PolicyLoadRefused(ValueError):
-    """The policy file cannot be loaded without running code stored in it (or is not an SB3 policy)."""
 
 
 class SB3StatePolicy:
@@ -165,84 +162,6 @@ class SB3StatePolicy:
         return actions if self.action_rescale is None else self.action_rescale.torch(actions)
 
 
-def observations(geometry: Any, states: np.ndarray, state_dim: int, obs_shape: tuple[int, ...]
-                 ) -> np.ndarray:
-    """The env's observation of ``(M, state_dim)`` states (the states as float32 without a geometry)."""
-    s = np.asarray(states)
-    if s.ndim != 2 or s.shape[1] != state_dim:
-        hint = ""
-        if geometry is None:
-            hint = (f": this policy was loaded without an env, so it takes its {state_dim} observed numbers "
-                    "as the state; if it observes a SafeNav env (SafeDubinsNav-v0 observes [x, y, cos θ, "
-                    "sin θ] of [x, y, θ]), load it with env_id (load_policy(path, env_id=...)), which maps "
-                    "states to that env's observations")
-        raise ValueError(f"states must have shape (M, {state_dim}), got {s.shape}{hint}")
-    if not np.all(np.isfinite(s)):
-        bad = s[~np.isfinite(s).all(axis=1)][:3].tolist()
-        raise ValueError(f"the policy's states must be finite (no NaN or inf), got {bad}")
-    if geometry is not None:  # the env's observation of the states
-        from training.envs import observe
-
-        return observe(geometry, s).reshape(len(s), *obs_shape)
-    return s.astype(np.float32).reshape(len(s), *obs_shape)
-
-
-def torch_observations(geometry: Any, states: torch.Tensor) -> torch.Tensor:
-    """:func:`observations` in torch (``observation_from_state``: positions, cos and sin of each periodic
-    dimension), float32 and differentiable."""
-    s = states.to(torch.float32)
-    if geometry is not None and geometry.periodic_dims:
-        parts = [s[:, list(geometry.position_dims)]]
-        parts += [torch.stack([torch.cos(s[:, i]), torch.sin(s[:, i])], dim=1)
-                  for i in geometry.periodic_dims]
-        s = torch.cat(parts, dim=1)
-    return s
-
-
-class ActionRescale:
-    """The action a policy trained under gymnasium's ``RescaleAction(env, low, high)`` makes the env
-    execute: its own actions in ``[low, high]`` mapped affinely onto the env's action box,
-    ``env_low + (a - low) / (high - low) * (env_high - env_low)`` in the box's dtype (for ``(-1, 1)``
-    bitwise SB3's ``unscale_action``; gymnasium's wrapper computes the same map to a few ulps), then
-    clipped to the box as the env clips them."""
-
-    def __init__(self, low: Any, high: Any, env_space: spaces.Box) -> None:
-        shape = env_space.shape
-        self.low = np.broadcast_to(np.asarray(low, dtype=np.float64), shape).copy()
-        self.high = np.broadcast_to(np.asarray(high, dtype=np.float64), shape).copy()
-        if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high))) or np.any(
-                self.low >= self.high):
-            raise ValueError(f"action_rescale needs finite low < high, got ({low}, {high})")
-        if not (np.all(np.isfinite(env_space.low)) and np.all(np.isfinite(env_space.high))):
-            raise ValueError(f"action_rescale needs an env action space with finite bounds, not {env_space}")
-        self.env_space = env_space
-        dtype = env_space.dtype
-        self._lo, self._width = self.low.astype(dtype), (self.high - self.low).astype(dtype)
-        self._env_lo = env_space.low.astype(dtype)
-        self._env_width = env_space.high.astype(dtype) - env_space.low.astype(dtype)
-
-    @property
-    def space(self) -> spaces.Box:
-        """The policy's own action space (``RescaleAction``'s)."""
-        return spaces.Box(self.low.astype(self.env_space.dtype), self.high.astype(self.env_space.dtype),
-                          dtype=self.env_space.dtype)  # type: ignore[arg-type]
-
-    def check(self, policy_space: spaces.Box) -> None:
-        if policy_space.shape != self.env_space.shape:
-            raise ValueError(f"action_rescale: the policy's actions have shape {policy_space.shape}, the "
-                             f"env's {self.env_space.shape}")
-
-    def __call__(self, actions: np.ndarray) -> np.ndarray:
-        a = np.asarray(actions)
-        env_actions = self._env_lo + ((a - self._lo) / self._width) * self._env_width
-        return np.clip(env_actions, self.env_space.low, self.env_space.high)
-
-    def torch(self, actions: torch.Tensor) -> torch.Tensor:
-        t = lambda x: torch.as_tensor(x, dtype=torch.float32)  # noqa: E731
-        env_actions = t(self._env_lo) + ((actions - t(self._lo)) / t(self._width)) * t(self._env_width)
-        return torch.clamp(env_actions, t(self.env_space.low), t(self.env_space.high))
-
-
 def _training_geometry(model: Any) -> Any:
     """The ``NavGeometry`` of the env an SB3 algorithm holds (a learnt-model or SafeNav env), else None."""
     from safe_nav_envs.geometry import NavGeometry
@@ -288,7 +207,7 @@ def _read_state_dict(path: str | os.PathLike[str], max_bytes: int) -> dict[str, 
     raw = read_member(path, "policy.pth", max_bytes, "SB3 model zip")
     try:
         state = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
-    except Exception as err:  # noqa: BLE001 (weights_only refusing a pickle, a corrupt file, ...)
+    except Exception as err:  # weights_only refusing a pickle, a corrupt file, ...
         raise PolicyLoadRefused(
             f"{path}: its policy.pth is not plain tensor data: torch.load(weights_only=True) refused it "
             f"({type(err).__name__}: {err}). {TRUST_HINT}"
@@ -350,7 +269,7 @@ def detect_algorithm(path: str | os.PathLike[str], *, trusted: bool = False) -> 
         try:
             cls.load(path, device="cpu")
             return cls
-        except Exception:  # noqa: BLE001, S112 (trying the candidates)
+        except Exception:  # trying the candidates
             continue
     raise ValueError(f"{path}: no SB3 algorithm of {ALGORITHMS} can load it")
 
@@ -620,7 +539,7 @@ def _load_safe(path: Path, env_id: str | None, env_config: Any = None,
     try:
         with torch.random.fork_rng(devices=[]):  # building the net draws initial weights: keep torch's RNG
             policy = policy_class(obs_space, act_space, lr_schedule, **kwargs)
-    except Exception as err:  # noqa: BLE001 (bad kwargs for this policy class, odd spaces)
+    except Exception as err:  # bad kwargs for this policy class, odd spaces
         raise PolicyLoadRefused(
             f"{path}: cannot rebuild the {name} policy from its policy_kwargs {kwargs} "
             f"({type(err).__name__}: {err}). {TRUST_HINT}"

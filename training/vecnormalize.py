@@ -66,7 +66,7 @@ def _ignored(*args: Any, **kwargs: Any) -> _IgnoredState:
 
 
 def _refuse(what: str) -> Exception:
-    from training.policy import PolicyLoadRefused
+    from training.policy_io import PolicyLoadRefused
 
     return PolicyLoadRefused(what)
 
@@ -140,13 +140,13 @@ class RestrictedUnpickler(pickle.Unpickler):
 
 def restricted_loads(data: bytes, what: str) -> Any:
     """``pickle.loads`` through :class:`RestrictedUnpickler`; arrays come back numeric (no object)."""
-    from training.policy import PolicyLoadRefused
+    from training.policy_io import PolicyLoadRefused
 
     try:
         out = RestrictedUnpickler(io.BytesIO(data)).load()
     except PolicyLoadRefused as err:
         raise PolicyLoadRefused(f"{what}: {err}") from None
-    except Exception as err:  # noqa: BLE001 (a truncated or malformed pickle)
+    except Exception as err:  # a truncated or malformed pickle
         raise ValueError(f"{what}: not a readable pickle ({type(err).__name__}: {err})") from err
     return out
 

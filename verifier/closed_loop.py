@@ -50,22 +50,6 @@ def policy_actions(policy: StatePolicy, states: np.ndarray, action_dim: int | No
     return _checked("policy", actions, (len(states), m), states)
 
 
-def learnt_field(states: np.ndarray, model: DynamicsModel, policy: StatePolicy) -> np.ndarray:
-    """F(s) = f_theta(s, pi(s)) / dt for an (M, n) batch of states."""
-    states = np.asarray(states, dtype=np.float64)
-    actions = policy_actions(policy, states)
-    delta = _checked("model.predict", model.predict(states, actions), states.shape)
-    return delta / float(model.dt)
-
-
-def true_field(states: np.ndarray, true_step: TrueStep, policy: StatePolicy, dt: float) -> np.ndarray:
-    """F_true(s) = (true_step(s, pi(s)) - s) / dt: the simulator's one-step map as a field."""
-    states = np.asarray(states, dtype=np.float64)
-    actions = policy_actions(policy, states)
-    nxt = _checked("true_step", true_step(states, actions), states.shape)
-    return (nxt - states) / float(dt)
-
-
 def disturbance_from_bound(bound: np.ndarray, dt: float) -> np.ndarray:
     """delta = d / dt: a per-step error bound as a continuous-time disturbance box half-width."""
     d = np.asarray(bound, dtype=np.float64).reshape(-1)

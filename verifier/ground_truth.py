@@ -22,32 +22,12 @@ import numpy as np
 from safe_nav_core.interfaces import DynamicsModel, ErrorBound, StatePolicy
 from safe_nav_core.progress import progress_bar
 from safe_nav_envs.geometry import NavGeometry
+from safe_nav_envs.starts import sample_starts
 from verifier.closed_loop import ActionMap, BoundMap, ClosedLoop, TrueStep, policy_actions
 from verifier.rollouts import corner_signs, rollout
 
 SEGMENT_CHECKS = 4  # points checked along each step's straight segment for contact with C
 RESIDUAL_TOLERANCE = 1e-9  # rounding allowed when asking whether the bound covers the true residuals
-
-
-def sample_starts(geometry: NavGeometry, count: int, rng: np.random.Generator) -> np.ndarray:
-    """About half the starts on a regular lattice inside S0, the rest uniform random in S0: ``(count, n)``."""
-    if count < 2:
-        raise ValueError(f"need at least 2 ground-truth starts, got {count}")
-    s0 = geometry.initial_set
-    lo, hi = np.asarray(s0.lo, dtype=np.float64), np.asarray(s0.hi, dtype=np.float64)  # its bounding box
-    n = geometry.dim
-    lattice_target = count // 2
-    fill = s0.volume() / np.prod(hi - lo)  # share of the bounding box inside S0
-    per_axis = max(2, int(np.floor((lattice_target / fill) ** (1.0 / n))))
-    while True:
-        axes = [np.linspace(a, b, per_axis) for a, b in zip(lo, hi, strict=True)]
-        lattice = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, n)
-        lattice = lattice[geometry.sdf_initial(lattice) <= 0]
-        if len(lattice) <= lattice_target or per_axis == 2:
-            break
-        per_axis -= 1
-    random = s0.sample(rng, count - len(lattice))
-    return geometry.wrap_states(np.concatenate([lattice, random], axis=0))
 
 
 @dataclass
@@ -323,7 +303,7 @@ def evaluate(
     Returns the true-dynamics rollouts (their starts and labels, for plots), or None.
     """
     rng = np.random.default_rng(0) if rng is None else rng
-    points = sample_starts(geometry, starts, rng)
+    points = sample_starts(geometry, starts, rng, lattice=True)
     claimed = report.is_safe_start(points, geometry=geometry)
     steps = int(round(report.horizon / geometry.dt))
     truth = None

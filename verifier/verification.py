@@ -46,12 +46,12 @@ from safe_nav_core.interfaces import DynamicsModel, ErrorBound, StatePolicy
 from safe_nav_core.progress import phase
 from safe_nav_core.system import format_bytes, memory_cap, versions
 from safe_nav_envs.geometry import NavGeometry
+from safe_nav_envs.starts import sample_starts
 from verifier import counterexample as cex_search
 from verifier import exclusions as excl
 from verifier import solve_cost
 from verifier.arguments import check_verify_arguments
 from verifier.closed_loop import ClosedLoop, TrueStep, disturbance_from_bound, periodic_difference
-from verifier.ground_truth import sample_starts
 from verifier.levelset.grid import Grid
 from verifier.levelset.settings import SolverSettings
 from verifier.levelset.solver import GridTooLargeError, NonFiniteValueError, brt, frt
@@ -531,7 +531,7 @@ def _adversary_starts(grid: Grid, v_union: np.ndarray, in_s0: np.ndarray) -> np.
 
 def _search_starts(geometry, grid, v_union, in_s0, count, rng) -> np.ndarray:
     """S0 samples plus the S0 grid nodes deepest in the BRT (the likeliest counterexamples)."""
-    starts = [sample_starts(geometry, max(2, count), rng)]
+    starts = [sample_starts(geometry, max(2, count), rng, lattice=True)]
     inside = np.flatnonzero((in_s0 & (v_union <= 0)).reshape(-1))
     if inside.size:
         order = inside[np.argsort(v_union.reshape(-1)[inside])[:BRT_STARTS]]

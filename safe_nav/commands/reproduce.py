@@ -2,7 +2,7 @@
 
 Both run their stages on an executor: ``--executor local`` (default, this process) or ``--executor ray``
 (independent stages as Ray tasks; ``--address`` an existing cluster). See :mod:`safe_nav.reproduction` and
-:mod:`safe_nav.sweep`.
+:mod:`safe_nav.reproduction.sweep`.
 """
 
 from __future__ import annotations
@@ -46,9 +46,9 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
         subparsers,
         "sweep",
         "a sweep of verifications (envs x samples x seeds x checkpoints x bounds x grids), cached",
-        description="Verifies every combination of a sweep file (YAML or JSON; see safe_nav.sweep) and "
-        "writes sweep_summary.csv / .md with every report's verdict, S_safe, ground truth, coverage and "
-        "times.",
+        description="Verifies every combination of a sweep file (YAML or JSON; see "
+        "safe_nav.reproduction.sweep) and writes sweep_summary.csv / .md with every report's verdict, "
+        "S_safe, ground truth, coverage and times.",
     )
     p.add_argument("--config", type=Path, required=True, metavar="SWEEP.yaml|json", help="the sweep file")
     p.add_argument("--out", type=Path, default=None, help="output folder (none: the file's 'out')")
@@ -83,7 +83,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from safe_nav.sweep import SweepConfig, run_sweep
+    from safe_nav.reproduction.sweep import SweepConfig, run_sweep
 
     config = SweepConfig.load(args.config)
     config = replace(config, out=args.out or config.out, threads=args.threads, progress=progress_of(args),

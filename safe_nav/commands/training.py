@@ -58,9 +58,9 @@ DEFAULT_ENSEMBLE = 5
 
 def _set_threads(threads: int) -> None:
     """torch's thread count (torch is imported here, not at import time: ``safe-nav --help`` stays fast)."""
-    import torch
+    from training.threads import set_torch_threads
 
-    torch.set_num_threads(threads)
+    set_torch_threads(threads)
 
 
 def default_out(args: argparse.Namespace) -> Path:
@@ -75,26 +75,13 @@ def default_out(args: argparse.Namespace) -> Path:
     return Path("runs") / args.env / name
 
 
-def make_run_folder(args: argparse.Namespace, out: Path) -> Path:
-    """Create ``out`` (noted in ``args.created_dirs`` when new: the CLI removes it again if the command
-    fails before writing anything into it) and write or check its ``env_config.json``."""
-    from training.envs import make_env, record_run_env
-
-    if not out.exists():
-        out.mkdir(parents=True)
-        getattr(args, "created_dirs", []).append(out)
-    env = make_env(args.env, args.env_config)
-    try:
-        record_run_env(out, env, args.env)
-    finally:
-        env.close()
-    return out
-
-
 def _out(args: argparse.Namespace) -> Path:
     """The run folder of a training command, created, with ``env_config.json`` written or checked."""
     resolve_env(args)
-    return make_run_folder(args, Path(args.out) if args.out else default_out(args))
+    from safe_nav.runs import make_run_folder
+
+    out = Path(args.out) if args.out else default_out(args)
+    return make_run_folder(out, args.env, args.env_config, getattr(args, "created_dirs", None))
 
 
 def _expected_config(args: argparse.Namespace) -> dict[str, Any]:

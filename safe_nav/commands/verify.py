@@ -315,11 +315,10 @@ def _verify_options(args: argparse.Namespace) -> dict:
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
-    import torch
-
     from safe_nav.runs import verify_run
+    from training.threads import set_torch_threads
 
-    torch.set_num_threads(1)
+    set_torch_threads(1)
     t0 = time.perf_counter()
     options = {"vecnormalize": args.vecnormalize, "action_rescale": args.action_rescale}
     report, path = verify_run(args.run, args.policy, trusted=args.trust_policy_file, **_verify_options(args),
@@ -328,8 +327,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from safe_nav.commands.training import make_run_folder
-    from safe_nav.runs import run_pipeline, verify_run
+    from safe_nav.runs import make_run_folder, run_pipeline, verify_run
     from training.envs import config_fingerprint
 
     resolve_env(args)
@@ -341,7 +339,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         check_ground_truth_cost(geometry, args.gt_starts, int(round(geometry.horizon / geometry.dt)))
     tag = config_fingerprint(args.env, args.env_config) if args.env_config is not None else None
     run = args.out or Path("runs") / args.env / ("default" if not tag else f"default-cfg{tag[:8]}")
-    make_run_folder(args, run)
+    make_run_folder(run, args.env, args.env_config, getattr(args, "created_dirs", None))
     t0 = time.perf_counter()
     run_pipeline(args.env, run, samples=args.samples, episodes=args.episodes, seed=args.seed,
                  ensemble=args.ensemble, env_config=args.env_config, progress=progress_of(args))

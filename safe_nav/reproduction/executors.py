@@ -39,9 +39,9 @@ Report = Callable[[Stage, StageOutcome], None]
 
 def _execute(stage: Stage, threads: int) -> StageOutcome:
     """Run one stage (in this process or in a Ray worker): torch's threads set, cache checked first."""
-    import torch
+    from training.threads import set_torch_threads
 
-    torch.set_num_threads(threads)
+    set_torch_threads(threads)
     t0 = time.perf_counter()
     stamp, cached = stage.execute()
     return StageOutcome(stamp, cached, time.perf_counter() - t0)

@@ -69,7 +69,8 @@ class ReproduceResult:
         return all(s.cached for s in self.stages)
 
 
-def _log_stage(progress: bool) -> Any:
+def log_stage(progress: bool) -> Any:
+    """The executors' report of a finished stage: one log line (above the progress bar in a terminal)."""
     def report(stage: Stage, outcome: StageOutcome) -> None:
         line = f"{stage.name:<48s} {'cached' if outcome.cached else 'done':>6s}  {outcome.seconds:8.2f} s" + (
             f"  (computed in {outcome.stamp['seconds']:.1f} s)" if outcome.cached else "")
@@ -111,7 +112,7 @@ def reproduce(config: ReproduceConfig) -> ReproduceResult:
     Path(config.out).mkdir(parents=True, exist_ok=True)
     stages = build_stages(config)
     executor = make_executor(config.executor, config.threads, config.progress, config.address)
-    outcomes = executor.run(stages, _log_stage(config.progress and config.executor == "local"))
+    outcomes = executor.run(stages, log_stage(config.progress and config.executor == "local"))
     return collect_results(config, stages, outcomes, t_start)
 
 

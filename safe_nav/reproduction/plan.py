@@ -11,7 +11,7 @@ controller, on an 81^3 grid, the same variants. Dubins (SafeDubinsNav-v0, beyond
 and policy on (x, y, heading).
 
 A plan is plain data (frozen dataclasses): the stages (:mod:`safe_nav.reproduction.stages`) are built from it,
-and a sweep (:mod:`safe_nav.sweep`) is a list of plans.
+and a sweep (:mod:`safe_nav.reproduction.sweep`) is a list of plans.
 """
 
 from __future__ import annotations

@@ -458,6 +458,7 @@ def _make_columns(sid: int, variant: int, ndim: int):
     the sum taken in axis order, in one loop over the columns (FUSE_AXES, a box) or in one loop per axis
     with the partial sums in the row buffers acc (and acc2 for a ball, from 0) and a last loop for the
     update: the same operations in the same order (0 + t_0 = t_0), so both give bitwise the same values.
+    It is over 100 lines because it holds both loop forms side by side, over the same inlined helpers.
     """
     axis = _make_axis(sid, variant)
     ball = variant == VARIANTS["ball"]

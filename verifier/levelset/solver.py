@@ -496,10 +496,6 @@ def segment_steps(size: int, stages: int, n_steps: int, progress: bool) -> int:
     return seg
 
 
-def _segment_hook(k: int, n_steps: int) -> None:
-    """Called between compiled segments with the steps done so far (a test hook; does nothing)."""
-
-
 class _DeferredInterrupt:
     """While active (main thread only), SIGINT sets a flag instead of raising inside compiled code; the
     time loop checks it between segments and raises a plain KeyboardInterrupt there.
@@ -636,7 +632,6 @@ def _run_numba(prob: _Problem, threads):
                     prob.bar.update(k1 - k)
                 k = k1
                 interrupt.check()
-                _segment_hook(k, n_steps)
     finally:
         numba.set_num_threads(previous)
     for j, t in enumerate(save_list):

@@ -33,7 +33,7 @@ from safe_nav.options import BOUND_KINDS, SCHEMES
 from safe_nav.reproduction.cache import Stage, write_json
 from safe_nav.reproduction.executors import make_executor
 from safe_nav.reproduction.naming import controller_folder
-from safe_nav.reproduction.pipeline import _log_stage, collect_results
+from safe_nav.reproduction.pipeline import collect_results, log_stage
 from safe_nav.reproduction.plan import EXECUTORS, ReproduceConfig, Seeds, default_plan
 from safe_nav.reproduction.stages import merge_stages, plan_stages, run_verify_stage
 from safe_nav.reproduction.tables import write_table
@@ -112,7 +112,7 @@ class SweepConfig:
                 raw = yaml.safe_load(text)
             else:
                 raw = json.loads(text)
-        except Exception as err:  # noqa: BLE001 (any parse error: name the file)
+        except Exception as err:  # any parse error: name the file
             raise ValueError(f"{path}: not a valid sweep file ({err})") from err
         if not isinstance(raw, dict):
             raise ValueError(f"{path}: a sweep file holds a mapping of settings, not {type(raw).__name__}")
@@ -235,7 +235,7 @@ def run_sweep(config: SweepConfig) -> SweepResult:
     run_items = config.run_stages()
     stages = merge_stages(stages + [stage for _, stage in run_items])
     executor = make_executor(config.executor, config.threads, config.progress, config.address)
-    outcomes = executor.run(stages, _log_stage(False))
+    outcomes = executor.run(stages, log_stage(False))
     seconds = {name: float(o.stamp["seconds"]) for name, o in outcomes.items()}
 
     rows = []
