@@ -33,6 +33,7 @@ from safe_nav_core.limits import regular_file
 if TYPE_CHECKING:
     import gymnasium as gym
 
+    from safe_nav_core.interfaces import StatePolicy
     from training.error_bound import ErrorBound
     from training.model import LearnedModel
     from verifier.ground_truth import TrueRollouts
@@ -209,7 +210,7 @@ def load_run(path: str | os.PathLike[str], env_id: str | None = None) -> Run:
     return Run(run, env, model, policies)
 
 
-def verify_policy(run: Run, policy: Any, bound: Any, *, grid: int | str | None = None,
+def verify_policy(run: Run, policy: StatePolicy, bound: ErrorBound, *, grid: int | str | None = None,
                   horizon: float | None = None, solver: SolverSettings | None = None, seed: int = 0,
                   progress: bool = False) -> SafetyReport:
     """``verifier.verification`` of a loaded policy on the run's model and env (its action processing and
@@ -220,8 +221,8 @@ def verify_policy(run: Run, policy: Any, bound: Any, *, grid: int | str | None =
                   progress=progress, rng=np.random.default_rng(seed))
 
 
-def check_ground_truth(run: Run, report: SafetyReport, policy: Any, bound: Any = None, *,
-                       starts: int = 2000, seed: int = 0, adversarial_sequences: int = 12,
+def check_ground_truth(run: Run, report: SafetyReport, policy: StatePolicy, bound: ErrorBound | None = None,
+                       *, starts: int = 2000, seed: int = 0, adversarial_sequences: int = 12,
                        progress: bool = False) -> TrueRollouts | None:
     """Fill ``report.ground_truth`` and ``report.adversarial`` (``verifier.ground_truth.evaluate``: the
     real env's dynamics from ``starts`` starts in S0, and the bound's coverage on those episodes)."""
@@ -280,7 +281,7 @@ def verify_run(
     """Verify one policy of a run folder and check it against ground truth (``gt_starts`` > 0); writes
     ``verify_<policy>_<fingerprint>[...]/report.json`` (+ .npz, figures) beside the run's files. Returns
     the report and the path of ``report.json``. ``policy_options``: ``load_policy``'s ``vecnormalize``
-    and ``action_rescale``.
+    and ``action_rescale``; ``solver``: the ``verifier.SolverSettings`` of the verification.
 
     ``bound_kind``: ``calibrated`` (the default: closed-loop, conformal, see :func:`resolve_bound`) or a
     kind of the bound files (``3sigma``: the paper's)."""
@@ -345,6 +346,75 @@ def safe_set_run(run: str | os.PathLike[str], grid=None, bound_kind: str = "3sig
 
                 write_safe_set_figures(report, loaded.geometry, tmp, safety)
     return report, out / "safe_set.json", cov
+
+
+def calibrate_run(run: str | os.PathLike[str], policy_file: str | os.PathLike[str], *,
+                  model_file: str | os.PathLike[str] | None = None,
+                  env_config_file: str | os.PathLike[str] | None = None,
+                  report: str | os.PathLike[str] | None = None, episodes: int = CALIBRATION_EPISODES,
+                  holdout: float = 0.3, alpha: float = 0.05, seed: int = 0,
+                  out: str | os.PathLike[str] | None = None, threads: int | None = 1
+                  ) -> tuple[Any, Path, Path, str, str]:
+    """Calibrate a policy's bound on its own closed-loop episodes in the real env (``safe-nav calibrate``,
+    ``training.calibration``) and write ``error_bound_<policy>.json`` into the run folder (or ``out``).
+
+    The env is the run folder's (``env_config_file``, when given, must be the folder's configuration); with
+    ``report`` the episodes start in that report's S_safe instead of all of S0. Returns ``(result, bound
+    file, policy path, where the starts came from, env id)``."""
+    from safe_nav_envs.config import check_env_config, load_env_config
+    from training.calibration import CalibrationConfig, bound_file_for, calibrate_policy, save_result
+    from training.envs import load_run_env, make_env, run_env_record
+    from training.model import LearnedModel
+    from training.policy import load_policy
+    from training.threads import set_torch_threads
+
+    set_torch_threads(threads)
+    run = Path(run)
+    model_path = Path(model_file) if model_file else run / MODEL_FILE
+    if not model_path.is_file():
+        raise FileNotFoundError(f"model file not found: {model_path} (train one: safe-nav train-model)")
+    model = LearnedModel.load(model_path)
+    if env_config_file:  # must be the run folder's configuration (when it records one)
+        env_id, config = load_env_config(env_config_file, model.env_id)
+        env = make_env(env_id or model.env_id, config)
+        recorded = run_env_record(run)
+        if recorded is not None:
+            try:
+                check_env_config(recorded, env, what=f"run folder {run}")
+            except ValueError:
+                env.close()
+                raise
+    else:
+        env = load_run_env(run, env_id=model.env_id)
+    try:
+        model.check_env(env, what=f"model {model_path}")
+        policy_path = Path(policy_file)
+        if not policy_path.is_absolute() and not policy_path.exists():
+            policy_path = run / policy_path
+        policy = load_policy(policy_path, env_id=model.env_id, env_config=env)
+    except BaseException:
+        env.close()
+        raise
+    accept, starts_from = None, "S0"
+    if report:
+        from verifier.report import SafetyReport
+
+        safety = SafetyReport.load(report)
+        geometry = env.unwrapped.geometry
+
+        def accept(states: np.ndarray) -> np.ndarray:
+            return safety.is_safe_start(states, geometry=geometry)
+
+        starts_from = f"S_safe of {report}"
+    config = CalibrationConfig(episodes=episodes, holdout_fraction=holdout, alpha=alpha)
+    try:
+        result = calibrate_policy(model, policy, env, np.random.default_rng(seed), config, accept)
+    finally:
+        env.close()
+    path = Path(out) if out else run / bound_file_for(policy_path)
+    extra = {"seed": seed, "alpha": alpha, "holdout_fraction": holdout, "starts": starts_from}
+    save_result(path, result, model, model_path, policy_path, extra, run / BOUND_FILE)
+    return result, path, policy_path, starts_from, model.env_id
 
 
 def write_report_folder(out: Path, report: SafetyReport, geometry: Any, truth: Any, plots: bool,

@@ -6,7 +6,7 @@ import pytest
 
 from safe_nav_envs import AERIAL_GEOMETRY
 from safe_nav_envs.aerial_nav import SafeAerialNavEnv, drag_factor, true_step, wind
-from tests.env_checks import assert_true_step_batched_and_pure
+from tests.helpers import assert_true_step_batched_and_pure
 
 G = AERIAL_GEOMETRY
 

@@ -7,7 +7,7 @@ import pytest
 from safe_nav_envs import DUBINS_GEOMETRY, LAND_GEOMETRY, DubinsNavConfig, PoseSet, dubins_nav, land_nav
 from safe_nav_envs.base import observation_from_state
 from safe_nav_envs.dubins_nav import SafeDubinsNavEnv, true_step
-from tests.env_checks import assert_true_step_batched_and_pure
+from tests.helpers import assert_true_step_batched_and_pure
 
 G = DUBINS_GEOMETRY
 

@@ -7,7 +7,7 @@ import pytest
 
 from safe_nav_envs import LAND_GEOMETRY, land_nav
 from safe_nav_envs.land_nav import SafeLandNavEnv, drift, friction, true_step
-from tests.env_checks import assert_true_step_batched_and_pure
+from tests.helpers import assert_true_step_batched_and_pure
 
 G = LAND_GEOMETRY
 

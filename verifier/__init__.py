@@ -1,4 +1,9 @@
-"""SafeNav verifier: grids, the level-set solver, reachable tubes, verdicts and the safe-start wrapper.
+"""SafeNav verifier: grids, the level-set solver, reachable tubes, verdicts and the safe-start wrappers.
+
+``verifier.levelset`` is the solver core (grids, disturbances, schemes, ``SolverSettings``, ``brt`` and
+``frt`` with their numba and torch backends), which imports nothing else of the verifier; the modules
+beside it build the verification (``problem``, ``verification``, ``verdict``, ``report``), the maximal
+safe set and the wrappers on it.
 
 The public names below are imported on first use (PEP 562), so that importing a submodule, or running
 ``safe-nav --help``, does not load numba, torch or Gymnasium.

@@ -286,7 +286,7 @@ def evaluate(
     progress: bool = False,
 ) -> TrueRollouts | None:
     """Fill ``report.ground_truth`` and ``report.adversarial`` (a
-    :class:`~verifier.verification.SafetyReport`).
+    :class:`~verifier.report.SafetyReport`).
 
     The claimed S_safe is ``report.is_safe_start`` (with its default margin). The true-dynamics part is
     skipped when ``true_step`` is None. Its starts are ``starts`` samples of S0 and every start the

@@ -291,64 +291,16 @@ def _coverage_line(kind: str, bound: Any) -> str:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    import numpy as np
+    from safe_nav.runs import calibrate_run
 
-    from safe_nav_envs.config import check_env_config, load_env_config
-    from training.calibration import CalibrationConfig, bound_file_for, calibrate_policy, save_result
-    from training.envs import load_run_env, make_env, run_env_record
-    from training.model import LearnedModel
-    from training.policy import load_policy
-
-    _set_threads(args.threads)
-    run = Path(args.run)
-    model_path = Path(args.model) if args.model else run / "model.pt"
-    if not model_path.is_file():
-        raise FileNotFoundError(f"model file not found: {model_path} (train one: safe-nav train-model)")
-    model = LearnedModel.load(model_path)
-    if args.env_config_file:  # must be the run folder's configuration (when it records one)
-        env_id, config = load_env_config(args.env_config_file, model.env_id)
-        env = make_env(env_id or model.env_id, config)
-        recorded = run_env_record(run)
-        if recorded is not None:
-            try:
-                check_env_config(recorded, env, what=f"run folder {run}")
-            except ValueError:
-                env.close()
-                raise
-    else:
-        env = load_run_env(run, env_id=model.env_id)
-    try:
-        model.check_env(env, what=f"model {model_path}")
-        policy_path = Path(args.policy)
-        if not policy_path.is_absolute() and not policy_path.exists():
-            policy_path = run / policy_path
-        policy = load_policy(policy_path, env_id=model.env_id, env_config=env)
-    except BaseException:
-        env.close()
-        raise
-    accept, starts_from = None, "S0"
-    if args.report:
-        from verifier.verification import SafetyReport  # the CLI sits on top of every package
-
-        report = SafetyReport.load(args.report)
-        geometry = env.unwrapped.geometry
-
-        def accept(states: np.ndarray) -> np.ndarray:
-            return report.is_safe_start(states, geometry=geometry)
-
-        starts_from = f"S_safe of {args.report}"
-    config = CalibrationConfig(episodes=args.episodes, holdout_fraction=args.holdout, alpha=args.alpha)
     t0 = time.perf_counter()
-    try:
-        result = calibrate_policy(model, policy, env, np.random.default_rng(args.seed), config, accept)
-    finally:
-        env.close()
-    out = Path(args.out) if args.out else run / bound_file_for(policy_path)
-    extra = {"seed": args.seed, "alpha": args.alpha, "holdout_fraction": args.holdout, "starts": starts_from}
-    save_result(out, result, model, model_path, policy_path, extra, run / "error_bound.json")
+    result, out, policy_path, starts_from, env_id = calibrate_run(
+        args.run, args.policy, model_file=args.model, env_config_file=args.env_config_file,
+        report=args.report, episodes=args.episodes, holdout=args.holdout, alpha=args.alpha, seed=args.seed,
+        out=args.out, threads=args.threads)
     s = result.summary()
     print(
-        f"calibrate: {policy_path.name} on {model.env_id}, {s['calibration_episodes']} episodes "
+        f"calibrate: {policy_path.name} on {env_id}, {s['calibration_episodes']} episodes "
         f"({s['calibration_steps']} steps) for calibration, {s['holdout_episodes']} held out, starts from "
         f"{starts_from}, outcomes {s['outcomes']} -> {out} | {time.perf_counter() - t0:.1f}s"
     )
