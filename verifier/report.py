@@ -26,7 +26,8 @@ from verifier import exclusions as excl
 from verifier import report_checks
 from verifier.levelset.grid import Grid
 
-__all__ = ["ArrayReport", "SafetyReport", "REPORT_VERSION", "VERDICTS", "eroded_values", "read_report_files"]
+__all__ = ["ArrayReport", "SafeStarts", "SafetyReport", "in_exclusions", "REPORT_VERSION", "VERDICTS",
+           "eroded_values", "read_report_files"]
 
 REPORT_VERSION = 2
 VERDICTS = ("safe", "unsafe", "inconclusive")
@@ -61,6 +62,42 @@ def read_report_files(cls: type, path: Path, what: str, version: int, validate) 
     except TypeError as err:
         raise ValueError(f"{path}: {err}") from err
     return report, values
+
+
+def in_exclusions(states: np.ndarray, exclusions: list[dict[str, list[float]]], grid: Grid) -> np.ndarray:
+    """Whether each state lies in one of the boxes S_safe leaves out (``verifier.exclusions``)."""
+    return excl.excluded(states, exclusions, tuple(int(i) for i in grid.periodic_dims),
+                         lambda i: float(grid.hi[i] - grid.lo[i]))
+
+
+@dataclass
+class SafeStarts:
+    """S_safe on a grid: the states of S0 where the union BRT, eroded by some cells (``eroded_brt``), is
+    positive, less the excluded boxes. What a :class:`SafetyReport` answers with, and what the
+    verification asks before its report exists."""
+
+    grid: Grid
+    l_initial: np.ndarray
+    eroded_brt: np.ndarray
+    exclusions: list[dict[str, list[float]]] = field(default_factory=list)
+
+    def contains(self, states: np.ndarray, geometry: NavGeometry | None = None) -> np.ndarray:
+        """Whether each of ``(M, n)`` finite states lies in S_safe (multilinear interpolation; S0 by
+        ``geometry``'s exact signed distance when given, else by the level set ``l_initial``)."""
+        if geometry is not None:
+            in_s0 = geometry.sdf_initial(states) <= 0
+        else:
+            in_s0 = self.grid.interpolate(self.l_initial, states) <= 0
+        return in_s0 & (self.grid.interpolate(self.eroded_brt, states) > 0) & ~in_exclusions(
+            states, self.exclusions, self.grid)
+
+    def mask(self) -> np.ndarray:
+        """The grid nodes of S_safe (bool, ``grid.shape``)."""
+        mask = (self.l_initial <= 0) & (self.eroded_brt > 0)
+        if self.exclusions and mask.any():
+            nodes = self.grid.points[mask]
+            mask[mask] = ~in_exclusions(nodes, self.exclusions, self.grid)
+        return mask
 
 
 class ArrayReport:
@@ -187,9 +224,12 @@ class SafetyReport(ArrayReport):
 
     def excluded(self, states: np.ndarray) -> np.ndarray:
         """Whether each state lies in a region S_safe leaves out (``verifier.exclusions``)."""
-        grid = self.grid
-        return excl.excluded(states, self.s_safe_exclusions, tuple(self.grid_periodic),
-                             lambda i: float(grid.hi[i] - grid.lo[i]))
+        return in_exclusions(states, self.s_safe_exclusions, self.grid)
+
+    def s_safe(self, margin_cells: float | None = None) -> SafeStarts:
+        """S_safe with the union BRT eroded by ``margin_cells`` (default ``safe_start_margin_cells``)."""
+        return SafeStarts(self.grid, self.values["l_initial"], self.eroded_brt(margin_cells),
+                          self.s_safe_exclusions)
 
     def is_safe_start(
         self,
@@ -212,12 +252,7 @@ class SafetyReport(ArrayReport):
         if not np.all(np.isfinite(states)):
             bad = states[~np.isfinite(states).all(axis=1)]
             raise ValueError(f"states must be finite (no NaN or inf), got {bad[:3].tolist()}")
-        grid = self.grid
-        if geometry is not None:
-            in_s0 = geometry.sdf_initial(states) <= 0
-        else:
-            in_s0 = grid.interpolate(self.values["l_initial"], states) <= 0
-        return in_s0 & (grid.interpolate(self.eroded_brt(k), states) > 0) & ~self.excluded(states)
+        return self.s_safe(k).contains(states, geometry)
 
     def eroded_brt(self, margin_cells: float | None = None) -> np.ndarray:
         """The union BRT's values lowered to their minimum over ``margin_cells`` cells (cached)."""
@@ -229,13 +264,7 @@ class SafetyReport(ArrayReport):
     def safe_mask(self) -> np.ndarray:
         """The grid nodes of S_safe: inside S0, outside the eroded union BRT and outside the excluded
         regions (bool, ``grid.shape``)."""
-        mask = (self.values["l_initial"] <= 0) & (self.eroded_brt() > 0)
-        if self.s_safe_exclusions and mask.any():
-            grid = self.grid
-            nodes = grid.points[mask]
-            keep = ~self.excluded(nodes)
-            mask[mask] = keep
-        return mask
+        return self.s_safe().mask()
 
     # -- persistence -----------------------------------------------------------------------------
     @classmethod

@@ -69,7 +69,7 @@ from verifier.problem import (
     fingerprints_of,
     is_local,
 )
-from verifier.report import SafetyReport, eroded_values
+from verifier.report import SafeStarts, SafetyReport, eroded_values
 from verifier.rollouts import corner_signs
 from verifier.self_checks import brt_completeness, brt_value_consistency, frt_containment
 from verifier.value_adversary import ValueAdversary, save_times
@@ -229,7 +229,8 @@ def _refinement_step(res: int, report: SafetyReport, seconds: float) -> dict[str
 
 @dataclass
 class _Tubes:
-    """What the solve phase gives the later phases (grid-sized arrays and the tubes' analysis)."""
+    """What the solve phase gives the later phases: grid-sized arrays (``values``: the report's value
+    functions), the tubes' analysis and the share of S0 in each obstacle's BRT."""
 
     grid: Grid
     field: np.ndarray
@@ -238,7 +239,29 @@ class _Tubes:
     check: TubeCheck
     adversary: ValueAdversary
     n_s0: int
+    values: dict[str, np.ndarray]
+    fractions: dict[str, float]
+    disturbance: list[float]  # delta = d / dt (the largest per node for a local bound)
     starts: np.ndarray | None = None  # the search's S0 samples (phase 2), reused by phase 3
+
+
+@dataclass
+class _Judged:
+    """What the search-and-judge phase finds: the verdict, its routes and checks, and S_safe."""
+
+    verdict: str
+    reasons: list[str]
+    route: str | None
+    routes: dict[str, Any]
+    counterexample: dict[str, Any] | None
+    clearance: float
+    resolution_band: float
+    search: dict[str, Any]
+    self_checks: list[dict[str, Any]]
+    exclusions: list[dict[str, list[float]]]
+    safe_fraction: float
+    consistent: bool
+    notes: list[str]
 
 
 def _verify_once(
@@ -261,7 +284,8 @@ def _verify_once(
 ) -> SafetyReport:
     """One verification on one grid, in three phases: solve the tubes (:func:`_solve_tubes`), search and
     self-check with rollouts of the same augmented model (:func:`_search_and_judge`), then the same
-    analysis over the true dynamics (:func:`_true_dynamics`)."""
+    analysis over the true dynamics (:func:`_true_dynamics`); the report is built once, from what the
+    phases found."""
     env = env_parts(env_or_geometry)
     geometry = env.geometry
     true_step = true_step or env.true_step
@@ -293,20 +317,38 @@ def _verify_once(
 
     timings: dict[str, float] = {}
     solve = dict(solver=solver, progress=progress)
-    report, tubes = _solve_tubes(geometry, loop, grid, horizon, d, kind, local, solve,
-                                 safe_start_margin_cells, timings)
+    tubes = _solve_tubes(geometry, loop, grid, horizon, d, local, solve, safe_start_margin_cells, timings)
     with phase("counterexample search and self-checks (learnt model)", enabled=bool(progress)):
-        _search_and_judge(report, tubes, loop, geometry, steps, rng, true_step, search_starts, timings)
+        judged = _search_and_judge(tubes, loop, geometry, steps, rng, true_step, search_starts,
+                                   safe_start_margin_cells, timings)
+    frt_true = None
     if with_true:
-        _true_dynamics(report, tubes, policy, env, geometry, true_step, horizon, steps, rng, solve, timings)
-    del tubes
-    _notes(report, env, geometry, hard, steps, seconds, memory)
-    report.bound = bound_summary(error_bound, kind, d, local)
-    report.fingerprints = fingerprints_of(env_or_geometry, model, policy, (bound_print_values(
-        error_bound, geometry, env, d, local), kind))
+        frt_true = _true_dynamics(tubes, policy, env, geometry, true_step, horizon, steps, rng, solve,
+                                  timings)
     timings["total"] = sum(timings.values())
-    report.timings = timings
-    report.versions = versions()
+    executed = {"actions": "env.process_actions" if env.process is not None else "unprocessed",
+                "state_clamp": [list(map(float, geometry.hard_lo)), list(map(float, geometry.hard_hi))]
+                if hard else None, "steps": steps, "estimated_seconds": round(seconds, 3),
+                "estimated_bytes": memory}
+    s0_measure = float(geometry.initial_set.volume())
+    report = SafetyReport(
+        env_id=geometry.name, verdict=judged.verdict, margin=tubes.check.margin,
+        hit_obstacles=tubes.check.hit_obstacles, frt_true=frt_true,
+        brt_unsafe_fraction={**tubes.fractions, "union": 1.0 - judged.safe_fraction},
+        safe_fraction=judged.safe_fraction, s0_measure=s0_measure,
+        safe_measure=judged.safe_fraction * s0_measure, consistent=judged.consistent, error_bound=d.tolist(),
+        bound_kind=kind, disturbance=tubes.disturbance, grid_lo=[float(x) for x in grid.lo],
+        grid_hi=[float(x) for x in grid.hi], grid_shape=list(grid.shape), scheme=solver.scheme,
+        horizon=horizon, dt=geometry.dt, safe_start_margin_cells=safe_start_margin_cells,
+        grid_periodic=[int(i) for i in grid.periodic_dims], clearance=judged.clearance,
+        resolution_band=judged.resolution_band, reasons=judged.reasons, counterexample=judged.counterexample,
+        search=judged.search, self_checks=judged.self_checks,
+        fingerprints=fingerprints_of(env_or_geometry, model, policy,
+                                     (bound_print_values(error_bound, geometry, env, d, local), kind)),
+        bound=bound_summary(error_bound, kind, d, local), executed=executed, timings=timings,
+        versions=versions(), notes=judged.notes + _notes(tubes, judged, env, geometry), route=judged.route,
+        routes=judged.routes, s_safe_exclusions=judged.exclusions, values=tubes.values,
+    )
     log.debug("verify %s: %s (route %s) on a %s grid, S_safe %.3f of S0 (%.1f s)", geometry.name,
               report.verdict, report.route, "x".join(map(str, report.grid_shape)), report.safe_fraction,
               timings["total"])
@@ -323,10 +365,10 @@ def _shown(solve: dict[str, Any], label: str) -> dict[str, Any]:
 
 
 def _solve_tubes(geometry: NavGeometry, loop: ClosedLoop, grid: Grid, horizon: float, d: np.ndarray,
-                 kind: str, local: bool, solve: dict[str, Any], margin_cells: float,
-                 timings: dict[str, float]) -> tuple[SafetyReport, _Tubes]:
+                 local: bool, solve: dict[str, Any], margin_cells: float, timings: dict[str, float]
+                 ) -> _Tubes:
     """Phase 1: the field once per node, the FRT from S0, the BRT of each obstacle and of C (the union's
-    slices kept for the value adversary), and the report's tube fields."""
+    slices kept for the value adversary), and the share of S0 in each obstacle's BRT."""
     t0 = time.perf_counter()
     points = grid.points.reshape(-1, grid.ndim)
     field_learnt = batched(loop.field, points).reshape(grid.points.shape)
@@ -366,36 +408,19 @@ def _solve_tubes(geometry: NavGeometry, loop: ClosedLoop, grid: Grid, horizon: f
     values["brt_union"] = union.values
     adversary = ValueAdversary.from_saved(grid, union.saved, horizon, geometry.dt,
                                           lambda s: cex_search.sdf_gradient(geometry, s))
-
-    report = SafetyReport(
-        env_id=geometry.name, verdict="inconclusive", margin=check.margin, hit_obstacles=check.hit_obstacles,
-        frt_true=None, brt_unsafe_fraction=fractions, safe_fraction=0.0,
-        s0_measure=float(geometry.initial_set.volume()), safe_measure=0.0, consistent=True,
-        error_bound=d.tolist(), bound_kind=kind,
-        disturbance=(delta.reshape(-1, geometry.dim).max(axis=0) if local else delta).tolist(),
-        grid_lo=[float(x) for x in grid.lo], grid_hi=[float(x) for x in grid.hi],
-        grid_shape=list(grid.shape), grid_periodic=[int(i) for i in grid.periodic_dims],
-        scheme=solve["solver"].scheme,
-        horizon=horizon, dt=geometry.dt, safe_start_margin_cells=margin_cells, values=values,
-    )
-    _set_safe_fraction(report, n_s0)
-    return report, _Tubes(grid, field_learnt, l_0, l_c, check, adversary, n_s0)
+    disturbance = (delta.reshape(-1, geometry.dim).max(axis=0) if local else delta).tolist()
+    return _Tubes(grid, field_learnt, l_0, l_c, check, adversary, n_s0, values, fractions, disturbance)
 
 
-def _set_safe_fraction(report: SafetyReport, n_s0: int) -> None:
-    report.safe_fraction = float(report.safe_mask().sum() / n_s0)
-    report.brt_unsafe_fraction["union"] = 1.0 - report.safe_fraction
-    report.safe_measure = report.safe_fraction * report.s0_measure
-
-
-def _search_and_judge(report: SafetyReport, tubes: _Tubes, loop: ClosedLoop, geometry: NavGeometry,
-                      steps: int, rng: np.random.Generator, true_step: TrueStep | None, search_starts: int,
-                      timings: dict[str, float]) -> None:
+def _search_and_judge(tubes: _Tubes, loop: ClosedLoop, geometry: NavGeometry, steps: int,
+                      rng: np.random.Generator, true_step: TrueStep | None, search_starts: int,
+                      margin_cells: float, timings: dict[str, float]) -> _Judged:
     """Phase 2: the counterexample search (corners, then the value adversary, then the gradient attack),
     the self-checks of both tubes, S_safe's exclusions, both routes and the verdict."""
-    grid, values = tubes.grid, report.values
+    grid, values = tubes.grid, tubes.values
     v_union, w_learnt = values["brt_union"], values["frt_learnt"]
     in_s0 = tubes.l_0 <= 0
+    s_safe = SafeStarts(grid, tubes.l_0, eroded_values(v_union, margin_cells, grid.periodic_dims))
     t0 = time.perf_counter()
     starts = tubes.starts = _search_starts(geometry, grid, v_union, in_s0, search_starts, rng)
     guided_starts = _adversary_starts(grid, v_union, in_s0)
@@ -410,57 +435,67 @@ def _search_and_judge(report: SafetyReport, tubes: _Tubes, loop: ClosedLoop, geo
     band_b, gap_b, slope_b = brt_resolution_band(grid, tubes.field, v_union, tubes.l_0, tubes.l_c,
                                                  geometry.dt)
     value_ok = brt_value_consistency(grid, v_union, found.rollouts, found.kinds, band_b)
-    claimed = (report.is_safe_start(found.colliding_starts, geometry=geometry)
-               if len(found.colliding_starts) else np.zeros(0, bool))
+    claimed = (s_safe.contains(found.colliding_starts, geometry) if len(found.colliding_starts)
+               else np.zeros(0, bool))
     complete_ok = brt_completeness(found.colliding_starts, claimed)
     complete = complete_ok.to_dict()
+    notes: list[str] = []
     if not complete_ok.passed:
         # the band in state-space metres: V's band over its slope near S0 (at least l_C's, 1)
-        _exclude_slivers(report, tubes, loop, geometry, steps, rng, found.colliding_starts[claimed],
-                         band_b / max(1.0, slope_b))
+        s_safe = _exclude_slivers(s_safe, tubes, loop, geometry, steps, rng, found.colliding_starts[claimed],
+                                  band_b / max(1.0, slope_b), margin_cells, notes)
         complete["excluded"] = True
     timings["self_checks"] = time.perf_counter() - t0
 
+    safe_fraction = _safe_fraction(s_safe, tubes.n_s0)
     band_f, gap_f = resolution_band(grid, tubes.field, w_learnt, tubes.l_c, geometry.dt)
-    report.clearance = clearance(w_learnt, tubes.l_c)
-    report.resolution_band = band_f
-    report.search = {**found.stats, "discretisation_gap": gap_f, "brt_discretisation_gap": gap_b,
-                     "brt_value_slope": slope_b, "value_adversary_starts": int(len(guided_starts))}
-    report.self_checks = [frt_ok.to_dict(), complete, value_ok.to_dict()]
-    report.counterexample = None if found.counterexample is None else found.counterexample.to_dict()
-    unsafe = 1.0 - report.safe_fraction
-    f_route = frt_route(tubes.check, report.clearance, band_f, frt_ok, unsafe)
+    f_clearance = clearance(w_learnt, tubes.l_c)
+    search = {**found.stats, "discretisation_gap": gap_f, "brt_discretisation_gap": gap_b,
+              "brt_value_slope": slope_b, "value_adversary_starts": int(len(guided_starts))}
+    unsafe = 1.0 - safe_fraction
+    f_route = frt_route(tubes.check, f_clearance, band_f, frt_ok, unsafe)
     b_route = brt_route(unsafe, c_b, band_b, [complete_ok, value_ok], f_route, not tubes.check.safe)
-    report.verdict, report.reasons, report.route, notes = judge(f_route, b_route, found.counterexample,
-                                                                complete_ok)
-    report.routes = {"frt": f_route.to_dict(), "brt": b_route.to_dict()}
-    report.notes += notes
-    report.consistent = tubes.check.safe == (report.safe_fraction == 1.0)
+    verdict, reasons, route, judged_notes = judge(f_route, b_route, found.counterexample, complete_ok)
+    return _Judged(
+        verdict=verdict, reasons=reasons, route=route,
+        routes={"frt": f_route.to_dict(), "brt": b_route.to_dict()},
+        counterexample=None if found.counterexample is None else found.counterexample.to_dict(),
+        clearance=f_clearance, resolution_band=band_f, search=search,
+        self_checks=[frt_ok.to_dict(), complete, value_ok.to_dict()], exclusions=s_safe.exclusions,
+        safe_fraction=safe_fraction, consistent=tubes.check.safe == (safe_fraction == 1.0),
+        notes=notes + judged_notes,
+    )
 
 
-def _exclude_slivers(report: SafetyReport, tubes: _Tubes, loop: ClosedLoop, geometry: NavGeometry, steps: int,
-                     rng: np.random.Generator, seeds: np.ndarray, band: float) -> None:
-    """S_safe leaves out the traced slivers of colliding starts it held (``verifier.exclusions``),
-    widened by ``band`` (state-space metres)."""
+def _safe_fraction(s_safe: SafeStarts, n_s0: int) -> float:
+    return float(s_safe.mask().sum() / n_s0)
+
+
+def _exclude_slivers(s_safe: SafeStarts, tubes: _Tubes, loop: ClosedLoop, geometry: NavGeometry, steps: int,
+                     rng: np.random.Generator, seeds: np.ndarray, band: float, margin_cells: float,
+                     notes: list[str]) -> SafeStarts:
+    """S_safe less the traced slivers of colliding starts it held (``verifier.exclusions``), widened by
+    ``band`` (state-space metres); the note on it goes into ``notes``."""
     grid = tubes.grid
     sequences = [seq for _, seq in corner_signs(geometry.dim, steps, rng)] + [tubes.adversary]
     sliver = excl.trace(loop, geometry, seeds, np.asarray(grid.spacing), sequences, steps)
-    inside = report.is_safe_start(sliver, geometry=geometry)
-    boxes = excl.boxes(sliver[inside], np.asarray(grid.spacing), report.safe_start_margin_cells, band,
+    inside = s_safe.contains(sliver, geometry)
+    boxes = excl.boxes(sliver[inside], np.asarray(grid.spacing), margin_cells, band,
                        tuple(grid.periodic_dims))
-    report.s_safe_exclusions = boxes
-    _set_safe_fraction(report, tubes.n_s0)
-    report.notes.append(
+    s_safe = SafeStarts(s_safe.grid, s_safe.l_initial, s_safe.eroded_brt, boxes)
+    notes.append(
         f"{len(seeds)} colliding start(s) lay in the BRT's S_safe (first {np.round(seeds[0], 4).tolist()}): "
         f"the BRT is under-resolved there; S_safe leaves out {len(boxes)} box(es) around the {len(sliver)} "
         f"colliding start(s) traced on that sliver, widened by the band {band:.4g} m (S_safe is now "
-        f"{100 * report.safe_fraction:.1f} % of S0); refine the grid to resolve it")
+        f"{100 * _safe_fraction(s_safe, tubes.n_s0):.1f} % of S0); refine the grid to resolve it")
+    return s_safe
 
 
-def _true_dynamics(report: SafetyReport, tubes: _Tubes, policy: StatePolicy, env: EnvParts,
-                   geometry: NavGeometry, true_step: TrueStep, horizon: float, steps: int,
-                   rng: np.random.Generator, solve: dict[str, Any], timings: dict[str, float]) -> None:
-    """Phase 3: the FRT analysis over the true dynamics (no disturbance, no BRT: the FRT route only)."""
+def _true_dynamics(tubes: _Tubes, policy: StatePolicy, env: EnvParts, geometry: NavGeometry,
+                   true_step: TrueStep, horizon: float, steps: int, rng: np.random.Generator,
+                   solve: dict[str, Any], timings: dict[str, float]) -> dict[str, Any]:
+    """Phase 3: the FRT analysis over the true dynamics (no disturbance, no BRT: the FRT route only);
+    its values go into ``tubes.values["frt_true"]``."""
     grid = tubes.grid
     points = grid.points.reshape(-1, grid.ndim)
     true_loop = ClosedLoop(_TrueModel(true_step, geometry), policy, bound=lambda s, a: np.zeros_like(s),
@@ -472,7 +507,7 @@ def _true_dynamics(report: SafetyReport, tubes: _Tubes, policy: StatePolicy, env
     w_true = frt(grid, field_true, tubes.l_0, horizon, disturbance=np.zeros(geometry.dim),
                  **_shown(solve, "FRT true dynamics")).values
     timings["frt_true"] = time.perf_counter() - t0
-    report.values["frt_true"] = w_true
+    tubes.values["frt_true"] = w_true
     t0 = time.perf_counter()
     true_check = tube_check(w_true, geometry, grid.points)
     true_found = cex_search.search(true_loop, geometry, tubes.starts, steps, rng, attack=False,
@@ -484,35 +519,30 @@ def _true_dynamics(report: SafetyReport, tubes: _Tubes, policy: StatePolicy, env
     route = frt_route(true_check, true_clearance, true_band, true_frt_ok, None)
     verdict, reasons, _, _ = judge(route, None, true_found.counterexample)
     timings["true_checks"] = time.perf_counter() - t0
-    report.frt_true = {"verdict": verdict, "margin": true_check.margin, "clearance": true_clearance,
-                       "hit_obstacles": true_check.hit_obstacles, "resolution_band": true_band,
-                       "reasons": reasons, "self_check": true_frt_ok.to_dict(),
-                       "colliding_starts": int(true_found.stats["colliding_rollouts"])}
+    return {"verdict": verdict, "margin": true_check.margin, "clearance": true_clearance,
+            "hit_obstacles": true_check.hit_obstacles, "resolution_band": true_band,
+            "reasons": reasons, "self_check": true_frt_ok.to_dict(),
+            "colliding_starts": int(true_found.stats["colliding_rollouts"])}
 
 
-def _notes(report: SafetyReport, env: EnvParts, geometry: NavGeometry, hard: bool, steps: int, seconds: float,
-           memory: int) -> None:
-    """The report's notes on how the tubes relate, and what was executed."""
-    values = report.values
-    if not report.consistent:
-        unresolved = report.route is not None
-        report.notes.append(
-            f"FRT and BRT disagree: the FRT {'misses' if report.margin > 0 else 'meets'} C "
-            f"(margin {report.margin:.4g}) but S_unsafe covers {100 * (1 - report.safe_fraction):.1f} % "
-            "of S0" + (f"; the {report.route.upper()} route resolves it" if unresolved else
+def _notes(tubes: _Tubes, judged: _Judged, env: EnvParts, geometry: NavGeometry) -> list[str]:
+    """The notes on how the tubes relate and what was executed."""
+    values, notes = tubes.values, []
+    if not judged.consistent:
+        unresolved = judged.route is not None
+        notes.append(
+            f"FRT and BRT disagree: the FRT {'misses' if tubes.check.margin > 0 else 'meets'} C "
+            f"(margin {tubes.check.margin:.4g}) but S_unsafe covers {100 * (1 - judged.safe_fraction):.1f} % "
+            "of S0" + (f"; the {judged.route.upper()} route resolves it" if unresolved else
                        ": the verdict is not 'safe'"))
     k = len(geometry.obstacles)
     per_obstacle_union = np.min([values[f"brt_obstacle{i + 1}"] for i in range(k)], axis=0)
     mismatch = int(((per_obstacle_union <= 0) != (values["brt_union"] <= 0)).sum())
     if mismatch:
-        report.notes.append(f"the union BRT and the union of per-obstacle BRTs differ on {mismatch} grid "
-                            "nodes")
+        notes.append(f"the union BRT and the union of per-obstacle BRTs differ on {mismatch} grid nodes")
     if env.process is None:
-        report.notes.append("verified without the env's action processing (a bare NavGeometry was given)")
-    report.executed = {"actions": "env.process_actions" if env.process is not None else "unprocessed",
-                       "state_clamp": [list(map(float, geometry.hard_lo)), list(map(float, geometry.hard_hi))]
-                       if hard else None, "steps": steps, "estimated_seconds": round(seconds, 3),
-                       "estimated_bytes": memory}
+        notes.append("verified without the env's action processing (a bare NavGeometry was given)")
+    return notes
 
 
 def _adversary_starts(grid: Grid, v_union: np.ndarray, in_s0: np.ndarray) -> np.ndarray:
