@@ -23,7 +23,7 @@ TARGET = np.linalg.norm(GRID.points - [0.5, 0.0], axis=-1) - 0.6
 def test_constant_per_node_box_is_bitwise_the_constant_box(scheme, dtype, backend):
     delta = np.array([0.1, 0.05])
     node = np.broadcast_to(delta, (*GRID.shape, 2)).copy()
-    kw = dict(scheme=scheme, dtype=dtype, backend=backend, save_times=[0.2])
+    kw = dict(solver=SolverSettings(scheme=scheme, dtype=dtype, backend=backend), save_times=[0.2])
     a = brt(GRID, swirl, TARGET, 0.5, disturbance=Box(delta), **kw)
     b = brt(GRID, swirl, TARGET, 0.5, disturbance=node, **kw)
     assert a.dt == b.dt and a.steps == b.steps

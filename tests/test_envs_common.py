@@ -8,7 +8,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import safe_nav_envs
 from safe_nav_envs import (
     AERIAL_GEOMETRY,
     DUBINS_GEOMETRY,
@@ -18,6 +17,7 @@ from safe_nav_envs import (
     SafeDubinsNavEnv,
     SafeLandNavEnv,
 )
+from safe_nav_envs.registration import register_envs
 from tests.helpers import WARNING_WHITELIST
 
 ENV_IDS = ["SafeLandNav-v0", "SafeAerialNav-v0", "SafeDubinsNav-v0"]
@@ -128,7 +128,7 @@ def test_registration_and_spaces(env_id):
 def test_registration_is_guarded():
     with warnings.catch_warnings(record=True) as records:
         warnings.simplefilter("always")
-        safe_nav_envs._register_envs()  # what a second import would do
+        register_envs()  # what a second import would do
         importlib.import_module("safe_nav_envs")
     assert not [r for r in records if "Overriding" in str(r.message)]
     assert set(ENV_IDS) <= set(gym.registry)

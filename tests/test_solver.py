@@ -223,7 +223,7 @@ def test_fused_kernels_equal_the_per_axis_kernels(monkeypatch, grid, field, targ
 def test_repeated_runs_identical_and_automatic_rule(monkeypatch):
     import verifier.levelset.solver as solver
 
-    kw = dict(disturbance=(0.1, 0.05), scheme="weno5", save_times=[0.2])
+    kw = dict(disturbance=(0.1, 0.05), solver=SolverSettings(scheme="weno5"), save_times=[0.2])
     runs = [brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, **kw) for _ in range(2)]
     assert np.array_equal(runs[0].values, runs[1].values)
     # the automatic choice: the table's node count per scheme and dimension, and a spare core
