@@ -20,11 +20,13 @@ _SCRIPT = """
 import json, sys
 import numpy as np
 from verifier.levelset.grid import Grid
+from verifier.levelset.settings import SolverSettings
 from verifier.levelset.solver import brt
 import verifier.levelset._numba_kernels as k
 assert k.__file__.startswith(sys.argv[1]), k.__file__
 g = Grid.from_bounds((-2.0,), (2.0,), (41,))
-res = brt(g, np.ones((41, 1)), np.abs(g.points[:, 0]) - 0.5, 0.5, scheme="first", dtype="float64", threads=1)
+res = brt(g, np.ones((41, 1)), np.abs(g.points[:, 0]) - 0.5, 0.5,
+          solver=SolverSettings(scheme="first", dtype="float64", threads=1))
 print(json.dumps([float(x) for x in res.values]))
 """
 
@@ -35,6 +37,9 @@ def _copy_package(tmp: Path) -> Path:
     shutil.copytree(src, dst, ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
     # a minimal package __init__: the kernels need only grid, solver and their formula modules
     (dst / "__init__.py").write_text('"""Temporary copy of the verifier package for the cache test."""\n')
+    # and the shared core the solver imports (the memory rule, progress bars)
+    shutil.copytree(src.parent / "safe_nav_core", tmp / "safe_nav_core",
+                    ignore=shutil.ignore_patterns("__pycache__"))
     return dst
 
 
@@ -82,6 +87,7 @@ import numpy as np
 from numba.core import event
 from numba.core.dispatcher import Dispatcher
 from verifier.levelset.grid import Grid
+from verifier.levelset.settings import SolverSettings
 from verifier.levelset.solver import brt
 import verifier.levelset._numba_kernels as k
 
@@ -98,7 +104,8 @@ class _Count(event.Listener):
 
 event.register("numba:compile", _Count())
 g = Grid.from_bounds((-2.0, -2.0), (2.0, 2.0), (21, 21))
-brt(g, np.ones((21, 21, 2)), np.abs(g.points[..., 0]) - 0.5, 0.5, scheme="first", dtype="float32", threads=1)
+brt(g, np.ones((21, 21, 2)), np.abs(g.points[..., 0]) - 0.5, 0.5,
+    solver=SolverSettings(scheme="first", dtype="float32", threads=1))
 runs = {}
 for key, run in k._KERNELS.items():
     stages = [c.cell_contents for c in run.py_func.__closure__ if isinstance(c.cell_contents, Dispatcher)]
@@ -129,12 +136,14 @@ from pathlib import Path
 import numpy as np
 import verifier.levelset._numba_kernels as k  # the kernels as they are now
 from verifier.levelset.grid import Grid
+from verifier.levelset.settings import SolverSettings
 from verifier.levelset.solver import brt
 scheme = Path(sys.argv[1]) / "verifier" / "levelset" / "schemes" / "first.py"
 text = scheme.read_text()
 scheme.write_text(text.replace("    return v1\\n", "    return v1 * 0.5\\n"))  # edited while this runs
 g = Grid.from_bounds((-2.0,), (2.0,), (41,))
-res = brt(g, np.ones((41, 1)), np.abs(g.points[:, 0]) - 0.5, 0.5, scheme="first", dtype="float64", threads=1)
+res = brt(g, np.ones((41, 1)), np.abs(g.points[:, 0]) - 0.5, 0.5,
+          solver=SolverSettings(scheme="first", dtype="float64", threads=1))
 print(json.dumps([float(x) for x in res.values]))
 """
 
@@ -159,6 +168,7 @@ _PER_NODE = """
 import sys
 import numpy as np
 from verifier.levelset.grid import Grid
+from verifier.levelset.settings import SolverSettings
 from verifier.levelset.solver import brt
 import verifier.levelset._numba_kernels as k
 assert k.__file__.startswith(sys.argv[1]), k.__file__
@@ -166,8 +176,8 @@ g = Grid.from_bounds((-2.0, -2.0), (2.0, 2.0), (41, 41))
 x, y = g.points[..., 0], g.points[..., 1]
 field = np.stack([-y + 0.3, x], -1)
 node = np.stack([0.02 + 0.03 * np.abs(x), 0.01 + 0.02 * np.abs(y)], -1)  # a local bound: per-node box
-res = brt(g, field, np.hypot(x - 0.5, y) - 0.6, 0.6, disturbance=node, scheme=sys.argv[2], dtype="float32",
-          threads=1)
+res = brt(g, field, np.hypot(x - 0.5, y) - 0.6, 0.6, disturbance=node,
+          solver=SolverSettings(scheme=sys.argv[2], dtype="float32", threads=1))
 print(res.values.tobytes().hex())
 """
 

@@ -274,14 +274,14 @@ def test_interrupt_between_segments_is_a_plain_keyboard_interrupt(monkeypatch):
 _SIGINT_SCRIPT = """
 import os, signal, sys, threading, time
 import numpy as np
-from verifier import Grid, brt
+from verifier import Grid, SolverSettings, brt
 g = Grid.from_bounds((-3.0, -3.0), (3.0, 3.0), (201, 201))
 f = np.stack([np.ones(g.shape), np.zeros(g.shape)], axis=-1)
 l0 = np.linalg.norm(g.points, axis=-1) - 0.5
-brt(g, f, l0, 0.05, scheme="first")  # compiled before the timer starts
+brt(g, f, l0, 0.05, solver=SolverSettings(scheme="first"))  # compiled before the timer starts
 threading.Timer(0.5, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
 try:
-    brt(g, f, l0, 300.0, scheme="first", threads=1)
+    brt(g, f, l0, 300.0, solver=SolverSettings(scheme="first", threads=1))
 except KeyboardInterrupt as err:
     print("INTERRUPTED", repr(err.__context__), repr(err.__cause__))
     sys.exit(3)
