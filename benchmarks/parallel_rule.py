@@ -7,7 +7,7 @@ parallel is faster). Both runs must give bitwise the same values (checked). ``--
 processes (pure Python loops) for the whole measurement: the "under load" case of the issue. Prints one
 JSON line per case and, last, per (scheme, dimension) the smallest grid size from which parallel is at
 least ``--margin`` faster at that size and every larger one: the table behind ``PARALLEL_MIN_NODES`` in
-``verifier/solver.py``.
+``verifier/levelset/solver.py``.
 
     python benchmarks/parallel_rule.py                 # as the machine is (note the load average)
     python benchmarks/parallel_rule.py --load 2        # with two busy processes
@@ -26,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 SIZES = {2: (41, 61, 91, 131, 201, 301, 451), 3: (13, 17, 23, 31, 41, 61, 81)}
 
@@ -38,16 +38,16 @@ def _busy(stop) -> None:
 
 def measure(ndim: int, n: int, scheme: str, repeat: int, horizon: float) -> dict:
     from benchmarks.solver import DELTA, problem
-    from verifier import Box, brt
+    from verifier import Box, SolverSettings, brt
 
     grid, _a, field, target, _exact = problem(ndim, n)
-    kw = dict(disturbance=Box(DELTA), scheme=scheme, cfl=0.75, dtype="float32")
+    settings = SolverSettings(scheme=scheme, cfl=0.75, dtype="float32")
     walls: dict[int, list[float]] = {1: [], 2: []}
     values = {}
     for rep in range(repeat + 1):  # round 0 warms up (compilation, page faults)
         for threads in (1, 2):
             t = time.perf_counter()
-            res = brt(grid, field, target, horizon, threads=threads, **kw)
+            res = brt(grid, field, target, horizon, Box(DELTA), solver=settings.replace(threads=threads))
             if rep > 0:
                 walls[threads].append(time.perf_counter() - t)
             values[threads] = res.values

@@ -33,10 +33,12 @@ from safe_nav_core.limits import regular_file
 if TYPE_CHECKING:
     import gymnasium as gym
 
+    from safe_nav_core.interfaces import StatePolicy
     from training.error_bound import ErrorBound
     from training.model import LearnedModel
     from verifier.ground_truth import TrueRollouts
-    from verifier.verification import SafetyReport
+    from verifier.levelset.settings import SolverSettings
+    from verifier.report import SafetyReport
 
 MODEL_FILE = "model.pt"
 # The default bound: calibrated on the policy's own closed-loop transitions in the real env (split conformal,
@@ -46,6 +48,7 @@ CALIBRATION_EPISODES = 200
 BOUND_FILE = "error_bound.json"
 MODEL_REPORT = "model_report.json"  # validation MSE, std, max |residual| (training.mbrl and reproduce)
 CALIBRATIONS = ("auto", "validation")
+SAFE_SET_DIR = "safe_set"  # <run>/safe_set/: safe-nav safe-set's S* and its figures
 
 
 @dataclass
@@ -160,6 +163,25 @@ class Run:
         self.close()
 
 
+def make_run_folder(out: Path, env_id: str, env_config: dict[str, Any] | None = None,
+                    created: list[Path] | None = None) -> Path:
+    """Create the run folder ``out`` (appended to ``created`` when new: the CLI removes it again if the
+    command fails before writing anything into it) and write or check its ``env_config.json``."""
+    from training.envs import make_env, record_run_env
+
+    out = Path(out)
+    if not out.exists():
+        out.mkdir(parents=True)
+        if created is not None:
+            created.append(out)
+    env = make_env(env_id, env_config)
+    try:
+        record_run_env(out, env, env_id)
+    finally:
+        env.close()
+    return out
+
+
 def load_run(path: str | os.PathLike[str], env_id: str | None = None) -> Run:
     """Load a run folder (see the module docstring).
 
@@ -188,19 +210,19 @@ def load_run(path: str | os.PathLike[str], env_id: str | None = None) -> Run:
     return Run(run, env, model, policies)
 
 
-def verify_policy(run: Run, policy: Any, bound: Any, *, grid: int | str | None = None,
-                  horizon: float | None = None, scheme: str = "weno5", seed: int = 0,
-                  progress: bool = False, device: str = "cpu", dtype: str = "float32") -> SafetyReport:
+def verify_policy(run: Run, policy: StatePolicy, bound: ErrorBound, *, grid: int | str | None = None,
+                  horizon: float | None = None, solver: SolverSettings | None = None, seed: int = 0,
+                  progress: bool = False) -> SafetyReport:
     """``verifier.verification`` of a loaded policy on the run's model and env (its action processing and
     hard state bounds are part of what is verified)."""
     from verifier.verification import verify
 
-    return verify(run.env, run.model, policy, bound, grid=grid, horizon=horizon, scheme=scheme,
-                  progress=progress, rng=np.random.default_rng(seed), device=device, dtype=dtype)
+    return verify(run.env, run.model, policy, bound, grid=grid, horizon=horizon, solver=solver,
+                  progress=progress, rng=np.random.default_rng(seed))
 
 
-def check_ground_truth(run: Run, report: SafetyReport, policy: Any, bound: Any = None, *,
-                       starts: int = 2000, seed: int = 0, adversarial_sequences: int = 12,
+def check_ground_truth(run: Run, report: SafetyReport, policy: StatePolicy, bound: ErrorBound | None = None,
+                       *, starts: int = 2000, seed: int = 0, adversarial_sequences: int = 12,
                        progress: bool = False) -> TrueRollouts | None:
     """Fill ``report.ground_truth`` and ``report.adversarial`` (``verifier.ground_truth.evaluate``: the
     real env's dynamics from ``starts`` starts in S0, and the bound's coverage on those episodes)."""
@@ -246,21 +268,20 @@ def verify_run(
     policy_file: str | os.PathLike[str],
     bound_kind: str = CALIBRATED,
     grid: int | str | None = None,
-    scheme: str = "weno5",
+    *,
+    solver: SolverSettings | None = None,
     gt_starts: int = 2000,
     seed: int = 0,
     plots: bool = True,
     trusted: bool = False,
     progress: bool = False,
     calibration: str = "auto",
-    device: str = "cpu",
-    dtype: str = "float32",
     policy_options: dict[str, Any] | None = None,
 ) -> tuple[SafetyReport, Path]:
     """Verify one policy of a run folder and check it against ground truth (``gt_starts`` > 0); writes
     ``verify_<policy>_<fingerprint>[...]/report.json`` (+ .npz, figures) beside the run's files. Returns
     the report and the path of ``report.json``. ``policy_options``: ``load_policy``'s ``vecnormalize``
-    and ``action_rescale``.
+    and ``action_rescale``; ``solver``: the ``verifier.SolverSettings`` of the verification.
 
     ``bound_kind``: ``calibrated`` (the default: closed-loop, conformal, see :func:`resolve_bound`) or a
     kind of the bound files (``3sigma``: the paper's)."""
@@ -275,13 +296,13 @@ def verify_run(
         policy = loaded.policy(policy_path, trusted=trusted, **(policy_options or {}))
         bound, bound_kind, bound_file = resolve_bound(loaded, policy_path, bound_kind, calibration, seed,
                                                       policy=policy)
-        report = verify_policy(loaded, policy, bound, grid=grid, scheme=scheme, seed=seed, progress=progress,
-                               device=device, dtype=dtype)
+        report = verify_policy(loaded, policy, bound, grid=grid, solver=solver, seed=seed, progress=progress)
         truth = None
         if gt_starts > 0:
             truth = check_ground_truth(loaded, report, policy, bound, starts=gt_starts, seed=seed,
                                        progress=progress)
-        out = loaded.path / report_folder_name(policy_path, report, bound_kind, grid, bound_file, scheme)
+        out = loaded.path / report_folder_name(policy_path, report, bound_kind, grid, bound_file,
+                                               report.scheme)
         paths = None
         if plots:  # the counterexample's evidence, drawn in the figures
             from verifier.ground_truth import counterexample_trajectories
@@ -294,6 +315,106 @@ def verify_run(
         if not isinstance(run, Run):
             loaded.close()
     return report, path
+
+
+def safe_set_run(run: str | os.PathLike[str], grid=None, bound_kind: str = "3sigma",
+                 horizon: float | None = None, *, solver: SolverSettings | None = None,
+                 report_path: Path | None = None, plots: bool = True, progress: bool = False):
+    """Compute and write ``<run>/safe_set/`` (``safe-nav safe-set``); returns ``(SafeSetReport, path of
+    safe_set.json, coverage)``.
+
+    ``grid``: nodes per axis, a ``Grid`` or None (the report's grid with ``report_path``, else the default).
+    """
+    from training.threads import set_torch_threads
+    from verifier.maximal_safe_set import coverage, safe_set
+    from verifier.report import SafetyReport
+
+    set_torch_threads(1)
+    safety = SafetyReport.load(report_path) if report_path is not None else None
+    if safety is not None and grid is None:
+        grid = safety.grid  # coverage needs S* on the controller's grid
+    with load_run(run) as loaded:
+        bound = loaded.bound(bound_kind, calibration="validation")
+        report = safe_set(loaded.env, loaded.model, bound, grid=grid, horizon=horizon, solver=solver,
+                          progress=progress)
+        cov = None if safety is None else coverage(safety, report, check_bound=False)  # checked first
+        out = loaded.path / SAFE_SET_DIR
+        with folder_swap(out) as tmp:  # written whole, then swapped in: no stale S* or figures
+            report.save(tmp / "safe_set.json")
+            if plots:
+                from verifier.safe_set_plots import write_safe_set_figures
+
+                write_safe_set_figures(report, loaded.geometry, tmp, safety)
+    return report, out / "safe_set.json", cov
+
+
+def calibrate_run(run: str | os.PathLike[str], policy_file: str | os.PathLike[str], *,
+                  model_file: str | os.PathLike[str] | None = None,
+                  env_config_file: str | os.PathLike[str] | None = None,
+                  report: str | os.PathLike[str] | None = None, episodes: int = CALIBRATION_EPISODES,
+                  holdout: float = 0.3, alpha: float = 0.05, seed: int = 0,
+                  out: str | os.PathLike[str] | None = None, threads: int | None = 1
+                  ) -> tuple[Any, Path, Path, str, str]:
+    """Calibrate a policy's bound on its own closed-loop episodes in the real env (``safe-nav calibrate``,
+    ``training.calibration``) and write ``error_bound_<policy>.json`` into the run folder (or ``out``).
+
+    The env is the run folder's (``env_config_file``, when given, must be the folder's configuration); with
+    ``report`` the episodes start in that report's S_safe instead of all of S0. Returns ``(result, bound
+    file, policy path, where the starts came from, env id)``."""
+    from safe_nav_envs.config import check_env_config, load_env_config
+    from training.calibration import CalibrationConfig, bound_file_for, calibrate_policy, save_result
+    from training.envs import load_run_env, make_env, run_env_record
+    from training.model import LearnedModel
+    from training.policy import load_policy
+    from training.threads import set_torch_threads
+
+    set_torch_threads(threads)
+    run = Path(run)
+    model_path = Path(model_file) if model_file else run / MODEL_FILE
+    if not model_path.is_file():
+        raise FileNotFoundError(f"model file not found: {model_path} (train one: safe-nav train-model)")
+    model = LearnedModel.load(model_path)
+    if env_config_file:  # must be the run folder's configuration (when it records one)
+        env_id, config = load_env_config(env_config_file, model.env_id)
+        env = make_env(env_id or model.env_id, config)
+        recorded = run_env_record(run)
+        if recorded is not None:
+            try:
+                check_env_config(recorded, env, what=f"run folder {run}")
+            except ValueError:
+                env.close()
+                raise
+    else:
+        env = load_run_env(run, env_id=model.env_id)
+    try:
+        model.check_env(env, what=f"model {model_path}")
+        policy_path = Path(policy_file)
+        if not policy_path.is_absolute() and not policy_path.exists():
+            policy_path = run / policy_path
+        policy = load_policy(policy_path, env_id=model.env_id, env_config=env)
+    except BaseException:
+        env.close()
+        raise
+    accept, starts_from = None, "S0"
+    if report:
+        from verifier.report import SafetyReport
+
+        safety = SafetyReport.load(report)
+        geometry = env.unwrapped.geometry
+
+        def accept(states: np.ndarray) -> np.ndarray:
+            return safety.is_safe_start(states, geometry=geometry)
+
+        starts_from = f"S_safe of {report}"
+    config = CalibrationConfig(episodes=episodes, holdout_fraction=holdout, alpha=alpha)
+    try:
+        result = calibrate_policy(model, policy, env, np.random.default_rng(seed), config, accept)
+    finally:
+        env.close()
+    path = Path(out) if out else run / bound_file_for(policy_path)
+    extra = {"seed": seed, "alpha": alpha, "holdout_fraction": holdout, "starts": starts_from}
+    save_result(path, result, model, model_path, policy_path, extra, run / BOUND_FILE)
+    return result, path, policy_path, starts_from, model.env_id
 
 
 def write_report_folder(out: Path, report: SafetyReport, geometry: Any, truth: Any, plots: bool,

@@ -8,7 +8,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import safe_nav_envs
 from safe_nav_envs import (
     AERIAL_GEOMETRY,
     DUBINS_GEOMETRY,
@@ -18,6 +17,8 @@ from safe_nav_envs import (
     SafeDubinsNavEnv,
     SafeLandNavEnv,
 )
+from safe_nav_envs.registration import register_envs
+from tests.helpers import WARNING_WHITELIST
 
 ENV_IDS = ["SafeLandNav-v0", "SafeAerialNav-v0", "SafeDubinsNav-v0"]
 GEOMETRY = {
@@ -57,12 +58,6 @@ def _drive(env_id, start, heading):
     return start, np.array([1.0, heading, 0.0][: _act_dim(env_id)])
 
 
-# Warnings the checkers may give, and why they are acceptable; anything else fails the test.
-WARNING_WHITELIST = [
-    # Both checkers recommend a normalised [-1, 1] action box. Our actions are physical units
-    # (speed in m/s, heading and pitch in rad) on purpose: the verifier and the learnt model use them.
-    r"symmetric and normalized",
-]
 
 
 def _unexpected(records):
@@ -133,7 +128,7 @@ def test_registration_and_spaces(env_id):
 def test_registration_is_guarded():
     with warnings.catch_warnings(record=True) as records:
         warnings.simplefilter("always")
-        safe_nav_envs._register_envs()  # what a second import would do
+        register_envs()  # what a second import would do
         importlib.import_module("safe_nav_envs")
     assert not [r for r in records if "Overriding" in str(r.message)]
     assert set(ENV_IDS) <= set(gym.registry)

@@ -1,4 +1,4 @@
-"""The kernels' on-disk cache follows every kernel source file, not only _numba_kernels.py (issue 13).
+"""The kernels' on-disk cache follows every kernel source file, not only _numba_kernels.py.
 
 In a temporary copy of the verifier package (own __pycache__, own NUMBA_CACHE_DIR), a fresh subprocess
 solves a small first-order problem; then the first-order scheme's formula is changed (p = D -> p = D / 2)
@@ -19,12 +19,14 @@ import verifier
 _SCRIPT = """
 import json, sys
 import numpy as np
-from verifier.grid import Grid
-from verifier.solver import brt
-import verifier._numba_kernels as k
+from verifier.levelset.grid import Grid
+from verifier.levelset.settings import SolverSettings
+from verifier.levelset.solver import brt
+import verifier.levelset._numba_kernels as k
 assert k.__file__.startswith(sys.argv[1]), k.__file__
 g = Grid.from_bounds((-2.0,), (2.0,), (41,))
-res = brt(g, np.ones((41, 1)), np.abs(g.points[:, 0]) - 0.5, 0.5, scheme="first", dtype="float64", threads=1)
+res = brt(g, np.ones((41, 1)), np.abs(g.points[:, 0]) - 0.5, 0.5,
+          solver=SolverSettings(scheme="first", dtype="float64", threads=1))
 print(json.dumps([float(x) for x in res.values]))
 """
 
@@ -35,6 +37,9 @@ def _copy_package(tmp: Path) -> Path:
     shutil.copytree(src, dst, ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
     # a minimal package __init__: the kernels need only grid, solver and their formula modules
     (dst / "__init__.py").write_text('"""Temporary copy of the verifier package for the cache test."""\n')
+    # and the shared core the solver imports (the memory rule, progress bars)
+    shutil.copytree(src.parent / "safe_nav_core", tmp / "safe_nav_core",
+                    ignore=shutil.ignore_patterns("__pycache__"))
     return dst
 
 
@@ -47,7 +52,7 @@ def _solve(tmp: Path) -> list:
 
 
 def test_editing_a_scheme_file_recompiles_the_kernels(tmp_path):
-    pkg = _copy_package(tmp_path)
+    pkg = _copy_package(tmp_path) / "levelset"
     before = _solve(tmp_path)
     assert list((tmp_path / "numba_cache").rglob("*_run*.nbi")), "nothing was cached"
     scheme = pkg / "schemes" / "first.py"
@@ -61,9 +66,9 @@ def test_editing_a_scheme_file_recompiles_the_kernels(tmp_path):
 
 
 def test_source_hash_covers_every_kernel_source(tmp_path):
-    from verifier._numba_cache import kernel_source_hash
+    from verifier.levelset._numba_cache import kernel_source_hash
 
-    pkg = _copy_package(tmp_path)
+    pkg = _copy_package(tmp_path) / "levelset"
     base = kernel_source_hash(pkg)
     for rel in ("schemes/weno5.py", "boundary.py", "hamiltonian.py", "_numba_compat.py", "_numba_kernels.py"):
         path = pkg / rel
@@ -81,9 +86,10 @@ import json
 import numpy as np
 from numba.core import event
 from numba.core.dispatcher import Dispatcher
-from verifier.grid import Grid
-from verifier.solver import brt
-import verifier._numba_kernels as k
+from verifier.levelset.grid import Grid
+from verifier.levelset.settings import SolverSettings
+from verifier.levelset.solver import brt
+import verifier.levelset._numba_kernels as k
 
 compiled = []
 
@@ -98,9 +104,11 @@ class _Count(event.Listener):
 
 event.register("numba:compile", _Count())
 g = Grid.from_bounds((-2.0, -2.0), (2.0, 2.0), (21, 21))
-brt(g, np.ones((21, 21, 2)), np.abs(g.points[..., 0]) - 0.5, 0.5, scheme="first", dtype="float32", threads=1)
+brt(g, np.ones((21, 21, 2)), np.abs(g.points[..., 0]) - 0.5, 0.5,
+    solver=SolverSettings(scheme="first", dtype="float32", threads=1))
 serial = list(compiled)
-brt(g, np.ones((21, 21, 2)), np.abs(g.points[..., 0]) - 0.5, 0.5, scheme="first", dtype="float32", threads=2)
+brt(g, np.ones((21, 21, 2)), np.abs(g.points[..., 0]) - 0.5, 0.5,
+    solver=SolverSettings(scheme="first", dtype="float32", threads=2))
 runs = {}
 for key, run in k._KERNELS.items():
     stages = [c.cell_contents for c in run.py_func.__closure__ if isinstance(c.cell_contents, Dispatcher)]
@@ -134,14 +142,16 @@ _EDIT_WHILE_RUNNING = """
 import json, sys
 from pathlib import Path
 import numpy as np
-import verifier._numba_kernels as k  # the kernels as they are now
-from verifier.grid import Grid
-from verifier.solver import brt
-scheme = Path(sys.argv[1]) / "verifier" / "schemes" / "first.py"
+import verifier.levelset._numba_kernels as k  # the kernels as they are now
+from verifier.levelset.grid import Grid
+from verifier.levelset.settings import SolverSettings
+from verifier.levelset.solver import brt
+scheme = Path(sys.argv[1]) / "verifier" / "levelset" / "schemes" / "first.py"
 text = scheme.read_text()
 scheme.write_text(text.replace("    return v1\\n", "    return v1 * 0.5\\n"))  # edited while this runs
 g = Grid.from_bounds((-2.0,), (2.0,), (41,))
-res = brt(g, np.ones((41, 1)), np.abs(g.points[:, 0]) - 0.5, 0.5, scheme="first", dtype="float64", threads=1)
+res = brt(g, np.ones((41, 1)), np.abs(g.points[:, 0]) - 0.5, 0.5,
+          solver=SolverSettings(scheme="first", dtype="float64", threads=1))
 print(json.dumps([float(x) for x in res.values]))
 """
 
@@ -165,16 +175,17 @@ def test_an_edit_while_a_process_runs_never_leaves_stale_machine_code(tmp_path):
 _PER_NODE = """
 import sys
 import numpy as np
-from verifier.grid import Grid
-from verifier.solver import brt
-import verifier._numba_kernels as k
+from verifier.levelset.grid import Grid
+from verifier.levelset.settings import SolverSettings
+from verifier.levelset.solver import brt
+import verifier.levelset._numba_kernels as k
 assert k.__file__.startswith(sys.argv[1]), k.__file__
 g = Grid.from_bounds((-2.0, -2.0), (2.0, 2.0), (41, 41))
 x, y = g.points[..., 0], g.points[..., 1]
 field = np.stack([-y + 0.3, x], -1)
 node = np.stack([0.02 + 0.03 * np.abs(x), 0.01 + 0.02 * np.abs(y)], -1)  # a local bound: per-node box
-res = brt(g, field, np.hypot(x - 0.5, y) - 0.6, 0.6, disturbance=node, scheme=sys.argv[2], dtype="float32",
-          threads=1)
+res = brt(g, field, np.hypot(x - 0.5, y) - 0.6, 0.6, disturbance=node,
+          solver=SolverSettings(scheme=sys.argv[2], dtype="float32", threads=1))
 print(res.values.tobytes().hex())
 """
 

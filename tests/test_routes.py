@@ -18,18 +18,17 @@ import numpy as np
 import pytest
 
 import safe_nav_envs  # noqa: F401  (registers the envs)
-from tests.test_verdicts import real_episode_collides
-from tests.test_verify import KinematicModel
-from tests.test_verify_aerial import Kinematics3D
-from tests.test_verify_dubins import Unicycle
+from tests.helpers import KinematicModel, Kinematics3D, Unicycle, real_episode_collides
 from verifier.closed_loop import ClosedLoop
 from verifier.counterexample import Counterexample, replay, sdf_gradient
-from verifier.grid import Grid
+from verifier.levelset.grid import Grid
+from verifier.levelset.solver import brt
+from verifier.problem import default_grid
+from verifier.report import SafetyReport
 from verifier.rollouts import rollout
 from verifier.self_checks import brt_value_consistency
-from verifier.solver import brt
 from verifier.value_adversary import ValueAdversary, save_times
-from verifier.verification import SafetyReport, default_grid, verify
+from verifier.verification import verify
 
 GOAL = np.array([6.0, 4.5])
 

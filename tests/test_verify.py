@@ -6,56 +6,24 @@ import numpy as np
 import pytest
 
 from safe_nav_envs.geometry import LAND_GEOMETRY
+from safe_nav_envs.starts import sample_starts
+from tests.helpers import GRID, HORIZON, KinematicModel, heading, segment_fraction, towards
 from verifier.ground_truth import (
     adversarial_rollouts,
     compare_with_claim,
     evaluate,
-    sample_starts,
     true_rollouts,
 )
-from verifier.verification import SafetyReport, default_grid, verify
+from verifier.problem import default_grid
+from verifier.report import SafetyReport
+from verifier.verification import verify
 
 GEOM = LAND_GEOMETRY
-HORIZON = 5.0  # s: long enough to reach obstacle 2 from S0 at 1 m/s
-GRID = 101
-
-
-class KinematicModel:
-    """Delta s = dt * v * (cos psi, sin psi): the nominal land kinematics, exact for the tests below."""
-
-    dt = GEOM.dt
-
-    def predict(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        v, psi = actions[:, 0], actions[:, 1]
-        return self.dt * np.stack([v * np.cos(psi), v * np.sin(psi)], axis=-1)
-
-
-def heading(psi: float):
-    """A policy that drives at full speed with a fixed heading."""
-
-    def policy(states: np.ndarray) -> np.ndarray:
-        return np.tile([1.0, psi], (len(states), 1))
-
-    return policy
-
-
-def towards(point: tuple[float, float]):
-    def policy(states: np.ndarray) -> np.ndarray:
-        d = np.asarray(point) - states
-        return np.stack([np.ones(len(states)), np.arctan2(d[:, 1], d[:, 0])], axis=-1)
-
-    return policy
+# Driving along +x, a start is unsafe iff it meets obstacle 2 inflated by 0.1: y0 >= 0.4 (x range is met).
 
 
 def kinematic_true_step(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
     return states + KinematicModel().predict(states, actions)
-
-
-# Driving along +x, a start is unsafe iff it meets obstacle 2 inflated by 0.1: y0 >= 0.4 (x range is met).
-def segment_fraction(r: float, h: float) -> float:
-    """Share of a disc of radius r above the chord at distance h from its centre."""
-    area = r * r * np.arccos(h / r) - h * np.sqrt(r * r - h * h)
-    return area / (np.pi * r * r)
 
 
 @pytest.fixture(scope="module")
@@ -112,7 +80,7 @@ def test_report_round_trips(east_report: SafetyReport, tmp_path) -> None:
     assert set(loaded.values) == set(east_report.values)
     for k, v in east_report.values.items():
         np.testing.assert_array_equal(loaded.values[k], v)
-    states = sample_starts(GEOM, 200, np.random.default_rng(1))
+    states = sample_starts(GEOM, 200, np.random.default_rng(1), lattice=True)
     np.testing.assert_array_equal(loaded.is_safe_start(states, geometry=GEOM),
                                   east_report.is_safe_start(states, geometry=GEOM))
 
@@ -142,7 +110,7 @@ def test_bad_inputs() -> None:
 
 def test_ground_truth_and_adversarial(east_report: SafetyReport) -> None:
     rng = np.random.default_rng(0)
-    starts = sample_starts(GEOM, 400, rng)
+    starts = sample_starts(GEOM, 400, rng, lattice=True)
     assert starts.shape == (400, 2) and np.all(GEOM.sdf_initial(starts) <= 1e-12)
     truth = true_rollouts(GEOM, kinematic_true_step, heading(0.0), starts,
                           steps=int(HORIZON / GEOM.dt), model=KinematicModel())
@@ -194,8 +162,9 @@ def test_a_float32_solve_that_overflows_is_redone_in_float64(monkeypatch) -> Non
 
     import safe_nav_envs  # noqa: F401
     from training.analytic import GoToGoal, NominalModel
+    from verifier import SolverSettings
     from verifier import verification as verify_module
-    from verifier.solver import NonFiniteValueError
+    from verifier.levelset.solver import NonFiniteValueError
 
     env = gym.make("SafeLandNav-v0")
     model, policy = NominalModel.for_env(env), GoToGoal(env.unwrapped.geometry)
@@ -203,8 +172,8 @@ def test_a_float32_solve_that_overflows_is_redone_in_float64(monkeypatch) -> Non
     calls = []
 
     def overflowing(*args, **kw):
-        calls.append(kw["dtype"])
-        if kw["dtype"] == "float32":
+        calls.append(kw["solver"].dtype)
+        if kw["solver"].dtype == "float32":
             raise NonFiniteValueError("non-finite values (NaN/Inf) appeared during the solve at step 3")
         return real(*args, **kw)
 
@@ -212,8 +181,8 @@ def test_a_float32_solve_that_overflows_is_redone_in_float64(monkeypatch) -> Non
     report = verify_module.verify(env, model, policy, [0.01, 0.01], grid=41, rng=np.random.default_rng(5))
     assert calls == ["float32", "float64"]
     assert any("redone in float64" in note for note in report.notes)
-    direct = verify_module.verify(env, model, policy, [0.01, 0.01], grid=41, dtype="float64",
-                                  rng=np.random.default_rng(5))
+    direct = verify_module.verify(env, model, policy, [0.01, 0.01], grid=41,
+                                  solver=SolverSettings(dtype="float64"), rng=np.random.default_rng(5))
     assert report.verdict == direct.verdict and report.counterexample == direct.counterexample
 
     def always(*args, **kw):
@@ -221,5 +190,6 @@ def test_a_float32_solve_that_overflows_is_redone_in_float64(monkeypatch) -> Non
 
     monkeypatch.setattr(verify_module, "_verify_once", always)
     with pytest.raises(NonFiniteValueError):  # float64 itself: nothing to fall back to
-        verify_module.verify(env, model, policy, [0.01, 0.01], grid=41, dtype="float64")
+        verify_module.verify(env, model, policy, [0.01, 0.01], grid=41,
+                             solver=SolverSettings(dtype="float64"))
     env.close()

@@ -1,4 +1,9 @@
-"""SafeNav verifier: grids, the level-set solver, reachable tubes, verdicts and the safe-start wrapper.
+"""SafeNav verifier: grids, the level-set solver, reachable tubes, verdicts and the safe-start wrappers.
+
+``verifier.levelset`` is the solver core (grids, disturbances, schemes, ``SolverSettings``, ``brt`` and
+``frt`` with their numba and torch backends), which imports nothing else of the verifier; the modules
+beside it build the verification (``problem``, ``verification``, ``verdict``, ``report``), the maximal
+safe set and the wrappers on it.
 
 The public names below are imported on first use (PEP 562), so that importing a submodule, or running
 ``safe-nav --help``, does not load numba, torch or Gymnasium.
@@ -12,14 +17,15 @@ from safe_nav_core.lazy import lazy_exports
 
 # public name -> the module that defines it
 _EXPORTS = {
-    "Ball": "verifier.disturbance",
-    "Box": "verifier.disturbance",
-    "NodeBox": "verifier.disturbance",
-    "Grid": "verifier.grid",
-    "ReachResult": "verifier.solver",
-    "brt": "verifier.solver",
-    "frt": "verifier.solver",
-    "SafetyReport": "verifier.verification",
+    "Ball": "verifier.levelset.disturbance",
+    "Box": "verifier.levelset.disturbance",
+    "NodeBox": "verifier.levelset.disturbance",
+    "Grid": "verifier.levelset.grid",
+    "ReachResult": "verifier.levelset.solver",
+    "SolverSettings": "verifier.levelset.settings",
+    "brt": "verifier.levelset.solver",
+    "frt": "verifier.levelset.solver",
+    "SafetyReport": "verifier.report",
     "verify": "verifier.verification",
     "EmptySafeSetError": "verifier.wrapper",
     "VerifiedPolicy": "verifier.wrapper",
@@ -29,18 +35,20 @@ _EXPORTS = {
 }
 
 __all__ = [
-    "Grid", "brt", "frt", "Box", "Ball", "NodeBox", "ReachResult",
+    "Grid", "brt", "frt", "SolverSettings", "Box", "Ball", "NodeBox", "ReachResult",
     "verify", "SafetyReport", "VerifiedPolicy", "EmptySafeSetError",
     "safe_set", "SafeSetReport", "SafetyShield",
 ]
 
 if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
-    from verifier.disturbance import Ball, Box, NodeBox
-    from verifier.grid import Grid
+    from verifier.levelset.disturbance import Ball, Box, NodeBox
+    from verifier.levelset.grid import Grid
+    from verifier.levelset.settings import SolverSettings
+    from verifier.levelset.solver import ReachResult, brt, frt
     from verifier.maximal_safe_set import SafeSetReport, safe_set
+    from verifier.report import SafetyReport
     from verifier.shield import SafetyShield
-    from verifier.solver import ReachResult, brt, frt
-    from verifier.verification import SafetyReport, verify
+    from verifier.verification import verify
     from verifier.wrapper import EmptySafeSetError, VerifiedPolicy
 
 

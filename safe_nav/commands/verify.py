@@ -36,10 +36,11 @@ from safe_nav.options import (
     positive_int,
     progress_of,
     resolve_env,
+    solver_settings,
 )
 
 if TYPE_CHECKING:
-    from verifier.verification import SafetyReport
+    from verifier.report import SafetyReport
 
 EXIT_VERDICT = 3  # the verdict is at or below --fail-on
 VERDICT_ORDER = ("unsafe", "inconclusive", "safe")  # worst first
@@ -308,17 +309,16 @@ def _finish(report: SafetyReport, path: Path, args: argparse.Namespace, tail: st
 
 
 def _verify_options(args: argparse.Namespace) -> dict:
-    return {"bound_kind": args.bound, "grid": args.grid, "scheme": args.scheme, "gt_starts": args.gt_starts,
-            "seed": args.seed, "plots": not args.no_plots, "progress": progress_of(args),
-            "calibration": args.calibration, "device": args.device, "dtype": args.dtype}
+    return {"bound_kind": args.bound, "grid": args.grid, "solver": solver_settings(args),
+            "gt_starts": args.gt_starts, "seed": args.seed, "plots": not args.no_plots,
+            "progress": progress_of(args), "calibration": args.calibration}
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
-    import torch
-
     from safe_nav.runs import verify_run
+    from training.threads import set_torch_threads
 
-    torch.set_num_threads(1)
+    set_torch_threads(1)
     t0 = time.perf_counter()
     options = {"vecnormalize": args.vecnormalize, "action_rescale": args.action_rescale}
     report, path = verify_run(args.run, args.policy, trusted=args.trust_policy_file, **_verify_options(args),
@@ -327,8 +327,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from safe_nav.commands.training import make_run_folder
-    from safe_nav.runs import run_pipeline, verify_run
+    from safe_nav.runs import make_run_folder, run_pipeline, verify_run
     from training.envs import config_fingerprint
 
     resolve_env(args)
@@ -340,7 +339,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         check_ground_truth_cost(geometry, args.gt_starts, int(round(geometry.horizon / geometry.dt)))
     tag = config_fingerprint(args.env, args.env_config) if args.env_config is not None else None
     run = args.out or Path("runs") / args.env / ("default" if not tag else f"default-cfg{tag[:8]}")
-    make_run_folder(args, run)
+    make_run_folder(run, args.env, args.env_config, getattr(args, "created_dirs", None))
     t0 = time.perf_counter()
     run_pipeline(args.env, run, samples=args.samples, episodes=args.episodes, seed=args.seed,
                  ensemble=args.ensemble, env_config=args.env_config, progress=progress_of(args))

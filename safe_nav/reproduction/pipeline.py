@@ -21,8 +21,9 @@ from safe_nav.reproduction import tables
 from safe_nav.reproduction.cache import Stage, StageRecord, write_json
 from safe_nav.reproduction.executors import StageOutcome, make_executor
 from safe_nav.reproduction.figures import figure_names
+from safe_nav.reproduction.naming import controller_folder, model_folder
 from safe_nav.reproduction.plan import ReproduceConfig
-from safe_nav.reproduction.stages import build_stages, controller_folder
+from safe_nav.reproduction.stages import build_stages
 from safe_nav.runs import MODEL_REPORT
 
 log = logging.getLogger("safe_nav.reproduction")
@@ -68,7 +69,8 @@ class ReproduceResult:
         return all(s.cached for s in self.stages)
 
 
-def _log_stage(progress: bool) -> Any:
+def log_stage(progress: bool) -> Any:
+    """The executors' report of a finished stage: one log line (above the progress bar in a terminal)."""
     def report(stage: Stage, outcome: StageOutcome) -> None:
         line = f"{stage.name:<48s} {'cached' if outcome.cached else 'done':>6s}  {outcome.seconds:8.2f} s" + (
             f"  (computed in {outcome.stamp['seconds']:.1f} s)" if outcome.cached else "")
@@ -95,7 +97,7 @@ def _coverage(folder: Path, star: Any) -> float | None:
     if star is None:
         return None
     from verifier.maximal_safe_set import coverage
-    from verifier.verification import SafetyReport
+    from verifier.report import SafetyReport
 
     report = SafetyReport.load(folder / "report.json")
     if list(report.grid_shape) != list(star.grid_shape):
@@ -110,7 +112,7 @@ def reproduce(config: ReproduceConfig) -> ReproduceResult:
     Path(config.out).mkdir(parents=True, exist_ok=True)
     stages = build_stages(config)
     executor = make_executor(config.executor, config.threads, config.progress, config.address)
-    outcomes = executor.run(stages, _log_stage(config.progress and config.executor == "local"))
+    outcomes = executor.run(stages, log_stage(config.progress and config.executor == "local"))
     return collect_results(config, stages, outcomes, t_start)
 
 
@@ -130,7 +132,7 @@ def collect_results(config: ReproduceConfig, stages: list[Stage], outcomes: dict
         env, env_dir = plan.folder_name, out / plan.folder_name
         models.setdefault(env, {})
         for n in plan.samples:
-            mdir, prefix = env_dir / f"model_{n}", f"{config.stage_prefix}{env}/model_{n}"
+            mdir, prefix = model_folder(env_dir, n), f"{config.stage_prefix}{env}/model_{n}"
             models[env][n] = {
                 "model_report": json.loads((mdir / MODEL_REPORT).read_text()),
                 "error_bound": json.loads((mdir / "error_bound.json").read_text()),

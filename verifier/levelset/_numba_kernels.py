@@ -57,10 +57,10 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from verifier._numba_cache import use_kernel_cache
-from verifier.boundary import ghost_value
-from verifier.hamiltonian import lf_axis_terms, lf_dissipation
-from verifier.schemes import SCHEME_IDS, SCHEMES
+from verifier.levelset._numba_cache import use_kernel_cache
+from verifier.levelset.boundary import ghost_value
+from verifier.levelset.hamiltonian import lf_axis_terms, lf_dissipation
+from verifier.levelset.schemes import SCHEME_IDS, SCHEMES
 
 __all__ = ["run_steps", "kernel", "stage_arrays", "scratch_arrays", "problem_tuple", "VARIANTS"]
 
@@ -460,6 +460,7 @@ def _make_columns(sid: int, variant: int, ndim: int):
     the sum taken in axis order, in one loop over the columns (FUSE_AXES, a box) or in one loop per axis
     with the partial sums in the row buffers acc (and acc2 for a ball, from 0) and a last loop for the
     update: the same operations in the same order (0 + t_0 = t_0), so both give bitwise the same values.
+    It is over 100 lines because it holds both loop forms side by side, over the same inlined helpers.
     """
     axis = _make_axis(sid, variant)
     ball = variant == VARIANTS["ball"]
