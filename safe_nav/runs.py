@@ -452,14 +452,12 @@ def run_pipeline(
     import logging
     from dataclasses import replace
 
-    import torch
-
     from training.agent import PolicyConfig
     from training.mbrl import MBRLConfig, run_mbrl
     from training.model import ModelConfig
+    from training.threads import set_torch_threads
 
-    if threads is not None:
-        torch.set_num_threads(threads)
+    set_torch_threads(threads)
     config = MBRLConfig(
         env_id=env_id,
         env_config=None if env_config is None else dict(env_config),
