@@ -167,6 +167,9 @@ def test_the_mean_and_sigma_of_one_batch_take_one_members_pass(ensemble):
         model.members[0].net[0].bias.add_(1.0)  # an in-place weight change, as an optimiser step makes
     after = model.predict(s, a)
     assert passes == [40, 39, 40, 40, 40] and not np.array_equal(before, after)
+    bias = model.members[1].net[0].bias
+    bias.data = bias.data + 1.0  # a replaced tensor keeps torch's version counter
+    assert not np.array_equal(model.predict(s, a), after) and passes == [40, 39, 40, 40, 40, 40]
 
 
 def test_ensemble_is_deterministic_and_round_trips(ensemble, tmp_path):

@@ -291,7 +291,7 @@ class LearnedModel:
         # The last members' pass: (weights version, states, actions, predictions). A rollout asks for the
         # mean (the step) and for σ (a local bound) at the same batch, one after the other: one pass serves
         # both (the per-step σ of a local bound in the counterexample search costs nothing).
-        self._last_pass: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._last_pass: tuple[tuple[int, ...], np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
     def state_dim(self) -> int:
@@ -326,10 +326,12 @@ class LearnedModel:
             raise ValueError(f"{len(s)} states but {len(a)} actions")
         return s, a
 
-    def _weights_version(self) -> int:
-        """The sum of torch's in-place version counters of every member's parameters and buffers: it
-        changes whenever a weight is written (an optimiser step, ``load_state_dict``, ``copy_``)."""
-        return sum(t._version for m in self.members for t in (*m.parameters(), *m.buffers()))
+    def _weights_version(self) -> tuple[int, ...]:
+        """Where every member's parameters and buffers live and torch's in-place version counters of them:
+        it changes whenever a weight is written (an optimiser step, ``load_state_dict``, ``copy_``) or
+        replaced (``param.data = ...``, which keeps the counter)."""
+        tensors = [t for m in self.members for t in (*m.parameters(), *m.buffers())]
+        return (*(t.data_ptr() for t in tensors), sum(t._version for t in tensors))
 
     def predict_members(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """Every member's Δŝ, ``(E, M, n)`` float64 (computed in float32, in chunks).
