@@ -1,6 +1,6 @@
 """Fused numba kernels for the tube PDE on the CPU: the whole time loop in compiled code.
 
-Every Runge-Kutta stage computes, for every grid node s (see ``verifier.hamiltonian``),
+Every Runge-Kutta stage computes, for every grid node s (see ``verifier.levelset.hamiltonian``),
 
     rate(s) = min{0, sum_i [F_i p_bar_i + alpha_i (p+_i - p-_i)/2] - dist(p_bar)},
     dist(p) = sum_i delta_i |p_i| (box)  or  delta |p| (ball),       alpha_i = |F_i| + delta_i,
@@ -21,9 +21,10 @@ runs along a row, so all memory access is unit-stride (vectorised) whatever the 
   combination and a finiteness check (``chk[row, 0]`` counts the nodes whose rate or new value is NaN or
   Inf, ``chk[row, 1]`` is the first such column).
 
-Ghost values follow ``verifier.boundary.ghost_value`` (extrapolate away from zero). Box and ball share one
-code path (box: dball = 0; ball: dbox = 0). The scheme is a compile-time constant (the helpers of each
-scheme are chosen in Python and inlined), so each scheme is its own specialised, cached machine code.
+Ghost values follow ``verifier.levelset.boundary.ghost_value`` (extrapolate away from zero). Box and
+ball share one code path (box: dball = 0; ball: dbox = 0). The scheme is a compile-time constant (the
+helpers of each scheme are chosen in Python and inlined), so each scheme is its own specialised, cached
+machine code.
 fastmath is on except for the no-NaN/no-Inf assumptions, which the finiteness check needs, and
 re-association (see ``_FASTMATH``);
 error_model="numpy" removes Python's division-by-zero test, which would otherwise keep LLVM from
@@ -32,10 +33,10 @@ stages within a segment of steps, and nothing is allocated inside it.
 
 Variants (see ``VARIANTS``): one field with a constant box or ball ("const"), one field
 with a per-node box ("node"), and a stack of K candidate fields with the control maximising ("max") or
-minimising ("min") p_bar . F_k (verifier.hamiltonian). On a periodic axis the ghost values are the nodes
-from the other end of the axis.
+minimising ("min") p_bar . F_k (verifier.levelset.hamiltonian). On a periodic axis the ghost values
+are the nodes from the other end of the axis.
 
-Compilation is lazy and compiles only what a solve uses (issue 13): each (scheme, variant, serial or
+Compilation is lazy and compiles only what a solve uses: each (scheme, variant, serial or
 parallel) has its own time loop, made on first use by :func:`kernel` (``_make_run`` -> ``_make_stage``,
 inlined), which calls the rows kernel of its (scheme, variant, dimension) (:func:`_rows`: ``_make_rows``
 -> ``_make_axis_terms`` / ``_make_pair``, or ``_make_fused_rows`` -> ``_make_columns``, their helpers
@@ -45,7 +46,7 @@ The choices are made in Python rather than by numba literals and ``@overload(inl
 "always")`` dispatch, which compiled every inlined implementation on its own (lowering included) before
 inlining a copy of it; with plain ``njit(inline="always")`` helpers and the variant a closure constant
 (its branches are constant-folded) the first compile of a kernel takes about a third of the time, with
-bitwise the same results. The cache (``verifier._numba_cache``) is invalidated when
+bitwise the same results. The cache (``verifier.levelset._numba_cache``) is invalidated when
 any kernel source file changes (this file, the schemes, boundary.py, hamiltonian.py, _numba_compat.py),
 not only this one as numba's own cache=True would.
 """
@@ -71,8 +72,8 @@ __all__ = ["run_steps", "kernel", "stage_arrays", "scratch_arrays", "problem_tup
 _FASTMATH = {"nsz", "arcp", "contract", "afn"}
 
 # error_model="numpy": x / 0 gives inf instead of raising, so no divisor test blocks vectorisation.
-# cache=False: the dispatchers that are compiled on their own get the kernel-sources cache instead
-# (use_kernel_cache); the inline="always" helpers are inlined into them.
+# cache=False: the time loops get the kernel-sources cache instead (use_kernel_cache), the rows kernel
+# they call included; the inline="always" helpers are inlined into the dispatchers.
 _JIT = dict(fastmath=_FASTMATH, error_model="numpy", cache=False)
 _ghost = njit(inline="always", **_JIT)(ghost_value)
 _lf = njit(inline="always", **_JIT)(lf_axis_terms)
