@@ -427,14 +427,14 @@ def _nonfinite_error(grid, count, first, tau, step):
     )
 
 
-# Automatic serial/parallel rule (issue 21), from benchmarks/parallel_rule.py (threads=1 vs threads=2,
-# alternating, medians; float32, box, CFL 0.75) on the 2-core machine of the issue:
+# Automatic serial/parallel rule, from benchmarks/parallel_rule.py (threads=1 vs threads=2,
+# alternating, medians; float32, box, CFL 0.75) on the project's 2-core machine:
 #
 # * with no spare core (other processes running on every core), parallel stages were slower at EVERY size
 #   and scheme measured: serial / parallel wall time 0.006-0.6 for first order and WENO5, 2-D 41^2-451^2
 #   and 3-D 13^3-81^3, load average 9-10 (2026-12-17). A parallel region waits at its barrier for the
 #   thread that lost its core, one scheduler time slice per stage; one thread is never hurt that way.
-# * with a spare core, parallel was 1.7x (201^2 WENO5) and 2.0x (61^3 WENO5) faster (issue 21, quiet).
+# * with a spare core, parallel was 1.7x (201^2 WENO5) and 2.0x (61^3 WENO5) faster (quiet).
 #   The smallest grids that gain are where one serial stage takes about 0.1 ms, three times the start-up
 #   and barrier of a parallel region on a quiet machine (tens of microseconds): the table below is that
 #   node count from the serial cost per node measured here (first 2 / 2.5 ns, eno2 3 / 5 ns, weno3 4 / 6
