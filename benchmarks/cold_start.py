@@ -82,13 +82,10 @@ for _ in range(int(sys.argv[1])):
 import verifier.levelset._numba_kernels as kern
 from numba.core.dispatcher import Dispatcher
 
-# the kernel dispatchers: module-level ones and the per-variant time loops with their stage kernels
+# the kernel dispatchers: module-level ones (the time loop), the stages and the rows kernels
 found = [obj for obj in vars(kern).values() if isinstance(obj, Dispatcher)]
-found += list(getattr(kern, "_ROWS", {}).values())  # the rows kernels the time loops share
-for run in getattr(kern, "_KERNELS", {}).values():
-    found.append(run)
-    cells = [c.cell_contents for c in run.py_func.__closure__ or ()]
-    found += [c for c in cells if isinstance(c, Dispatcher)]
+found += list(getattr(kern, "_STAGES", {}).values())
+found += list(getattr(kern, "_ROWS", {}).values())
 sigs, loads = {}, 0
 for obj in found:
     if obj.overloads:

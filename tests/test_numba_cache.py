@@ -85,7 +85,6 @@ _ONLY_WHAT_IS_USED = """
 import json
 import numpy as np
 from numba.core import event
-from numba.core.dispatcher import Dispatcher
 from verifier.levelset.grid import Grid
 from verifier.levelset.settings import SolverSettings
 from verifier.levelset.solver import brt
@@ -109,33 +108,40 @@ brt(g, np.ones((21, 21, 2)), np.abs(g.points[..., 0]) - 0.5, 0.5,
 serial = list(compiled)
 brt(g, np.ones((21, 21, 2)), np.abs(g.points[..., 0]) - 0.5, 0.5,
     solver=SolverSettings(scheme="first", dtype="float32", threads=2))
-runs = {}
-for key, run in k._KERNELS.items():
-    stages = [c.cell_contents for c in run.py_func.__closure__ if isinstance(c.cell_contents, Dispatcher)]
-    runs[str(key)] = [len(run.overloads)] + [len(s.overloads) for s in stages]
+parallel = list(compiled)
+brt(g, np.ones((21, 21, 2)), np.abs(g.points[..., 0]) - 0.5, 0.5,
+    solver=SolverSettings(scheme="weno5", dtype="float32", threads=1))
+runs = {"time_loop": len(k._TIME_LOOP.overloads)}
+runs.update({f"stage_{'parallel' if p else 'serial'}": len(fn.overloads) for p, fn in k._STAGES.items()})
 rows = {str(key): len(fn.overloads) for key, fn in k._ROWS.items()}
-print(json.dumps({"runs": runs, "rows": rows, "serial": serial, "compiled": compiled}))
+print(json.dumps({"runs": runs, "rows": rows, "serial": serial, "parallel": parallel,
+                  "compiled": compiled}))
 """
 
 
+def _kernels(names):
+    return sorted(n for n in names if "_make_" in n or n in ("_run", "_stage_serial", "_stage_parallel"))
+
+
 def test_a_solve_compiles_only_the_kernel_it_uses(tmp_path):
-    """A serial float32 first-order 2-D solve compiles one time loop, with its serial stage inlined,
-    and the rows kernel it calls, for float32 only (no parallel stage, no other scheme, variant, dimension
-    or dtype, no helper compiled on its own). A parallel solve of the same problem then compiles only its
-    own time loop: the rows kernel is shared."""
+    """A serial float32 first-order 2-D solve compiles the time loop, the serial stage and the rows
+    kernel of its scheme, for float32 only (no parallel stage, no other scheme, variant, dimension or
+    dtype, no helper compiled on its own). A parallel solve of the same problem then compiles only the
+    parallel stage, and a solve with another scheme only that scheme's rows: the time loop and the stages
+    call the rows through their address, so they serve every scheme."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba_cache"))
     out = subprocess.run([sys.executable, "-c", _ONLY_WHAT_IS_USED], capture_output=True, text=True, env=env,
                          timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
-    kernels = [name for name in res["serial"] if "_make_" in name]
-    assert kernels == ["_make_run.<locals>._run", "_make_fused_rows.<locals>.rows"], res["serial"]
+    first = ["_make_fused_rows.<locals>.rows", "_run", "_stage_serial"]
+    assert _kernels(res["serial"]) == first, res["serial"]
     assert len(res["serial"]) <= 8, res["serial"]  # the kernels and a few numba-internal helpers
-    # key (scheme, variant, dimension, parallel): each time loop compiled once, its (inlined) stage never
-    assert res["runs"] == {"(0, 0, 2, False)": [1, 0], "(0, 0, 2, True)": [1, 0]}
-    assert res["rows"] == {"(0, 0, 2)": 1}
-    later = [name for name in res["compiled"][len(res["serial"]):] if "_make_" in name]
-    assert later == ["_make_run.<locals>._run"], res["compiled"]
+    assert _kernels(res["parallel"][len(res["serial"]):]) == ["_stage_parallel"], res["compiled"]
+    assert _kernels(res["compiled"][len(res["parallel"]):]) == ["_make_fused_rows.<locals>.rows"]
+    assert res["runs"] == {"time_loop": 1, "stage_serial": 1, "stage_parallel": 1}
+    # key (scheme id, variant, dimension): first order (0) and WENO5 (3), one box, 2-D
+    assert res["rows"] == {"(0, 0, 2)": 1, "(3, 0, 2)": 1}
 
 
 _EDIT_WHILE_RUNNING = """

@@ -215,9 +215,39 @@ def test_fused_kernels_equal_the_per_axis_kernels(monkeypatch, grid, field, targ
     monkeypatch.setattr(kern, "FUSED_DIMS", ())
     generic = brt(grid, field, target, 0.4, disturbance=dist, save_times=[0.2],
                   solver=SolverSettings(scheme=scheme, threads=1))
-    assert any(key[2] == 0 for key in kern._KERNELS)  # the per-axis kernel ran
+    assert any(key[2] == 0 for key in kern._ROWS)  # the per-axis rows ran
     assert np.array_equal(fused.values, generic.values)
     assert np.array_equal(fused.saved[0.2], generic.saved[0.2])
+
+
+def test_busy_cpus_leaves_out_this_process_threads(monkeypatch):
+    """A thread of this process that runs (as a parallel region's workers spin for a while after it)
+    is counted by _own_running_threads and left out of busy_cpus: the load of other processes."""
+    import hashlib
+    import threading
+
+    import verifier.levelset.solver as solver
+
+    stop = threading.Event()
+    data = bytes(20_000_000)
+
+    def spin():  # hashlib releases the GIL on large inputs: this thread stays runnable
+        while not stop.is_set():
+            hashlib.sha256(data).digest()
+
+    worker = threading.Thread(target=spin)
+    worker.start()
+    try:
+        seen = max(solver._own_running_threads() for _ in range(200))
+    finally:
+        stop.set()
+        worker.join()
+    assert seen >= 2
+    base = solver.busy_cpus()
+    monkeypatch.setattr(solver, "_own_running_threads", lambda: 1 + 10_000)
+    assert solver.busy_cpus() == 0  # never below zero
+    monkeypatch.setattr(solver, "_own_running_threads", lambda: 1)
+    assert solver.busy_cpus() >= 0 and base >= 0
 
 
 def test_repeated_runs_identical_and_automatic_rule(monkeypatch):

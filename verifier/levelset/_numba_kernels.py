@@ -36,12 +36,14 @@ with a per-node box ("node"), and a stack of K candidate fields with the control
 minimising ("min") p_bar . F_k (verifier.levelset.hamiltonian). On a periodic axis the ghost values
 are the nodes from the other end of the axis.
 
-Compilation is lazy and compiles only what a solve uses: each (scheme, variant, serial or
-parallel) has its own time loop, made on first use by :func:`kernel` (``_make_run`` -> ``_make_stage``,
-inlined), which calls the rows kernel of its (scheme, variant, dimension) (:func:`_rows`: ``_make_rows``
--> ``_make_axis_terms`` / ``_make_pair``, or ``_make_fused_rows`` -> ``_make_columns``, their helpers
-inlined), a dispatcher of its own shared by the serial and the parallel time loop. Each is compiled (or
-the time loop loaded from the on-disk cache, rows included) on its first call for that call's dtype only.
+Compilation is lazy and compiles only what a solve uses, in three kinds of dispatcher, each cached on
+disk: the rows kernel of a (scheme, variant, dimension) (:func:`_rows`: ``_make_rows`` ->
+``_make_axis_terms`` / ``_make_pair``, or ``_make_fused_rows`` -> ``_make_columns``, their helpers
+inlined), the serial or the parallel stage (:func:`_stage_serial`, :func:`_stage_parallel`) and the time
+loop (:func:`_run`). The time loop takes the stage and the rows kernel as first-class functions and calls
+them through their addresses (see ``_TIME_LOOP``), so one time loop and one stage of each kind serve every
+scheme, variant and dimension, and the rows are compiled once, in their own module. Each is compiled (or
+loaded from the cache) on its first call, for that call's dtype only (:func:`run_steps`).
 The choices are made in Python rather than by numba literals and ``@overload(inline=
 "always")`` dispatch, which compiled every inlined implementation on its own (lowering included) before
 inlining a copy of it; with plain ``njit(inline="always")`` helpers and the variant a closure constant
@@ -56,7 +58,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import from_dtype, njit, prange, typeof, types
 
 from verifier.levelset._numba_cache import use_kernel_cache
 from verifier.levelset.boundary import ghost_value
@@ -241,14 +243,13 @@ def _make_rows(sid: int, variant: int):
     axis_terms = _make_axis_terms(variant, _make_pair(sid))
 
     def rows(m_lo, m_hi, u, base, out, prob, dt, ca, cb, chk, scratch, c, W):
-        field, dims, strides, inv_dx, ae, db, dball, periodic, dnode, alpha, hd, nf = prob
+        field, dims, strides, inv_dx, ae, db, dball, periodic, dnode, alpha, hd, nf, big = prob
         vb, P, acc, acc2 = scratch[0][c], scratch[1][c], scratch[2][c], scratch[3][c]
         pb, acck = scratch[4][c], scratch[5][c]
         n = dims.shape[0]
         L = dims[n - 1]
         size = u.shape[0]
         zero = u.dtype.type(0.0)
-        big = u.dtype.type(np.finfo(u.dtype).max)
         for m in range(m_lo, m_hi):
             r0 = m * L
             for j in range(L):
@@ -365,10 +366,10 @@ def _make_update(ball: bool):
 
 
 @njit(inline="always", **_JIT)
-def _flag_row(out, r0, L, chk, m):
-    """Rare path of a fused row with non-finite stored values: count them in chk[m, 0] (the counts add up
-    over the stages of a step; the caller stops on any) and note the first bad column in chk[m, 1]."""
-    big = out.dtype.type(np.finfo(out.dtype).max)
+def _flag_row(out, r0, L, chk, m, big):
+    """Rare path of a fused row with non-finite stored values (``big``: the largest finite value): count
+    them in chk[m, 0] (the counts add up over the stages of a step; the caller stops on any) and note the
+    first bad column in chk[m, 1]."""
     first = -1
     for j in range(L):
         if not (abs(out[r0 + j]) <= big):
@@ -393,7 +394,7 @@ def _make_fused_rows(sid: int, variant: int, ndim: int):
     if ndim == 2:
 
         def rows(m_lo, m_hi, u, base, out, prob, dt, ca, cb, chk, scratch, c, W):
-            field, dims, strides, inv_dx, ae, db, dball, periodic, dnode, alpha, hd, nf = prob
+            field, dims, strides, inv_dx, ae, db, dball, periodic, dnode, alpha, hd, nf, big = prob
             vb, P, acc, acc2 = scratch[0][c], scratch[1][c], scratch[2][c], scratch[3][c]
             N0, L = dims[0], dims[1]
             size = u.shape[0]
@@ -407,14 +408,14 @@ def _make_fused_rows(sid: int, variant: int, ndim: int):
                     s0, b0 = vb, 0
                 ok = columns(L, s0, np.uint64(b0), np.uint64(L), s0, np.uint64(0), np.uint64(0), P, field,
                               dnode, np.uint64(r0), size, inv_dx, ae, db, dball, base, u, out, acc, acc2, ca,
-                              cb, dt)
+                              cb, dt, big)
                 if not ok:
-                    _flag_row(out, r0, L, chk, m)
+                    _flag_row(out, r0, L, chk, m, big)
 
         return njit(**_JIT)(rows)
 
     def rows3(m_lo, m_hi, u, base, out, prob, dt, ca, cb, chk, scratch, c, W):
-        field, dims, strides, inv_dx, ae, db, dball, periodic, dnode, alpha, hd, nf = prob
+        field, dims, strides, inv_dx, ae, db, dball, periodic, dnode, alpha, hd, nf, big = prob
         vb, P, acc, acc2 = scratch[0][c], scratch[1][c], scratch[2][c], scratch[3][c]
         N0, N1, L = dims[0], dims[1], dims[2]
         plane = N1 * L
@@ -437,9 +438,9 @@ def _make_fused_rows(sid: int, variant: int, ndim: int):
                 s1, b1 = vb, wl
             ok = columns(L, s0, np.uint64(b0), np.uint64(k0), s1, np.uint64(b1), np.uint64(L), P, field,
                          dnode, np.uint64(r0), size, inv_dx, ae, db, dball, base, u, out, acc, acc2, ca, cb,
-                         dt)
+                         dt, big)
             if not ok:
-                _flag_row(out, r0, L, chk, m)
+                _flag_row(out, r0, L, chk, m, big)
 
     return njit(**_JIT)(rows3)
 
@@ -490,9 +491,8 @@ def _make_columns(sid: int, variant: int, ndim: int):
         rate = njit(inline="always", **_JIT)(rate)
 
         def columns(L, s0, b0, k0, s1, b1, k1, P, field, dnode, ru, size, inv_dx, ae, db, dball, base, u, out,
-                    acc, acc2, ca, cb, dt):
+                    acc, acc2, ca, cb, dt, big):
             zero = u.dtype.type(0.0)
-            big = u.dtype.type(np.finfo(u.dtype).max)
             ix = (inv_dx[0], inv_dx[1], inv_dx[ndim - 1])
             aes = (ae[0], ae[1], ae[ndim - 1])
             dbs = (db[0], db[1], db[ndim - 1])
@@ -540,9 +540,8 @@ def _make_columns(sid: int, variant: int, ndim: int):
     zu = np.uint64(0)
 
     def columns(L, s0, b0, k0, s1, b1, k1, P, field, dnode, ru, size, inv_dx, ae, db, dball, base, u, out,
-                acc, acc2, ca, cb, dt):
+                acc, acc2, ca, cb, dt, big):
         zero = u.dtype.type(0.0)
-        big = u.dtype.type(np.finfo(u.dtype).max)
         for j in range(L):
             clear(acc, acc2, np.uint64(j), zero)
         # one loop per axis, at one call site of the stencil (its code is there once)
@@ -576,103 +575,93 @@ _ROWS: dict = {}
 
 def _rows(sid: int, variant: int, ndim: int):
     """The rows kernel of one (scheme, variant, dimension), made on first use: a dispatcher of its own,
-    called by the serial and the parallel time loop alike, so it is compiled once for both (with the rows
-    inlined into each time loop, a verify whose solves ran serial and parallel compiled the rows
-    twice, and numba's IR-level inlining alone was over half of each compile). ``ndim`` is 0 for the
-    per-axis rows, which serve any dimension."""
+    cached on disk, that the serial and the parallel stage call through its address (see
+    ``_TIME_LOOP``), so it is compiled once for both. ``ndim`` is 0 for the per-axis rows, which serve
+    any dimension."""
     key = (sid, variant, ndim)
     fn = _ROWS.get(key)
     if fn is None:
         fn = _make_fused_rows(sid, variant, ndim) if is_fused(variant, ndim) else _make_rows(sid, variant)
-        _ROWS[key] = fn
+        dim = f"-{ndim}d" if ndim else ""
+        fn = _ROWS[key] = use_kernel_cache(fn, f"rows-{SCHEME_NAMES[sid]}-{_VARIANT_NAMES[variant]}{dim}")
     return fn
 
 
-def _make_stage(sid: int, variant: int, ndim: int, parallel: bool):
-    """One RK stage (an inlined helper of the time loop): the rows split into as many chunks as scratch
-    rows, run in parallel, or all rows in this thread. The fused rows (:func:`_make_fused_rows`) for one box
-    or ball, constant or per node, in 2-D and 3-D; the per-axis rows (:func:`_make_rows`) otherwise."""
-    rows = _rows(sid, variant, ndim)
-    if parallel:
-
-        def _stage_parallel(u, base, out, prob, dt, ca, cb, chk, scratch, W):
-            dims = prob[1]
-            L = dims[dims.shape[0] - 1]
-            nrows = u.shape[0] // L
-            nchunks = scratch[1].shape[0]
-            per = (nrows + nchunks - 1) // nchunks
-            for c in prange(nchunks):
-                # int64 arguments throughout: the serial stage calls the same compiled rows
-                ci = np.int64(c)
-                lo = ci * per
-                hi = min(nrows, lo + per)
-                rows(lo, hi, u, base, out, prob, dt, ca, cb, chk, scratch, ci, W)
-
-        return njit(inline="always", **_JIT)(_stage_parallel)
-
-    def _stage_serial(u, base, out, prob, dt, ca, cb, chk, scratch, W):
-        dims = prob[1]
-        L = dims[dims.shape[0] - 1]
-        first = np.int64(0)
-        rows(first, np.int64(u.shape[0] // L), u, base, out, prob, dt, ca, cb, chk, scratch, first, W)
-
-    return njit(inline="always", **_JIT)(_stage_serial)
+def _stage_serial(u, base, out, prob, dt, ca, cb, chk, scratch, W, rows):
+    """One RK stage on all rows, in this thread, by ``rows`` (the rows kernel of :func:`_rows`)."""
+    dims = prob[1]
+    L = dims[dims.shape[0] - 1]
+    first = np.int64(0)
+    rows(first, np.int64(u.shape[0] // L), u, base, out, prob, dt, ca, cb, chk, scratch, first, W)
 
 
-def _make_run(sid: int, variant: int, ndim: int, parallel: bool):
-    """The time loop for one (scheme, variant, dimension, parallel): ONE dispatcher, cached on disk (the
-    rows kernel it calls included), with its stage inlined (at a single call site, so its code is there
-    once). The rows kernel (:func:`_rows`) is not inlined: LLVM then optimises it twice, in its own module
-    and again in the time loop's (numba optimises a module after linking in its callees), but it is typed
-    and compiled once for the serial and the parallel loop, and numba's IR-level inlining of the rows cost
-    more than that second optimisation (measured). ``ndim`` is 0 for the per-axis kernels,
-    which serve any dimension.
+def _stage_parallel(u, base, out, prob, dt, ca, cb, chk, scratch, W, rows):
+    """One RK stage, the rows split into as many chunks as scratch rows, run in parallel (one numba
+    parallel region)."""
+    dims = prob[1]
+    L = dims[dims.shape[0] - 1]
+    nrows = u.shape[0] // L
+    nchunks = scratch[1].shape[0]
+    per = (nrows + nchunks - 1) // nchunks
+    for c in prange(nchunks):
+        # int64 arguments throughout, as in the serial stage: both call the same compiled rows
+        ci = np.int64(c)
+        lo = ci * per
+        hi = min(nrows, lo + per)
+        rows(lo, hi, u, base, out, prob, dt, ca, cb, chk, scratch, ci, W)
+
+
+def _run(v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, W, stage, rows):
+    """Steps k0..k1-1 of the schedule ``times``; returns (v, u1, u2, failed step or -1).
+
+    Shu-Osher stages U_s = a_s V + b_s (U_{s-1} + dt L(U_{s-1})), U_0 = V (verifier.time_integration):
+    order 1 (0, 1); order 2 (0, 1), (1/2, 1/2); order 3 (0, 1), (3/4, 1/4), (1/3, 2/3). U_1 goes to u1,
+    U_2 to u2, U_3 to u1 again (U_1 is no longer needed): the output of a stage never aliases its input
+    or its base. After step k, ``saved[save_flag[k+1] - 1] = V`` when save_flag[k+1] > 0. ``stage`` is
+    :func:`_stage_serial` or :func:`_stage_parallel`, ``rows`` the rows kernel it calls.
     """
-    dim = f"-{ndim}d" if ndim else ""
-    key = f"{SCHEME_NAMES[sid]}-{_VARIANT_NAMES[variant]}{dim}-{'parallel' if parallel else 'serial'}"
-    stage = _make_stage(sid, variant, ndim, parallel)
-
-    def _run(v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, W):
-        """Steps k0..k1-1 of the schedule ``times``; returns (v, u1, u2, failed step or -1).
-
-        Shu-Osher stages U_s = a_s V + b_s (U_{s-1} + dt L(U_{s-1})), U_0 = V (verifier.time_integration):
-        order 1 (0, 1); order 2 (0, 1), (1/2, 1/2); order 3 (0, 1), (3/4, 1/4), (1/3, 2/3). U_1 goes to u1,
-        U_2 to u2, U_3 to u1 again (U_1 is no longer needed): the output of a stage never aliases its input
-        or its base. After step k, ``saved[save_flag[k+1] - 1] = V`` when save_flag[k+1] > 0.
-        """
-        tp = v.dtype.type
-        for k in range(k0, k1):
-            h = tp(times[k + 1] - times[k])
-            for st in range(order):
-                if st == 0:
-                    src, dst, ca, cb = v, u1, tp(0.0), tp(1.0)
-                elif st == 1:
-                    src, dst = u1, u2
-                    ca, cb = (tp(0.5), tp(0.5)) if order == 2 else (tp(0.75), tp(0.25))
-                else:
-                    src, dst, ca, cb = u2, u1, tp(1.0 / 3.0), tp(2.0 / 3.0)
-                stage(src, v, dst, prob, h, ca, cb, chk, scratch, W)
-            if order == 2:
-                v, u2 = u2, v
+    tp = v.dtype.type
+    for k in range(k0, k1):
+        h = tp(times[k + 1] - times[k])
+        for st in range(order):
+            if st == 0:
+                src, dst, ca, cb = v, u1, tp(0.0), tp(1.0)
+            elif st == 1:
+                src, dst = u1, u2
+                ca, cb = (tp(0.5), tp(0.5)) if order == 2 else (tp(0.75), tp(0.25))
             else:
-                v, u1 = u1, v
-            failed = False
-            for m in range(chk.shape[0]):
-                if chk[m, 0] != 0:
-                    failed = True
-                    break
-            if failed:
-                return v, u1, u2, k
-            s = save_flag[k + 1]
-            if s > 0:
-                # an element loop, not saved[s - 1, :] = v: a slice assignment compiles numba's shape-mismatch
-                # error message (string formatting), about 2 s of the first compile
-                row = saved[s - 1]
-                for j in range(v.shape[0]):
-                    row[j] = v[j]
-        return v, u1, u2, -1
+                src, dst, ca, cb = u2, u1, tp(1.0 / 3.0), tp(2.0 / 3.0)
+            stage(src, v, dst, prob, h, ca, cb, chk, scratch, W, rows)
+        if order == 2:
+            v, u2 = u2, v
+        else:
+            v, u1 = u1, v
+        failed = False
+        for m in range(chk.shape[0]):
+            if chk[m, 0] != 0:
+                failed = True
+                break
+        if failed:
+            return v, u1, u2, k
+        s = save_flag[k + 1]
+        if s > 0:
+            # an element loop, not saved[s - 1, :] = v: a slice assignment compiles numba's shape-mismatch
+            # error message (string formatting), about 2 s of the first compile
+            row = saved[s - 1]
+            for j in range(v.shape[0]):
+                row[j] = v[j]
+    return v, u1, u2, -1
 
-    return use_kernel_cache(njit(parallel=parallel, **_JIT)(_run), key)
+
+# The time loop and the two stages: one dispatcher each, cached on disk, for every scheme, variant and
+# dimension. The rows kernel (:func:`_rows`), and the stage, are their arguments, first-class functions
+# called through their addresses: each is typed and compiled once, in its own module, and never linked
+# into its caller's, where LLVM would optimise it again (once more in a parallel region: those second and
+# third optimisations were most of a time loop's compile time; benchmarks/kernel_compile.py). A call costs
+# one indirect call per stage (and per chunk).
+_TIME_LOOP = use_kernel_cache(njit(**_JIT)(_run), "time-loop")
+_STAGES = {False: use_kernel_cache(njit(**_JIT)(_stage_serial), "stage-serial"),
+           True: use_kernel_cache(njit(parallel=True, **_JIT)(_stage_parallel), "stage-parallel")}
 
 
 def stage_arrays(shape):
@@ -722,32 +711,57 @@ def problem_tuple(field, dims, strides, inv_dx, ae, db, dball, periodic, dnode, 
     field: flat (K n size) fields, candidate k and axis d at (k n + d) size; ae, db: per-axis alpha extra
     and box half-width ("const"); dball: the ball radius (negated for "min"); periodic: (n,) 0/1;
     dnode: flat (n size) per-node half-widths ("node"); alpha, hd: flat (n size) LF rates and signed
-    half-widths (control stacks). Arrays a variant does not use are empty.
+    half-widths (control stacks). Arrays a variant does not use are empty. The last item is the dtype's
+    largest finite value, for the kernels' finiteness checks (numba's np.finfo would be compiled for them).
     """
     tp = field.dtype.type
     per = np.asarray(periodic, dtype=np.int64)
-    return (field, dims, strides, inv_dx, ae, db, tp(dball), per, dnode, alpha, hd, np.int64(nfields))
-
-
-_KERNELS: dict = {}
+    return (field, dims, strides, inv_dx, ae, db, tp(dball), per, dnode, alpha, hd, np.int64(nfields),
+            tp(np.finfo(field.dtype).max))
 
 
 def kernel(scheme_name: str, variant: int, parallel: bool, ndim: int = 0):
-    """The time-loop dispatcher for one (scheme, variant, parallel) on an ``ndim``-D grid, made on first use.
+    """The (stage, rows kernel) dispatchers for one (scheme, variant, parallel) on an ``ndim``-D grid.
 
-    Nothing is compiled here: the dispatcher compiles (or loads from the on-disk cache) on its first call,
-    for the dtype of that call only, and only its own stage kernel, serial or parallel. The fused kernels
-    are per dimension; the per-axis ones serve every dimension (and take "ball" as "const").
+    Nothing is compiled here: :func:`run_steps` compiles (or loads from the on-disk cache) each for the
+    types of its first call only. The fused rows kernels are per dimension; the per-axis ones serve every
+    dimension (and take "ball" as "const").
     """
     variant = int(variant)
     if is_fused(variant, ndim):
-        key = (SCHEME_IDS[scheme_name], variant, int(ndim), bool(parallel))
+        key = (SCHEME_IDS[scheme_name], variant, int(ndim))
     else:
         v = VARIANTS["const"] if variant == VARIANTS["ball"] else variant
-        key = (SCHEME_IDS[scheme_name], v, 0, bool(parallel))
-    fn = _KERNELS.get(key)
+        key = (SCHEME_IDS[scheme_name], v, 0)
+    return _STAGES[bool(parallel)], _rows(*key)
+
+
+# argument types -> the compiled time loop's entry point
+_ENTRIES: dict = {}
+
+
+def _entry(args: tuple):
+    """The time loop compiled for ``args`` (its arguments but the stage and the rows), with the stage and
+    the rows kernel typed as the first-class functions it calls:
+
+        rows(m_lo, m_hi, u, base, out, prob, dt, ca, cb, chk, scratch, c, W) -> None,
+        stage(u, base, out, prob, dt, ca, cb, chk, scratch, W, rows) -> None,
+
+    u, base, out arrays like V, dt, ca, cb scalars of V's dtype, the indices int64. An explicit signature:
+    the time loop called with the dispatchers themselves would type them as direct callees and link them
+    in."""
+    tys = tuple(typeof(a) for a in args)
+    fn = _ENTRIES.get(tys)
     if fn is None:
-        fn = _KERNELS[key] = _make_run(*key)
+        v, prob, chk, scratch = tys[0], tys[3], tys[8], tys[11]
+        real = from_dtype(args[0].dtype)
+        rows_t = types.FunctionType(types.none(types.int64, types.int64, v, v, v, prob, real, real, real,
+                                               chk, scratch, types.int64, types.int64))
+        stage_t = types.FunctionType(types.none(v, v, v, prob, real, real, real, chk, scratch, types.int64,
+                                                rows_t))
+        sig = (*tys, stage_t, rows_t)
+        _TIME_LOOP.compile(sig)
+        fn = _ENTRIES[tys] = _TIME_LOOP.overloads[sig].entry_point
     return fn
 
 
@@ -755,6 +769,7 @@ def run_steps(scheme_name, v, u1, u2, prob, times, k0, k1, order, chk, save_flag
               variant=0, ndim=0):
     """Advance V over steps k0..k1-1 (see :func:`_run`; ``prob`` from :func:`problem_tuple`, ``scratch``
     from :func:`scratch_arrays` for the same variant and grid); returns (v, u1, u2, failed step or -1)."""
-    fn = kernel(scheme_name, variant, parallel, ndim)
-    return fn(v, u1, u2, prob, times, int(k0), int(k1), int(order), chk, save_flag, saved, tuple(scratch),
-              _WIDTH[SCHEME_IDS[scheme_name]])
+    stage, rows = kernel(scheme_name, variant, parallel, ndim)
+    args = (v, u1, u2, prob, times, int(k0), int(k1), int(order), chk, save_flag, saved, tuple(scratch),
+            _WIDTH[SCHEME_IDS[scheme_name]])
+    return _entry(args)(*args, stage, rows)

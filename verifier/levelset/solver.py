@@ -454,18 +454,38 @@ PARALLEL_MIN_NODES: dict[tuple[str, int], int] = {
 SEGMENT_WORK = 1 << 24
 
 
+def _own_running_threads() -> int:
+    """Threads of this process that are running or runnable now (state R in /proc/self/task/*/stat),
+    this one included; 1 where it cannot be read."""
+    count = 0
+    try:
+        tids = os.listdir("/proc/self/task")
+    except OSError:
+        return 1
+    for tid in tids:
+        try:
+            with open(f"/proc/self/task/{tid}/stat") as fh:
+                count += fh.read().rsplit(")", 1)[1].split()[0] == "R"
+        except (OSError, IndexError):
+            continue
+    return max(count, 1)
+
+
 def busy_cpus() -> int:
-    """Other tasks running right now: the fewest runnable tasks of three reads of /proc/loadavg (its fourth
-    field, "running/total", counts this thread too), minus this one; 0 where it cannot be read."""
+    """Other processes' tasks running right now: the fewest of three reads of the runnable tasks in
+    /proc/loadavg (its fourth field, "running/total", counts this thread too) minus this process's own
+    running threads (a parallel region's worker threads spin for a while after it ends, and counted as
+    other load they made the rule flip a verify's later solves to serial); 0 where it cannot be read."""
     counts = []
     for _ in range(3):
         try:
             with open("/proc/loadavg") as fh:
-                counts.append(int(fh.read().split()[3].split("/")[0]))
+                running = int(fh.read().split()[3].split("/")[0])
         except (OSError, ValueError, IndexError):
             return 0
+        counts.append(running - _own_running_threads())
         _time.sleep(0.0002)
-    return max(0, min(counts) - 1)
+    return max(0, min(counts))
 
 
 def parallel_rule(shape, scheme: str, n_threads: int, busy: int | None = None) -> bool:
