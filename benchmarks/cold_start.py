@@ -82,9 +82,8 @@ for _ in range(int(sys.argv[1])):
 import verifier.levelset._numba_kernels as kern
 from numba.core.dispatcher import Dispatcher
 
-# the kernel dispatchers: module-level ones (the time loop), the stages and the rows kernels
+# the kernel dispatchers: module-level ones (the time loop) and the rows kernels
 found = [obj for obj in vars(kern).values() if isinstance(obj, Dispatcher)]
-found += list(getattr(kern, "_STAGES", {}).values())
 found += list(getattr(kern, "_ROWS", {}).values())
 sigs, loads = {}, 0
 for obj in found:

@@ -2,10 +2,10 @@
 a small grid, in a fresh subprocess with an empty ``NUMBA_CACHE_DIR`` per repeat.
 
 A verify whose solves run serially and in parallel (the automatic rule follows the load,
-``verifier.levelset.solver.parallel_rule``) uses both stages. The first serial solve compiles the rows
-kernel of its scheme, the time loop and the serial stage; the parallel solve after it only the parallel
-stage (the time loop calls the stage and the rows through their addresses, so they are shared). Prints
-one JSON line: per repeat the wall and CPU seconds of the two solves, their medians, and the load average.
+``verifier.levelset.solver.parallel_rule``) runs one time loop either way. The first serial solve
+compiles the rows kernel of its scheme and the time loop; the parallel solve after it nothing (its
+threads run the same time loop, which calls the rows through their address). Prints one JSON line:
+per repeat the wall and CPU seconds of the two solves, their medians, and the load average.
 
     python benchmarks/kernel_compile.py --scheme weno5 --ndim 2 --repeats 3
 """

@@ -112,7 +112,6 @@ parallel = list(compiled)
 brt(g, np.ones((21, 21, 2)), np.abs(g.points[..., 0]) - 0.5, 0.5,
     solver=SolverSettings(scheme="weno5", dtype="float32", threads=1))
 runs = {"time_loop": len(k._TIME_LOOP.overloads)}
-runs.update({f"stage_{'parallel' if p else 'serial'}": len(fn.overloads) for p, fn in k._STAGES.items()})
 rows = {str(key): len(fn.overloads) for key, fn in k._ROWS.items()}
 print(json.dumps({"runs": runs, "rows": rows, "serial": serial, "parallel": parallel,
                   "compiled": compiled}))
@@ -120,26 +119,25 @@ print(json.dumps({"runs": runs, "rows": rows, "serial": serial, "parallel": para
 
 
 def _kernels(names):
-    return sorted(n for n in names if "_make_" in n or n in ("_run", "_stage_serial", "_stage_parallel"))
+    return sorted(n for n in names if "_make_" in n or n == "_run")
 
 
 def test_a_solve_compiles_only_the_kernel_it_uses(tmp_path):
-    """A serial float32 first-order 2-D solve compiles the time loop, the serial stage and the rows
-    kernel of its scheme, for float32 only (no parallel stage, no other scheme, variant, dimension or
-    dtype, no helper compiled on its own). A parallel solve of the same problem then compiles only the
-    parallel stage, and a solve with another scheme only that scheme's rows: the time loop and the stages
-    call the rows through their address, so they serve every scheme."""
+    """A serial float32 first-order 2-D solve compiles the time loop and the rows kernel of its scheme,
+    for float32 only (no other scheme, variant, dimension or dtype, no helper compiled on its own). A
+    solve of the same problem in two threads then compiles nothing (the threads run the same time loop),
+    and a solve with another scheme only that scheme's rows: the time loop calls the rows through their
+    address, so it serves every scheme."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba_cache"))
     out = subprocess.run([sys.executable, "-c", _ONLY_WHAT_IS_USED], capture_output=True, text=True, env=env,
                          timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
-    first = ["_make_fused_rows.<locals>.rows", "_run", "_stage_serial"]
-    assert _kernels(res["serial"]) == first, res["serial"]
+    assert _kernels(res["serial"]) == ["_make_fused_rows.<locals>.rows", "_run"], res["serial"]
     assert len(res["serial"]) <= 8, res["serial"]  # the kernels and a few numba-internal helpers
-    assert _kernels(res["parallel"][len(res["serial"]):]) == ["_stage_parallel"], res["compiled"]
+    assert res["parallel"] == res["serial"], res["compiled"]
     assert _kernels(res["compiled"][len(res["parallel"]):]) == ["_make_fused_rows.<locals>.rows"]
-    assert res["runs"] == {"time_loop": 1, "stage_serial": 1, "stage_parallel": 1}
+    assert res["runs"] == {"time_loop": 1}
     # key (scheme id, variant, dimension): first order (0) and WENO5 (3), one box, 2-D
     assert res["rows"] == {"(0, 0, 2)": 1, "(3, 0, 2)": 1}
 

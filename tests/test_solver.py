@@ -402,6 +402,67 @@ def test_non_finite_field_and_target_say_how_many_and_where():
         brt(GRID, FIELD, lambda s: np.where(s[:, 0] > 2.9, np.nan, 1.0), 1.0)
 
 
+@pytest.mark.parametrize("row", [5, 55])
+def test_nan_in_any_thread_rows_stops_every_thread_at_the_same_step(row):
+    """The thread team (verifier.levelset._thread_team) stops together: a non-finite value in the rows
+    of the first or of the last thread gives the same error, at the same step and node, with 1, 2 or 3
+    threads (and no thread is left waiting at the barrier)."""
+    t = np.ones(GRID.shape, dtype=np.float64)
+    t[row, 30] = -3e38
+    t[row, 31] = 3e38
+    messages = set()
+    for threads in (1, 2, 3):
+        with pytest.raises(NonFiniteValueError) as err:
+            brt(GRID, swirl, t, 1.0, solver=SolverSettings(dtype="float32", scheme="weno5", threads=threads))
+        messages.add(str(err.value))
+    assert len(messages) == 1, messages
+    first_row = int(messages.pop().split("grid index (")[1].split(",")[0])
+    assert (first_row < 21) if row < 21 else (first_row >= 42)  # in the first / the last thread's rows
+
+
+def test_thread_team_starts_all_or_none(monkeypatch):
+    """run_team: if a helper cannot be submitted, the helpers already submitted never call (they would
+    wait at a barrier for a thread that never comes), and the error reaches the caller."""
+    import verifier.levelset._thread_team as team
+
+    calls = []
+
+    class Pool:
+        def __init__(self):
+            self.n = 0
+            self.threads = []
+
+        def submit(self, fn, c):
+            self.n += 1
+            if self.n == 2:
+                raise RuntimeError("cannot start a thread")
+            import concurrent.futures
+            import threading
+
+            fut = concurrent.futures.Future()
+
+            def run():
+                fut.set_result(fn(c))
+
+            th = threading.Thread(target=run)
+            th.start()
+            self.threads.append(th)
+            return fut
+
+    pool = Pool()
+    monkeypatch.setattr(team, "_pool", lambda workers: pool)
+    with pytest.raises(RuntimeError, match="cannot start a thread"):
+        team.run_team(calls.append, 3)
+    for th in pool.threads:
+        th.join(timeout=10)
+    assert calls == []
+    assert team.run_team(lambda c: c + 10, 1) == 10
+    monkeypatch.undo()
+    seen = []
+    assert team.run_team(lambda c: seen.append(c) or c, 3) == 0
+    assert sorted(seen) == [0, 1, 2]
+
+
 def test_grid_too_large_is_refused_before_allocating():
     huge = Grid.from_bounds((-1,) * 3, (1,) * 3, (20000,) * 3)
     with pytest.raises(GridTooLargeError, match=r"would need about .* TiB .* available") as err:

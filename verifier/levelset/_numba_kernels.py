@@ -6,8 +6,8 @@ Every Runge-Kutta stage computes, for every grid node s (see ``verifier.levelset
     dist(p) = sum_i delta_i |p_i| (box)  or  delta |p| (ball),       alpha_i = |F_i| + delta_i,
     out(s)  = a * base(s) + b * (u(s) + dt * rate(s))                (one Shu-Osher RK stage),
 
-in a single pass over the grid (one parallel region per stage, or a serial loop for small grids; both give
-bitwise equal results).
+in a single pass over the grid: by one thread, or by a team of threads over shares of the rows that wait
+for each other after every stage (verifier.levelset._thread_team); both give bitwise equal results.
 Arrays are flat (C order); a grid "row" is a line along the last, contiguous axis, and every loop below
 runs along a row, so all memory access is unit-stride (vectorised) whatever the axis:
 
@@ -36,14 +36,14 @@ with a per-node box ("node"), and a stack of K candidate fields with the control
 minimising ("min") p_bar . F_k (verifier.levelset.hamiltonian). On a periodic axis the ghost values
 are the nodes from the other end of the axis.
 
-Compilation is lazy and compiles only what a solve uses, in three kinds of dispatcher, each cached on
+Compilation is lazy and compiles only what a solve uses, in two kinds of dispatcher, each cached on
 disk: the rows kernel of a (scheme, variant, dimension) (:func:`_rows`: ``_make_rows`` ->
 ``_make_axis_terms`` / ``_make_pair``, or ``_make_fused_rows`` -> ``_make_columns``, their helpers
-inlined), the serial or the parallel stage (:func:`_stage_serial`, :func:`_stage_parallel`) and the time
-loop (:func:`_run`). The time loop takes the stage and the rows kernel as first-class functions and calls
-them through their addresses (see ``_TIME_LOOP``), so one time loop and one stage of each kind serve every
-scheme, variant and dimension, and the rows are compiled once, in their own module. Each is compiled (or
-loaded from the cache) on its first call, for that call's dtype only (:func:`run_steps`).
+inlined) and the time loop (:func:`_run`). The time loop takes the rows kernel (and the barrier's wait)
+as first-class functions and calls them through their addresses (see ``_TIME_LOOP``), so one time loop
+serves every scheme, variant and dimension, serial or in threads, and the rows are compiled once, in their
+own module. Each is compiled (or loaded from the cache) on its first call, for that call's dtype only
+(:func:`run_steps`).
 The choices are made in Python rather than by numba literals and ``@overload(inline=
 "always")`` dispatch, which compiled every inlined implementation on its own (lowering included) before
 inlining a copy of it; with plain ``njit(inline="always")`` helpers and the variant a closure constant
@@ -58,9 +58,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import from_dtype, njit, prange, typeof, types
+from numba import from_dtype, njit, typeof, types
 
 from verifier.levelset._numba_cache import use_kernel_cache
+from verifier.levelset._thread_team import WAIT, WAIT_SIGNATURE, Barrier, run_team
 from verifier.levelset.boundary import ghost_value
 from verifier.levelset.hamiltonian import lf_axis_terms, lf_dissipation
 from verifier.levelset.schemes import SCHEME_IDS, SCHEMES
@@ -575,8 +576,8 @@ _ROWS: dict = {}
 
 def _rows(sid: int, variant: int, ndim: int):
     """The rows kernel of one (scheme, variant, dimension), made on first use: a dispatcher of its own,
-    cached on disk, that the serial and the parallel stage call through its address (see
-    ``_TIME_LOOP``), so it is compiled once for both. ``ndim`` is 0 for the per-axis rows, which serve
+    cached on disk, that the time loop calls through its address (see ``_TIME_LOOP``), so it is compiled
+    once for every time loop. ``ndim`` is 0 for the per-axis rows, which serve
     any dimension."""
     key = (sid, variant, ndim)
     fn = _ROWS.get(key)
@@ -587,42 +588,30 @@ def _rows(sid: int, variant: int, ndim: int):
     return fn
 
 
-def _stage_serial(u, base, out, prob, dt, ca, cb, chk, scratch, W, rows):
-    """One RK stage on all rows, in this thread, by ``rows`` (the rows kernel of :func:`_rows`)."""
-    dims = prob[1]
-    L = dims[dims.shape[0] - 1]
-    first = np.int64(0)
-    rows(first, np.int64(u.shape[0] // L), u, base, out, prob, dt, ca, cb, chk, scratch, first, W)
-
-
-def _stage_parallel(u, base, out, prob, dt, ca, cb, chk, scratch, W, rows):
-    """One RK stage, the rows split into as many chunks as scratch rows, run in parallel (one numba
-    parallel region)."""
-    dims = prob[1]
-    L = dims[dims.shape[0] - 1]
-    nrows = u.shape[0] // L
-    nchunks = scratch[1].shape[0]
-    per = (nrows + nchunks - 1) // nchunks
-    for c in prange(nchunks):
-        # int64 arguments throughout, as in the serial stage: both call the same compiled rows
-        ci = np.int64(c)
-        lo = ci * per
-        hi = min(nrows, lo + per)
-        rows(lo, hi, u, base, out, prob, dt, ca, cb, chk, scratch, ci, W)
-
-
-def _run(v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, W, stage, rows):
-    """Steps k0..k1-1 of the schedule ``times``; returns (v, u1, u2, failed step or -1).
+def _run(v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, W, part, flags, bar, rows,
+         wait):
+    """Steps k0..k1-1 of the schedule ``times`` on this thread's rows; returns (v, u1, u2, failed step or -1).
 
     Shu-Osher stages U_s = a_s V + b_s (U_{s-1} + dt L(U_{s-1})), U_0 = V (verifier.time_integration):
     order 1 (0, 1); order 2 (0, 1), (1/2, 1/2); order 3 (0, 1), (3/4, 1/4), (1/3, 2/3). U_1 goes to u1,
     U_2 to u2, U_3 to u1 again (U_1 is no longer needed): the output of a stage never aliases its input
-    or its base. After step k, ``saved[save_flag[k+1] - 1] = V`` when save_flag[k+1] > 0. ``stage`` is
-    :func:`_stage_serial` or :func:`_stage_parallel`, ``rows`` the rows kernel it calls.
+    or its base. After step k, ``saved[save_flag[k+1] - 1] = V`` when save_flag[k+1] > 0.
+
+    ``part`` = (lo, hi, c, n): this call computes the grid rows lo..hi-1 with scratch row c, one of n
+    threads running this loop at once over disjoint rows (verifier.levelset._thread_team); after every
+    stage they wait for each other, ``wait(bar)``, so a stage reads only finished values (n = 1: no
+    waits). A row's non-finite values are counted in ``chk`` by its thread; each thread posts whether its
+    rows failed in ``flags[k % 2, c]`` before the step's last wait and reads every thread's after it, so
+    all stop at the same step (two slots: a thread may post step k + 1's before another has read step
+    k's, but not step k + 2's, which is after another wait). ``rows`` is the rows kernel (:func:`_rows`).
     """
     tp = v.dtype.type
+    lo, hi, c, n = part[0], part[1], part[2], part[3]
+    dims = prob[1]
+    L = dims[dims.shape[0] - 1]
     for k in range(k0, k1):
         h = tp(times[k + 1] - times[k])
+        slot = k % 2
         for st in range(order):
             if st == 0:
                 src, dst, ca, cb = v, u1, tp(0.0), tp(1.0)
@@ -631,37 +620,41 @@ def _run(v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, 
                 ca, cb = (tp(0.5), tp(0.5)) if order == 2 else (tp(0.75), tp(0.25))
             else:
                 src, dst, ca, cb = u2, u1, tp(1.0 / 3.0), tp(2.0 / 3.0)
-            stage(src, v, dst, prob, h, ca, cb, chk, scratch, W, rows)
+            rows(lo, hi, src, v, dst, prob, h, ca, cb, chk, scratch, c, W)
+            if st == order - 1:
+                mine = 0
+                for m in range(lo, hi):
+                    if chk[m, 0] != 0:
+                        mine = 1
+                        break
+                flags[slot, c] = mine
+            if n > 1:
+                wait(bar)
         if order == 2:
             v, u2 = u2, v
         else:
             v, u1 = u1, v
         failed = False
-        for m in range(chk.shape[0]):
-            if chk[m, 0] != 0:
+        for t in range(n):
+            if flags[slot, t] != 0:
                 failed = True
-                break
         if failed:
             return v, u1, u2, k
         s = save_flag[k + 1]
         if s > 0:
-            # an element loop, not saved[s - 1, :] = v: a slice assignment compiles numba's shape-mismatch
-            # error message (string formatting), about 2 s of the first compile
+            # this thread's rows only; an element loop, not a slice assignment: that compiles numba's
+            # shape-mismatch error message (string formatting), about 2 s of the first compile
             row = saved[s - 1]
-            for j in range(v.shape[0]):
+            for j in range(lo * L, hi * L):
                 row[j] = v[j]
     return v, u1, u2, -1
 
 
-# The time loop and the two stages: one dispatcher each, cached on disk, for every scheme, variant and
-# dimension. The rows kernel (:func:`_rows`), and the stage, are their arguments, first-class functions
-# called through their addresses: each is typed and compiled once, in its own module, and never linked
-# into its caller's, where LLVM would optimise it again (once more in a parallel region: those second and
-# third optimisations were most of a time loop's compile time; benchmarks/kernel_compile.py). A call costs
-# one indirect call per stage (and per chunk).
-_TIME_LOOP = use_kernel_cache(njit(**_JIT)(_run), "time-loop")
-_STAGES = {False: use_kernel_cache(njit(**_JIT)(_stage_serial), "stage-serial"),
-           True: use_kernel_cache(njit(parallel=True, **_JIT)(_stage_parallel), "stage-parallel")}
+# The time loop: one dispatcher, cached on disk, for every scheme, variant and dimension, serial or run by
+# a team of threads. It calls the rows kernel (:func:`_rows`) and the barrier's wait through their
+# addresses (first-class functions): the rows are typed and compiled once, in their own module, and never
+# linked into the loop's, where LLVM would optimise them again. nogil: the team's threads run it at once.
+_TIME_LOOP = use_kernel_cache(njit(nogil=True, **_JIT)(_run), "time-loop")
 
 
 def stage_arrays(shape):
@@ -720,20 +713,18 @@ def problem_tuple(field, dims, strides, inv_dx, ae, db, dball, periodic, dnode, 
             tp(np.finfo(field.dtype).max))
 
 
-def kernel(scheme_name: str, variant: int, parallel: bool, ndim: int = 0):
-    """The (stage, rows kernel) dispatchers for one (scheme, variant, parallel) on an ``ndim``-D grid.
+def kernel(scheme_name: str, variant: int, ndim: int = 0):
+    """The rows kernel dispatcher for one (scheme, variant) on an ``ndim``-D grid.
 
-    Nothing is compiled here: :func:`run_steps` compiles (or loads from the on-disk cache) each for the
+    Nothing is compiled here: :func:`run_steps` compiles it (or loads it from the on-disk cache) for the
     types of its first call only. The fused rows kernels are per dimension; the per-axis ones serve every
     dimension (and take "ball" as "const").
     """
     variant = int(variant)
     if is_fused(variant, ndim):
-        key = (SCHEME_IDS[scheme_name], variant, int(ndim))
-    else:
-        v = VARIANTS["const"] if variant == VARIANTS["ball"] else variant
-        key = (SCHEME_IDS[scheme_name], v, 0)
-    return _STAGES[bool(parallel)], _rows(*key)
+        return _rows(SCHEME_IDS[scheme_name], variant, int(ndim))
+    v = VARIANTS["const"] if variant == VARIANTS["ball"] else variant
+    return _rows(SCHEME_IDS[scheme_name], v, 0)
 
 
 # argument types -> the compiled time loop's entry point
@@ -741,14 +732,14 @@ _ENTRIES: dict = {}
 
 
 def _entry(args: tuple):
-    """The time loop compiled for ``args`` (its arguments but the stage and the rows), with the stage and
-    the rows kernel typed as the first-class functions it calls:
+    """The time loop compiled for ``args`` (its arguments but the rows and the wait), with the rows
+    kernel and the barrier's wait typed as the first-class functions it calls:
 
         rows(m_lo, m_hi, u, base, out, prob, dt, ca, cb, chk, scratch, c, W) -> None,
-        stage(u, base, out, prob, dt, ca, cb, chk, scratch, W, rows) -> None,
+        wait(barrier address) -> int32,
 
     u, base, out arrays like V, dt, ca, cb scalars of V's dtype, the indices int64. An explicit signature:
-    the time loop called with the dispatchers themselves would type them as direct callees and link them
+    the time loop called with the rows dispatcher itself would type it as a direct callee and link it
     in."""
     tys = tuple(typeof(a) for a in args)
     fn = _ENTRIES.get(tys)
@@ -757,19 +748,30 @@ def _entry(args: tuple):
         real = from_dtype(args[0].dtype)
         rows_t = types.FunctionType(types.none(types.int64, types.int64, v, v, v, prob, real, real, real,
                                                chk, scratch, types.int64, types.int64))
-        stage_t = types.FunctionType(types.none(v, v, v, prob, real, real, real, chk, scratch, types.int64,
-                                                rows_t))
-        sig = (*tys, stage_t, rows_t)
+        sig = (*tys, rows_t, types.FunctionType(WAIT_SIGNATURE))
         _TIME_LOOP.compile(sig)
         fn = _ENTRIES[tys] = _TIME_LOOP.overloads[sig].entry_point
     return fn
 
 
-def run_steps(scheme_name, v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, parallel,
+def run_steps(scheme_name, v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, threads=1,
               variant=0, ndim=0):
     """Advance V over steps k0..k1-1 (see :func:`_run`; ``prob`` from :func:`problem_tuple`, ``scratch``
-    from :func:`scratch_arrays` for the same variant and grid); returns (v, u1, u2, failed step or -1)."""
-    stage, rows = kernel(scheme_name, variant, parallel, ndim)
-    args = (v, u1, u2, prob, times, int(k0), int(k1), int(order), chk, save_flag, saved, tuple(scratch),
+    from :func:`scratch_arrays` for the same variant and grid, one scratch row per thread); returns
+    (v, u1, u2, failed step or -1). ``threads`` > 1 runs the loop in that many threads over equal shares of
+    the rows (verifier.levelset._thread_team), with bitwise the values of one."""
+    rows = kernel(scheme_name, variant, ndim)
+    L = int(prob[1][-1])
+    nrows = v.shape[0] // L
+    n = max(1, min(int(threads), nrows))
+    flags = np.zeros((2, n), dtype=np.int64)
+    base = (v, u1, u2, prob, times, int(k0), int(k1), int(order), chk, save_flag, saved, tuple(scratch),
             _WIDTH[SCHEME_IDS[scheme_name]])
-    return _entry(args)(*args, stage, rows)
+    per = -(-nrows // n)
+    parts = [np.array([c * per, min(nrows, (c + 1) * per), c, n], dtype=np.int64) for c in range(n)]
+    fn = _entry((*base, parts[0], flags, np.int64(0)))
+    if n == 1:
+        return fn(*base, parts[0], flags, np.int64(0), rows, WAIT)
+    with Barrier(n) as barrier:
+        address = np.int64(barrier.address)
+        return run_team(lambda c: fn(*base, parts[c], flags, address, rows, WAIT), n)

@@ -435,11 +435,12 @@ def _nonfinite_error(grid, count, first, tau, step):
 #   and 3-D 13^3-81^3, load average 9-10 (2026-12-17). A parallel region waits at its barrier for the
 #   thread that lost its core, one scheduler time slice per stage; one thread is never hurt that way.
 # * with a spare core, parallel was 1.7x (201^2 WENO5) and 2.0x (61^3 WENO5) faster (quiet).
-#   The smallest grids that gain are where one serial stage takes about 0.1 ms, three times the start-up
-#   and barrier of a parallel region on a quiet machine (tens of microseconds): the table below is that
-#   node count from the serial cost per node measured here (first 2 / 2.5 ns, eno2 3 / 5 ns, weno3 4 / 6
-#   ns, weno5 9 / 14 ns per node and stage in 2-D / 3-D). It was not measured quiet: the machine had no
-#   quiet minute during this work; rerun the script on a quiet machine to refine it.
+#   The smallest grids that gain are where one serial stage takes about 0.1 ms, several times what the
+#   threads' wait for each other costs per stage on a quiet machine (a numba parallel region's start and
+#   barrier about 3.5 us, which the table was measured with; the thread team's barrier wait, which
+#   replaced it, about 7 us): the table below is that node count from the serial cost per node measured
+#   here (first 2 / 2.5 ns, eno2 3 / 5 ns, weno3 4 / 6 ns, weno5 9 / 14 ns per node and stage in 2-D /
+#   3-D). Rerun the script on a quiet machine to refine it.
 #
 # PARALLEL_MIN_NODES[(scheme, ndim)]: grid nodes from which the stages run in parallel when a core is spare
 # (1-D uses the 2-D entry, 4-D and up the 3-D one).
@@ -598,11 +599,14 @@ def _run_numba(prob: _Problem, threads):
     """The numba time loop, in compiled segments of :func:`segment_steps` steps.
 
     threads=None: :func:`parallel_rule` decides serial or parallel from the problem size and the load;
-    threads=k: k numba threads (1 = serial). Serial and parallel give bitwise equal values.
+    threads=k: k threads (1 = serial; at most numba's thread count, NUMBA_NUM_THREADS) run the loop
+    together over shares of the rows (verifier.levelset._thread_team). Serial and parallel give bitwise
+    equal values.
     """
     import numba
 
     from verifier.levelset._numba_kernels import VARIANTS, run_steps, scratch_arrays, stage_arrays
+    from verifier.levelset._thread_team import available as team_available
 
     grid, dtype, times = prob.grid, prob.dtype, prob.times
     dims, strides = stage_arrays(grid.shape)
@@ -623,37 +627,31 @@ def _run_numba(prob: _Problem, threads):
     for j, t in enumerate(save_list):
         save_flag[pos[float(t)]] = j + 1
 
-    max_threads = numba.config.NUMBA_NUM_THREADS
+    max_threads = numba.config.NUMBA_NUM_THREADS if team_available() else 1
     if threads is None:
-        n_threads = numba.get_num_threads()
+        n_threads = min(numba.get_num_threads(), max_threads)
         parallel = parallel_rule(grid.shape, prob.scheme.NAME, n_threads)
     else:
         n_threads = min(int(threads), max_threads)
         parallel = n_threads > 1 and rows >= 2
-    nchunks = int(min(rows, 4 * n_threads)) if parallel else 1
-    scratch = scratch_arrays(grid.shape, prob.scheme.WIDTH, nchunks, dtype, nfields, variant)
+    n_team = int(min(rows, n_threads)) if parallel else 1
+    scratch = scratch_arrays(grid.shape, prob.scheme.WIDTH, n_team, dtype, nfields, variant)
     n_steps = len(times) - 1
     seg = segment_steps(v.size, order, n_steps, prob.bar is not None)
-    previous = numba.get_num_threads()
-    if parallel:
-        numba.set_num_threads(n_threads)
-    try:
-        with _DeferredInterrupt() as interrupt:
-            k = 0
-            while k < n_steps:
-                k1 = min(n_steps, k + seg)
-                v, u1, u2, failed = run_steps(prob.scheme.NAME, v, u1, u2, kernel_prob, times, k, k1, order,
-                                              chk, save_flag, save_buf, scratch, parallel, variant, n_dim)
-                if failed >= 0:
-                    m = int(np.flatnonzero(chk[:, 0])[0])
-                    first = m * grid.shape[-1] + int(chk[m, 1])
-                    raise _nonfinite_error(grid, int(chk[:, 0].sum()), first, times[failed + 1], failed + 1)
-                if prob.bar is not None:
-                    prob.bar.update(k1 - k)
-                k = k1
-                interrupt.check()
-    finally:
-        numba.set_num_threads(previous)
+    with _DeferredInterrupt() as interrupt:
+        k = 0
+        while k < n_steps:
+            k1 = min(n_steps, k + seg)
+            v, u1, u2, failed = run_steps(prob.scheme.NAME, v, u1, u2, kernel_prob, times, k, k1, order, chk,
+                                          save_flag, save_buf, scratch, n_team, variant, n_dim)
+            if failed >= 0:
+                m = int(np.flatnonzero(chk[:, 0])[0])
+                first = m * grid.shape[-1] + int(chk[m, 1])
+                raise _nonfinite_error(grid, int(chk[:, 0].sum()), first, times[failed + 1], failed + 1)
+            if prob.bar is not None:
+                prob.bar.update(k1 - k)
+            k = k1
+            interrupt.check()
     for j, t in enumerate(save_list):
         prob.saved[float(t)] = save_buf[j].reshape(grid.shape).copy()
     return v.reshape(grid.shape).copy()
