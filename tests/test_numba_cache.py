@@ -70,7 +70,8 @@ def test_source_hash_covers_every_kernel_source(tmp_path):
 
     pkg = _copy_package(tmp_path) / "levelset"
     base = kernel_source_hash(pkg)
-    for rel in ("schemes/weno5.py", "boundary.py", "hamiltonian.py", "_numba_compat.py", "_numba_kernels.py"):
+    for rel in ("schemes/weno5.py", "boundary.py", "hamiltonian.py", "_numba_compat.py", "_numba_kernels.py",
+                "_thread_team.py"):
         path = pkg / rel
         text = path.read_text()
         path.write_text(text + "\n# edit\n")

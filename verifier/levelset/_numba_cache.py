@@ -34,6 +34,7 @@ KERNEL_SOURCES: tuple[str, ...] = (
     "_numba_kernels.py",
     "_numba_compat.py",
     "_numba_cache.py",
+    "_thread_team.py",
     "boundary.py",
     "hamiltonian.py",
     "schemes/*.py",

@@ -61,7 +61,7 @@ import numpy as np
 from numba import from_dtype, njit, typeof, types
 
 from verifier.levelset._numba_cache import use_kernel_cache
-from verifier.levelset._thread_team import WAIT, WAIT_SIGNATURE, Barrier, run_team
+from verifier.levelset._thread_team import YIELD, YIELD_SIGNATURE, barrier_state, run_team, team_wait
 from verifier.levelset.boundary import ghost_value
 from verifier.levelset.hamiltonian import lf_axis_terms, lf_dissipation
 from verifier.levelset.schemes import SCHEME_IDS, SCHEMES
@@ -589,7 +589,7 @@ def _rows(sid: int, variant: int, ndim: int):
 
 
 def _run(v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, W, part, flags, bar, rows,
-         wait):
+         yield_):
     """Steps k0..k1-1 of the schedule ``times`` on this thread's rows; returns (v, u1, u2, failed step or -1).
 
     Shu-Osher stages U_s = a_s V + b_s (U_{s-1} + dt L(U_{s-1})), U_0 = V (verifier.time_integration):
@@ -599,11 +599,12 @@ def _run(v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, 
 
     ``part`` = (lo, hi, c, n): this call computes the grid rows lo..hi-1 with scratch row c, one of n
     threads running this loop at once over disjoint rows (verifier.levelset._thread_team); after every
-    stage they wait for each other, ``wait(bar)``, so a stage reads only finished values (n = 1: no
-    waits). A row's non-finite values are counted in ``chk`` by its thread; each thread posts whether its
-    rows failed in ``flags[k % 2, c]`` before the step's last wait and reads every thread's after it, so
-    all stop at the same step (two slots: a thread may post step k + 1's before another has read step
-    k's, but not step k + 2's, which is after another wait). ``rows`` is the rows kernel (:func:`_rows`).
+    stage they wait for each other at the barrier ``bar`` (``team_wait``; ``yield_`` is libc's
+    sched_yield), so a stage reads only finished values (n = 1: no waits). A row's non-finite values are
+    counted in ``chk`` by its thread; each thread posts whether its rows failed in ``flags[k % 2, c]``
+    before the step's last wait and reads every thread's after it, so all stop at the same step (two
+    slots: a thread may post step k + 1's before another has read step k's, but not step k + 2's, which is
+    after another wait). ``rows`` is the rows kernel (:func:`_rows`).
     """
     tp = v.dtype.type
     lo, hi, c, n = part[0], part[1], part[2], part[3]
@@ -629,7 +630,7 @@ def _run(v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, 
                         break
                 flags[slot, c] = mine
             if n > 1:
-                wait(bar)
+                team_wait(bar, n, yield_)
         if order == 2:
             v, u2 = u2, v
         else:
@@ -651,9 +652,9 @@ def _run(v, u1, u2, prob, times, k0, k1, order, chk, save_flag, saved, scratch, 
 
 
 # The time loop: one dispatcher, cached on disk, for every scheme, variant and dimension, serial or run by
-# a team of threads. It calls the rows kernel (:func:`_rows`) and the barrier's wait through their
-# addresses (first-class functions): the rows are typed and compiled once, in their own module, and never
-# linked into the loop's, where LLVM would optimise them again. nogil: the team's threads run it at once.
+# a team of threads. It calls the rows kernel (:func:`_rows`) through its address (a first-class
+# function): the rows are typed and compiled once, in their own module, and never linked into the loop's,
+# where LLVM would optimise them again. nogil: the team's threads run it at once.
 _TIME_LOOP = use_kernel_cache(njit(nogil=True, **_JIT)(_run), "time-loop")
 
 
@@ -671,8 +672,22 @@ def is_fused(variant: int, ndim: int) -> bool:
     return variant in (VARIANTS["const"], VARIANTS["node"], VARIANTS["ball"]) and ndim in FUSED_DIMS
 
 
+_LINE = 64  # bytes in a cache line
+
+
+def _scratch(nchunks: int, length: int, dtype) -> np.ndarray:
+    """(nchunks, >= length) zeros whose rows share no cache line (a row is padded by at least one line):
+    the threads of a team each write their own row all the time, and rows next to each other in one line
+    made every write of one thread evict the other's copy (61^3 first order in two threads took twice the
+    CPU time of one)."""
+    if length == 0 or nchunks == 1:
+        return np.zeros((nchunks, length), dtype=dtype)
+    per_line = max(1, _LINE // np.dtype(dtype).itemsize)
+    return np.zeros((nchunks, (-(-length // per_line) + 1) * per_line), dtype=dtype)
+
+
 def scratch_arrays(shape, width: int, nchunks: int, dtype, nfields: int = 0, variant: int = 0):
-    """Per-chunk scratch rows, each (nchunks, .).
+    """Per-chunk scratch rows, each (nchunks, .), one chunk per thread (rows padded apart, :func:`_scratch`).
 
     Fused kernels (:func:`is_fused`): vb ((n - 1)(2W+1) L, the gathered rows of every axis but the last),
     P (L + 2W), acc (L) and acc2 (L for a ball, else empty). Per-axis kernels: vb ((2W+1) L), P (L + 2W),
@@ -681,21 +696,12 @@ def scratch_arrays(shape, width: int, nchunks: int, dtype, nfields: int = 0, var
     """
     L = int(shape[-1])
     if is_fused(variant, len(shape)):
-        return (
-            np.zeros((nchunks, (len(shape) - 1) * (2 * width + 1) * L), dtype=dtype),
-            np.zeros((nchunks, L + 2 * width), dtype=dtype),
-            np.zeros((nchunks, L), dtype=dtype),
-            np.zeros((nchunks, L if variant == VARIANTS["ball"] else 0), dtype=dtype),
-        )
-    extra = L if nfields > 0 else 0
-    return (
-        np.zeros((nchunks, (2 * width + 1) * L), dtype=dtype),
-        np.zeros((nchunks, L + 2 * width), dtype=dtype),
-        np.zeros((nchunks, L), dtype=dtype),
-        np.zeros((nchunks, L), dtype=dtype),
-        np.zeros((nchunks, extra), dtype=dtype),
-        np.zeros((nchunks, nfields * extra), dtype=dtype),
-    )
+        lengths = ((len(shape) - 1) * (2 * width + 1) * L, L + 2 * width, L,
+                   L if variant == VARIANTS["ball"] else 0)
+    else:
+        extra = L if nfields > 0 else 0
+        lengths = ((2 * width + 1) * L, L + 2 * width, L, L, extra, nfields * extra)
+    return tuple(_scratch(nchunks, n, dtype) for n in lengths)
 
 
 def problem_tuple(field, dims, strides, inv_dx, ae, db, dball, periodic, dnode, alpha, hd, nfields):
@@ -732,11 +738,11 @@ _ENTRIES: dict = {}
 
 
 def _entry(args: tuple):
-    """The time loop compiled for ``args`` (its arguments but the rows and the wait), with the rows
-    kernel and the barrier's wait typed as the first-class functions it calls:
+    """The time loop compiled for ``args`` (its arguments but the rows and sched_yield), with the rows
+    kernel and sched_yield typed as the first-class functions it calls:
 
         rows(m_lo, m_hi, u, base, out, prob, dt, ca, cb, chk, scratch, c, W) -> None,
-        wait(barrier address) -> int32,
+        sched_yield() -> int32,
 
     u, base, out arrays like V, dt, ca, cb scalars of V's dtype, the indices int64. An explicit signature:
     the time loop called with the rows dispatcher itself would type it as a direct callee and link it
@@ -748,7 +754,7 @@ def _entry(args: tuple):
         real = from_dtype(args[0].dtype)
         rows_t = types.FunctionType(types.none(types.int64, types.int64, v, v, v, prob, real, real, real,
                                                chk, scratch, types.int64, types.int64))
-        sig = (*tys, rows_t, types.FunctionType(WAIT_SIGNATURE))
+        sig = (*tys, rows_t, types.FunctionType(YIELD_SIGNATURE))
         _TIME_LOOP.compile(sig)
         fn = _ENTRIES[tys] = _TIME_LOOP.overloads[sig].entry_point
     return fn
@@ -769,9 +775,6 @@ def run_steps(scheme_name, v, u1, u2, prob, times, k0, k1, order, chk, save_flag
             _WIDTH[SCHEME_IDS[scheme_name]])
     per = -(-nrows // n)
     parts = [np.array([c * per, min(nrows, (c + 1) * per), c, n], dtype=np.int64) for c in range(n)]
-    fn = _entry((*base, parts[0], flags, np.int64(0)))
-    if n == 1:
-        return fn(*base, parts[0], flags, np.int64(0), rows, WAIT)
-    with Barrier(n) as barrier:
-        address = np.int64(barrier.address)
-        return run_team(lambda c: fn(*base, parts[c], flags, address, rows, WAIT), n)
+    bar = barrier_state()
+    fn = _entry((*base, parts[0], flags, bar))
+    return run_team(lambda c: fn(*base, parts[c], flags, bar, rows, YIELD), n)

@@ -2,95 +2,162 @@
 
 The parallel stages of the numba kernels are not numba ``prange`` regions: a parallel region is a kernel
 of its own, and numba's parfor lowering of one took 1.2-2.2 s of a cold start's compile
-(benchmarks/kernel_compile.py). Instead, the one (serial, ``nogil``) time loop of
+(benchmarks/kernel_compile.py). Instead, the one (``nogil``) time loop of
 ``verifier.levelset._numba_kernels`` runs in ``n`` threads at once, thread ``c`` on its own range of grid
-rows, and the threads wait for each other after every Runge-Kutta stage at a POSIX barrier
-(``pthread_barrier_wait``, called from the compiled loop through its address). The caller's thread is one
-of them; the others come from a small pool kept for the process.
+rows, and the threads wait for each other after every Runge-Kutta stage at :func:`team_wait`, a barrier
+compiled into the loop. The caller's thread is one of them; the others come from a small pool kept for the
+process (:func:`run_team`).
+
+The barrier spins on atomic operations (LLVM ``atomicrmw`` / ``load atomic``, emitted by the numba
+intrinsics below), with the CPU's spin-wait hint, and after ``SPINS`` rounds also gives its core away
+(``sched_yield``) in case another task wants it. A sleeping wait (a POSIX barrier, tried first) cost up to
+a few hundred microseconds per stage on the project's virtual machine, where waking an idle virtual CPU
+goes through the host: 61^3 first order in two threads then took 0.19-0.20 s against 0.11-0.13 s.
 
 Every row is computed by the same compiled rows kernel whatever the split, so any number of threads gives
-bitwise the values of one. A barrier wait costs about 7 us on the project's machine (a numba parallel
-region's start and barrier about 3.5 us). Where libc has no ``pthread_barrier_wait`` (macOS), only one
-thread runs (:func:`available`).
+bitwise the values of one.
 """
 
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import platform
 import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-from numba.core import types
+from llvmlite import ir
+from numba import njit
+from numba.core import cgutils, types
 from numba.core.types import WrapperAddressProtocol
+from numba.extending import intrinsic
 
-__all__ = ["Barrier", "available", "run_team", "WAIT_SIGNATURE"]
+__all__ = ["YIELD", "YIELD_SIGNATURE", "available", "barrier_state", "run_team", "team_wait"]
 
-# int pthread_barrier_wait(pthread_barrier_t *): the pointer passed as a 64-bit integer (the same
-# register in the C calling convention), so the compiled loop needs no pointer type
-WAIT_SIGNATURE = types.int32(types.int64)
-# bytes for a pthread_barrier_t: 32 in glibc on x86-64 and aarch64, 20 on 32-bit systems; room to spare
-_BARRIER_BYTES = 128
+# Spin rounds before a waiting thread also calls sched_yield in each round.
+SPINS = 4000
+# the CPU's spin-wait hint as an LLVM intrinsic (x86 "pause"); none elsewhere
+_HINT = "llvm.x86.sse2.pause" if platform.machine().lower() in ("x86_64", "amd64") else ""
 
 
-def _libc():
+def _sched_yield_address() -> int:
     try:
         lib = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        lib.pthread_barrier_init.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_uint]
-        lib.pthread_barrier_init.restype = ctypes.c_int
-        lib.pthread_barrier_destroy.argtypes = [ctypes.c_void_p]
-        lib.pthread_barrier_destroy.restype = ctypes.c_int
-        wait = ctypes.cast(lib.pthread_barrier_wait, ctypes.c_void_p).value
+        return int(ctypes.cast(lib.sched_yield, ctypes.c_void_p).value or 0)
     except (OSError, AttributeError):
-        return None, 0
-    return lib, int(wait or 0)
+        return 0
 
 
-_LIBC, _WAIT_ADDRESS = _libc()
+_YIELD_ADDRESS = _sched_yield_address()
+YIELD_SIGNATURE = types.int32()
 
 
 def available() -> bool:
-    """Whether threads can run the time loop together here (libc has POSIX barriers)."""
-    return _LIBC is not None and _WAIT_ADDRESS > 0
+    """Whether threads can run the time loop together here (libc's sched_yield was found)."""
+    return _YIELD_ADDRESS > 0
 
 
-class _Wait(WrapperAddressProtocol):
-    """``pthread_barrier_wait`` as a numba first-class function of :data:`WAIT_SIGNATURE`."""
+class _Yield(WrapperAddressProtocol):
+    """libc's ``int sched_yield(void)`` as a numba first-class function."""
 
     def __wrapper_address__(self) -> int:
-        return _WAIT_ADDRESS
+        return _YIELD_ADDRESS
 
     def signature(self):
-        return WAIT_SIGNATURE
+        return YIELD_SIGNATURE
 
 
-WAIT = _Wait()
+YIELD = _Yield()
 
 
-class Barrier:
-    """A POSIX barrier for ``parties`` threads in a numpy buffer (``address`` for the compiled loop)."""
+def _slot(context, builder, ary_t, ary_v, idx_t, idx_v):
+    ary = context.make_array(ary_t)(context, builder, ary_v)
+    i = context.cast(builder, idx_v, idx_t, types.intp)
+    return cgutils.get_item_pointer(context, builder, ary_t, ary, [i])
 
-    def __init__(self, parties: int):
-        if not available():
-            raise RuntimeError("no pthread_barrier_wait in this system's libc: run the solver with threads=1")
-        self._buf = np.zeros(_BARRIER_BYTES, dtype=np.uint8)
-        self.address = int(self._buf.ctypes.data)
-        self.parties = int(parties)
-        err = _LIBC.pthread_barrier_init(self.address, None, self.parties)
-        if err != 0:
-            raise OSError(err, f"pthread_barrier_init({parties}) failed")
 
-    def close(self) -> None:
-        if self.address:
-            _LIBC.pthread_barrier_destroy(self.address)
-            self.address = 0
+@intrinsic
+def _atomic_add(typingctx, ary, idx, val):
+    """ary[idx] += val as one atomic read-modify-write (sequentially consistent); returns the old value."""
+    if not (isinstance(ary, types.Array) and ary.dtype == types.int64 and ary.ndim == 1):
+        return None
 
-    def __enter__(self) -> Barrier:
-        return self
+    def codegen(context, builder, sig, args):
+        ptr = _slot(context, builder, sig.args[0], args[0], sig.args[1], args[1])
+        v = context.cast(builder, args[2], sig.args[2], types.int64)
+        return builder.atomic_rmw("add", ptr, v, "seq_cst")
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    return types.int64(ary, idx, val), codegen
+
+
+@intrinsic
+def _atomic_load(typingctx, ary, idx):
+    """ary[idx] read atomically (acquire: what was written before the matching release is seen)."""
+    if not (isinstance(ary, types.Array) and ary.dtype == types.int64 and ary.ndim == 1):
+        return None
+
+    def codegen(context, builder, sig, args):
+        ptr = _slot(context, builder, sig.args[0], args[0], sig.args[1], args[1])
+        return builder.load_atomic(ptr, "acquire", 8)
+
+    return types.int64(ary, idx), codegen
+
+
+@intrinsic
+def _atomic_store(typingctx, ary, idx, val):
+    """ary[idx] = val written atomically (sequentially consistent)."""
+    if not (isinstance(ary, types.Array) and ary.dtype == types.int64 and ary.ndim == 1):
+        return None
+
+    def codegen(context, builder, sig, args):
+        ptr = _slot(context, builder, sig.args[0], args[0], sig.args[1], args[1])
+        builder.store_atomic(context.cast(builder, args[2], sig.args[2], types.int64), ptr, "seq_cst", 8)
+        return context.get_dummy_value()
+
+    return types.none(ary, idx, val), codegen
+
+
+@intrinsic
+def _spin_hint(typingctx):
+    """The CPU's spin-wait hint (a no-op where there is none)."""
+
+    def codegen(context, builder, sig, args):
+        if _HINT:
+            fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), []), _HINT)
+            builder.call(fn, [])
+        return context.get_dummy_value()
+
+    return types.none(), codegen
+
+
+# barrier_state: int64 [arrived, ..., generation at _GEN]: the two counters a cache line apart
+_GEN = 8
+
+
+def barrier_state() -> np.ndarray:
+    """A fresh barrier for :func:`team_wait` (any number of threads, given at each wait)."""
+    return np.zeros(2 * _GEN, dtype=np.int64)
+
+
+@njit(inline="always", nogil=True)
+def team_wait(state, n, yield_):
+    """Wait until all ``n`` threads of the team have called this for the same stage (a centralised
+    barrier: the last to arrive resets the count and moves the generation on; the others spin until it
+    moves). The atomic add and the generation's release/acquire order every write a thread made before
+    its call before every read the others make after theirs."""
+    gen = _atomic_load(state, _GEN)
+    if _atomic_add(state, 0, 1) == n - 1:
+        _atomic_store(state, 0, 0)
+        _atomic_add(state, _GEN, 1)
+        return
+    spins = 0
+    while _atomic_load(state, _GEN) == gen:
+        if spins < SPINS:
+            spins += 1
+            _spin_hint()
+        else:
+            yield_()
 
 
 _POOL: ThreadPoolExecutor | None = None
@@ -113,7 +180,7 @@ def _pool(workers: int) -> ThreadPoolExecutor:
 def run_team(call, n: int):
     """``call(c)`` for c = 0..n-1 at once, c = 0 in this thread; returns call(0)'s result.
 
-    The calls meet at a barrier of ``n`` parties, so either all ``n`` start or none: the helpers wait
+    The calls meet at a barrier of ``n`` threads, so either all ``n`` start or none: the helpers wait
     for a go-ahead until every one of them was submitted, and if a submission fails none calls. ``call``
     must not raise once it has started (the compiled time loop does not)."""
     if n == 1:
