@@ -71,51 +71,49 @@ class _Yield(WrapperAddressProtocol):
 YIELD = _Yield()
 
 
-def _slot(context, builder, ary_t, ary_v, idx_t, idx_v):
-    ary = context.make_array(ary_t)(context, builder, ary_v)
-    i = context.cast(builder, idx_v, idx_t, types.intp)
-    return cgutils.get_item_pointer(context, builder, ary_t, ary, [i])
+def _int64_vector(ary) -> bool:
+    return isinstance(ary, types.Array) and ary.dtype == types.int64 and ary.ndim == 1
 
 
-@intrinsic
-def _atomic_add(typingctx, ary, idx, val):
-    """ary[idx] += val as one atomic read-modify-write (sequentially consistent); returns the old value."""
-    if not (isinstance(ary, types.Array) and ary.dtype == types.int64 and ary.ndim == 1):
-        return None
+def _slot(context, builder, sig, args):
+    """The address of ary[idx], the first two arguments of a slot intrinsic."""
+    ary = context.make_array(sig.args[0])(context, builder, args[0])
+    i = context.cast(builder, args[1], sig.args[1], types.intp)
+    return cgutils.get_item_pointer(context, builder, sig.args[0], ary, [i])
 
-    def codegen(context, builder, sig, args):
-        ptr = _slot(context, builder, sig.args[0], args[0], sig.args[1], args[1])
-        v = context.cast(builder, args[2], sig.args[2], types.int64)
-        return builder.atomic_rmw("add", ptr, v, "seq_cst")
 
-    return types.int64(ary, idx, val), codegen
+def _read_modify_write(op: str):
+    """An intrinsic f(ary, idx, val): LLVM's ``atomicrmw op`` on the int64 ary[idx], sequentially
+    consistent; returns the old value ("add": ary[idx] += val, "xchg": ary[idx] = val)."""
+
+    @intrinsic
+    def rmw(typingctx, ary, idx, val):
+        if not _int64_vector(ary):
+            return None
+
+        def codegen(context, builder, sig, args):
+            v = context.cast(builder, args[2], sig.args[2], types.int64)
+            return builder.atomic_rmw(op, _slot(context, builder, sig, args), v, "seq_cst")
+
+        return types.int64(ary, idx, val), codegen
+
+    return rmw
+
+
+_atomic_add = _read_modify_write("add")
+_atomic_swap = _read_modify_write("xchg")
 
 
 @intrinsic
 def _atomic_load(typingctx, ary, idx):
     """ary[idx] read atomically (acquire: what was written before the matching release is seen)."""
-    if not (isinstance(ary, types.Array) and ary.dtype == types.int64 and ary.ndim == 1):
+    if not _int64_vector(ary):
         return None
 
     def codegen(context, builder, sig, args):
-        ptr = _slot(context, builder, sig.args[0], args[0], sig.args[1], args[1])
-        return builder.load_atomic(ptr, "acquire", 8)
+        return builder.load_atomic(_slot(context, builder, sig, args), "acquire", 8)
 
     return types.int64(ary, idx), codegen
-
-
-@intrinsic
-def _atomic_store(typingctx, ary, idx, val):
-    """ary[idx] = val written atomically (sequentially consistent)."""
-    if not (isinstance(ary, types.Array) and ary.dtype == types.int64 and ary.ndim == 1):
-        return None
-
-    def codegen(context, builder, sig, args):
-        ptr = _slot(context, builder, sig.args[0], args[0], sig.args[1], args[1])
-        builder.store_atomic(context.cast(builder, args[2], sig.args[2], types.int64), ptr, "seq_cst", 8)
-        return context.get_dummy_value()
-
-    return types.none(ary, idx, val), codegen
 
 
 @intrinsic
@@ -148,7 +146,7 @@ def team_wait(state, n, yield_):
     its call before every read the others make after theirs."""
     gen = _atomic_load(state, _GEN)
     if _atomic_add(state, 0, 1) == n - 1:
-        _atomic_store(state, 0, 0)
+        _atomic_swap(state, 0, 0)
         _atomic_add(state, _GEN, 1)
         return
     spins = 0
