@@ -33,10 +33,11 @@ class SolverSettings:
         device: "cpu", or a torch device such as "cuda" / "cuda:1" (uses the torch backend).
         backend: "numba" (CPU default) or "torch" (default off the CPU; also runs on the CPU); None picks
             by the device.
-        threads: numba backend only. None: automatic, the stages run in parallel over numba's threads when
-            the grid is large enough for the scheme and dimension and a core is spare
-            (``verifier.levelset.solver.parallel_rule``); 1: one thread; k > 1: k threads. Serial and
-            parallel runs give bitwise equal values.
+        threads: numba backend only. None: automatic, the time loop runs in as many threads as numba has
+            (NUMBA_NUM_THREADS) and cores are idle when the grid is large enough for the scheme and
+            dimension and a core is spare (``verifier.levelset.solver.parallel_rule``); 1: one thread;
+            k > 1: k threads (at most numba's count), each over its share of the rows
+            (``verifier.levelset._thread_team``). Serial and parallel runs give bitwise equal values.
     """
 
     scheme: str = "weno5"

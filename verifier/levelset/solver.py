@@ -475,8 +475,9 @@ def _own_running_threads() -> int:
 def busy_cpus() -> int:
     """Other processes' tasks running right now: the fewest of three reads of the runnable tasks in
     /proc/loadavg (its fourth field, "running/total", counts this thread too) minus this process's own
-    running threads (a parallel region's worker threads spin for a while after it ends, and counted as
-    other load they made the rule flip a verify's later solves to serial); 0 where it cannot be read."""
+    running threads (a thread team's or a numba parallel region's threads spin for a while after a solve,
+    and counted as other load they made the rule flip a verify's later solves to serial); 0 where it
+    cannot be read."""
     counts = []
     for _ in range(3):
         try:
@@ -629,8 +630,10 @@ def _run_numba(prob: _Problem, threads):
 
     max_threads = numba.config.NUMBA_NUM_THREADS if team_available() else 1
     if threads is None:
-        n_threads = min(numba.get_num_threads(), max_threads)
-        parallel = parallel_rule(grid.shape, prob.scheme.NAME, n_threads)
+        # as many threads as numba has and cores are idle (the team's threads spin at its barrier)
+        busy = busy_cpus()
+        n_threads = max(1, min(numba.get_num_threads(), max_threads, (os.cpu_count() or 1) - busy))
+        parallel = parallel_rule(grid.shape, prob.scheme.NAME, n_threads, busy=busy)
     else:
         n_threads = min(int(threads), max_threads)
         parallel = n_threads > 1 and rows >= 2
