@@ -260,7 +260,7 @@ def test_repeated_runs_identical_and_automatic_rule(monkeypatch):
     spare, loaded = 0, os.cpu_count() or 1
     assert solver.parallel_rule((201, 201), "weno5", 2, busy=spare) == ((os.cpu_count() or 1) >= 2)
     assert not solver.parallel_rule((201, 201), "weno5", 2, busy=loaded)  # every core busy: serial
-    assert not solver.parallel_rule((101, 101), "first", 2, busy=spare)  # 10,201 < 50,000 nodes
+    assert not solver.parallel_rule((101, 101), "first", 2, busy=spare)  # 10,201 < 40,000 nodes
     assert not solver.parallel_rule((101, 101, 101), "weno5", 1, busy=spare)  # one thread
     assert not solver.parallel_rule((1, 20000), "weno5", 2, busy=spare)  # one row
     assert solver.parallel_rule((21, 21, 21, 21), "weno5", 4, busy=spare) == ((os.cpu_count() or 1) >= 2)

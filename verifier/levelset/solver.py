@@ -432,23 +432,22 @@ def _nonfinite_error(grid, count, first, tau, step):
 #
 # * with no spare core (other processes running on every core), parallel stages were slower at EVERY size
 #   and scheme measured: serial / parallel wall time 0.006-0.6 for first order and WENO5, 2-D 41^2-451^2
-#   and 3-D 13^3-81^3, load average 9-10 (2026-12-17). A parallel region waits at its barrier for the
-#   thread that lost its core, one scheduler time slice per stage; one thread is never hurt that way.
-# * with a spare core, parallel was 1.7x (201^2 WENO5) and 2.0x (61^3 WENO5) faster (quiet).
-#   The smallest grids that gain are where one serial stage takes about 0.1 ms, several times what the
-#   threads' wait for each other costs per stage on a quiet machine (a numba parallel region's start and
-#   barrier about 3.5 us, which the table was measured with; the thread team's barrier wait, which
-#   replaced it, about 7 us): the table below is that node count from the serial cost per node measured
-#   here (first 2 / 2.5 ns, eno2 3 / 5 ns, weno3 4 / 6 ns, weno5 9 / 14 ns per node and stage in 2-D /
-#   3-D). Rerun the script on a quiet machine to refine it.
+#   and 3-D 13^3-81^3, load average 9-10 (2026-12-17, numba parallel regions). Threads that wait for each
+#   other lose a scheduler time slice per stage whenever one of them loses its core; one thread never does.
+# * with a spare core (quiet, load average 0.3-1.2, 2026-12-17, the thread team of
+#   verifier.levelset._thread_team; medians of 5-9): parallel is at least 1.1x faster from 201^2 (1.1-1.3x
+#   there, 1.3-1.6x at 301^2-451^2) and 31^3 for first order, 91^2 (1.2x) and 23^3 for ENO2, 201^2 (1.4x)
+#   and 23^3 for WENO3, 61^2 (1.2x) and 17^3 for WENO5 (1.4-1.9x from 201^2 and 31^3), and slower
+#   below (0.73-0.99x at 41^2-131^2 first order: a stage there is a few microseconds of work, about
+#   what the barrier costs).
 #
 # PARALLEL_MIN_NODES[(scheme, ndim)]: grid nodes from which the stages run in parallel when a core is spare
-# (1-D uses the 2-D entry, 4-D and up the 3-D one).
+# (1-D uses the 2-D entry, 4-D and up the 3-D one): the measured crossovers above.
 PARALLEL_MIN_NODES: dict[tuple[str, int], int] = {
-    ("first", 2): 50_000, ("first", 3): 40_000,
-    ("eno2", 2): 33_000, ("eno2", 3): 20_000,
-    ("weno3", 2): 25_000, ("weno3", 3): 17_000,
-    ("weno5", 2): 11_000, ("weno5", 3): 7_000,
+    ("first", 2): 40_000, ("first", 3): 29_000,
+    ("eno2", 2): 8_000, ("eno2", 3): 12_000,
+    ("weno3", 2): 40_000, ("weno3", 3): 12_000,
+    ("weno5", 2): 3_700, ("weno5", 3): 4_900,
 }
 # Node-stage updates per compiled segment of the time loop (about 0.1 s): the loop returns to Python between
 # segments, where a Ctrl-C is delivered and the progress bar moves. The results do not depend on it.
