@@ -463,6 +463,35 @@ def test_thread_team_starts_all_or_none(monkeypatch):
     assert sorted(seen) == [0, 1, 2]
 
 
+def _solve_in_two_threads(queue) -> None:
+    res = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.3, disturbance=(0.1, 0.05),
+              solver=SolverSettings(scheme="first", threads=2))
+    queue.put(float(res.values.sum()))
+
+
+def test_a_forked_child_solves_in_threads_after_its_parent_did():
+    """The thread team's pool is forgotten in a forked child (its threads are not there): a child forked
+    after the parent solved in two threads solves in two threads too, with the parent's values, instead
+    of waiting for ever at the barrier."""
+    import multiprocessing as mp
+
+    if "fork" not in mp.get_all_start_methods():
+        pytest.skip("no fork on this platform")
+    ctx = mp.get_context("fork")
+    here = ctx.Queue()
+    _solve_in_two_threads(here)
+    expected = here.get(timeout=60)
+    queue = ctx.Queue()
+    child = ctx.Process(target=_solve_in_two_threads, args=(queue,))
+    child.start()
+    child.join(timeout=120)
+    if child.is_alive():
+        child.kill()
+        pytest.fail("the forked child's solve did not finish")
+    assert child.exitcode == 0
+    assert queue.get(timeout=10) == expected
+
+
 def test_grid_too_large_is_refused_before_allocating():
     huge = Grid.from_bounds((-1,) * 3, (1,) * 3, (20000,) * 3)
     with pytest.raises(GridTooLargeError, match=r"would need about .* TiB .* available") as err:

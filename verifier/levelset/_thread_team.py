@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import os
 import platform
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -161,6 +162,17 @@ def team_wait(state, n, yield_):
 _POOL: ThreadPoolExecutor | None = None
 _POOL_SIZE = 0
 _POOL_LOCK = threading.Lock()
+
+
+def _forget_pool_in_child() -> None:
+    """After a fork the child has none of the pool's threads, but a copy of the pool that thinks it has
+    them: a task submitted to it would never run, and its team would wait at the barrier for ever."""
+    global _POOL, _POOL_SIZE, _POOL_LOCK
+    _POOL, _POOL_SIZE, _POOL_LOCK = None, 0, threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool_in_child)
 
 
 def _pool(workers: int) -> ThreadPoolExecutor:
