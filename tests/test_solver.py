@@ -463,33 +463,56 @@ def test_thread_team_starts_all_or_none(monkeypatch):
     assert sorted(seen) == [0, 1, 2]
 
 
-def _solve_in_two_threads(queue) -> None:
-    res = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.3, disturbance=(0.1, 0.05),
+_FORK_AFTER_THREADS = """
+import multiprocessing as mp
+import numpy as np
+from verifier.levelset.grid import Grid
+from verifier.levelset.settings import SolverSettings
+from verifier.levelset.solver import brt
+
+g = Grid.from_bounds((-3.0, -3.0), (3.0, 3.0), (61, 61))
+
+
+def solve(queue):
+    target = np.hypot(g.points[..., 0] - 0.5, g.points[..., 1]) - 0.6
+    res = brt(g, np.ones((61, 61, 2)), target, 0.3, disturbance=(0.1, 0.05),
               solver=SolverSettings(scheme="first", threads=2))
     queue.put(float(res.values.sum()))
 
 
-def test_a_forked_child_solves_in_threads_after_its_parent_did():
-    """The thread team's pool is forgotten in a forked child (its threads are not there): a child forked
-    after the parent solved in two threads solves in two threads too, with the parent's values, instead
-    of waiting for ever at the barrier."""
-    import multiprocessing as mp
-
-    if "fork" not in mp.get_all_start_methods():
-        pytest.skip("no fork on this platform")
+if __name__ == "__main__":
     ctx = mp.get_context("fork")
     here = ctx.Queue()
-    _solve_in_two_threads(here)
+    solve(here)
     expected = here.get(timeout=60)
     queue = ctx.Queue()
-    child = ctx.Process(target=_solve_in_two_threads, args=(queue,))
+    child = ctx.Process(target=solve, args=(queue,))
     child.start()
     child.join(timeout=120)
     if child.is_alive():
         child.kill()
-        pytest.fail("the forked child's solve did not finish")
-    assert child.exitcode == 0
+        raise SystemExit("the forked child's solve did not finish")
+    assert child.exitcode == 0, child.exitcode
     assert queue.get(timeout=10) == expected
+    print("ok")
+"""
+
+
+def test_a_forked_child_solves_in_threads_after_its_parent_did(tmp_path):
+    """The thread team's pool is forgotten in a forked child (its threads are not there): a child forked
+    after the parent solved in two threads solves in two threads too, with the parent's values, instead
+    of waiting for ever at the barrier. (In a fresh interpreter: this test process has JAX's threads.)"""
+    import multiprocessing as mp
+    import subprocess
+    import sys
+
+    if "fork" not in mp.get_all_start_methods():
+        pytest.skip("no fork on this platform")
+    script = tmp_path / "fork_after_threads.py"
+    script.write_text(_FORK_AFTER_THREADS)
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().endswith("ok")
 
 
 def test_grid_too_large_is_refused_before_allocating():
