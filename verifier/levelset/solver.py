@@ -432,8 +432,11 @@ def _nonfinite_error(grid, count, first, tau, step):
 #
 # * with no spare core (other processes running on every core), parallel stages were slower at EVERY size
 #   and scheme measured: serial / parallel wall time 0.006-0.6 for first order and WENO5, 2-D 41^2-451^2
-#   and 3-D 13^3-81^3, load average 9-10 (2026-12-17, numba parallel regions). Threads that wait for each
-#   other lose a scheduler time slice per stage whenever one of them loses its core; one thread never does.
+#   and 3-D 13^3-81^3, load average 9-10 (2026-12-17, numba parallel regions). With the thread team and
+#   two busy processes (--load 2, first order and WENO5, medians of 3): 0.07-0.98x in 2-D up to 201^2 and
+#   in 3-D first order, 1.1-1.6x only for 2-D first order from 301^2 and 3-D WENO5 from 23^3. Threads that
+#   wait for each other lose a scheduler time slice per stage whenever one of them loses its core; one
+#   thread never does, so the rule runs serially when no core is spare.
 # * with a spare core (quiet, load average 0.3-1.2, 2026-12-17, the thread team of
 #   verifier.levelset._thread_team; medians of 5-9): parallel is at least 1.1x faster from 201^2 (1.1-1.3x
 #   there, 1.3-1.6x at 301^2-451^2) and 31^3 for first order, 91^2 (1.2x) and 23^3 for ENO2, 201^2 (1.4x)
