@@ -39,8 +39,9 @@ are the nodes from the other end of the axis.
 Compilation is lazy and compiles only what a solve uses, in two kinds of dispatcher, each cached on
 disk: the rows kernel of a (scheme, variant, dimension) (:func:`_rows`: ``_make_rows`` ->
 ``_make_axis_terms`` / ``_make_pair``, or ``_make_fused_rows`` -> ``_make_columns``, their helpers
-inlined) and the time loop (:func:`_run`). The time loop takes the rows kernel (and the barrier's wait)
-as first-class functions and calls them through their addresses (see ``_TIME_LOOP``), so one time loop
+inlined) and the time loop (:func:`_run`). The time loop takes the rows kernel (and libc's sched_yield,
+for its barrier) as first-class functions and calls them through their addresses (see ``_TIME_LOOP``),
+so one time loop
 serves every scheme, variant and dimension, serial or in threads, and the rows are compiled once, in their
 own module. Each is compiled (or loaded from the cache) on its first call, for that call's dtype only
 (:func:`run_steps`).
@@ -677,9 +678,8 @@ _LINE = 64  # bytes in a cache line
 
 def _scratch(nchunks: int, length: int, dtype) -> np.ndarray:
     """(nchunks, >= length) zeros whose rows share no cache line (a row is padded by at least one line):
-    the threads of a team each write their own row all the time, and rows next to each other in one line
-    made every write of one thread evict the other's copy (61^3 first order in two threads took twice the
-    CPU time of one)."""
+    the threads of a team each write their own row all the time, and two rows in one cache line would
+    make each thread's writes evict the other's copy (false sharing)."""
     if length == 0 or nchunks == 1:
         return np.zeros((nchunks, length), dtype=dtype)
     per_line = max(1, _LINE // np.dtype(dtype).itemsize)
