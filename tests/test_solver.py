@@ -515,6 +515,19 @@ def test_a_forked_child_solves_in_threads_after_its_parent_did(tmp_path):
     assert out.stdout.strip().endswith("ok")
 
 
+def test_a_system_without_sched_yield_solves_in_one_thread(monkeypatch):
+    """Where libc has no sched_yield the team is unavailable: the solver runs one thread, with the same
+    values, and the time loop gets a valid no-op in its place (a zero address was refused)."""
+    import verifier.levelset._thread_team as team
+
+    kw = dict(disturbance=(0.1, 0.05), solver=SolverSettings(scheme="first", threads=2))
+    expected = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.3, **kw).values
+    monkeypatch.setattr(team, "_YIELD_ADDRESS", 0)
+    assert not team.available()
+    assert team.YIELD.__wrapper_address__() > 0
+    assert np.array_equal(brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.3, **kw).values, expected)
+
+
 def test_grid_too_large_is_refused_before_allocating():
     huge = Grid.from_bounds((-1,) * 3, (1,) * 3, (20000,) * 3)
     with pytest.raises(GridTooLargeError, match=r"would need about .* TiB .* available") as err:

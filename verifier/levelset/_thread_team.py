@@ -59,11 +59,26 @@ def available() -> bool:
     return _YIELD_ADDRESS > 0
 
 
+_NO_YIELD = None
+
+
+def _no_yield_address() -> int:
+    """The address of a compiled ``int f(void)`` that returns 0: the time loop takes a yield function
+    even when it runs in one thread (where it never calls it), so a system without sched_yield needs a
+    valid one too. Compiled on first use, there only."""
+    global _NO_YIELD
+    if _NO_YIELD is None:
+        from numba import cfunc
+
+        _NO_YIELD = cfunc(YIELD_SIGNATURE)(lambda: 0)
+    return int(_NO_YIELD.address)
+
+
 class _Yield(WrapperAddressProtocol):
-    """libc's ``int sched_yield(void)`` as a numba first-class function."""
+    """libc's ``int sched_yield(void)`` as a numba first-class function (a no-op where libc has none)."""
 
     def __wrapper_address__(self) -> int:
-        return _YIELD_ADDRESS
+        return _YIELD_ADDRESS or _no_yield_address()
 
     def signature(self):
         return YIELD_SIGNATURE
