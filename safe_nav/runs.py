@@ -44,6 +44,7 @@ MODEL_FILE = "model.pt"
 # The default bound: calibrated on the policy's own closed-loop transitions in the real env (split conformal,
 # coverage measured on held-out episodes): "local" (q·σ(s, a)) for an ensemble, "conformal" for one model.
 CALIBRATED = "calibrated"
+TRAJECTORY = "trajectory"  # training.trajectory_bound: closed-loop episodes against the model's own path
 CALIBRATION_EPISODES = 200
 BOUND_FILE = "error_bound.json"
 MODEL_REPORT = "model_report.json"  # validation MSE, std, max |residual| (training.mbrl and reproduce)
@@ -110,9 +111,12 @@ class Run:
               calibration: str = "auto", file: str | os.PathLike[str] | None = None) -> ErrorBound:
         """One error bound of the folder (see :meth:`bound_file`; ``file``: that bound file instead),
         checked against the model and the env."""
+        from training import trajectory_bound
         from training.error_bound import load
 
         path = self.bound_file(policy, calibration) if file is None else Path(file)
+        if kind == trajectory_bound.KIND:
+            return trajectory_bound.load(path, env_id=self.env_id, model=self.model, env_config=self.env)
         return load(path, kind=kind, env_id=self.env_id, model=self.model, env_config=self.env)
 
     def calibrated_kind(self) -> str:
@@ -250,7 +254,15 @@ def resolve_bound(run: Run, policy_path: Path, bound_kind: str = CALIBRATED, cal
     ``calibrated`` (the default): the closed-loop bound file of the policy (made now if missing, see
     :meth:`Run.closed_loop_bound_file`), kind :meth:`Run.calibrated_kind`. Another kind: from
     :meth:`Run.bound_file` (``calibration`` auto or validation), e.g. ``3sigma`` of the validation split
-    for the paper's reproduction."""
+    for the paper's reproduction. ``trajectory``: the trajectory bound of the policy's closed-loop bound
+    file (made now if missing), which only closed-loop episodes give."""
+    if bound_kind == TRAJECTORY:
+        if calibration != "auto":
+            raise ValueError("the trajectory bound is calibrated on the policy's own real-env "
+                             "episodes, not on "
+                             "the validation split: use calibration='auto' (--calibration auto)")
+        path = run.closed_loop_bound_file(policy_path, seed=seed, trusted=trusted, loaded=policy)
+        return run.bound(TRAJECTORY, file=path), TRAJECTORY, path
     if bound_kind == CALIBRATED:
         if calibration != "auto":
             raise ValueError("the calibrated bound is calibrated on closed-loop data, not on the validation "

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["sample_starts"]
+__all__ = ["lattice_points", "sample_starts"]
 
 
 def sample_starts(
@@ -53,8 +53,9 @@ def sample_starts(
     return np.concatenate(out)[:count]
 
 
-def _lattice_starts(geometry: Any, count: int, rng: np.random.Generator) -> np.ndarray:
-    """About half the starts on a regular lattice inside S0, the rest uniform random in S0."""
+def lattice_points(geometry: Any, count: int) -> np.ndarray:
+    """The regular-lattice part of ``sample_starts(geometry, count, rng, lattice=True)``: at most
+    ``count // 2`` lattice points inside S0 (deterministic; the random starts follow them)."""
     if count < 2:
         raise ValueError(f"need at least 2 ground-truth starts, got {count}")
     s0 = geometry.initial_set
@@ -68,7 +69,13 @@ def _lattice_starts(geometry: Any, count: int, rng: np.random.Generator) -> np.n
         lattice = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, n)
         lattice = lattice[geometry.sdf_initial(lattice) <= 0]
         if len(lattice) <= lattice_target or per_axis == 2:
-            break
+            return lattice
         per_axis -= 1
-    random = s0.sample(rng, count - len(lattice))
+
+
+def _lattice_starts(geometry: Any, count: int, rng: np.random.Generator) -> np.ndarray:
+    """About half the starts on a regular lattice inside S0 (:func:`lattice_points`), the rest uniform
+    random in S0 (i.i.d., after the lattice)."""
+    lattice = lattice_points(geometry, count)
+    random = geometry.initial_set.sample(rng, count - len(lattice))
     return geometry.wrap_states(np.concatenate([lattice, random], axis=0))

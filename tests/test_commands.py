@@ -23,7 +23,7 @@ def test_run_then_verify_with_other_settings(tmp_path, capsys) -> None:
     fingerprint = report.fingerprints["policy"][:8]
     assert folder.name == f"verify_policy_ep17_{fingerprint}_conformal_grid41_closedloop"
     assert report.bound["source"] == "closed-loop" and (run / "error_bound_policy_ep17.json").is_file()
-    assert "bound" in out and "held-out coverage: steps" in out
+    assert "bound" in out and "held-out coverage: " in out and " of steps and " in out
     assert report.grid_shape == [41, 41] and report.ground_truth["sampled_starts"] == 60
     label = "verdict (augmented learnt model)"
     (row,) = [line for line in out.splitlines() if line.startswith(label)]

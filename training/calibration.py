@@ -14,7 +14,10 @@ module rolls the controller out in the real environment and calibrates the bound
    residuals ``r = Δŝ - Δs`` and σ(s, a) of the calibration episodes give the four bound kinds
    (``training.error_bound``: 3sigma, conformal, local, local_episode); each bound's coverage is measured
    on the held-out episodes only (share of steps covered, share of whole episodes covered, largest
-   ``|r_i| / d_i``) and stored with it.
+   ``|r_i| / d_i``) and stored with it;
+4. with the learnt model's nominal closed loop from the same starts (``calibrate_policy`` rolls it out),
+   the trajectory bound too (``training.trajectory_bound``: how far each real episode strays from the
+   model's own path), its coverage measured on the same held-out episodes.
 
 Episodes are exchangeable when their starts are i.i.d. and the controller and the env are fixed: then
 ``local_episode`` has ``P(every step of a fresh episode covered) >= 1 - alpha``. These transitions are
@@ -35,6 +38,7 @@ import numpy as np
 from safe_nav_core.io import file_sha256
 from safe_nav_envs.starts import sample_starts
 from training import error_bound as eb
+from training import trajectory_bound as tb
 from training.envs import wrap_deltas
 
 
@@ -69,6 +73,16 @@ class Rollouts:
     @property
     def n_episodes(self) -> int:
         return len(self.starts)
+
+    def paths(self) -> list[np.ndarray]:
+        """Each episode's real states in order, its last step's next state included: ``(K_e + 1, n)``."""
+        out = []
+        for e in range(self.n_episodes):
+            rows = np.flatnonzero(self.episode == e)
+            rows = rows[np.argsort(self.step[rows], kind="stable")]
+            last = self.states[rows[-1]] + self.deltas[rows[-1]]
+            out.append(np.concatenate([self.states[rows], last[None]], axis=0))
+        return out
 
     def select(self, episodes: np.ndarray) -> Rollouts:
         """The transitions of the given episode ids, renumbered 0 .. len(episodes)-1 in the given order."""
@@ -177,8 +191,9 @@ def measure(bound: eb.ErrorBound, model: Any, rollouts: Rollouts) -> dict[str, A
 
 @dataclass
 class CalibrationResult:
-    """The bounds (kind -> ``ErrorBound`` with ``source="closed-loop"`` and its held-out ``coverage``), and
-    the calibration and held-out episodes."""
+    """The bounds (kind -> ``ErrorBound`` with ``source="closed-loop"`` and its held-out ``coverage``; with
+    the nominal paths, also ``"trajectory"`` -> ``training.trajectory_bound.TrajectoryBound``), and the
+    calibration and held-out episodes."""
 
     bounds: dict[str, eb.ErrorBound]
     calibration: Rollouts = field(repr=False)
@@ -202,10 +217,19 @@ def calibrate(
     rng: np.random.Generator,
     alpha: float = 0.05,
     holdout_fraction: float = 0.3,
+    nominal: np.ndarray | None = None,
+    geometry: Any = None,
+    starts_from: str = "S0",
 ) -> CalibrationResult:
     """Bounds of every kind from the calibration episodes, coverage measured on the held-out ones.
 
-    ``model``: a ``DynamicsModel`` with ``sigma`` (and ``weights_hash``, recorded in the bounds). Raises
+    ``model``: a ``DynamicsModel`` with ``sigma`` (and ``weights_hash``, recorded in the bounds).
+    ``nominal``: the model's nominal closed loop from each episode's start, ``(K, T + 1, n)``
+    (``training.trajectory_bound.nominal_paths``), with the task's ``geometry``: the trajectory bound is
+    calibrated too (``result.bounds["trajectory"]``). With ``geometry``, every bound's coverage records
+    the held-out episodes' collisions (``coverage["holdout"]``, with ``starts_from``: "S0" when the starts
+    were i.i.d. from all of S0), the first source of the real-system statement (``verifier.real_system``).
+    Raises
     ValueError when there are too few calibration transitions or episodes for alpha (3sigma needs 2,
     conformal ``ceil(n_dims / alpha) - 1``, local ``ceil(1 / alpha) - 1`` steps, local_episode as many
     episodes).
@@ -222,8 +246,35 @@ def calibrate(
         "local_episode": eb.local(residuals, sigma, alpha, cal.episode, "closed-loop", h),
     }
     bounds = {k: replace(b, n_episodes=cal.n_episodes) for k, b in bounds.items()}
-    bounds = {k: replace(b, coverage=measure(b, model, hold)) for k, b in bounds.items()}
-    return CalibrationResult(bounds, cal, hold, dict(rollouts.outcomes))
+    holdout = None
+    if geometry is not None:
+        collided = np.array([bool(geometry.in_collision(p[-1:])[0]) for p in rollouts.paths()])
+        holdout = {"episodes": int(len(hold_ids)), "collisions": int(collided[hold_ids].sum()),
+                   "starts": starts_from}
+    held = {} if holdout is None else {"holdout": holdout}
+    bounds = {k: replace(b, coverage=measure(b, model, hold) | held) for k, b in bounds.items()}
+    all_bounds: dict[str, Any] = dict(bounds)
+    if nominal is not None:
+        all_bounds[tb.KIND] = _trajectory_bound(rollouts, nominal, geometry, cal_ids, hold_ids, alpha, h,
+                                                holdout)
+    return CalibrationResult(all_bounds, cal, hold, dict(rollouts.outcomes))
+
+
+def _trajectory_bound(rollouts: Rollouts, nominal: np.ndarray, geometry: Any, cal_ids: np.ndarray,
+                      hold_ids: np.ndarray, alpha: float, model_hash: str | None,
+                      holdout: dict[str, Any] | None) -> tb.TrajectoryBound:
+    """The trajectory bound of the calibration episodes (same split as the per-step kinds)."""
+    if geometry is None:
+        raise ValueError("the trajectory bound needs the task's geometry (its position dimensions)")
+    nominal = np.asarray(nominal, dtype=np.float64)
+    if nominal.ndim != 3 or len(nominal) != rollouts.n_episodes:
+        raise ValueError(f"nominal paths must be (episodes={rollouts.n_episodes}, T + 1, n), got "
+                         f"{nominal.shape}")
+    scores = tb.episode_scores(rollouts.paths(), nominal, geometry.position_dims)
+    cal_scores = {k: v[cal_ids] for k, v in scores.items()}
+    hold_scores = {k: v[hold_ids] for k, v in scores.items()}
+    return tb.calibrate(cal_scores, hold_scores, alpha, geometry.position_dims, geometry.dim,
+                        nominal.shape[1] - 1, model_hash, holdout)
 
 
 def calibrate_policy(
@@ -243,7 +294,11 @@ def calibrate_policy(
     steps = config.max_steps or int(geometry.max_episode_steps)
     process = getattr(unwrapped, "process_actions", None)
     rolls = rollout(policy, unwrapped.true_step, geometry, starts, steps, process)
-    return calibrate(model, rolls, rng, config.alpha, config.holdout_fraction)
+    # the nominal paths over the verifier's horizon (the env's time limit), not only max_steps
+    nominal = tb.nominal_paths(model, policy, geometry, starts, max(steps, int(geometry.max_episode_steps)),
+                               process)
+    return calibrate(model, rolls, rng, config.alpha, config.holdout_fraction, nominal, geometry,
+                     "S0" if accept_start is None else "the accepted part of S0")
 
 
 # -------------------------------------------------------------------- files
@@ -251,13 +306,16 @@ bound_file_for = eb.policy_bound_name  # error_bound_<policy stem>.json
 
 
 def is_calibrated_for(bound_path: str | os.PathLike[str], policy_path: str | os.PathLike[str]) -> bool:
-    """Whether ``bound_path`` is a closed-loop bound file made for this very policy file: it exists and
-    records the policy file's SHA-256 (a file without one, from before the hash was recorded, is taken
-    on its name)."""
+    """Whether ``bound_path`` is a closed-loop bound file made for this very policy file: it exists, records
+    the policy file's SHA-256 (a file without one, from before the hash was recorded, is taken on its
+    name) and holds the trajectory bound (a file from before that bound is calibrated again)."""
     path = Path(bound_path)
     if not path.is_file():
         return False
-    recorded = eb.read_file(path).get("policy_sha256")
+    payload = eb.read_file(path)
+    if tb.KIND not in (payload.get("bounds") or {}):
+        return False
+    recorded = payload.get("policy_sha256")
     return recorded is None or recorded == file_sha256(policy_path)
 
 

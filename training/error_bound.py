@@ -52,7 +52,9 @@ from safe_nav_core.limits import MAX_JSON_BYTES, regular_file
 
 CONSTANT_KINDS = ("3sigma", "conformal")
 LOCAL_KINDS = ("local", "local_episode")
-KINDS = CONSTANT_KINDS + LOCAL_KINDS
+KINDS = CONSTANT_KINDS + LOCAL_KINDS  # the per-step kinds: a box D(s, a) on every step's error
+TRAJECTORY_KIND = "trajectory"  # a bound on whole episodes (``training.trajectory_bound``)
+FILE_KINDS = KINDS + (TRAJECTORY_KIND,)
 BOUND_FORMAT = "safe-nav-error-bound"
 BOUND_VERSION = 2  # 2: local kinds, model_file / model_hash, coverage; version-1 files (no "version") load
 
@@ -459,14 +461,23 @@ def load(
     A local kind comes back with its model attached (``bound.at`` works): ``model`` when given, else the
     file's ``model_file`` loaded from beside the bound file. Either way the model's ``weights_hash()`` must
     be the one recorded (ValueError otherwise); a given ``model`` is checked for the constant kinds too.
+
+    The ``"trajectory"`` entry of a closed-loop file is no per-step box: ``training.trajectory_bound.load``
+    reads it.
     """
-    if kind not in KINDS:
-        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+    if kind not in FILE_KINDS:
+        raise ValueError(f"kind must be one of {FILE_KINDS}, got {kind!r}")
     path = Path(path)
     payload = read_file(path, env_id, env_config)
     bounds = payload.get("bounds", {})
-    if kind not in bounds:
-        raise ValueError(f"{path}: no {kind!r} bound in the file (has {sorted(bounds)})")
+    if not isinstance(bounds, dict) or kind not in bounds:
+        has = sorted(bounds) if isinstance(bounds, dict) else []
+        hint = (": it is calibrated on closed-loop episodes (safe-nav calibrate, or verify --bound "
+                "trajectory, which calibrates it)") if kind == TRAJECTORY_KIND else ""
+        raise ValueError(f"{path}: no {kind!r} bound in the file (has {has}){hint}")
+    if kind == TRAJECTORY_KIND:
+        raise ValueError(f"{path}: the {kind!r} bound is not a per-step box: load it with "
+                         "training.trajectory_bound.load(path, model=...)")
     try:
         bound = ErrorBound.from_dict(bounds[kind])
     except (KeyError, TypeError, ValueError) as err:

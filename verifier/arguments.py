@@ -33,10 +33,12 @@ def check_verify_arguments(*, model: Any, policy: Any, error_bound: Any, solver:
         raise ValueError(f"verify(): search_starts must be an integer >= 0, got {search_starts!r}")
     if max_seconds is not None and (not _finite_number(max_seconds) or float(max_seconds) <= 0):
         raise ValueError(f"verify(): max_seconds must be a number > 0 or None, got {max_seconds!r}")
+    if getattr(error_bound, "is_trajectory", False):  # training.trajectory_bound.TrajectoryBound
+        return
     raw = error_bound.d if isinstance(error_bound, ErrorBound) else error_bound
     if isinstance(raw, (str, bytes)) or raw is None:
-        raise TypeError(f"verify(): error_bound must be an ErrorBound (training.error_bound.load) or the "
-                        f"per-dimension bound d as numbers, got {raw!r}")
+        raise TypeError(f"verify(): error_bound must be an ErrorBound (training.error_bound.load), a "
+                        f"trajectory bound or the per-dimension bound d as numbers, got {raw!r}")
     try:
         d = np.asarray(raw, dtype=np.float64)
     except (TypeError, ValueError) as err:

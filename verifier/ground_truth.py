@@ -19,10 +19,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from safe_nav_core import trajectory_scores as ts
 from safe_nav_core.interfaces import DynamicsModel, ErrorBound, StatePolicy
 from safe_nav_core.progress import progress_bar
 from safe_nav_envs.geometry import NavGeometry
-from safe_nav_envs.starts import sample_starts
+from safe_nav_envs.starts import lattice_points, sample_starts
+from verifier import real_system
 from verifier.closed_loop import ActionMap, BoundMap, ClosedLoop, TrueStep, policy_actions
 from verifier.rollouts import corner_signs, rollout
 
@@ -44,6 +46,7 @@ class TrueRollouts:
     seconds: float
     max_ratio: float = float("nan")  # largest max_i |residual_i| / d_i(s, a) over the measured steps
     episode_covered: np.ndarray | None = None  # per start: every measured step within the bound
+    paths: list[np.ndarray] | None = None  # with record=True: each start's states up to its episode's end
 
 
 def _min_distance(geometry: NavGeometry, s: np.ndarray, s_next: np.ndarray) -> np.ndarray:
@@ -67,8 +70,10 @@ def true_rollouts(
     bound: np.ndarray | BoundMap | None = None,
     process_actions: ActionMap | None = None,
     progress: bool = False,
+    record: bool = False,
 ) -> TrueRollouts:
     """Roll ``policy`` out under ``true_step`` from every start at once (see the module docstring).
+    ``record``: keep each episode's states (``paths``), for the trajectory bound's coverage.
 
     With ``model``, the one-step residuals ``true - model`` are measured along the way; with ``bound``
     too (a per-dimension ``d`` or a callable ``d(s, a) -> (M, n)``), the coverage is measured: the steps
@@ -88,6 +93,9 @@ def true_rollouts(
     res_steps = exceeding = 0
     max_ratio = 0.0
     covered = np.ones(m, dtype=bool)
+    history = np.full((steps + 1, m, geometry.dim), np.nan) if record else None
+    if history is not None:
+        history[0] = state
     bar = progress_bar(steps, f"ground truth ({m} starts, true dynamics)", "step", enabled=progress,
                        leave=False)
     for t in range(steps):
@@ -117,14 +125,20 @@ def true_rollouts(
         goal = geometry.in_goal(s_next) & ~hit
         out = ~geometry.in_arena(s_next) & ~hit
         state[idx] = s_next
+        if history is not None:
+            history[t + 1, idx] = s_next
         unsafe[idx[hit]] = True
         collision_step[idx[hit]] = t + 1
         reached[idx[goal]] = True
         active[idx[hit | goal | out]] = False
     bar.close()
+    paths = None
+    if history is not None:
+        lengths = (~np.isnan(history[..., 0])).sum(axis=0)
+        paths = [history[:lengths[j], j] for j in range(m)]
     return TrueRollouts(starts, unsafe, collision_step, reached, max_res, res_steps, exceeding,
                         time.perf_counter() - t0, max_ratio if bound is not None else float("nan"),
-                        covered if bound is not None else None)
+                        covered if bound is not None else None, paths)
 
 
 def compare_with_claim(claimed_safe: np.ndarray, truly_unsafe: np.ndarray) -> dict[str, float | int]:
@@ -304,9 +318,11 @@ def evaluate(
     """
     rng = np.random.default_rng(0) if rng is None else rng
     points = sample_starts(geometry, starts, rng, lattice=True)
+    n_lattice = len(lattice_points(geometry, starts))
     claimed = report.is_safe_start(points, geometry=geometry)
     steps = int(round(report.horizon / geometry.dt))
     truth = None
+    trajectory = bool(getattr(error_bound, "is_trajectory", False))
     bound = np.asarray(report.error_bound)
     local = isinstance(error_bound, ErrorBound) and bool(error_bound.is_local)
     bound_map = error_bound.at if local else None
@@ -325,7 +341,8 @@ def evaluate(
         claimed = np.concatenate([claimed, report.is_safe_start(known, geometry=geometry)
                                   if len(known) else np.zeros(0, bool)])
         truth = true_rollouts(geometry, true_step, policy, points, steps=steps, model=model,
-                              bound=bound_map or bound, process_actions=process_actions, progress=progress)
+                              bound=bound_map or bound, process_actions=process_actions, progress=progress,
+                              record=trajectory)
         gt = compare_with_claim(claimed, truth.unsafe)
         gt.update(
             sampled_starts=int(len(points) - len(known)),
@@ -339,7 +356,8 @@ def evaluate(
             bound_covers_residuals=bool(truth.exceeding_steps == 0),
             residual_steps_exceeding_bound=truth.exceeding_steps,
             residual_steps=truth.residual_steps,
-            coverage={
+            coverage=_trajectory_coverage(error_bound, truth, model, policy, geometry, process_actions)
+            if trajectory else {
                 "steps": truth.residual_steps,
                 "step_coverage": 1.0 - truth.exceeding_steps / max(1, truth.residual_steps),
                 "episodes": int(len(points)),
@@ -350,6 +368,26 @@ def evaluate(
             },
             seconds=truth.seconds,
         )
+        if trajectory:  # a per-step box of zeros says nothing: the trajectory bound's own coverage does
+            gt["bound_covers_residuals"] = bool(gt["coverage"]["covered"] == gt["coverage"]["episodes"])
         report.ground_truth = gt
         report.timings["ground_truth"] = truth.seconds
+        # the i.i.d. starts (after the lattice, before the report's own known ones) speak for the real robot
+        iid = slice(n_lattice, len(points) - len(known))
+        parts = real_system.from_bound(report.bound)
+        if iid.stop > iid.start:
+            parts.append(real_system.part("ground truth, i.i.d. starts", iid.stop - iid.start,
+                                          int(truth.unsafe[iid].sum())))
+        report.real_system = real_system.statement(parts)
     return truth
+
+
+def _trajectory_coverage(bound, truth: TrueRollouts, model: DynamicsModel, policy: StatePolicy,
+                         geometry: NavGeometry, process_actions: ActionMap | None) -> dict:
+    """The trajectory bound's coverage of the ground-truth episodes: each real episode's path score
+    against the model's nominal path from the same start (``safe_nav_core.trajectory_scores``)."""
+    nominal = ts.nominal_paths(model, policy, geometry, truth.starts, int(bound.steps), process_actions)
+    scores = ts.episode_scores(truth.paths, nominal, bound.dims)
+    return ts.coverage(bound.q, bound.q_time, scores) | {
+        "bound_kind": str(bound.kind),
+        "data": "held-out: the ground-truth episodes of the verified policy in the real env"}

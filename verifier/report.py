@@ -196,6 +196,10 @@ class SafetyReport(ArrayReport):
     route: str | None = None  # "frt" or "brt": the route that proved "safe" (verifier.verdict)
     routes: dict[str, Any] = field(default_factory=dict)  # both routes: proves, clearance, band, why
     s_safe_exclusions: list[dict[str, list[float]]] = field(default_factory=list)  # verifier.exclusions
+    # what the verdict rests on: the per-step box (robust) or the trajectory bound (probabilistic, alpha)
+    guarantee: dict[str, Any] = field(default_factory=dict)
+    # what real episodes say of the real system (verifier.real_system): episodes, collisions, epsilon_95
+    real_system: dict[str, Any] | None = None
     report_version: int = REPORT_VERSION
     values: dict[str, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
     _eroded: dict[float, np.ndarray] = field(default_factory=dict, init=False, repr=False, compare=False)
@@ -322,6 +326,7 @@ def _validate_fields(data: dict[str, Any], path: Path) -> None:
             for k in ("center", "half_width"))
         if not ok:
             raise ValueError(f"{path}: s_safe_exclusions holds a malformed box {box!r}")
+    _validate_real_system(data.get("real_system"), path)
     if data.get("route") not in (None, "frt", "brt"):
         raise ValueError(f"{path}: route {data.get('route')!r} is not one of frt, brt")
     if data.get("counterexample") is not None:
@@ -330,4 +335,21 @@ def _validate_fields(data: dict[str, Any], path: Path) -> None:
         except ValueError as err:
             raise ValueError(f"{path}: {err}") from err
 
+
+def _validate_real_system(claim: Any, path: Path) -> None:
+    """A stored real-system statement must be the one its counts give (``verifier.real_system``)."""
+    if claim is None:
+        return
+    from verifier.real_system import clopper_pearson_upper
+
+    ok = isinstance(claim, dict) and all(isinstance(claim.get(k), int) and not isinstance(claim.get(k), bool)
+                                         for k in ("episodes", "collisions"))
+    if not ok or not 0 <= claim["collisions"] <= claim["episodes"] or claim["episodes"] < 1:
+        raise ValueError(f"{path}: real_system {claim!r} needs integer episodes >= 1 and 0 <= collisions <= "
+                         "episodes")
+    expected = clopper_pearson_upper(claim["collisions"], claim["episodes"])
+    if not isinstance(claim.get("epsilon_95"), (int, float)) or abs(claim["epsilon_95"] - expected) > 1e-9:
+        raise ValueError(f"{path}: real_system epsilon_95 {claim.get('epsilon_95')!r} is not the "
+                         f"bound its counts "
+                         f"give ({expected:.6g} for {claim['collisions']} of {claim['episodes']})")
 

@@ -49,7 +49,8 @@ from safe_nav_envs.geometry import NavGeometry
 from safe_nav_envs.starts import sample_starts
 from verifier import counterexample as cex_search
 from verifier import exclusions as excl
-from verifier import solve_cost
+from verifier import real_system, solve_cost
+from verifier import trajectory_route as traj_route
 from verifier.arguments import check_verify_arguments
 from verifier.closed_loop import ClosedLoop, TrueStep, disturbance_from_bound, periodic_difference
 from verifier.levelset.grid import Grid
@@ -262,6 +263,7 @@ class _Judged:
     safe_fraction: float
     consistent: bool
     notes: list[str]
+    flagged: np.ndarray | None = None  # the search's colliding starts, then the S0 nodes nearest the BRT
 
 
 def _verify_once(
@@ -293,7 +295,7 @@ def _verify_once(
     if policy is None or not callable(policy):
         raise TypeError(f"policy must be a callable (M, n) -> (M, m), got {type(policy).__name__}")
     grid, horizon = check_problem(geometry, model, grid, horizon)
-    d, kind = bound_values(error_bound, geometry.dim)
+    trajectory, sets, d, kind = _bound_setup(geometry, error_bound)
     local = is_local(error_bound)
     hard = bool(np.isfinite(geometry.hard_lo).any() or np.isfinite(geometry.hard_hi).any())
     loop = ClosedLoop(model, policy, bound=error_bound.at if local else (lambda s, a: d), process=env.process,
@@ -317,10 +319,13 @@ def _verify_once(
 
     timings: dict[str, float] = {}
     solve = dict(solver=solver, progress=progress)
-    tubes = _solve_tubes(geometry, loop, grid, horizon, d, local, solve, safe_start_margin_cells, timings)
+    tubes = _solve_tubes(sets, loop, grid, horizon, d, local, solve, safe_start_margin_cells, timings)
     with phase("counterexample search and self-checks (learnt model)", enabled=bool(progress)):
-        judged = _search_and_judge(tubes, loop, geometry, steps, rng, true_step, search_starts,
-                                   safe_start_margin_cells, timings)
+        judged = _search_and_judge(tubes, loop, sets, steps, rng, None if trajectory else true_step,
+                                   search_starts, safe_start_margin_cells, timings)
+    if trajectory:
+        with phase("real-env replays of the flagged starts", enabled=bool(progress)):
+            judged = _judge_trajectory(judged, tubes, loop, geometry, error_bound, true_step, steps, timings)
     frt_true = None
     if with_true:
         frt_true = _true_dynamics(tubes, policy, env, geometry, true_step, horizon, steps, rng, solve,
@@ -331,6 +336,9 @@ def _verify_once(
                 if hard else None, "steps": steps, "estimated_seconds": round(seconds, 3),
                 "estimated_bytes": memory}
     s0_measure = float(geometry.initial_set.volume())
+    summary = bound_summary(error_bound, kind, d, local)
+    printed = np.array([error_bound.q, error_bound.q_time]) if trajectory else \
+        bound_print_values(error_bound, geometry, env, d, local)
     report = SafetyReport(
         env_id=geometry.name, verdict=judged.verdict, margin=tubes.check.margin,
         hit_obstacles=tubes.check.hit_obstacles, frt_true=frt_true,
@@ -343,11 +351,12 @@ def _verify_once(
         grid_periodic=[int(i) for i in grid.periodic_dims], clearance=judged.clearance,
         resolution_band=judged.resolution_band, reasons=judged.reasons, counterexample=judged.counterexample,
         search=judged.search, self_checks=judged.self_checks,
-        fingerprints=fingerprints_of(env_or_geometry, model, policy,
-                                     (bound_print_values(error_bound, geometry, env, d, local), kind)),
-        bound=bound_summary(error_bound, kind, d, local), executed=executed, timings=timings,
+        fingerprints=fingerprints_of(env_or_geometry, model, policy, (printed, kind)),
+        bound=summary, executed=executed, timings=timings,
         versions=versions(), notes=judged.notes + _notes(tubes, judged, env, geometry), route=judged.route,
         routes=judged.routes, s_safe_exclusions=judged.exclusions, values=tubes.values,
+        guarantee=traj_route.statement(error_bound),
+        real_system=real_system.statement(real_system.from_bound(summary)),
     )
     log.debug("verify %s: %s (route %s) on a %s grid, S_safe %.3f of S0 (%.1f s)", geometry.name,
               report.verdict, report.route, "x".join(map(str, report.grid_shape)), report.safe_fraction,
@@ -357,6 +366,16 @@ def _verify_once(
     for reason in report.reasons:
         log.debug("verify %s: reason: %s", geometry.name, reason)
     return report
+
+
+def _bound_setup(geometry: NavGeometry, error_bound: Any) -> tuple[bool, NavGeometry, np.ndarray, str]:
+    """Whether the bound is a trajectory bound, the geometry whose unsafe set the tubes are solved
+    against (C, or C grown by the trajectory bound's q: ``verifier.trajectory_route``), the per-step box d
+    (none for a trajectory bound: its nominal loop has no disturbance) and the bound's kind."""
+    if getattr(error_bound, "is_trajectory", False):
+        return True, traj_route.grown(geometry, error_bound), np.zeros(geometry.dim), str(error_bound.kind)
+    d, kind = bound_values(error_bound, geometry.dim)
+    return False, geometry, d, kind
 
 
 def _shown(solve: dict[str, Any], label: str) -> dict[str, Any]:
@@ -463,8 +482,41 @@ def _search_and_judge(tubes: _Tubes, loop: ClosedLoop, geometry: NavGeometry, st
         clearance=f_clearance, resolution_band=band_f, search=search,
         self_checks=[frt_ok.to_dict(), complete, value_ok.to_dict()], exclusions=s_safe.exclusions,
         safe_fraction=safe_fraction, consistent=tubes.check.safe == (safe_fraction == 1.0),
-        notes=notes + judged_notes,
+        notes=notes + judged_notes, flagged=np.concatenate([found.colliding_starts, guided_starts, starts]),
     )
+
+
+def _judge_trajectory(judged: _Judged, tubes: _Tubes, loop: ClosedLoop, geometry: NavGeometry, bound: Any,
+                      true_step: TrueStep | None, steps: int, timings: dict[str, float]) -> _Judged:
+    """The trajectory route's verdict (``verifier.trajectory_route``): the starts the nominal search drove
+    into C grown by q, then those nearest the BRT, replayed in the real env. A real collision is the
+    counterexample ("unsafe"); a nominal path entering the grown set without one is evidence, and the
+    verdict is then "inconclusive"."""
+    t0 = time.perf_counter()
+    found, stats = (None, {"real_replays": 0, "real_colliding": 0}) if true_step is None else \
+        traj_route.real_replays(loop, geometry, true_step, judged.flagged, steps)
+    judged.search.update(stats)
+    timings["real_replays"] = time.perf_counter() - t0
+    evidence = judged.counterexample
+    if found is not None:
+        judged.verdict, judged.route, judged.counterexample = "unsafe", None, found.to_dict()
+        judged.reasons = [f"counterexample: from {np.round(found.start, 3).tolist()} the real closed loop "
+                          f"enters obstacle {found.obstacle} at step {found.collision_step} (a "
+                          f"real-env episode; "
+                          f"{stats['real_colliding']} of {stats['real_replays']} replayed starts collide)"]
+    elif evidence is not None:
+        judged.verdict, judged.counterexample = "inconclusive", None
+        where = np.round(evidence["start"], 3).tolist()
+        judged.reasons = [
+            f"evidence, not a counterexample: from {where} the model's nominal path enters C grown by the "
+            f"trajectory bound's q = {bound.q:.4g} m (obstacle {evidence['obstacle']}, step "
+            f"{evidence['collision_step']}), but no real-env episode of {stats['real_replays']} "
+            f"replayed starts "
+            "collides" + ("" if true_step is not None else " (no true dynamics were given to replay it)")]
+        judged.reasons += [w for r in judged.routes.values() for w in r["why"] if w not in judged.reasons]
+    if evidence is not None:
+        judged.search["evidence"] = evidence
+    return judged
 
 
 def _safe_fraction(s_safe: SafeStarts, n_s0: int) -> float:
@@ -498,6 +550,7 @@ def _true_dynamics(tubes: _Tubes, policy: StatePolicy, env: EnvParts, geometry: 
     its values go into ``tubes.values["frt_true"]``."""
     grid = tubes.grid
     points = grid.points.reshape(-1, grid.ndim)
+    l_c = geometry.sdf_unsafe(grid.points)  # the real C (a trajectory bound grows the learnt tubes' C)
     true_loop = ClosedLoop(_TrueModel(true_step, geometry), policy, bound=lambda s, a: np.zeros_like(s),
                            process=env.process, wrap=geometry.wrap_states if geometry.periodic_dims else None)
     t0 = time.perf_counter()
@@ -514,8 +567,8 @@ def _true_dynamics(tubes: _Tubes, policy: StatePolicy, env: EnvParts, geometry: 
                                    nominal_only=True)
     true_frt_ok = frt_containment(grid, eroded_values(w_true, 1, grid.periodic_dims), true_found.rollouts,
                                   true_found.kinds, geometry.dt)
-    true_band, _ = resolution_band(grid, field_true, w_true, tubes.l_c, geometry.dt)
-    true_clearance = clearance(w_true, tubes.l_c)
+    true_band, _ = resolution_band(grid, field_true, w_true, l_c, geometry.dt)
+    true_clearance = clearance(w_true, l_c)
     route = frt_route(true_check, true_clearance, true_band, true_frt_ok, None)
     verdict, reasons, _, _ = judge(route, None, true_found.counterexample)
     timings["true_checks"] = time.perf_counter() - t0

@@ -284,6 +284,14 @@ def cmd_train_policy(args: argparse.Namespace) -> int:
 def _coverage_line(kind: str, bound: Any) -> str:
     c = bound.coverage or {}
     nan = float("nan")
+    if getattr(bound, "is_trajectory", False):
+        return (
+            f"  {kind:<13} q={bound.q:.4f} m (path), q_time={bound.q_time:.4f} m | held-out: episodes "
+            f"{c.get('episode_coverage', nan):.1%} (path), {c.get('time_episode_coverage', nan):.1%} (time), "
+            f"max score/q {c.get('max_score_over_q', nan):.2f}; coverage >= "
+            f"{c.get('pac_coverage_95', nan):.3f} "
+            "with 95 % confidence"
+        )
     q = f" q={bound.q:.2f}" if bound.q is not None else ""
     return (
         f"  {kind:<13}{q} d_max {_fmt(bound.d)} mean d {_fmt(c.get('mean_d', []))} | held-out: steps "

@@ -141,30 +141,77 @@ def bound_coverage(report: SafetyReport) -> tuple[str, dict | None]:
     return "", None
 
 
+def _is_trajectory(report: SafetyReport) -> bool:
+    return report.bound_kind == "trajectory"
+
+
+def _coverage_text(report: SafetyReport, cov: dict, where: str) -> str:
+    """The bound's held-out coverage in one phrase, with what each number means."""
+    if _is_trajectory(report):
+        pac = (report.bound.get("coverage") or {}).get("pac_coverage_95")
+        return (f"{cov['episode_coverage']:.3f} of whole episodes stray less than q from the model's path "
+                f"({where})" + (f"; at least {pac:.3f} of fresh episodes, with 95 % confidence"
+                                if pac is not None else ""))
+    text = (f"{cov['step_coverage']:.3f} of steps and {cov['episode_coverage']:.3f} of whole episodes within "
+            f"the bound ({where})")
+    ratio = cov.get("max_ratio")
+    known = ratio is not None and math.isfinite(ratio)
+    return text + (f"; largest residual {ratio:.2f}x the bound" if known else "")
+
+
+def _caveat(report: SafetyReport, cov: dict) -> str:
+    """What a "safe" verdict does not show, given the bound's held-out coverage ("" when nothing)."""
+    if _is_trajectory(report):
+        pac = (report.bound.get("coverage") or {}).get("pac_coverage_95")
+        if pac is not None and cov["episode_coverage"] < pac:
+            return (f" (but the bound covers only {cov['episode_coverage']:.3f} of held-out episodes, below "
+                    f"its 95 % level {pac:.3f}: the episodes may not be exchangeable with the calibration's)")
+        return ""
+    if cov["step_coverage"] < BOUND_COVERAGE_TARGET:
+        return (f" (but the bound covers only {cov['step_coverage']:.3f} of held-out steps, below "
+                f"{BOUND_COVERAGE_TARGET}: safe for the learnt model, not shown for the true system)")
+    return ""
+
+
 def bound_rows(report: SafetyReport) -> list[tuple[str, str]]:
     """The verdict's first line and the bound line beside it: which bound, and the share of held-out
-    closed-loop steps and episodes it covers. A "safe" whose bound covers fewer than 95 % of the held-out
-    steps says so on its first line."""
+    closed-loop steps and episodes it covers (for a trajectory bound: of episodes that stray less than q
+    from the model's path). A "safe" whose bound covers fewer than it should says so on its first line."""
     where, cov = bound_coverage(report)
     source = report.bound.get("source") or "?"
     verdict = report.verdict + _route(report)
+    label = "verdict (learnt model's nominal paths)" if _is_trajectory(report) else \
+        "verdict (augmented learnt model)"
+    name = report.bound_kind
+    if _is_trajectory(report):
+        name += f" (q = {report.bound.get('q', float('nan')):.4f} m, alpha {report.bound.get('alpha')})"
     if cov is None:
-        line = f"{report.bound_kind} ({source}); held-out coverage not measured"
+        line = f"{name} ({source}); held-out coverage not measured"
         if report.verdict == "safe":
             verdict += " (under a bound whose coverage of the true errors was not measured)"
     else:
-        line = (f"{report.bound_kind} ({source}); held-out coverage: steps {cov['step_coverage']:.3f}, "
-                f"episodes {cov['episode_coverage']:.3f} ({where})")
-        if report.verdict == "safe" and cov["step_coverage"] < BOUND_COVERAGE_TARGET:
-            verdict += (f" (but the bound covers only {cov['step_coverage']:.3f} of held-out steps, below "
-                        f"{BOUND_COVERAGE_TARGET}: safe for the learnt model, not shown for the true system)")
-    return [("verdict (augmented learnt model)", verdict), ("bound", line)]
+        line = f"{name} ({source}); held-out coverage: {_coverage_text(report, cov, where)}"
+        if report.verdict == "safe":
+            verdict += _caveat(report, cov)
+    return [(label, verdict), ("bound", line)]
+
+
+def _per_step_text(report: SafetyReport) -> str:
+    """The per-step box the tubes were solved with (none for a trajectory bound: C grown by q instead)."""
+    if _is_trajectory(report):
+        return (f"no per-step box: the nominal loop against C grown by q = {report.bound.get('q', 0.0):.4f} "
+                f"m (time-indexed: q_time = {report.bound.get('q_time', float('nan')):.4f} m)")
+    return ", ".join(f"{x:.2e}" for x in report.error_bound) + (
+        " (envelope of q sigma(s, a))" if report.bound.get("state_dependent") else "")
 
 
 def format_report(report: SafetyReport) -> str:
     """A small text table of a report's answers."""
-    rows = [
-        *bound_rows(report),
+    rows = [*bound_rows(report)]
+    if getattr(report, "guarantee", None):
+        rows.append(("what the verdict rests on", f"{report.guarantee['rests_on']} "
+                     f"({report.guarantee['kind']}): {report.guarantee['text']}"))
+    rows += [
         ("FRT margin", f"{report.margin:.4f}"),
         ("FRT clearance / resolution band (m)", f"{report.clearance:.4f} / {report.resolution_band:.4f}"),
         ("FRT hits obstacles", ", ".join(map(str, report.hit_obstacles)) or "none"),
@@ -188,8 +235,7 @@ def format_report(report: SafetyReport) -> str:
     rows += [
         ("safe fraction of S0 (S_safe)", f"{report.safe_fraction:.4f}"),
         ("FRT and BRT agree", "yes" if report.consistent else "NO: " + "; ".join(report.notes)),
-        (f"error bound ({report.bound_kind})", ", ".join(f"{x:.2e}" for x in report.error_bound)
-         + (" (envelope of q sigma(s, a))" if report.bound.get("state_dependent") else "")),
+        (f"error bound ({report.bound_kind})", _per_step_text(report)),
         ("bound calibration", ", ".join(f"{k} {report.bound[k]}" for k in CALIBRATION_KEYS
                                         if report.bound.get(k) is not None) or "n/a"),
     ]
@@ -204,13 +250,9 @@ def format_report(report: SafetyReport) -> str:
             ("false-safe rate", f"{gt['false_safe_rate']:.4f} ({gt['false_safe']} of {of})"),
             ("conservatism (false unsafe)", f"{gt['conservatism']:.4f}"),
             ("IoU of S_safe with ground truth", f"{gt['iou']:.4f}"),
-            ("bound covers true residuals", "yes" if gt["bound_covers_residuals"] else "no"),
         ]
-        cov = gt.get("coverage")
-        if cov:
-            rows.append(("held-out coverage (G.T. episodes)",
-                         f"steps {cov['step_coverage']:.3f}, episodes {cov['episode_coverage']:.3f}, "
-                         f"max residual / bound {cov['max_ratio']:.2f}"))
+    if getattr(report, "real_system", None):
+        rows.append(("real system", report.real_system["text"] + f" ({report.real_system['source']})"))
     if report.adversarial:
         adv = report.adversarial
         rows.append(("adversarial defects", f"{adv['defects']} of {adv['starts']} safe starts"))
@@ -264,7 +306,10 @@ def summary(report: SafetyReport, path: Path | None = None) -> dict[str, Any]:
     ``safe_fraction``, ``report`` (the path of report.json), the FRT's margin, clearance and band, the
     obstacles it hits, the counterexample (start, obstacle, step, kind, whether the true dynamics collide
     from it), the self-checks, the true-dynamics FRT's verdict, the error bound, ``ground_truth`` (its
-    figures, or null when it was not computed), ``adversarial`` and the timings.
+    figures, or null when it was not computed), ``adversarial``, ``guarantee`` (what the verdict rests on:
+    the per-step box, robust, or the trajectory bound, probabilistic), ``real_system`` (k collisions in N
+    real episodes and the 95 % bound on P(collision) they give, ``verifier.real_system``), ``bound`` (the
+    report's bound summary) and the timings.
     """
     cex = report.counterexample
     gt = report.ground_truth
@@ -293,6 +338,9 @@ def summary(report: SafetyReport, path: Path | None = None) -> dict[str, Any]:
         | {"verdict": _ground_truth_verdict(report, gt).split(" ")[0]},
         "adversarial": None if not report.adversarial else {
             k: report.adversarial.get(k) for k in ("starts", "defects", "touching")},
+        "guarantee": getattr(report, "guarantee", None) or None,
+        "real_system": getattr(report, "real_system", None),
+        "bound": dict(report.bound),
         "timings": dict(report.timings),
     }
     return _finite(out)
