@@ -256,20 +256,13 @@ def resolve_bound(run: Run, policy_path: Path, bound_kind: str = CALIBRATED, cal
     :meth:`Run.bound_file` (``calibration`` auto or validation), e.g. ``3sigma`` of the validation split
     for the paper's reproduction. ``trajectory``: the trajectory bound of the policy's closed-loop bound
     file (made now if missing), which only closed-loop episodes give."""
-    if bound_kind == TRAJECTORY:
+    if bound_kind in (TRAJECTORY, CALIBRATED):  # both only from the policy's own closed-loop episodes
         if calibration != "auto":
-            raise ValueError("the trajectory bound is calibrated on the policy's own real-env "
-                             "episodes, not on "
-                             "the validation split: use calibration='auto' (--calibration auto)")
+            raise ValueError(f"the {bound_kind} bound is calibrated on closed-loop data, not on the "
+                             "validation split: use calibration='auto' (--calibration auto), or name a "
+                             "per-step kind (3sigma, conformal, local, local_episode)")
         path = run.closed_loop_bound_file(policy_path, seed=seed, trusted=trusted, loaded=policy)
-        return run.bound(TRAJECTORY, file=path), TRAJECTORY, path
-    if bound_kind == CALIBRATED:
-        if calibration != "auto":
-            raise ValueError("the calibrated bound is calibrated on closed-loop data, not on the validation "
-                             "split: use calibration='auto' (--calibration auto), or name a kind (3sigma, "
-                             "conformal, local, local_episode)")
-        path = run.closed_loop_bound_file(policy_path, seed=seed, trusted=trusted, loaded=policy)
-        kind = run.calibrated_kind()
+        kind = TRAJECTORY if bound_kind == TRAJECTORY else run.calibrated_kind()
         return run.bound(kind, file=path), kind, path
     path = run.bound_file(policy_path, calibration)
     return run.bound(bound_kind, policy_path, calibration), bound_kind, path

@@ -68,8 +68,8 @@ def _report(verdict: str, step_coverage: float | None, gt: bool = True, route: s
 def test_summary_names_the_bound_and_a_safe_verdict_says_when_it_does_not_cover() -> None:
     (first, v), (name, line) = bound_rows(_report("safe", 0.99))
     assert first.startswith("verdict") and v == "safe" and name == "bound"
-    assert line == ("local (closed-loop); held-out coverage: 0.990 of steps and 0.500 of whole episodes within "
-                    "the bound (2000 G.T. episodes)")
+    assert line == ("local (closed-loop); held-out coverage: 0.990 of steps and 0.500 of whole episodes "
+                    "within the bound (2000 G.T. episodes)")
     v = bound_rows(_report("safe", 0.716))[0][1]
     assert v.startswith("safe (but the bound covers only 0.716 of held-out steps, below 0.95")
     assert bound_rows(_report("inconclusive", 0.716))[0][1] == "inconclusive"
