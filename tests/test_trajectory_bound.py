@@ -1,0 +1,153 @@
+"""The trajectory bound (training.trajectory_bound, safe_nav_core.trajectory_scores) and the real-system
+statement (verifier.real_system): scores with known answers, the quantile's PAC form and the
+Clopper-Pearson bound against scipy, a calibration in the real env, and files that are refused."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from scipy.stats import beta
+
+import safe_nav_envs  # noqa: F401  (registers the envs)
+from safe_nav_core import trajectory_scores as ts
+from tests.helpers import KinematicModel, towards
+from training import error_bound as eb
+from training import trajectory_bound as tb
+from training.calibration import CalibrationConfig, calibrate_policy
+from verifier.real_system import clopper_pearson_upper, part, statement
+
+
+def test_segment_distance_is_to_the_polyline_not_to_its_vertices() -> None:
+    path = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]])
+    points = np.array([[1.0, 0.5], [3.0, -1.0], [2.5, 1.0], [1.0, 0.0]])
+    np.testing.assert_allclose(ts.segment_distances(points, path), [0.5, np.sqrt(2.0), 0.5, 0.0])
+
+
+def test_a_slower_robot_on_the_same_path_scores_zero_by_path_and_its_lag_by_time() -> None:
+    """The real robot follows the model's path at 80 % of its speed: the path score is 0, the time-indexed
+    score is the lag (the README Training case: the low-grip patch); a sideways offset is both."""
+    t = np.arange(101)[:, None]
+    nominal = np.concatenate([0.1 * t, np.zeros_like(t, dtype=float)], axis=1)
+    slow = np.concatenate([0.08 * t[:51], np.zeros((51, 1))], axis=1)
+    shifted = nominal[:51] + [0.0, 0.03]
+    scores = ts.episode_scores([slow, shifted], np.stack([nominal, nominal]), dims=(0, 1))
+    np.testing.assert_allclose(scores["path"], [0.0, 0.03], atol=1e-12)
+    np.testing.assert_allclose(scores["time"], [50 * 0.02, 0.03], atol=1e-12)
+
+
+def test_the_path_score_checks_each_real_step_along_its_segment() -> None:
+    """A real step that cuts a corner of the model's path strays most between its two states."""
+    nominal = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]])
+    real = np.array([[0.0, 0.0], [1.0, 1.0]])  # both states lie on the model's path; the midpoint does not
+    score = ts.episode_scores([real], nominal[None], (0, 1))["path"][0]
+    assert score == pytest.approx(0.5)  # (0.5, 0.5) is 0.5 from both legs of the path
+
+
+def test_pac_coverage_is_the_beta_law_of_the_conformal_quantile() -> None:
+    for n, alpha in ((140, 0.05), (39, 0.1), (1000, 0.01)):
+        k = eb.conformal_rank(n, alpha)
+        pac = tb.pac_coverage(n, alpha)
+        assert (pac["beta_a"], pac["beta_b"]) == (k, n + 1 - k)
+        assert pac["pac_coverage_95"] == pytest.approx(beta.ppf(0.05, k, n + 1 - k), rel=1e-12)
+        assert pac["expected_coverage"] == pytest.approx(k / (n + 1))
+
+
+@pytest.mark.parametrize(("k", "n"), [(0, 60), (0, 2000), (3, 200), (7, 7), (1, 1)])
+def test_clopper_pearson_matches_scipy(k: int, n: int) -> None:
+    expected = 1.0 if k == n else beta.ppf(0.95, k + 1, n - k)
+    assert clopper_pearson_upper(k, n) == pytest.approx(expected, rel=1e-12)
+    if k == 0:  # the rule of three's exact form: 1 - 0.05^(1/n)
+        assert clopper_pearson_upper(0, n) == pytest.approx(1 - 0.05 ** (1 / n), rel=1e-9)
+    with pytest.raises(ValueError, match="collisions"):
+        clopper_pearson_upper(n + 1, n)
+
+
+def test_the_real_system_statement_pools_independent_parts() -> None:
+    claim = statement([part("calibration hold-out", 60, 0), part("ground truth, i.i.d. starts", 1000, 2)])
+    assert (claim["episodes"], claim["collisions"]) == (1060, 2)
+    assert claim["epsilon_95"] == pytest.approx(beta.ppf(0.95, 3, 1058))
+    assert "calibration hold-out (60) + ground truth, i.i.d. starts (1000)" == claim["source"]
+    with pytest.raises(ValueError):  # a part without episodes says nothing
+        part("nothing", 0, 0)
+
+
+class ScaledKinematics(KinematicModel):
+    """The kinematic model with a constant uncertainty scale (what the per-step local kinds need)."""
+
+    def sigma(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        return np.full(np.shape(states), 1e-3)
+
+    def weights_hash(self) -> str:
+        return "0" * 64
+
+
+@pytest.fixture(scope="module")
+def calibrated():
+    """A land controller towards the goal's left (it passes obstacle 2's corner), the exact kinematic
+    model of free space, 200 real episodes."""
+    env = gym.make("SafeLandNav-v0")
+    policy = towards((2.6, 3.3))
+    result = calibrate_policy(ScaledKinematics(), policy, env, np.random.default_rng(0), CalibrationConfig())
+    return env, policy, result
+
+
+def test_calibration_gives_the_trajectory_bound_with_its_held_out_coverage(calibrated) -> None:
+    env, policy, result = calibrated
+    bound = result.bounds["trajectory"]
+    assert isinstance(bound, tb.TrajectoryBound) and bound.dims == (0, 1) and bound.n_episodes == 140
+    cov = bound.coverage
+    assert cov["episodes"] == 60 and cov["holdout"] == {"episodes": 60, "collisions": 0, "starts": "S0"}
+    # the per-step kinds record the same held-out episodes' collisions
+    assert result.bounds["conformal"].coverage["holdout"] == cov["holdout"]
+    # the model is exact outside the low-grip patch: real paths stay near the model's, timing drifts
+    assert 0.0 <= bound.q < 0.1 and bound.q <= bound.q_time
+    # recomputed from scratch: the quantile of the calibration episodes' path scores
+    paths = result.calibration.paths()
+    nominal = tb.nominal_paths(KinematicModel(), policy, env.unwrapped.geometry,
+                               result.calibration.starts, 100, env.unwrapped.process_actions)
+    scores = ts.episode_scores(paths, nominal, (0, 1))
+    assert bound.q == pytest.approx(eb.conformal_quantile(scores["path"], 0.05))
+    assert cov["pac_coverage_95"] == pytest.approx(beta.ppf(0.05, 134, 7))
+
+
+def test_a_bound_file_holds_the_trajectory_bound_and_refuses_edits(calibrated, tmp_path) -> None:
+    _, _, result = calibrated
+    bound = result.bounds["trajectory"]
+    path = eb.save(tmp_path / "error_bound_p.json", result.bounds, env_id="SafeLandNav-v0")
+    assert tb.load(path) == bound
+    with pytest.raises(ValueError, match="not a per-step box"):
+        eb.load(path, "trajectory")
+    payload = json.loads(path.read_text())
+    edits = {
+        "q": -1.0, "alpha": 7.5, "n_episodes": -3, "dims": [0, 5], "steps": 0,
+        "coverage": {**bound.coverage, "episode_coverage": 1.0},  # contradicts covered / episodes
+    }
+    for key, value in edits.items():
+        bad = json.loads(json.dumps(payload))
+        bad["bounds"]["trajectory"][key] = value
+        edited = tmp_path / f"edited_{key}.json"
+        edited.write_text(json.dumps(bad))
+        with pytest.raises(ValueError, match="trajectory"):
+            tb.load(edited)
+    pac = json.loads(json.dumps(payload))
+    pac["bounds"]["trajectory"]["coverage"]["pac_coverage_95"] = 0.999
+    (tmp_path / "pac.json").write_text(json.dumps(pac))
+    with pytest.raises(ValueError, match="pac_coverage_95"):
+        tb.load(tmp_path / "pac.json")
+
+
+def test_a_trajectory_bound_of_another_model_is_refused(calibrated, tmp_path) -> None:
+    _, _, result = calibrated
+    bound = result.bounds["trajectory"]
+    assert bound.model_hash == "0" * 64
+
+    class Other(ScaledKinematics):
+        def weights_hash(self) -> str:
+            return "1" * 64
+
+    path = eb.save(tmp_path / "b.json", {"trajectory": bound}, env_id="SafeLandNav-v0")
+    with pytest.raises(ValueError, match="calibrated for model"):
+        tb.load(path, model=Other())

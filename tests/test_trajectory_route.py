@@ -1,0 +1,111 @@
+"""The trajectory route (verifier.trajectory_route) on hand-made closed loops whose answer holds by
+construction: the model's nominal loop against C grown by the bound's q.
+
+- a funnel whose nominal path keeps 0.32 m from obstacle 2's corner: "safe" under q = 0.05 m, with the
+  probabilistic statement; under q = 0.4 m its path enters the grown set, and since no real episode
+  collides that is evidence, not a counterexample: "inconclusive";
+- a controller that drives straight into obstacle 2 from part of S0: "unsafe", with a real-env
+  counterexample that collides when replayed in the real env and replays its real path in the model;
+- the report round-trips with its real-system statement, and an edited one is refused.
+"""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import safe_nav_envs  # noqa: F401  (registers the envs)
+from tests.helpers import KinematicModel, heading, real_episode_collides
+from training.trajectory_bound import TrajectoryBound, pac_coverage
+from verifier.closed_loop import ClosedLoop
+from verifier.counterexample import Counterexample, replay
+from verifier.ground_truth import evaluate
+from verifier.report import SafetyReport
+from verifier.verification import verify
+
+GOAL = np.array([6.0, 4.5])
+
+
+def funnel(states: np.ndarray) -> np.ndarray:
+    """Towards P = (2.75, 2.95), 0.32 m from obstacle 2's inflated corner, slowing as it nears, and past
+    x = 2.6 to the goal at full speed (the converging loop of tests/test_routes.py)."""
+    p = np.array([2.75, 2.95])
+    before = states[:, 0] < 2.6
+    d = np.where(before[:, None], p, GOAL) - states
+    v = np.where(before, np.minimum(1.0, 2.0 * np.linalg.norm(p - states, axis=1)), 1.0)
+    return np.stack([v, np.arctan2(d[:, 1], d[:, 0])], axis=1)
+
+
+def bound(q: float) -> TrajectoryBound:
+    """A trajectory bound of path quantile q over 140 episodes (its coverage as a calibration records it)."""
+    cov = {"episodes": 60, "covered": 58, "episode_coverage": 58 / 60, "time_covered": 58,
+           "time_episode_coverage": 58 / 60, "max_score_over_q": 1.1, "mean_path_score": q / 2,
+           **pac_coverage(140, 0.05), "holdout": {"episodes": 60, "collisions": 0, "starts": "S0"}}
+    return TrajectoryBound(q=q, q_time=2 * q, alpha=0.05, n_episodes=140, dims=(0, 1), state_dim=2, steps=50,
+                           coverage=cov)
+
+
+@pytest.fixture(scope="module")
+def env():
+    return gym.make("SafeLandNav-v0")
+
+
+def test_a_funnel_clear_by_more_than_q_is_safe_with_the_probabilistic_statement(env, tmp_path) -> None:
+    report = verify(env, KinematicModel(), funnel, bound(0.05), grid=101, horizon=5.0)
+    assert report.verdict == "safe" and report.route == "brt", report.reasons
+    assert report.safe_fraction == 1.0 and report.counterexample is None
+    assert report.bound_kind == "trajectory" and report.error_bound == [0.0, 0.0]
+    assert report.guarantee["kind"] == "probabilistic" and "P(collision) <= 0.05" in report.guarantee["text"]
+    assert report.real_system["episodes"] == 60 and report.real_system["collisions"] == 0
+    # the BRT of C grown by q keeps from S0: the clearance is measured against the grown set
+    assert report.routes["brt"]["clearance"] > report.routes["brt"]["band"]
+    assert report.search["real_replays"] > 0 and report.search["real_colliding"] == 0
+    loaded = SafetyReport.load(report.save(tmp_path / "report.json"))
+    assert (loaded.verdict, loaded.real_system, loaded.guarantee) == ("safe", report.real_system,
+                                                                      report.guarantee)
+    starts = env.unwrapped.geometry.initial_set.sample(np.random.default_rng(1), 20)
+    assert not any(real_episode_collides(env, funnel, s, 50) for s in starts)
+
+
+def test_a_nominal_path_within_q_of_c_is_evidence_not_a_counterexample(env) -> None:
+    report = verify(env, KinematicModel(), funnel, bound(0.4), grid=101, horizon=5.0)
+    assert report.verdict == "inconclusive" and report.counterexample is None
+    assert report.reasons[0].startswith("evidence, not a counterexample")
+    assert report.search["evidence"]["start"] and report.search["real_colliding"] == 0
+    assert report.safe_fraction < 1.0
+
+
+def test_a_controller_into_obstacle_two_is_unsafe_with_a_real_counterexample(env, tmp_path) -> None:
+    policy = heading(0.25)  # from the upper part of S0 it drives into obstacle 2's left face
+    model = KinematicModel()
+    report = verify(env, model, policy, bound(0.02), grid=101, horizon=5.0)
+    assert report.verdict == "unsafe" and report.route is None
+    cex = Counterexample.from_dict(report.counterexample)
+    assert cex.kind == "real-env" and cex.true_dynamics_collides
+    assert real_episode_collides(env, policy, cex.start, 50)  # it collides in the real env ...
+    g = env.unwrapped.geometry
+    largest = np.abs(np.asarray(cex.disturbance)).max(axis=0) + 1e-12
+    loop = ClosedLoop(model, policy, bound=lambda s, a: largest, process=env.unwrapped.process_actions)
+    path = replay(cex, loop, g)  # ... and its residuals replay the real path in the model, into C
+    assert g.sdf_unsafe(path[-1]) <= 0
+    # the ground truth agrees and the real system's statement counts its collisions
+    evaluate(report, g, policy, model, env.unwrapped.true_step, starts=400, error_bound=bound(0.02),
+             process_actions=env.unwrapped.process_actions)
+    assert report.ground_truth["verdict"] == "unsafe" and report.ground_truth["false_safe"] == 0
+    claim = report.real_system
+    assert claim["collisions"] > 0 and claim["episodes"] > 60 and claim["epsilon_95"] > 0.01
+    path_json = report.save(tmp_path / "report.json")
+    data = json.loads(path_json.read_text())
+    data["real_system"]["epsilon_95"] = 1e-6  # an edited statement is refused
+    path_json.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="real_system epsilon_95"):
+        SafetyReport.load(path_json)
+
+
+def test_a_bound_of_other_coordinates_is_refused(env) -> None:
+    other = TrajectoryBound(q=0.05, q_time=0.1, alpha=0.05, n_episodes=140, dims=(0,), state_dim=2, steps=50)
+    with pytest.raises(ValueError, match="calibrate it for this task"):
+        verify(env, KinematicModel(), funnel, other, grid=41, horizon=5.0)
