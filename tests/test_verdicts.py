@@ -74,7 +74,7 @@ def test_a_thin_stream_that_collides_late_is_unsafe(stream_report: SafetyReport)
 
 
 def test_the_stream_refuses_every_start(stream_report: SafetyReport) -> None:
-    env = VerifiedPolicy(land_env(), stream, report=stream_report)
+    env = VerifiedPolicy(land_env(), stream, report=stream_report, allow_unproven=True)
     with pytest.raises(Exception, match="S_safe is empty"):
         env.reset(seed=0)
 
@@ -88,7 +88,7 @@ def test_a_switching_controller_that_is_partly_safe() -> None:
     assert 0.0 < report.safe_fraction < true_safe
     assert all(c["passed"] for c in report.self_checks if c["name"] == "brt_contains_colliding_starts")
     # no start in S_safe collides in the real env (pymunk, friction patch and drift)
-    wrapped = VerifiedPolicy(land_env(), switching, report=report)
+    wrapped = VerifiedPolicy(land_env(), switching, report=report, allow_unproven=True)
     starts = [wrapped.reset(seed=i)[0].astype(np.float64) for i in range(40)]
     assert all(s[1] - s[0] < -0.6 for s in starts)
     assert not any(real_episode_collides(env, switching, s, 60) for s in starts)

@@ -13,9 +13,12 @@ import safe_nav_envs  # noqa: F401  (registers the envs)
 from safe_nav_envs.geometry import LAND_GEOMETRY
 from tests.helpers import GRID, HORIZON, KinematicModel, heading, towards
 from verifier.verification import verify
-from verifier.wrapper import EmptySafeSetError, VerifiedPolicy
+from verifier.wrapper import EmptySafeSetError, UnprovenReportError, UnprovenReportWarning, VerifiedPolicy
 
 GEOM = LAND_GEOMETRY
+# the reports here are "unsafe" on part of S0 (a controller deployed only from S_safe, the paper's use):
+# every wrapper opts in, and the warning it gives is tested once below
+pytestmark = pytest.mark.filterwarnings("ignore::verifier.wrapper.UnprovenReportWarning")
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +37,7 @@ EAST = heading(0.0)
 
 
 def make(report, policy=EAST):
-    return VerifiedPolicy(gym.make("SafeLandNav-v0"), policy, report=report)
+    return VerifiedPolicy(gym.make("SafeLandNav-v0"), policy, report=report, allow_unproven=True)
 
 
 def test_resets_only_in_s_safe(east_report) -> None:
@@ -79,7 +82,8 @@ def test_vector_env_autoreset_stays_safe(east_report) -> None:
     assert len(starts) > 4
     assert np.all(GEOM.sdf_initial(starts) <= 1e-6) and np.all(starts[:, 1] < 0.4)
     vec = gym.make_vec("SafeLandNav-v0", num_envs=3, vectorization_mode="sync",
-                       wrappers=[lambda e: VerifiedPolicy(e, heading(0.0), report=east_report)])
+                       wrappers=[lambda e: VerifiedPolicy(e, heading(0.0), report=east_report,
+                                                          allow_unproven=True)])
     obs, _ = vec.reset(seed=1)
     assert np.all(obs[:, 1] < 0.4)
     vec.close()
@@ -108,10 +112,12 @@ def test_check_env_passes(east_report) -> None:
     whitelist = WARNING_WHITELIST + [
         # check_env always says so of a wrapper: the wrapper is what is being checked here.
         r"is different from the unwrapped version",
+        r"the report's verdict is 'unsafe'",  # the opt-in's own warning (tested below)
     ]
     with warnings.catch_warnings(record=True) as records:
         warnings.simplefilter("always")
-        check_env(VerifiedPolicy(SafeLandNavEnv(), EAST, report=east_report), skip_render_check=True)
+        check_env(VerifiedPolicy(SafeLandNavEnv(), EAST, report=east_report, allow_unproven=True),
+                  skip_render_check=True)
     unexpected = [str(r.message) for r in records if not any(re.search(p, str(r.message)) for p in whitelist)]
     assert unexpected == []
 
@@ -123,7 +129,8 @@ def test_needs_a_report_or_a_model() -> None:
 
 def test_runs_the_verification_itself() -> None:
     env = VerifiedPolicy(gym.make("SafeLandNav-v0"), heading(0.0), model=KinematicModel(),
-                         error_bound=(0.001, 0.001), grid=61, horizon=HORIZON, with_true_dynamics=False)
+                         error_bound=(0.001, 0.001), grid=61, horizon=HORIZON, with_true_dynamics=False,
+                         allow_unproven=True)
     assert env.report.verdict == "unsafe"
     obs, _ = env.reset(seed=0)
     assert env.is_safe_start(obs.astype(np.float64))
@@ -155,7 +162,7 @@ def test_refuses_a_report_made_for_another_policy_or_none(east_report) -> None:
 def test_refuses_a_report_made_for_another_env_layout(east_report) -> None:
     moved = gym.make("SafeLandNav-v0", robot_radius=0.2)
     with pytest.raises(ValueError, match="another env configuration"):
-        VerifiedPolicy(moved, EAST, report=east_report)
+        VerifiedPolicy(moved, EAST, report=east_report, allow_unproven=True)
 
 
 def test_non_finite_initial_state_is_a_value_error(east_report) -> None:
@@ -177,3 +184,17 @@ def test_seeded_reset_resets_the_inner_env_once(east_report) -> None:
     env.env.reset = counting_reset
     env.reset(seed=3)
     assert len(calls) == 1
+
+
+def test_an_unproven_report_is_refused_without_the_opt_in_and_warns_with_it(east_report) -> None:
+    assert east_report.verdict == "unsafe" and 0.0 < east_report.safe_fraction < 1.0
+    with pytest.raises(UnprovenReportError, match="allow_unproven=True"):
+        VerifiedPolicy(gym.make("SafeLandNav-v0"), EAST, report=east_report)
+    with warnings.catch_warnings(record=True) as records:
+        warnings.simplefilter("always")
+        env = VerifiedPolicy(gym.make("SafeLandNav-v0"), EAST, report=east_report, allow_unproven=True)
+    said = [str(r.message) for r in records if issubclass(r.category, UnprovenReportWarning)]
+    assert len(said) == 1 and "'unsafe'" in said[0] and "per-step box" in said[0]
+    obs, _ = env.reset(seed=0)
+    assert env.is_safe_start(obs.astype(np.float64))
+

@@ -28,6 +28,8 @@ _EXPORTS = {
     "SafetyReport": "verifier.report",
     "verify": "verifier.verification",
     "EmptySafeSetError": "verifier.wrapper",
+    "UnprovenReportError": "verifier.wrapper",
+    "UnprovenReportWarning": "verifier.wrapper",
     "VerifiedPolicy": "verifier.wrapper",
     "SafeSetReport": "verifier.maximal_safe_set",
     "safe_set": "verifier.maximal_safe_set",
@@ -36,7 +38,8 @@ _EXPORTS = {
 
 __all__ = [
     "Grid", "brt", "frt", "SolverSettings", "Box", "Ball", "NodeBox", "ReachResult",
-    "verify", "SafetyReport", "VerifiedPolicy", "EmptySafeSetError",
+    "verify", "SafetyReport", "VerifiedPolicy", "EmptySafeSetError", "UnprovenReportError",
+    "UnprovenReportWarning",
     "safe_set", "SafeSetReport", "SafetyShield",
 ]
 
@@ -49,7 +52,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
     from verifier.report import SafetyReport
     from verifier.shield import SafetyShield
     from verifier.verification import verify
-    from verifier.wrapper import EmptySafeSetError, VerifiedPolicy
+    from verifier.wrapper import EmptySafeSetError, UnprovenReportError, UnprovenReportWarning, VerifiedPolicy
 
 
 __getattr__, __dir__ = lazy_exports("verifier", _EXPORTS, globals())

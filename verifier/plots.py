@@ -54,6 +54,37 @@ def _zero_contour(ax: Any, report: SafetyReport, name: str, color: str, **kwargs
     ax.contour(axes[0], axes[1], values.T, levels=[0.0], colors=[color], **kwargs)
 
 
+def _fill_inside(ax: Any, report: SafetyReport, name: str, color: str, alpha: float = 0.15) -> None:
+    """Shade ``{values[name] <= 0}`` (a tube's inside), so that inside and outside can be told apart."""
+    values = report.values[name]
+    if values.min() > 0:
+        return
+    axes = report.grid.axes
+    ax.contourf(axes[0], axes[1], values.T, levels=[float(values.min()) - 1.0, 0.0], colors=[color],
+                alpha=alpha)
+
+
+def _draw_exclusions(ax: Any, report: SafetyReport) -> list[Any]:
+    """The boxes cut out of S_safe around colliding starts (``verifier.exclusions``), hatched; their legend
+    handle (none when nothing was cut out)."""
+    from matplotlib.patches import Patch, Rectangle
+
+    boxes = report.s_safe_exclusions
+    for box in boxes:
+        c, h = np.asarray(box["center"])[:2], np.asarray(box["half_width"])[:2]
+        ax.add_patch(Rectangle(tuple(c - h), *(2 * h), fill=False, hatch="xxx", edgecolor="crimson",
+                               linewidth=0.6))
+    if not boxes:
+        return []
+    return [Patch(fill=False, hatch="xxx", edgecolor="crimson",
+                  label=f"cut out of S_safe: {len(boxes)} box(es) around colliding starts")]
+
+
+def _trajectory_bound(report: SafetyReport) -> bool:
+    """Whether the report's tubes are the nominal loop's against C grown by a trajectory bound's q."""
+    return report.bound_kind == "trajectory"
+
+
 def _legend_below(ax: Any, handles: list[Any] | None = None) -> None:
     """The legend under the axes, outside the arena (it never covers an obstacle or S0)."""
     if handles is None:
@@ -95,7 +126,9 @@ def plot_frt(ax: Any, report: SafetyReport, geometry: NavGeometry, title: str | 
     the counterexample's rollouts when given."""
     draw_geometry(ax, geometry, labels=False)
     handles = []
-    for name, label in (("frt_learnt", "FRT, augmented learnt model"), ("frt_true", "FRT, true dynamics")):
+    learnt = "FRT, learnt model (nominal, against C grown by q)" if _trajectory_bound(report) else \
+        "FRT, augmented learnt model"
+    for name, label in (("frt_learnt", learnt), ("frt_true", "FRT, true dynamics")):
         if name in report.values:
             style = "-" if name == "frt_learnt" else "--"
             _zero_contour(ax, report, name, FRT_COLORS[name], linestyles=style, linewidths=1.5)
@@ -145,15 +178,24 @@ def plot_brt(
         _zero_contour(ax, report, name, color, linewidths=1.1)
         handles.append(Line2D([], [], color=color, label=f"BRT of obstacle {i + 1}"))
     if "brt_union" in report.values:
+        from matplotlib.patches import Patch
+
+        _fill_inside(ax, report, "brt_union", UNION_COLOR)
         _zero_contour(ax, report, "brt_union", UNION_COLOR, linewidths=1.8, linestyles="--")
-        handles.append(Line2D([], [], color=UNION_COLOR, linestyle="--", linewidth=1.8,
-                              label="BRT of C (union): defines S_safe"))
+        of = "C grown by q" if _trajectory_bound(report) else "C (union)"
+        handles.append(Patch(facecolor=UNION_COLOR, alpha=0.15, edgecolor=UNION_COLOR, linestyle="--",
+                             label=f"BRT of {of} (shaded: its inside): defines S_safe"))
+    if _trajectory_bound(report) and "l_unsafe" in report.values:
+        _zero_contour(ax, report, "l_unsafe", "crimson", linewidths=0.9, linestyles=":")
+        handles.append(Line2D([], [], color="crimson", linestyle=":", label="C grown by the trajectory "
+                              f"bound's q = {report.bound.get('q', 0.0):.3g} m"))
     safe = report.safe_mask()  # the one S_safe: S0 outside the eroded union BRT
     if safe.any():
         ax.contourf(grid.axes[0], grid.axes[1], safe.T.astype(float), levels=[0.5, 1.5],
                     colors=[S_SAFE_COLOR], alpha=0.6)
     handles.append(Line2D([], [], color=S_SAFE_COLOR, linewidth=6, alpha=0.6,
                           label="S_safe = S0 ∩ {V_C > 0}"))
+    handles += _draw_exclusions(ax, report)
     handles += draw_trajectories(ax, trajectories)
     if starts is not None and unsafe is not None:
         unsafe = np.asarray(unsafe, dtype=bool)
@@ -162,7 +204,8 @@ def plot_brt(
         handles += [Line2D([], [], marker="o", linestyle="", color=c, label=lab)
                     for c, lab in (("tab:green", "G.T. safe"), ("tab:red", "G.T. unsafe"))]
     _legend_below(ax, handles)
-    ax.set_title(title or f"BRT of C; S_safe = S0 ∩ {{V_C > 0}}: {report.safe_fraction:.3f} of S0",
+    of = "C grown by q" if _trajectory_bound(report) else "C"
+    ax.set_title(title or f"BRT of {of}; S_safe = S0 ∩ {{V_C > 0}}: {report.safe_fraction:.3f} of S0",
                  fontsize=9)
 
 

@@ -7,6 +7,7 @@ controller only from S_safe is the paper's practical answer to an "unsafe" verdi
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -21,11 +22,20 @@ from verifier.report import SafetyReport
 from verifier.safe_starts import REJECTION_TRIES, draw_start, first_mismatch, seed_env
 from verifier.verification import verify
 
-__all__ = ["EmptySafeSetError", "REJECTION_TRIES", "VerifiedPolicy"]
+__all__ = ["EmptySafeSetError", "REJECTION_TRIES", "UnprovenReportError", "UnprovenReportWarning",
+           "VerifiedPolicy"]
 
 
 class EmptySafeSetError(RuntimeError):
     """Raised by ``VerifiedPolicy.reset`` when S_safe is empty: no start is verified safe."""
+
+
+class UnprovenReportError(ValueError):
+    """Raised by ``VerifiedPolicy`` for a report whose verdict is not "safe", unless ``allow_unproven``."""
+
+
+class UnprovenReportWarning(UserWarning):
+    """``VerifiedPolicy(..., allow_unproven=True)`` starts from the S_safe of an unproven report."""
 
 
 class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -40,6 +50,10 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
             ``report`` is None.
         grid, horizon, solver, with_true_dynamics, progress: :func:`verifier.verification.verify`'s, when
             the report is computed here.
+        allow_unproven: start from the S_safe of a report whose verdict is not "safe" ("unsafe" or
+            "inconclusive"). Without it such a report is refused (``UnprovenReportError``): its S_safe is
+            what the BRT leaves of S0, but the verification as a whole proved nothing. With it, a warning
+            names the verdict and what S_safe still rests on.
 
     ``reset(seed=..., options=...)`` draws s0 from S_safe with the env's ``np_random``: rejection
     sampling from S0 against ``is_safe_start`` (at most ``REJECTION_TRIES`` samples), then a uniform pick
@@ -65,10 +79,12 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
         solver: SolverSettings | None = None,
         with_true_dynamics: bool = True,
         progress: bool = False,
+        allow_unproven: bool = False,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self, policy=policy, report=report, model=model, error_bound=error_bound, grid=grid,
             horizon=horizon, solver=solver, with_true_dynamics=with_true_dynamics, progress=progress,
+            allow_unproven=allow_unproven,
         )
         gym.Wrapper.__init__(self, env)
         geometry = getattr(env.unwrapped, "geometry", None)
@@ -86,6 +102,7 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
         elif report.env_id != geometry.name:
             raise ValueError(f"the report is for {report.env_id}, the env is {geometry.name}")
         _check_report_matches(report, env, policy)
+        _check_verdict(report, allow_unproven)
         self.report = report
         self._policy = policy
         self._safe_nodes: np.ndarray | None = None
@@ -158,3 +175,19 @@ def _check_report_matches(report: SafetyReport, env: gym.Env, policy: StatePolic
     if not report.s_safe_trusted:
         raise ValueError("the report's BRT self-check failed (a colliding rollout starts inside S_safe): "
                          "S_safe cannot be trusted; verify again on a finer grid")
+
+
+def _check_verdict(report: SafetyReport, allow_unproven: bool) -> None:
+    """Refuse (or, with ``allow_unproven``, warn about) a report whose verdict is not "safe"."""
+    if report.verdict == "safe":
+        return
+    what = (f"the report's verdict is {report.verdict!r} (S_safe {100 * report.safe_fraction:.1f} % of S0"
+            + (f"; {report.reasons[0]}" if report.reasons else "") + ")")
+    if not allow_unproven:
+        raise UnprovenReportError(
+            f"{what}: the verification proved nothing about this controller, so its S_safe is only the part "
+            "of S0 the BRT leaves; pass allow_unproven=True to start episodes from that S_safe anyway")
+    rests = (report.guarantee or {}).get("rests_on", "the per-step box")
+    warnings.warn(f"{what}: episodes start from its S_safe, which rests on {rests} and the grid's band only",
+                  UnprovenReportWarning, stacklevel=3)
+
