@@ -5,9 +5,10 @@ with its error bounds (3 sigma used as in the paper; conformal and local recorde
 checkpointed after 100, 300 and 600 episodes (the paper's 9 controllers) and, beyond the paper, after 20
 and 50 episodes, plus a plain go-to-goal controller that clips obstacle 2 (controllers whose ground truth
 is partly unsafe). Every controller is also verified with the local bound q sigma(s, a), calibrated on the
-validation split and on its own closed-loop episodes in the real env, and each model's maximal safe set
-S* is computed. Aerial (SafeAerialNav-v0): one model on 1000 transitions, one policy and the go-to-goal
-controller, on an 81^3 grid, the same variants. Dubins (SafeDubinsNav-v0, beyond the paper): one model
+validation split and on its own closed-loop episodes in the real env, and with the trajectory bound of
+those episodes (``training.trajectory_bound``), and each model's maximal safe set S* is computed.
+Aerial (SafeAerialNav-v0): one model on 1000 transitions, one policy and the go-to-goal controller, on an
+81^3 grid, the same variants. Dubins (SafeDubinsNav-v0, beyond the paper): one model
 and policy on (x, y, heading).
 
 A plan is plain data (frozen dataclasses): the stages (:mod:`safe_nav.reproduction.stages`) are built from it,
@@ -43,6 +44,9 @@ class Variant:
         if self.calibration not in CALIBRATIONS:
             raise ValueError(f"calibration must be one of {', '.join(CALIBRATIONS)}, "
                              f"not {self.calibration!r}")
+        if self.kind == "trajectory" and self.calibration != "closed_loop":
+            raise ValueError("the trajectory bound comes from the controller's closed-loop episodes: "
+                             "Variant('trajectory', 'closed_loop')")
 
     @property
     def suffix(self) -> str:
@@ -117,7 +121,8 @@ def default_plan(env_id: str, quick: bool = False) -> EnvPlan:
     """The paper's plan for ``env_id``; ``quick``: small sizes that run in about a minute (CI)."""
     small = {"samples": (300,), "gt_starts": 300, "model_epochs": 60, "policy_learning_starts": 300,
              "calibration_episodes": 40}
-    local = (Variant("local"), Variant("local", "closed_loop"))
+    # the local per-step bound from both sources, and the trajectory bound of the closed-loop episodes
+    local = (Variant("local"), Variant("local", "closed_loop"), Variant("trajectory", "closed_loop"))
     if env_id == LAND:
         if quick:
             return EnvPlan(LAND, episodes=(10, 30), grid=61, baselines=("goal",), variants=local,

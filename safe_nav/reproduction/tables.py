@@ -123,7 +123,8 @@ def controller_label(controller: str) -> str:
 
 # The verification variants side by side: (variant suffix, column prefix, title prefix).
 VARIANTS = (("", "main", "3 sigma"), ("_local", "local", "local (validation)"),
-            ("_local_closedloop", "closed", "local (closed loop)"))
+            ("_local_closedloop", "closed", "local (closed loop)"),
+            ("_trajectory_closedloop", "trajectory", "trajectory (closed loop)"))
 VARIANT_FIELDS = (("verdict", "verdict"), ("route", "route"), ("safe_fraction", "S_safe / S0"),
                   ("iou", "IoU"),
                   ("step_coverage", "step cov."), ("episode_coverage", "episode cov."),
