@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -196,7 +197,19 @@ def phase(desc: str, enabled: bool = True) -> Iterator[None]:
         return
     t0 = time.perf_counter()
     _line(f"{desc}: started", LOGGER)
-    yield
+    stop = threading.Event()
+
+    def heartbeat() -> None:  # a line at least every EVERY_SECONDS while the phase runs
+        while not stop.wait(EVERY_SECONDS):
+            _line(f"{desc}: still running, {time.perf_counter() - t0:.0f} s", LOGGER)
+
+    beat = threading.Thread(target=heartbeat, name="safe-nav-progress", daemon=True)
+    beat.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        beat.join()
     _line(f"{desc}: done in {time.perf_counter() - t0:.1f} s", LOGGER)
 
 

@@ -91,3 +91,19 @@ def test_progress_lines_come_at_tenths() -> None:
     quick.close()
     assert len(lines) == 1 and lines[0].startswith("quick: done")
     assert progress_bar(5, "off", enabled=False).update(1) is None
+
+
+def test_a_long_phase_says_where_it_is_at_least_every_interval(monkeypatch, capsys) -> None:
+    """A phase without steps (the counterexample search, the self-checks) prints a line while it runs, so
+    a long verification is never silent for longer than ``EVERY_SECONDS``."""
+    import time as clock
+
+    from safe_nav_core import progress
+
+    monkeypatch.setattr(progress, "EVERY_SECONDS", 0.05)
+    monkeypatch.setattr(progress, "interactive", lambda: False)
+    with progress.phase("search"):
+        clock.sleep(0.3)
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[0] == "search: started" and lines[-1].startswith("search: done in")
+    assert sum("search: still running" in line for line in lines) >= 3

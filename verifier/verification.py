@@ -198,8 +198,9 @@ def _verify_auto(env_or_geometry, model, policy, error_bound, horizon, **kw) -> 
         t0 = time.perf_counter()
         left = None if budget is None else budget - (t0 - start)
         try:
-            candidate = _verify_finite(env_or_geometry, model, policy, error_bound, res, horizon,
-                                       **(kw | {"max_seconds": left}))
+            with phase(f"verification on grid {res} per axis (grid 'auto')", enabled=bool(kw["progress"])):
+                candidate = _verify_finite(env_or_geometry, model, policy, error_bound, res, horizon,
+                                           **(kw | {"max_seconds": left}))
         except GridTooLargeError as err:
             if report is None:
                 raise
