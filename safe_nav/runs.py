@@ -289,7 +289,8 @@ def verify_run(
     and ``action_rescale``; ``solver``: the ``verifier.SolverSettings`` of the verification.
 
     ``bound_kind``: ``calibrated`` (the default: closed-loop, conformal, see :func:`resolve_bound`) or a
-    kind of the bound files (``3sigma``: the paper's)."""
+    kind of the bound files (``3sigma``: the paper's; ``trajectory``: the trajectory route, whose default
+    ``grid`` is ``"auto"``: its nominal paths keep only q plus the grid's band from C)."""
     loaded = run if isinstance(run, Run) else load_run(run)
     try:
         if gt_starts:  # its cost is known before the verification: refuse it now, not after
@@ -301,6 +302,8 @@ def verify_run(
         policy = loaded.policy(policy_path, trusted=trusted, **(policy_options or {}))
         bound, bound_kind, bound_file = resolve_bound(loaded, policy_path, bound_kind, calibration, seed,
                                                       policy=policy)
+        if grid is None and bound_kind == TRAJECTORY:  # its paths keep only q plus the band from C
+            grid = "auto"
         report = verify_policy(loaded, policy, bound, grid=grid, solver=solver, seed=seed, progress=progress)
         truth = None
         if gt_starts > 0:

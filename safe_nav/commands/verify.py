@@ -79,13 +79,16 @@ def _add_verify_options(p: argparse.ArgumentParser) -> None:
                    help="error bound: calibrated (split conformal on the policy's closed-loop steps in the "
                    "real env, calibrated first if the run has no error_bound_<policy>.json: local "
                    "q * sigma(s, a) for an ensemble, constant conformal for one model), or a kind of the "
-                   "bound files (3sigma: the paper's, on the validation split)")
+                   "bound files (3sigma: the paper's, on the validation split; trajectory: how far the "
+                   "policy's real episodes stray from the model's own path, its nominal loop verified "
+                   "against C grown by that much, a probabilistic statement at level alpha)")
     p.add_argument("--calibration", choices=("auto", "validation"), default="auto",
                    help="auto: the policy's closed-loop bound file (safe-nav calibrate) when it exists, else "
                    "the model's validation split (error_bound.json)")
     p.add_argument("--grid", type=grid_option, default=None,
-                   help="grid nodes per dimension (none: 201 in 2-D, 81 in 3-D), or 'auto': refine 201 -> "
-                   "... -> 801 (2-D) or 81 -> 121 -> 161 (3-D) until the verdict is conclusive")
+                   help="grid nodes per dimension (none: 201 in 2-D, 81 in 3-D; 'auto' under --bound "
+                   "trajectory), or 'auto': refine 201 -> ... -> 801 (2-D) or 81 -> 121 -> 161 (3-D) until "
+                   "the verdict is conclusive")
     p.add_argument("--trust-policy-file", action="store_true",
                    help="load the policy with SB3's full loader, which runs code stored in the file")
     add_progress(p)

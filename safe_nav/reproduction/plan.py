@@ -35,10 +35,12 @@ BASELINES = ("goal",)  # controllers that are code, not checkpoints: "goal" is t
 @dataclass(frozen=True)
 class Variant:
     """One more verification of every controller: with the bound ``kind`` calibrated on the model's
-    validation split or on the controller's own closed-loop transitions in the real env."""
+    validation split or on the controller's own closed-loop transitions in the real env, on the plan's
+    grid or its own (``grid``)."""
 
     kind: str
     calibration: str = "validation"
+    grid: int | str | None = None  # None: the plan's grid; "auto": refined until conclusive
 
     def __post_init__(self) -> None:
         if self.calibration not in CALIBRATIONS:
@@ -121,23 +123,27 @@ def default_plan(env_id: str, quick: bool = False) -> EnvPlan:
     """The paper's plan for ``env_id``; ``quick``: small sizes that run in about a minute (CI)."""
     small = {"samples": (300,), "gt_starts": 300, "model_epochs": 60, "policy_learning_starts": 300,
              "calibration_episodes": 40}
-    # the local per-step bound from both sources, and the trajectory bound of the closed-loop episodes
-    local = (Variant("local"), Variant("local", "closed_loop"), Variant("trajectory", "closed_loop"))
+    # the local per-step bound from both sources
+    local = (Variant("local"), Variant("local", "closed_loop"))
+    # the trajectory route's nominal paths keep only q plus the band from C: refined until conclusive
+    trajectory = (Variant("trajectory", "closed_loop", grid="auto"),)
     if env_id == LAND:
         if quick:
-            return EnvPlan(LAND, episodes=(10, 30), grid=61, baselines=("goal",), variants=local,
+            return EnvPlan(LAND, episodes=(10, 30), grid=61, baselines=("goal",),
+                           variants=local + (Variant("trajectory", "closed_loop"),),
                            safe_set_grid=61, safe_set_actions=(2, 8, 1), **small)
         return EnvPlan(LAND, samples=(300, 600, 1000), episodes=(20, 50, 100, 300, 600), grid=201,
-                       gt_starts=2000, baselines=("goal",), variants=local, safe_set_grid=201)
+                       gt_starts=2000, baselines=("goal",), variants=local + trajectory, safe_set_grid=201)
     if env_id == AERIAL:
         if quick:
             return EnvPlan(env_id, episodes=(10,), grid=31, **small)
         return EnvPlan(env_id, samples=(1000,), episodes=(600,), grid=81, gt_starts=2000, baselines=("goal",),
-                       variants=local, safe_set_grid=81, safe_set_actions=(2, 8, 3))
+                       variants=local + trajectory, safe_set_grid=81, safe_set_actions=(2, 8, 3))
     if env_id == DUBINS:
         if quick:
             return EnvPlan(env_id, episodes=(10,), grid=31, **small)
-        return EnvPlan(env_id, samples=(1000,), episodes=(600,), grid=81, gt_starts=2000)
+        return EnvPlan(env_id, samples=(1000,), episodes=(600,), grid=81, gt_starts=2000,
+                       variants=(Variant("trajectory", "closed_loop"),))
     raise ValueError(f"unknown env {env_id!r} for the paper's plan; choose from {', '.join(ENV_IDS)}")
 
 

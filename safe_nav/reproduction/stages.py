@@ -185,8 +185,9 @@ def verify_stage(plan: EnvPlan, n: int, controller: str, folder: Path, variant: 
     the plan's bound (``variant`` None) or a variant's."""
     model_dir = folder.parent
     kind = plan.bound_kind if variant is None else variant.kind
+    grid = plan.grid if variant is None or variant.grid is None else variant.grid
     bound_file = controller_bound_file(model_dir, controller, variant)
-    config = {"grid": plan.grid, "scheme": plan.scheme, "horizon": plan.horizon, "bound": kind,
+    config = {"grid": grid, "scheme": plan.scheme, "horizon": plan.horizon, "bound": kind,
               "code": code_version(VERIFIER_PACKAGES, verify_stage, verify_policy, controller_policy)}
     inputs = controller_inputs(model_dir, controller, bound_file)
 
@@ -196,7 +197,7 @@ def verify_stage(plan: EnvPlan, n: int, controller: str, folder: Path, variant: 
         with load_run(model_dir, env_id=plan.env_id) as loaded:
             policy = controller_policy(loaded, controller)
             bound = loaded.bound(kind, file=bound_file)
-            report = verify_policy(loaded, policy, bound, grid=plan.grid, horizon=plan.horizon,
+            report = verify_policy(loaded, policy, bound, grid=grid, horizon=plan.horizon,
                                    solver=SolverSettings(scheme=plan.scheme), progress=progress)
         report.save(out / "verification.json")
         return {"verdict": report.verdict, "hit_obstacles": report.hit_obstacles,
