@@ -15,6 +15,8 @@ with several ``--bounds`` the verifications alternate between them, so their tim
 side, and a last line gives each bound's median over the first's). Targets: land verification under 5 s
 and aerial under 60 s with the search and the self-checks (issue 9), ground truth under 30 s, and a
 per-node bound (``local``: q sigma(s, a) at every grid node) within 20 % of the constant one (issue 10).
+``--bounds 3sigma trajectory`` times the trajectory route (the nominal loop against C grown by q, and its
+real-env replays) beside the per-step one, on the same grid.
 
     python benchmarks/verify.py --env all [--run DIR --policy policy_ep600.zip] [--bounds 3sigma local]
 """
@@ -40,13 +42,21 @@ def ensure_run(env_id: str, run: Path) -> Path:
     return run
 
 
+def _bound(run, kind: str, policy_file: str):
+    """The validation split's bound of ``kind``; the trajectory bound from the policy's closed-loop file
+    (calibrated first when missing: 200 real-env episodes)."""
+    if kind != "trajectory":
+        return run.bound(kind, calibration="validation")
+    return run.bound(kind, file=run.closed_loop_bound_file(policy_file))
+
+
 def bench_env(env_id: str, run_dir: Path, repeats: int, gt_starts: int, policy_file: str,
               kinds: list[str]) -> list[dict]:
     from safe_nav import check_ground_truth, load_run, verify_policy
 
     run = load_run(run_dir, env_id=env_id)
     policy = run.policy(policy_file)
-    bounds = {kind: run.bound(kind, calibration="validation") for kind in kinds}
+    bounds = {kind: _bound(run, kind, policy_file) for kind in kinds}
 
     for bound in bounds.values():
         verify_policy(run, policy, bound, grid=21)  # warm-up: compiles the kernels
