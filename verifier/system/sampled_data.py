@@ -196,7 +196,7 @@ def _masks(components: list[Component], period: float, steps: int, substeps: int
     return out
 
 
-def _second_difference_error(grid: Grid, v: np.ndarray) -> list[np.ndarray]:
+def second_difference_error(grid: Grid, v: np.ndarray) -> list[np.ndarray]:
     """|D2_i v| per axis at the nodes (the end nodes of a non-periodic axis take their neighbour's)."""
     out = []
     for d in range(grid.ndim):
@@ -378,7 +378,7 @@ def solve_sampled_data(plant: Plant, controller: Controller, components: list[Co
         src = _box_min(grid, v, half) if np.any(half) else v
         flat = src.reshape(-1)
         interp = np.sum(w * flat[idx], axis=1)
-        d2 = _second_difference_error(grid, src)
+        d2 = second_difference_error(grid, src)
         eps = np.zeros(G)
         for d in range(grid.ndim):
             eps += kink[:, d] * np.max(d2[d].reshape(-1)[idx], axis=1)

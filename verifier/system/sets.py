@@ -28,7 +28,7 @@ import numpy as np
 
 from verifier.system.expressions import Expression
 
-__all__ = ["Box", "Union", "Ball", "Complement", "LevelSet", "Set", "wrap"]
+__all__ = ["Box", "Union", "Ball", "Complement", "LevelSet", "Set", "wrap", "with_estimated_lipschitz"]
 
 
 def wrap(x: np.ndarray, centre: np.ndarray, periods: np.ndarray) -> np.ndarray:
@@ -233,3 +233,14 @@ class LevelSet:
 
 
 Set = Box | Union | Ball | Complement | LevelSet
+
+
+def with_estimated_lipschitz(s: Set, points: np.ndarray, spacing: np.ndarray, shape: tuple[int, ...]) -> Set:
+    """``s`` with every :class:`LevelSet` inside it given its grid estimate of the Lipschitz constant."""
+    if isinstance(s, LevelSet):
+        return s.estimate_lipschitz(points, spacing, shape)
+    if isinstance(s, Union):
+        return Union(tuple(with_estimated_lipschitz(p, points, spacing, shape) for p in s.parts))
+    if isinstance(s, Complement):
+        return Complement(with_estimated_lipschitz(s.inner, points, spacing, shape))
+    return s
