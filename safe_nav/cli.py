@@ -27,6 +27,7 @@ COMMAND_MODULES = (
     "safe_nav.commands.verify",  # verify, run
     "safe_nav.commands.safe_set",  # safe-set
     "safe_nav.commands.reproduce",  # reproduce, sweep
+    "safe_nav.commands.verify_system",  # verify-system
 )
 
 
