@@ -56,7 +56,7 @@ def format_report(report: Any, problem: Any, figure: Path | None) -> str:
     """The report as lines of text (see the module docstring)."""
     plant = problem.plant
     rows = [
-        ("problem", f"{report.name} ({plant.n} states, {plant.m} controls, {plant.time} time, period "
+        ("problem", f"{report.name} ({plant.n} state(s), {plant.m} control(s), {plant.time} time, period "
                     f"{problem.period:g}, {problem.steps} steps, T = {problem.horizon:g})"),
         ("spec", report.spec),
         ("verdict", report.verdict.upper()),

@@ -7,8 +7,9 @@ robustness, replay the best with ``solve_ivp`` (:mod:`verifier.system.replay`).
    robustness rho (min over the active components of the level function along the path, < 0 violated);
    with a disturbance, the adversary of the value function picks each period's disturbance among the
    box's corners and centre: the one minimising min(path level, I[V_{k+1}](Phi_d(x))) (design.md sec. 8);
-3. a local search on rho: Gaussian steps in X0 (the point dimensions fixed), halving the step when no
-   start improves, from the lowest starts;
+3. a local search on rho from the lowest starts: a batch of Gaussian trials in X0 around each (the
+   point dimensions fixed), each start moving to its best trial when it improves, the step halved when
+   none does;
 4. every start with rho < 0 (lowest first, a few) is replayed; the first replay that violates is the
    counterexample.
 """
@@ -123,7 +124,8 @@ def _clip(x: np.ndarray, initial: Box) -> np.ndarray:
 
 def falsify(plant: Plant, controller: Controller, comps: list[Component], initial: Box, period: float,
             steps: int, substeps: int, rng: np.random.Generator, *, seeds: np.ndarray | None = None,
-            n_random: int = 256, n_local: int = 16, iterations: int = 30, max_replays: int = 4,
+            n_random: int = 256, n_local: int = 16, iterations: int = 8, per_start: int = 8,
+            max_replays: int = 4,
             values_by_step: list[np.ndarray] | None = None, grid: Grid | None = None) -> FalsifyResult:
     """Search X0 for a violation and replay it (see the module docstring)."""
     lo, hi = initial.lo, initial.hi
@@ -141,10 +143,17 @@ def falsify(plant: Plant, controller: Controller, comps: list[Component], initia
     for _ in range(iterations):
         if np.all(width == 0) or np.min(r) < -10 * 1e-7:
             break
-        trial = _clip(x + rng.normal(size=x.shape) * sigma, initial)
+        # `per_start` Gaussian trials around each of the lowest starts, all in one batch
+        trial = _clip(np.repeat(x, per_start, axis=0) + rng.normal(size=(len(x) * per_start, x.shape[1]))
+                      * sigma, initial)
         r_t, u_t = simulate(plant, controller, comps, trial, period, steps, substeps, **sim)
-        better = r_t < r
-        x[better], r[better], dist[better] = trial[better], r_t[better], u_t[better]
+        r_t = r_t.reshape(len(x), per_start)
+        best = np.argmin(r_t, axis=1)
+        r_b = r_t[np.arange(len(x)), best]
+        better = r_b < r
+        pick = np.arange(len(x)) * per_start + best
+        x[better], r[better] = trial[pick][better], r_b[better]
+        dist[better] = u_t[pick][better]
         if not better.any():
             sigma = 0.5 * sigma
     all_x = np.concatenate([starts, x])

@@ -140,12 +140,13 @@ def groenwall_box(jac_bound: np.ndarray, rho: np.ndarray, period: float) -> np.n
 
 
 def substeps_for(plant: Plant, grid: Grid, speed: float, jac_norm: float, period: float) -> int:
-    """RK4 sub-steps per period: delta |f| <= min_i h_i / 2 (the path is sampled finer than half a cell)
-    and delta |J| <= 0.5 (RK4 well inside its stability region); at least 4, at most 400; even."""
+    """RK4 sub-steps per period: delta |f| <= 2 min_i h_i (the path's sampling error, at most about a
+    cell, enters the band) and delta |J| <= 0.5 (RK4 well inside its stability region); at least 4, at
+    most 400; even."""
     if plant.time == "discrete":
         return 0
     h = float(np.min(grid.spacing))
-    s = max(4.0, period * speed / (0.5 * h), period * jac_norm / 0.5)
+    s = max(4.0, period * speed / (2.0 * h), period * jac_norm / 0.5)
     s = int(min(400, math.ceil(s)))
     return s + (s % 2)
 

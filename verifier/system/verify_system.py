@@ -315,7 +315,7 @@ def verify_system(problem: VerificationProblem, options: SystemOptions | None = 
     if options.falsify:
         order = np.argsort(margin_all)[:32]
         fal = falsify(problem.plant, problem.controller, comps, problem.initial, problem.period,
-                      problem.steps, 2 * max(1, sub) if problem.plant.time == "continuous" else 0,
+                      problem.steps, sub,
                       np.random.default_rng(options.seed), seeds=samples[order], n_random=options.n_random,
                       values_by_step=res.values_by_step or None, grid=grid)
         if fal.counterexample is not None:
