@@ -24,19 +24,23 @@ Value (negative iff some allowed trajectory violates), over the grid nodes x (de
   in discrete time r = rho. The minimum over the box is taken over the grid nodes of every cell the box
   meets (a min filter of half-width ceil(r_i / h_i) + 1 nodes), which is below the interpolant's minimum.
 
-Errors and the band B (a bound on V* - V at the nodes, propagated with the values):
+Errors and the band B, one-sided: V*_k >= V_k - B_k at the nodes (only this side is needed to prove
+"safe"; "unsafe" rests on a replay), propagated with the values:
 
     B_N = 0 (node values exact);
-    B_k(x) = e_k(x)                                if ell_k + e_k < I[V_{k+1}](Phi) - B~ - eps (ell wins),
-             max(e_k(x), B~(Phi(x)) + eps(Phi(x)))  otherwise,
-    B~ = the largest B_{k+1} of the cell's corners; eps(y) = sum_i 2 f_i (1 - f_i) max_corners |D2_i V_{k+1}|
-    + sum_i Lv_i e_Phi,i, with f_i in [0, 1] the position of y in its cell along axis i.
+    V*_k(x) >= min(ell_k - e_k, I[V_{k+1}](Phi) - B~ - eps)   so   B_k = V_k - min(ell_k - e_k, I - B~ - eps),
+    B~ = the largest B_{k+1} of the cell's corners; eps(y) = sum_i 2 f_i (1 - f_i) max_corners D2+_i V_{k+1}
+    + sum_i Lv_i e_Phi,i, with f_i in [0, 1] the position of y in its cell along axis i and D2+ the
+    positive part of the second difference.
 
 - interpolation: along one axis, a function with one-sided slopes bounded by L has
   |V(y) - I V(y)| <= (1 - f) |V(y) - V(0)| + f |V(y) - V(h)| <= 2 L h f (1 - f); a kink of slope jump
   2L in the cell makes the corners' second difference |D2 V| >= L h, and a C^2 function has
   |V - I V| = (1/2) |V''| h^2 f (1 - f) <= 2 f (1 - f) |D2 V|; so 2 f (1 - f) max_corners |D2_i V| per
-  axis, summed over the axes (the tensor product), and zero on a node. A
+  axis, summed over the axes (the tensor product), and zero on a node. Interpolation overestimates V
+  (I V > V, the side that matters) only where V is convex along the axis (D2 > 0: a valley, as outside a
+  box's corner); at a concave kink (a ridge, as every min of the value iteration makes) I V <= V, so only
+  the positive part D2+ enters. A
   feature thinner than a cell that no node sees is not bounded: the falsifier and the self-check (every
   simulated trajectory's robustness must lie above V - B) stand guard there;
 - flow: RK4's local error is O(delta^5) per sub-step, O(delta^4) over the period; e_Phi is the
@@ -44,8 +48,10 @@ Errors and the band B (a bound on V* - V at the nodes, propagated with the value
   largest difference quotient of V_{k+1} along axis i;
 - path between sub-steps: e_k(x) = L_c max_j |f(x_j)|_2 delta / 2 inside a window, L_c max_j |f| delta at
   a window's end that falls between sub-steps.
-The result is V and B on the grid, and ``exits``: nodes whose trajectory (or disturbance box) may leave
-the domain within the horizon (their values are not proved; the verdict says so).
+Leaving the domain: a second value of the same iteration, W_k = min(m_k, I[W_{k+1}](Phi)) with m_k the
+path's minimum distance to the domain's boundary (non-periodic axes, less |r|) and W_N = +BIG, gives each
+node's closest approach to the boundary within the horizon; ``exits`` marks the nodes with W <= one cell
+(their trajectory may leave the grid, where nothing is known; the verdict says so).
 """
 
 from __future__ import annotations
@@ -198,7 +204,8 @@ def _masks(components: list[Component], period: float, steps: int, substeps: int
 
 
 def second_difference_error(grid: Grid, v: np.ndarray) -> list[np.ndarray]:
-    """|D2_i v| per axis at the nodes (the end nodes of a non-periodic axis take their neighbour's)."""
+    """max(D2_i v, 0) per axis at the nodes, the convex part (the end nodes of a non-periodic axis take
+    their neighbour's)."""
     out = []
     for d in range(grid.ndim):
         if grid.periodic[d]:
@@ -222,7 +229,7 @@ def second_difference_error(grid: Grid, v: np.ndarray) -> list[np.ndarray]:
             before[d] = slice(-2, -1)
             d2[tuple(first)] = d2[tuple(second)]
             d2[tuple(last)] = d2[tuple(before)]
-        out.append(np.abs(np.where(np.abs(v) >= BIG / 10, 0.0, d2)))
+        out.append(np.maximum(np.where(np.abs(v) >= BIG / 10, 0.0, d2), 0.0))
     return out
 
 
@@ -261,12 +268,21 @@ def _box_min(grid: Grid, v: np.ndarray, half: np.ndarray) -> np.ndarray:
     return out
 
 
-def _outside(plant: Plant, x: np.ndarray, margin: np.ndarray) -> np.ndarray:
+def _inside_distance(plant: Plant, x: np.ndarray, margin: np.ndarray) -> np.ndarray:
+    """min over the non-periodic axes of the distance to the domain's faces less ``margin`` (< 0 outside)."""
     lo, hi = plant.domain.lo, plant.domain.hi
     per = plant.periods > 0
-    tol = 1e-12 * (hi - lo)
-    bad = (x - margin < lo - tol) | (x + margin > hi + tol)
-    return np.any(bad & ~per, axis=1)
+    d = np.minimum(x - margin - lo, hi - x - margin)
+    return np.min(np.where(per, BIG, d), axis=1)
+
+
+def _cell_max(grid: Grid, a: np.ndarray) -> np.ndarray:
+    """At each node, the largest value of the 2^n nodes of the cell whose lowest corner it is (the last
+    node of a non-periodic axis is never a lowest corner; its entry is not used)."""
+    out = a
+    for d in range(grid.ndim):
+        out = np.maximum(out, np.roll(out, -1, axis=d))
+    return out
 
 
 @dataclass
@@ -275,7 +291,7 @@ class _Paths:
     ell: list[np.ndarray]  # per period: the path minimum of the always-components (G,)
     ell_err: list[np.ndarray]  # per period: its error bound (G,)
     final: np.ndarray  # V_N at the nodes
-    exits: np.ndarray
+    exits: np.ndarray  # (G,) the path's least distance to the domain's boundary
     flow_err: np.ndarray  # (n,)
 
 
@@ -294,7 +310,7 @@ def _paths(plant: Plant, controller: Controller, components: list[Component], gr
     speed_max = np.zeros(G)
     phi = np.empty_like(pts)
     phi_half = np.empty_like(pts)
-    exits = np.zeros(G, dtype=bool)
+    exits = np.full(G, BIG)  # the path's least distance to the domain's boundary
     final = np.full(G, BIG)
     delta = period / max(1, substeps)
     for lo in range(0, G, CHUNK):
@@ -308,7 +324,7 @@ def _paths(plant: Plant, controller: Controller, components: list[Component], gr
             path = _rk4_path(plant, x, u, period, substeps)
         for j, xj, sp in path:
             speed_max[lo: lo + CHUNK] = np.maximum(speed_max[lo: lo + CHUNK], sp)
-            exits[lo: lo + CHUNK] |= _outside(plant, xj, r)
+            exits[lo: lo + CHUNK] = np.minimum(exits[lo: lo + CHUNK], _inside_distance(plant, xj, r))
             for ci, c in enumerate(always):
                 keys = [key for key in mins if key[0] == ci and j in key[1][0]]
                 if keys:
@@ -319,7 +335,8 @@ def _paths(plant: Plant, controller: Controller, components: list[Component], gr
                 phi[lo: lo + CHUNK] = xj
         if not discrete:
             phi_half[lo: lo + CHUNK] = rk4_flow(plant, x, u, period, substeps // 2)
-        exits[lo: lo + CHUNK] |= _outside(plant, phi[lo: lo + CHUNK], r)
+        exits[lo: lo + CHUNK] = np.minimum(exits[lo: lo + CHUNK],
+                                           _inside_distance(plant, phi[lo: lo + CHUNK], r))
         fin = [c.violation.level(x) for c in components if c.final]  # the state at T is the node
         if discrete:
             fin += [c.violation.level(x) for c in always if c.active(np.array([steps * period]))[0]]
@@ -373,7 +390,8 @@ def solve_sampled_data(plant: Plant, controller: Controller, components: list[Co
     half = np.where(r > 0, np.ceil(r / grid.spacing) + 1, 0).astype(int)
     v = paths.final.reshape(grid.shape)
     band = np.zeros(G)
-    exits = paths.exits.copy()
+    lower = idx[:, 0]  # each cell's lowest corner
+    w_exit = np.full(G, BIG)
     stored = [v.astype(np.float32)] if keep_steps else []
     for k in range(steps - 1, -1, -1):
         src = _box_min(grid, v, half) if np.any(half) else v
@@ -382,22 +400,26 @@ def solve_sampled_data(plant: Plant, controller: Controller, components: list[Co
         d2 = second_difference_error(grid, src)
         eps = np.zeros(G)
         for d in range(grid.ndim):
-            eps += kink[:, d] * np.max(d2[d].reshape(-1)[idx], axis=1)
+            eps += kink[:, d] * _cell_max(grid, d2[d]).reshape(-1)[lower]
         eps += float(np.sum(_lipschitz(grid, src) * paths.flow_err))
-        b_next = np.max(band[idx], axis=1) if not np.any(half) else \
-            np.max(_box_max(grid, band.reshape(grid.shape), half).reshape(-1)[idx], axis=1)
+        b_grid = band.reshape(grid.shape)
+        b_grid = _box_max(grid, b_grid, half) if np.any(half) else b_grid
+        b_next = _cell_max(grid, b_grid).reshape(-1)[lower]
+        w_src = _box_min(grid, w_exit.reshape(grid.shape), half) if np.any(half) else w_exit
+        w_exit = np.minimum(paths.exits, np.sum(w * w_src.reshape(-1)[idx], axis=1))
         ell, e_ell = paths.ell[k], paths.ell_err[k]
-        ell_wins = ell + e_ell < interp - b_next - eps
-        band = np.where(ell_wins, e_ell, np.maximum(e_ell, b_next + eps))
         interp = np.where(interp >= BIG / 10, BIG, interp)
-        # a later exit leaves the value unproved unless this period's path surely violates already
-        exits = paths.exits | ((ell + e_ell >= 0) & np.any(exits[idx], axis=1))
-        v = np.minimum(ell, interp).reshape(grid.shape)
+        v_new = np.minimum(ell, interp)
+        # V*_k >= min(ell - e, I[V_k+1] - B~ - eps) = V_k - B_k
+        band = np.maximum(v_new - np.minimum(ell - e_ell, interp - b_next - eps), 0.0)
+        band = np.where(v_new >= BIG / 10, 0.0, band)
+        v = v_new.reshape(grid.shape)
         if keep_steps:
             stored.append(v.astype(np.float32))
     if keep_steps:
         stored.reverse()
-    return SampledDataResult(grid, v, band.reshape(grid.shape), exits.reshape(grid.shape), substeps, r,
+    exits = w_exit.reshape(grid.shape) <= float(np.max(grid.spacing))
+    return SampledDataResult(grid, v, band.reshape(grid.shape), exits, substeps, r,
                              float(np.max(paths.flow_err, initial=0.0)),
                              float(max((float(np.max(e)) for e in paths.ell_err), default=0.0)),
                              time.perf_counter() - t0, stored)
