@@ -21,8 +21,9 @@ Value (negative iff some allowed trajectory violates), over the grid nodes x (de
   [-r, r] around Phi(x) (its effect at the end of the period) and as the shift L_c |r|_2 of the path's
   level values. Groenwall's comparison system |e|' <= J |e| + rho, with J_ij the largest |d f_i/d x_j|
   on the grid (nodes with their held controls, by autograd), gives r = (int_0^Delta e^{J s} ds) rho;
-  in discrete time r = rho. The minimum over the box is taken over the grid nodes of every cell the box
-  meets (a min filter of half-width ceil(r_i / h_i) + 1 nodes), which is below the interpolant's minimum.
+  in discrete time r = rho. The minimum of the interpolant over the box is exact: it is taken at the
+  box's corners and where the grid lines cut it (:func:`disturbance_candidates`), and the band's
+  B~ + eps is taken at each of those points.
 
 Errors and the band B, one-sided: V*_k >= V_k - B_k at the nodes (only this side is needed to prove
 "safe"; "unsafe" rests on a replay), propagated with the values:
@@ -69,7 +70,7 @@ from verifier.system.plant import Plant
 from verifier.system.specs import Component
 
 __all__ = ["SampledDataResult", "solve_sampled_data", "groenwall_box", "cell_weights", "estimate_cost",
-           "BIG", "substeps_for"]
+           "BIG", "substeps_for", "disturbance_candidates", "second_difference_error"]
 
 BIG = 1e30  # "no constraint": the value of a state whose remaining horizon has no active component
 CHUNK = 1 << 18  # nodes per chunk when the controller and the flow are evaluated
@@ -94,16 +95,18 @@ class SampledDataResult:
     values_by_step: list[np.ndarray] = field(default_factory=list)
 
 
-def estimate_cost(shape: tuple[int, ...], steps: int, substeps: int, keep_steps: bool) -> tuple[int, float]:
+def estimate_cost(shape: tuple[int, ...], steps: int, substeps: int, keep_steps: bool,
+                  candidates: int = 1) -> tuple[int, float]:
     """(bytes, seconds) the solve needs for a grid of ``shape``: the interpolation structure (2^n corner
-    indices and weights per node), the path's working arrays and, when kept, one float32 value array
-    per step. The seconds are a rough model, measured on one core: 60 ns per node and RK4 sub-step and
-    state, 4 ns per node, corner and step for the value iteration."""
+    indices and weights per node, for each of the disturbance box's ``candidates`` points), the path's
+    working arrays and, when kept, one float32 value array per step. The seconds are a rough model,
+    measured on one core: 60 ns per node and RK4 sub-step and state, 4 ns per node, corner, candidate
+    and step for the value iteration."""
     size = int(np.prod(shape, dtype=np.int64))
     n = len(shape)
     corners = 2 ** n
-    per_node = corners * 16 + 8 * (8 * n + 16) + (4 * (steps + 1) if keep_steps else 0)
-    seconds = size * (60e-9 * n * 4 * max(1, substeps) * 1.5 + 4e-9 * corners * steps * (n + 4))
+    per_node = candidates * (corners * 16 + 8 * n) + 8 * (8 * n + 16) + (4 * (steps + 1) if keep_steps else 0)
+    seconds = size * (60e-9 * n * 4 * max(1, substeps) * 1.5 + 4e-9 * corners * candidates * steps * (n + 4))
     return size * per_node, seconds
 
 
@@ -244,27 +247,24 @@ def _lipschitz(grid: Grid, v: np.ndarray) -> np.ndarray:
     return out
 
 
-def _box_min(grid: Grid, v: np.ndarray, half: np.ndarray) -> np.ndarray:
-    """The minimum of v over the nodes within ``half[i]`` index steps along every axis (wrapping on a
-    periodic axis, clamped at the ends of the others): separable, one axis after the other."""
-    out = v
+def disturbance_candidates(grid: Grid, y: np.ndarray, r: np.ndarray) -> list[np.ndarray]:
+    """The points where the multilinear interpolant can take its minimum over the boxes [y - r, y + r]
+    (y (M, n)): per axis with r_i > 0 the box's two ends and the grid lines between them (a line beyond
+    the box is replaced by its upper end), as a tensor product; on each cell the interpolant is
+    multilinear, so its minimum over the box's part in that cell is at one of these corners."""
+    per_axis = []
     for d in range(grid.ndim):
-        k = int(half[d])
-        if k <= 0:
+        if r[d] <= 0:
+            per_axis.append([y[:, d]])
             continue
-        acc = out.copy()
-        for s in range(1, k + 1):
-            if grid.periodic[d]:
-                acc = np.minimum(acc, np.minimum(np.roll(out, s, d), np.roll(out, -s, d)))
-            else:
-                pad = [(0, 0)] * grid.ndim
-                pad[d] = (k, k)
-                padded = np.pad(out, pad, mode="edge")
-                for t in (k - s, k + s):
-                    sl = [slice(None)] * grid.ndim
-                    sl[d] = slice(t, t + out.shape[d])
-                    acc = np.minimum(acc, padded[tuple(sl)])
-        out = acc
+        lo_d, h = grid.lo[d], grid.spacing[d]
+        first = np.floor((y[:, d] - r[d] - lo_d) / h) + 1
+        lines = [lo_d + (first + j) * h for j in range(int(np.floor(2 * r[d] / h)) + 1)]
+        top = y[:, d] + r[d]
+        per_axis.append([y[:, d] - r[d], top] + [np.where(line < top, line, top) for line in lines])
+    out = []
+    for combo in np.ndindex(*[len(a) for a in per_axis]):
+        out.append(np.stack([per_axis[d][c] for d, c in enumerate(combo)], axis=1))
     return out
 
 
@@ -385,33 +385,32 @@ def solve_sampled_data(plant: Plant, controller: Controller, components: list[Co
     if substeps is None:
         substeps = substeps_for(plant, grid, speed, float(np.linalg.norm(jac, 2)), period)
     paths = _paths(plant, controller, components, grid, period, steps, substeps, r)
-    idx, w, frac = cell_weights(grid, paths.phi)
-    kink = 2.0 * frac * (1.0 - frac)  # (G, n): the interpolation error's weight along each axis
-    half = np.where(r > 0, np.ceil(r / grid.spacing) + 1, 0).astype(int)
+    cands = [(idx, w, 2.0 * frac * (1.0 - frac), idx[:, 0])
+             for idx, w, frac in (cell_weights(grid, y) for y in disturbance_candidates(grid, paths.phi, r))]
     v = paths.final.reshape(grid.shape)
     band = np.zeros(G)
-    lower = idx[:, 0]  # each cell's lowest corner
     w_exit = np.full(G, BIG)
     stored = [v.astype(np.float32)] if keep_steps else []
     for k in range(steps - 1, -1, -1):
-        src = _box_min(grid, v, half) if np.any(half) else v
-        flat = src.reshape(-1)
-        interp = np.sum(w * flat[idx], axis=1)
-        d2 = second_difference_error(grid, src)
-        eps = np.zeros(G)
-        for d in range(grid.ndim):
-            eps += kink[:, d] * _cell_max(grid, d2[d]).reshape(-1)[lower]
-        eps += float(np.sum(_lipschitz(grid, src) * paths.flow_err))
-        b_grid = band.reshape(grid.shape)
-        b_grid = _box_max(grid, b_grid, half) if np.any(half) else b_grid
-        b_next = _cell_max(grid, b_grid).reshape(-1)[lower]
-        w_src = _box_min(grid, w_exit.reshape(grid.shape), half) if np.any(half) else w_exit
-        w_exit = np.minimum(paths.exits, np.sum(w * w_src.reshape(-1)[idx], axis=1))
+        flat = v.reshape(-1)
+        d2 = [_cell_max(grid, d).reshape(-1) for d in second_difference_error(grid, v)]
+        b_cell = _cell_max(grid, band.reshape(grid.shape)).reshape(-1)
+        flow = float(np.sum(_lipschitz(grid, v) * paths.flow_err))
+        interp = np.full(G, np.inf)
+        low = np.full(G, np.inf)  # min over the candidates of I[V] - B~ - eps
+        w_next = np.full(G, np.inf)
+        for idx, w, kink, lower in cands:
+            i_c = np.sum(w * flat[idx], axis=1)
+            eps = flow + sum(kink[:, d] * d2[d][lower] for d in range(grid.ndim))
+            interp = np.minimum(interp, i_c)
+            low = np.minimum(low, i_c - b_cell[lower] - eps)
+            w_next = np.minimum(w_next, np.sum(w * w_exit[idx], axis=1))
+        w_exit = np.minimum(paths.exits, w_next)
         ell, e_ell = paths.ell[k], paths.ell_err[k]
         interp = np.where(interp >= BIG / 10, BIG, interp)
         v_new = np.minimum(ell, interp)
-        # V*_k >= min(ell - e, I[V_k+1] - B~ - eps) = V_k - B_k
-        band = np.maximum(v_new - np.minimum(ell - e_ell, interp - b_next - eps), 0.0)
+        # V*_k >= min(ell - e, min over the box of I[V_k+1] - B~ - eps) = V_k - B_k
+        band = np.maximum(v_new - np.minimum(ell - e_ell, low), 0.0)
         band = np.where(v_new >= BIG / 10, 0.0, band)
         v = v_new.reshape(grid.shape)
         if keep_steps:
@@ -424,6 +423,3 @@ def solve_sampled_data(plant: Plant, controller: Controller, components: list[Co
                              float(max((float(np.max(e)) for e in paths.ell_err), default=0.0)),
                              time.perf_counter() - t0, stored)
 
-
-def _box_max(grid: Grid, v: np.ndarray, half: np.ndarray) -> np.ndarray:
-    return -_box_min(grid, -v, half)

@@ -215,20 +215,21 @@ def plan_grid(problem: VerificationProblem, options: SystemOptions) -> tuple[Gri
     fit, naming one that does."""
     cap = memory_cap(options.max_memory)
     keep = problem.plant.disturbed
+    cands = 3 ** int(np.sum(problem.plant.disturbance_radius > 0))  # the box's points, for r below a cell
     auto = options.grid == "auto"
     nodes = DEFAULT_NODES.get(problem.plant.n, 21) if auto else options.grid
     shape = _shape(problem, nodes)
     while True:
         grid = _make_grid(problem, shape)
         sub = _substeps(problem, grid, options)
-        need, seconds = estimate_cost(shape, problem.steps, sub, keep)
+        need, seconds = estimate_cost(shape, problem.steps, sub, keep, cands)
         if need <= cap and seconds <= options.max_seconds:
             return grid, sub, {"bytes": float(need), "seconds": float(seconds)}
         smaller = tuple(max(3, int(s * 0.85)) for s in shape)
         if auto and smaller != shape:
             shape = smaller
             continue
-        fit = _largest_fitting(problem, shape, sub, keep, cap, options.max_seconds)
+        fit = _largest_fitting(problem, shape, sub, keep, cap, options.max_seconds, cands)
         raise SystemTooLarge(
             f"grid {'x'.join(map(str, shape))} ({int(np.prod(shape)):,} nodes, {sub} sub-steps, "
             f"{problem.steps} steps) would need about {format_bytes(need)} and {seconds:.0f} s; the "
@@ -238,9 +239,9 @@ def plan_grid(problem: VerificationProblem, options: SystemOptions) -> tuple[Gri
         )
 
 
-def _largest_fitting(problem, shape, sub, keep, cap, max_seconds) -> int | None:
+def _largest_fitting(problem, shape, sub, keep, cap, max_seconds, cands) -> int | None:
     for k in range(max(shape), 2, -1):
-        need, seconds = estimate_cost((k,) * len(shape), problem.steps, sub, keep)
+        need, seconds = estimate_cost((k,) * len(shape), problem.steps, sub, keep, cands)
         if need <= cap and seconds <= max_seconds:
             return k
     return None
