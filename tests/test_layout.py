@@ -191,3 +191,12 @@ def test_no_library_function_is_over_100_lines_without_saying_why(package: str) 
                 length = node.end_lineno - node.lineno + 1
                 why = "over 100 lines" in (ast.get_docstring(node) or "")
                 assert length <= 100 or why, f"{path.relative_to(ROOT)}: {node.name} has {length} lines"
+
+
+def test_the_user_system_layer_imports_nothing_of_the_nav_envs_or_training() -> None:
+    """``verifier.system`` (issue 27) works on any plant: no nav env, no training code, no nav verifier."""
+    nav = {"verifier.verification", "verifier.verdict", "verifier.report", "verifier.problem"}
+    for path in sorted((ROOT / "verifier" / "system").rglob("*.py")):
+        names = _imports(path)
+        bad = {n for n in names if n.split(".")[0] in ("safe_nav_envs", "training") or n in nav}
+        assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"

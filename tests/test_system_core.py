@@ -36,7 +36,8 @@ def test_expressions_give_the_same_numpy_and_torch_function() -> None:
     e = parse_expression("2*sin(theta) - 8*torque**2 + max(omega, -pi) / exp(1) + atan2(omega, 2)",
                          ["theta", "omega", "torque"])
     x = np.random.default_rng(0).normal(size=(7, 3))
-    want = 2 * np.sin(x[:, 0]) - 8 * x[:, 2] ** 2 + np.maximum(x[:, 1], -np.pi) / np.e + np.arctan2(x[:, 1], 2)
+    want = (2 * np.sin(x[:, 0]) - 8 * x[:, 2] ** 2 + np.maximum(x[:, 1], -np.pi) / np.e
+            + np.arctan2(x[:, 1], 2))
     np.testing.assert_allclose(e.numpy()(x), want, rtol=1e-12)
     np.testing.assert_allclose(e.torch()(torch.tensor(x)).numpy(), want, rtol=1e-12)
     assert parse_expression("3", ["x"]).numpy()(x[:, :1]).shape == (7,)
@@ -155,7 +156,8 @@ def test_an_unsafe_sliver_thinner_than_a_cell_is_found_and_replayed() -> None:
     prob = VerificationProblem(plant, _zero(), initial, Spec("avoid", set=avoid), 0.1, 10)
     rep = verify_system(prob, SystemOptions(grid=(31, 41), n_random=64, seed=1))
     assert rep.verdict == "unsafe"
-    assert rep.counterexample["x0"][1] >= 0.98 and avoid.contains(np.asarray(rep.counterexample["x"])[None])[0]
+    assert rep.counterexample["x0"][1] >= 0.98
+    assert avoid.contains(np.asarray(rep.counterexample["x"])[None])[0]
     assert rep.safe_fraction < 0.98
 
 

@@ -202,8 +202,9 @@ def _substeps(problem: VerificationProblem, grid: Grid, options: SystemOptions) 
     """The sub-steps, from the speed at a sample of nodes (cheap: a few thousand controller calls)."""
     if options.substeps is not None:
         return int(options.substeps)
-    pts = grid.points.reshape(-1, grid.ndim)
-    sample = pts[:: max(1, len(pts) // 4000)]
+    per_axis = max(3, int(4000 ** (1.0 / grid.ndim)))  # a coarse grid of the same box, never the full one
+    coarse = _make_grid(problem, tuple(min(s, per_axis) for s in grid.shape))
+    sample = coarse.points.reshape(-1, grid.ndim)
     u = problem.controller(sample)
     speed = float(np.max(np.linalg.norm(problem.plant.rhs(sample, u), axis=1), initial=0.0))
     jac = problem.plant.jacobian_bound(sample, u) if problem.plant.f_torch is not None else np.zeros((1, 1))
