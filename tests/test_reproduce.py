@@ -20,6 +20,9 @@ from safe_nav.reproduction import LAND, ReproduceConfig, ReproduceResult, defaul
 from safe_nav.reproduction.figures import figure_names
 from verifier.report import SafetyReport
 
+# the quick land plan's verifications: the paper's bound, the local one from both sources, the trajectory
+SUFFIXES = ("", "_local", "_local_closedloop", "_trajectory_closedloop")
+
 
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[ReproduceResult, float]:
@@ -35,7 +38,7 @@ def test_every_artefact_is_written(quick_run: tuple[ReproduceResult, float]) -> 
     out = Path(result.config.out)
     plan = default_plan(LAND, quick=True)
     assert not result.all_cached
-    assert plan.controllers == ("ep10", "ep30", "goal") and len(plan.variants) == 2
+    assert plan.controllers == ("ep10", "ep30", "goal") and len(plan.variants) == 3
     for n in plan.samples:
         model_dir = out / LAND / f"model_{n}"
         for name in ("env_config.json", "data.npz", "model.pt", "error_bound.json", "model_report.json",
@@ -45,7 +48,7 @@ def test_every_artefact_is_written(quick_run: tuple[ReproduceResult, float]) -> 
         for k in plan.episodes:
             assert (model_dir / f"policy_ep{k}.zip").is_file()
         for c in plan.controllers:
-            for suffix in ("", "_local", "_local_closedloop"):
+            for suffix in SUFFIXES:
                 vdir = model_dir / f"verify_{c}{suffix}"
                 for name in ("verification.json", "verification.npz", "report.json", "report.npz",
                              "ground_truth.npz"):
@@ -61,7 +64,7 @@ def test_every_artefact_is_written(quick_run: tuple[ReproduceResult, float]) -> 
     assert all(p.is_file() for p in result.figures + result.tables)
     summary = json.loads(result.summary_path.read_text())
     assert summary["seeds"] == {"data": 0, "model": 0, "policy": 0, "ground_truth": 0}
-    assert len(summary["controllers"]) == len(plan.samples) * len(plan.controllers) * 3
+    assert len(summary["controllers"]) == len(plan.samples) * len(plan.controllers) * len(SUFFIXES)
     assert {s["name"] for s in summary["stages"]} == {s.name for s in result.stages}
 
 
@@ -70,7 +73,13 @@ def test_reports_are_complete(quick_run: tuple[ReproduceResult, float]) -> None:
     plan = default_plan(LAND, quick=True)
     for c in result.controllers:
         report = SafetyReport.load(c.report_path)
-        assert report.verdict in ("safe", "unsafe")
+        if c.variant == "_trajectory_closedloop":  # a nominal path near C without a real collision is
+            assert report.guarantee["kind"] == "probabilistic"  # evidence: "inconclusive"
+            if report.verdict == "unsafe":
+                assert report.counterexample["kind"] == "real-env"
+        else:
+            assert report.verdict in ("safe", "unsafe")
+        assert report.real_system is not None and report.real_system["episodes"] > 0
         assert report.frt_true is not None
         assert report.grid_shape == [plan.grid, plan.grid]
         assert report.ground_truth is not None and report.ground_truth["sampled_starts"] == plan.gt_starts
@@ -139,10 +148,16 @@ def test_tables_agree_with_reports(quick_run: tuple[ReproduceResult, float]) -> 
     assert len(bounds) == len(main)
     for c in result.controllers:
         report = SafetyReport.load(c.report_path)
-        prefix = {"": "main", "_local": "local", "_local_closedloop": "closed"}[c.variant]
+        prefix = {"": "main", "_local": "local", "_local_closedloop": "closed",
+                  "_trajectory_closedloop": "trajectory"}[c.variant]
         row = next(r for r in bounds if r["controller"] == tables.controller_label(c.controller))
         cov = report.ground_truth["coverage"]
         assert row[f"{prefix}_verdict"] == report.verdict
+        assert float(row[f"{prefix}_episode_coverage"]) == cov["episode_coverage"]
+        if c.variant == "_trajectory_closedloop":  # whole episodes against the model's path: no steps
+            assert row[f"{prefix}_step_coverage"] == "" and report.bound_kind == "trajectory"
+            assert report.bound["source"] == "closed-loop"
+            continue
         assert float(row[f"{prefix}_step_coverage"]) == cov["step_coverage"]
         assert report.bound_kind == ("3sigma" if c.variant == "" else "local")
         if c.variant == "_local_closedloop":
@@ -176,7 +191,7 @@ def test_a_change_redoes_only_the_stages_downstream(quick_run: tuple[ReproduceRe
     config = replace(result.config, plans=(plan,))
     redo = {s.name for s in reproduce(config).stages if not s.cached}
     assert redo == {f"{LAND}/model_300/ground_truth_{c}{suffix}" for c in plan.controllers
-                    for suffix in ("", "_local", "_local_closedloop")} | {f"{LAND}/figures"}
+                    for suffix in SUFFIXES} | {f"{LAND}/figures"}
     assert (out / LAND / "figures" / "frt_grid.png").is_file()
     # Back to the original setting: ground truth is recomputed again, nothing upstream.
     redo = {s.name for s in reproduce(result.config).stages if not s.cached}
