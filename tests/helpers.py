@@ -34,6 +34,17 @@ class KinematicModel:
         return self.dt * np.stack([v * np.cos(psi), v * np.sin(psi)], axis=-1)
 
 
+class ScaledKinematics(KinematicModel):
+    """The kinematic model with a constant uncertainty scale and an identity: what a closed-loop
+    calibration of every bound kind needs (the per-step local kinds read sigma)."""
+
+    def sigma(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        return np.full(np.shape(states), 1e-3)
+
+    def weights_hash(self) -> str:
+        return "0" * 64
+
+
 class Kinematics3D:
     """Delta s = dt * v * (cos phi cos psi, cos phi sin psi, sin phi): the nominal UAV kinematics."""
 

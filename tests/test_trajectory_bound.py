@@ -13,7 +13,7 @@ from scipy.stats import beta
 
 import safe_nav_envs  # noqa: F401  (registers the envs)
 from safe_nav_core import trajectory_scores as ts
-from tests.helpers import KinematicModel, towards
+from tests.helpers import ScaledKinematics, towards
 from training import error_bound as eb
 from training import trajectory_bound as tb
 from training.calibration import CalibrationConfig, calibrate_policy
@@ -74,16 +74,6 @@ def test_the_real_system_statement_pools_independent_parts() -> None:
         part("nothing", 0, 0)
 
 
-class ScaledKinematics(KinematicModel):
-    """The kinematic model with a constant uncertainty scale (what the per-step local kinds need)."""
-
-    def sigma(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        return np.full(np.shape(states), 1e-3)
-
-    def weights_hash(self) -> str:
-        return "0" * 64
-
-
 @pytest.fixture(scope="module")
 def calibrated():
     """A land controller towards the goal's left (it passes obstacle 2's corner), the exact kinematic
@@ -106,7 +96,7 @@ def test_calibration_gives_the_trajectory_bound_with_its_held_out_coverage(calib
     assert 0.0 <= bound.q < 0.1 and bound.q <= bound.q_time
     # recomputed from scratch: the quantile of the calibration episodes' path scores
     paths = result.calibration.paths()
-    nominal = tb.nominal_paths(KinematicModel(), policy, env.unwrapped.geometry,
+    nominal = tb.nominal_paths(ScaledKinematics(), policy, env.unwrapped.geometry,
                                result.calibration.starts, 100, env.unwrapped.process_actions)
     scores = ts.episode_scores(paths, nominal, (0, 1))
     assert bound.q == pytest.approx(eb.conformal_quantile(scores["path"], 0.05))

@@ -6,6 +6,9 @@ construction: the model's nominal loop against C grown by the bound's q.
   collides that is evidence, not a counterexample: "inconclusive";
 - a controller that drives straight into obstacle 2 from part of S0: "unsafe", with a real-env
   counterexample that collides when replayed in the real env and replays its real path in the model;
+- calibrated on 200 real episodes: a controller unsafe from the upper cap of S0 gets an S_safe within
+  IoU 0.7 of the ground truth (the per-step conformal box of the same episodes is far more conservative),
+  with no false-safe start, and the funnel is "safe";
 - the report round-trips with its real-system statement, and an edited one is refused.
 """
 
@@ -18,7 +21,8 @@ import numpy as np
 import pytest
 
 import safe_nav_envs  # noqa: F401  (registers the envs)
-from tests.helpers import KinematicModel, heading, real_episode_collides
+from tests.helpers import KinematicModel, ScaledKinematics, heading, real_episode_collides
+from training.calibration import CalibrationConfig, calibrate_policy
 from training.trajectory_bound import TrajectoryBound, pac_coverage
 from verifier.closed_loop import ClosedLoop
 from verifier.counterexample import Counterexample, replay
@@ -109,3 +113,28 @@ def test_a_bound_of_other_coordinates_is_refused(env) -> None:
     other = TrajectoryBound(q=0.05, q_time=0.1, alpha=0.05, n_episodes=140, dims=(0,), state_dim=2, steps=50)
     with pytest.raises(ValueError, match="calibrate it for this task"):
         verify(env, KinematicModel(), funnel, other, grid=41, horizon=5.0)
+
+
+@pytest.mark.parametrize(("policy", "horizon", "verdict"),
+                         [(heading(0.0), 10.0, "unsafe"), (funnel, 5.0, "safe")])
+def test_calibrated_on_real_episodes_s_safe_matches_the_ground_truth(env, policy, horizon, verdict) -> None:
+    """East at full speed from S0: the starts above y = 0.4 hit obstacle 2 (78 % of S0 is safe), a
+    boundary the per-step box blurs by its worst case over 29 steps and the trajectory bound does not.
+    The funnel never collides; under the per-step box of the same episodes it is "unsafe" for the
+    augmented model (a corner held for 30 steps), under the trajectory bound "safe"."""
+    model, g = ScaledKinematics(), env.unwrapped.geometry
+    result = calibrate_policy(model, policy, env, np.random.default_rng(0), CalibrationConfig())
+    iou = {}
+    for kind in ("trajectory", "conformal"):
+        report = verify(env, model, policy, result.bounds[kind], grid=201, horizon=horizon)
+        assert report.verdict == verdict or kind == "conformal", (kind, report.reasons)
+        evaluate(report, g, policy, model, env.unwrapped.true_step, starts=1000,
+                 error_bound=result.bounds[kind], process_actions=env.unwrapped.process_actions)
+        gt = report.ground_truth
+        assert gt["false_safe"] <= 0.05 * gt["starts"] and gt["false_safe"] == 0, kind
+        iou[kind] = gt["iou"]
+        if kind == "trajectory" and verdict == "unsafe":
+            assert report.counterexample["kind"] == "real-env"
+            assert real_episode_collides(env, policy, report.counterexample["start"], 100)
+    assert iou["trajectory"] >= 0.7 and iou["trajectory"] >= iou["conformal"], iou
+

@@ -374,7 +374,7 @@ def evaluate(
         report.timings["ground_truth"] = truth.seconds
         # the i.i.d. starts (after the lattice, before the report's own known ones) speak for the real robot
         iid = slice(n_lattice, len(points) - len(known))
-        parts = real_system.from_bound(report.bound)
+        parts = real_system.from_bound(getattr(report, "bound", None) or {})
         if iid.stop > iid.start:
             parts.append(real_system.part("ground truth, i.i.d. starts", iid.stop - iid.start,
                                           int(truth.unsafe[iid].sum())))
