@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from safe_nav_core.io import file_sha256, folder_swap
+from safe_nav_core.io import folder_swap
 from safe_nav_core.limits import regular_file
 
 if TYPE_CHECKING:
@@ -77,10 +77,9 @@ class Run:
         return self.env.unwrapped.geometry
 
     def policy_path(self, policy: str | os.PathLike[str]) -> Path:
-        """A policy file: a path as given when it exists, else a name in the folder."""
-        path = Path(policy)
-        if not path.is_absolute() and not path.exists():
-            path = self.path / path
+        """A policy file: a relative name in the folder first (``policy_ep600.zip`` is the run's, whatever
+        the working directory holds), else the path as given."""
+        path = resolve_in_run(self.path, policy)
         if not regular_file(path, "policy file"):
             known = ", ".join(sorted(self.policies)) or "none"
             raise FileNotFoundError(f"policy file {path} not found (the run folder has: {known}); train "
@@ -107,13 +106,26 @@ class Run:
         return self.path / BOUND_FILE
 
     def bound(self, kind: str = "3sigma", policy: str | os.PathLike[str] | None = None,
-              calibration: str = "auto", file: str | os.PathLike[str] | None = None) -> ErrorBound:
+              calibration: str = "auto", file: str | os.PathLike[str] | None = None,
+              controller: Any = None) -> ErrorBound:
         """One error bound of the folder (see :meth:`bound_file`; ``file``: that bound file instead),
-        checked against the model and the env."""
-        from training.error_bound import load
+        checked against the model and the env, and against the policy it is for: a closed-loop bound file
+        must record ``policy``'s SHA-256 (or, for a ``controller`` in code without a file, its
+        behavioural fingerprint); one used with neither is refused."""
+        from training.bound_checks import check_policy
+        from training.error_bound import load, read_file
 
         path = self.bound_file(policy, calibration) if file is None else Path(file)
-        return load(path, kind=kind, env_id=self.env_id, model=self.model, env_config=self.env)
+        policy_file = None if policy is None else self.policy_path(policy)
+        print_ = None
+        if policy_file is None and controller is not None:
+            from verifier.fingerprint import policy_fingerprint
+
+            print_ = policy_fingerprint(controller, self.geometry)
+        if policy_file is None and print_ is None:  # no policy named: only a bound of no policy will do
+            check_policy(read_file(path), path)
+        return load(path, kind=kind, env_id=self.env_id, model=self.model, env_config=self.env,
+                    policy_file=policy_file, policy_fingerprint=print_)
 
     def calibrated_kind(self) -> str:
         """The kind ``bound="calibrated"`` stands for: ``local`` for an ensemble (σ from the members'
@@ -129,16 +141,14 @@ class Run:
         the controller already loaded from that file, with its options (None: load it here)."""
         from training.calibration import (
             CalibrationConfig,
-            bound_file_for,
             calibrate_policy,
+            closed_loop_path,
             is_calibrated_for,
             save_result,
         )
 
         policy_path = self.policy_path(policy)
-        path = self.path / bound_file_for(policy_path)
-        if policy_path.resolve().parent != self.path.resolve():  # a file from elsewhere: its own bound file
-            path = path.with_name(f"{path.stem}_{file_sha256(policy_path)[:8]}.json")
+        path = closed_loop_path(self.path, policy_path)  # a file from elsewhere: its own, by its hash
         if not is_calibrated_for(path, policy_path):
             import logging
 
@@ -161,6 +171,15 @@ class Run:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def resolve_in_run(run: str | os.PathLike[str], name: str | os.PathLike[str]) -> Path:
+    """A file named on the command line: a relative name that the run folder holds is the run's (not a
+    file of that name in the working directory); anything else is the path as given."""
+    path = Path(name)
+    if not path.is_absolute() and (Path(run) / path).exists():
+        return Path(run) / path
+    return path
 
 
 def make_run_folder(out: Path, env_id: str, env_config: dict[str, Any] | None = None,
@@ -258,7 +277,7 @@ def resolve_bound(run: Run, policy_path: Path, bound_kind: str = CALIBRATED, cal
                              "conformal, local, local_episode)")
         path = run.closed_loop_bound_file(policy_path, seed=seed, trusted=trusted, loaded=policy)
         kind = run.calibrated_kind()
-        return run.bound(kind, file=path), kind, path
+        return run.bound(kind, policy_path, file=path), kind, path
     path = run.bound_file(policy_path, calibration)
     return run.bound(bound_kind, policy_path, calibration), bound_kind, path
 
@@ -362,7 +381,7 @@ def calibrate_run(run: str | os.PathLike[str], policy_file: str | os.PathLike[st
     ``report`` the episodes start in that report's S_safe instead of all of S0. Returns ``(result, bound
     file, policy path, where the starts came from, env id)``."""
     from safe_nav_envs.config import check_env_config, load_env_config
-    from training.calibration import CalibrationConfig, bound_file_for, calibrate_policy, save_result
+    from training.calibration import CalibrationConfig, calibrate_policy, closed_loop_path, save_result
     from training.envs import load_run_env, make_env, run_env_record
     from training.model import LearnedModel
     from training.policy import load_policy
@@ -388,33 +407,85 @@ def calibrate_run(run: str | os.PathLike[str], policy_file: str | os.PathLike[st
         env = load_run_env(run, env_id=model.env_id)
     try:
         model.check_env(env, what=f"model {model_path}")
-        policy_path = Path(policy_file)
-        if not policy_path.is_absolute() and not policy_path.exists():
-            policy_path = run / policy_path
+        policy_path = resolve_in_run(run, policy_file)
+        path = Path(out) if out else closed_loop_path(run, policy_path)
+        check_bound_out(path, run, policy_path, model_path)
         policy = load_policy(policy_path, env_id=model.env_id, env_config=env)
+        accept, starts_from = _report_starts(report, env, model, policy)
     except BaseException:
         env.close()
         raise
-    accept, starts_from = None, "S0"
-    if report:
-        from verifier.report import SafetyReport
-
-        safety = SafetyReport.load(report)
-        geometry = env.unwrapped.geometry
-
-        def accept(states: np.ndarray) -> np.ndarray:
-            return safety.is_safe_start(states, geometry=geometry)
-
-        starts_from = f"S_safe of {report}"
     config = CalibrationConfig(episodes=episodes, holdout_fraction=holdout, alpha=alpha)
     try:
         result = calibrate_policy(model, policy, env, np.random.default_rng(seed), config, accept)
     finally:
         env.close()
-    path = Path(out) if out else run / bound_file_for(policy_path)
     extra = {"seed": seed, "alpha": alpha, "holdout_fraction": holdout, "starts": starts_from}
     save_result(path, result, model, model_path, policy_path, extra, run / BOUND_FILE)
     return result, path, policy_path, starts_from, model.env_id
+
+
+# what calibrate --out must never replace: the files a run folder holds, by their suffix
+PROTECTED_SUFFIXES = (".pt", ".zip", ".onnx", ".npz", ".pkl", ".npy")
+
+
+def check_bound_out(path: Path, run: Path, policy_path: Path, model_path: Path) -> None:
+    """Refuse, before any work, a ``calibrate --out`` that would replace something other than this
+    policy's own closed-loop bound: a folder, the model, the policy, data, a report, a configuration, the
+    validation split's bound or the bound of another policy file."""
+    from training.bound_checks import is_closed_loop
+    from training.error_bound import BOUND_FORMAT, read_json
+
+    what = f"calibrate --out {path}"
+    if path.is_dir():
+        raise ValueError(f"{what}: a folder; --out names the bound file to write (e.g. "
+                         f"{path / 'bound.json'})")
+    if path.suffix.lower() != ".json":
+        raise ValueError(f"{what}: a bound file is JSON, name it *.json (a {path.suffix or 'suffix-less'} "
+                         "file could be a model, a policy or data)")
+    for other in (policy_path, model_path):
+        if path.exists() and other.exists() and path.resolve() == other.resolve():
+            raise ValueError(f"{what}: that is the {other.name} being calibrated; choose another file")
+    if not path.exists():
+        return
+    if not regular_file(path, "bound file"):
+        return
+    try:
+        payload = read_json(path, "file")
+    except ValueError:
+        payload = None
+    if not isinstance(payload, dict) or payload.get("format") != BOUND_FORMAT:
+        raise ValueError(f"{what}: the file exists and is not a SafeNav error-bound file (a report, a "
+                         "configuration or other data?): it is kept; choose another --out")
+    if not is_closed_loop(payload) or payload.get("policy_file") != policy_path.name:
+        owner = f"policy {payload.get('policy_file')}" if is_closed_loop(payload) else "validation split"
+        raise ValueError(f"{what}: the file is the bound of the {owner}, not of {policy_path.name}: it is "
+                         "kept; choose another --out")
+
+
+def _report_starts(report: str | os.PathLike[str] | None, env: Any, model: Any, policy: Any
+                   ) -> tuple[Any, str]:
+    """The start filter of ``calibrate --report`` (S_safe of a report made for this policy, model and env)
+    and where the starts come from; ``(None, "S0")`` without a report."""
+    if not report:
+        return None, "S0"
+    from verifier.problem import fingerprints_of
+    from verifier.report import SafetyReport
+
+    safety = SafetyReport.load(report)
+    geometry = env.unwrapped.geometry
+    mine = fingerprints_of(env, model, policy, None)
+    stored = safety.fingerprints or {}
+    for key in ("env", "env_config", "policy", "model"):
+        if stored.get(key) != mine.get(key):
+            raise ValueError(f"calibrate --report {report}: the report was made for another {key} "
+                             f"(fingerprint {stored.get(key)}, this {key} {mine.get(key)}): pass the report "
+                             "of this policy and model, or calibrate from all of S0 (no --report)")
+
+    def accept(states: np.ndarray) -> np.ndarray:
+        return safety.is_safe_start(states, geometry=geometry)
+
+    return accept, f"S_safe of {report}"
 
 
 def write_report_folder(out: Path, report: SafetyReport, geometry: Any, truth: Any, plots: bool,

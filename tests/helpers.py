@@ -121,3 +121,19 @@ def assert_true_step_batched_and_pure(env, true_step, states, actions):
     np.testing.assert_allclose(out, rows, atol=1e-15)
     np.testing.assert_array_equal(out, true_step(states, actions))
     return out
+
+
+def tiny_mbrl_run(folder, ensemble: int = 1):
+    """A tiny run folder by ``training.run_mbrl`` (150 samples, a one-layer model, SAC checkpoints after 1
+    and 3 episodes: ``policy_ep1.zip``, ``policy_ep3.zip``), in a few seconds; returns ``folder``."""
+    from training.agent import PolicyConfig
+    from training.mbrl import MBRLConfig, run_mbrl
+    from training.model import ModelConfig
+
+    policy = PolicyConfig(episodes=(1, 3), n_envs=2, learning_starts=30, batch_size=16, net_arch=(8, 8),
+                          buffer_size=500)
+    config = MBRLConfig(env_id="SafeLandNav-v0", samples=150, eval_starts=2,
+                        model=ModelConfig(hidden=(8,), epochs=3, ensemble=ensemble), policy=policy,
+                        closed_loop_from=None)
+    run_mbrl(config, folder)
+    return folder

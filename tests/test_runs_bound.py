@@ -8,13 +8,7 @@ import pytest
 
 from safe_nav.commands.verify import bound_rows
 from safe_nav.runs import load_run, resolve_bound
-from training.agent import PolicyConfig
-from training.mbrl import MBRLConfig, run_mbrl
-from training.model import ModelConfig
-
-ENV = "SafeLandNav-v0"
-TINY_POLICY = PolicyConfig(episodes=(1, 3), n_envs=2, learning_starts=30, batch_size=16, net_arch=(8, 8),
-                           buffer_size=500)
+from tests.helpers import tiny_mbrl_run
 
 
 @pytest.fixture(autouse=True)
@@ -24,16 +18,9 @@ def _quiet():
         yield
 
 
-def _tiny_run(folder, ensemble: int):
-    config = MBRLConfig(env_id=ENV, samples=150, eval_starts=2, model=ModelConfig(hidden=(8,), epochs=3,
-                        ensemble=ensemble), policy=TINY_POLICY, closed_loop_from=None)
-    run_mbrl(config, folder)
-    return folder
-
-
 @pytest.mark.parametrize("ensemble, kind", [(2, "local"), (1, "conformal")])
 def test_calibrated_bound_is_made_from_closed_loop_episodes(tmp_path, ensemble: int, kind: str) -> None:
-    folder = _tiny_run(tmp_path / "run", ensemble)
+    folder = tiny_mbrl_run(tmp_path / "run", ensemble)
     with load_run(folder) as run:
         path = run.path / "policy_ep3.zip"
         bound, got, file = resolve_bound(run, path)

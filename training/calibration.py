@@ -247,18 +247,23 @@ def calibrate_policy(
 
 
 # -------------------------------------------------------------------- files
-bound_file_for = eb.policy_bound_name  # error_bound_<policy stem>.json
+bound_file_for = eb.policy_bound_name  # error_bound_<policy key>.json
+closed_loop_path = eb.closed_loop_path  # the one naming rule of calibrate and verify
 
 
 def is_calibrated_for(bound_path: str | os.PathLike[str], policy_path: str | os.PathLike[str]) -> bool:
     """Whether ``bound_path`` is a closed-loop bound file made for this very policy file: it exists and
-    records the policy file's SHA-256 (a file without one, from before the hash was recorded, is taken
-    on its name)."""
+    records the policy file's SHA-256. A file that records none (of before the hash was recorded) cannot
+    be shown to be this policy's bound: ValueError, naming it (it is neither used nor replaced)."""
     path = Path(bound_path)
     if not path.is_file():
         return False
     recorded = eb.read_file(path).get("policy_sha256")
-    return recorded is None or recorded == file_sha256(policy_path)
+    if recorded is None:
+        raise ValueError(f"{path}: a closed-loop bound file that records no policy_sha256, so it cannot be "
+                         f"shown to be the bound of {policy_path}: move it away (it is kept) and calibrate "
+                         "again")
+    return recorded == file_sha256(policy_path)
 
 
 def save_result(
@@ -269,12 +274,14 @@ def save_result(
     policy_path: str | os.PathLike[str],
     extra: dict[str, Any] | None = None,
     reference: str | os.PathLike[str] | None = None,
+    policy_fingerprint: str | None = None,
 ) -> Path:
     """Write ``result`` as a bound file (``training.error_bound.save``) naming the model (relative path) and
     its hash and the policy (with the policy file's SHA-256 when it is a file: ``is_calibrated_for``);
     ``extra`` goes into its "calibration" entry. With ``reference`` (a bound file
     such as error_bound.json) the coverage of that file's bounds on the same held-out episodes is stored
-    too, under "reference_coverage" (kinds calibrated for another model are skipped)."""
+    too, under "reference_coverage" (kinds calibrated for another model are skipped). ``policy_fingerprint``
+    (``verifier.fingerprint.policy_fingerprint`` of the controller) identifies a controller without a file."""
     from training.envs import config_fingerprint, env_spec
 
     path = Path(path)
@@ -283,6 +290,8 @@ def save_result(
     info: dict[str, Any] = {"policy_file": Path(policy_path).name, "calibration": summary | dict(extra or {})}
     if Path(policy_path).is_file():  # a controller in code (reproduce's "goal") has no file to hash
         info["policy_sha256"] = file_sha256(policy_path)
+    if policy_fingerprint is not None:
+        info["policy_fingerprint"] = policy_fingerprint
     if reference is not None and Path(reference).is_file():
         ref: dict[str, Any] = {}
         for kind in eb.KINDS:

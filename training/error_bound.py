@@ -34,6 +34,9 @@ without one, of before configurations, is one of the default configuration).
 
 One JSON file holds all kinds of one calibration (``error_bound.json`` from the validation split,
 ``error_bound_<policy>.json`` from a policy's closed-loop transitions, see ``training.calibration``).
+Every file is checked on reading for its internal consistency (``training.bound_checks``: a digest of its
+content, dimensions, ranges, what each kind's formula implies), and a closed-loop file is the bound of one
+policy only: ``load(..., policy_file=...)`` refuses it for a policy file of another SHA-256.
 """
 
 from __future__ import annotations
@@ -49,12 +52,14 @@ import numpy as np
 
 from safe_nav_core.io import atomic_write_json
 from safe_nav_core.limits import MAX_JSON_BYTES, regular_file
+from training import bound_checks
 
 CONSTANT_KINDS = ("3sigma", "conformal")
 LOCAL_KINDS = ("local", "local_episode")
 KINDS = CONSTANT_KINDS + LOCAL_KINDS
 BOUND_FORMAT = "safe-nav-error-bound"
-BOUND_VERSION = 2  # 2: local kinds, model_file / model_hash, coverage; version-1 files (no "version") load
+BOUND_VERSION = 3  # 3: bounds_sha256; 2: local kinds, model_file / model_hash, coverage; 1 (no "version")
+READ_VERSIONS = (1, 2, BOUND_VERSION)
 
 
 class ScaledModel(Protocol):
@@ -366,17 +371,38 @@ def coverage(
 
 
 # -------------------------------------------------------------------- files
+def policy_key(policy_path: str | os.PathLike[str]) -> str:
+    """The policy file's full name, less SB3's own ``.zip`` (``policy_ep600.zip`` -> ``policy_ep600``,
+    ``policy_ep600.onnx`` -> ``policy_ep600.onnx``): two policy files of one folder never share a key."""
+    name = Path(policy_path).name
+    return name[: -len(".zip")] if name.endswith(".zip") and len(name) > len(".zip") else name
+
+
 def policy_bound_name(policy_path: str | os.PathLike[str]) -> str:
-    """The closed-loop bound file of a policy: ``error_bound_<policy stem>.json``."""
-    return f"error_bound_{Path(policy_path).stem}.json"
+    """The closed-loop bound file of a policy in its run folder: ``error_bound_<policy_key>.json``."""
+    return f"error_bound_{policy_key(policy_path)}.json"
+
+
+def closed_loop_path(run: str | os.PathLike[str], policy_path: str | os.PathLike[str]) -> Path:
+    """Where the closed-loop bound of ``policy_path`` lives in the run folder ``run``, the one rule of
+    ``safe-nav calibrate`` and ``safe-nav verify``: ``error_bound_<policy_key>.json`` for a policy file of
+    the folder, ``error_bound_<policy_key>_<sha256[:8]>.json`` for one from elsewhere (so that it never
+    replaces the bound of the folder's policy of the same name)."""
+    from safe_nav_core.io import file_sha256
+
+    run, policy = Path(run), Path(policy_path)
+    path = run / policy_bound_name(policy)
+    if policy.is_file() and policy.resolve().parent != run.resolve():
+        path = path.with_name(f"{path.stem}_{file_sha256(policy)[:8]}.json")
+    return path
 
 
 def path_for(run: str | os.PathLike[str], policy_path: str | os.PathLike[str] | None = None) -> Path:
-    """The bound file to verify a policy with: ``run/error_bound_<policy stem>.json`` (closed-loop, from
+    """The bound file to verify a policy with: its closed-loop file (``closed_loop_path``, from
     ``safe-nav calibrate``) when it exists, else ``run/error_bound.json`` (the validation split)."""
     run = Path(run)
     if policy_path is not None:
-        closed_loop = run / policy_bound_name(policy_path)
+        closed_loop = closed_loop_path(run, policy_path)
         if closed_loop.is_file():
             return closed_loop
     return run / "error_bound.json"
@@ -413,6 +439,8 @@ def save(
     }
     payload |= dict(extra or {})
     payload["bounds"] = {b.kind: b.to_dict() for b in items}
+    payload = json.loads(json.dumps(payload))  # the digest is of what a reader gets back
+    payload[bound_checks.DIGEST_KEY] = bound_checks.payload_digest(payload)
     return atomic_write_json(path, payload)
 
 
@@ -420,19 +448,19 @@ def read_file(
     path: str | os.PathLike[str], env_id: str | None = None, env_config: Any = None
 ) -> dict[str, Any]:
     """The raw JSON of a bound file, checked for format and env (and, with ``env_config``: an env, an
-    ``EnvSpec`` or a configuration dict, for the env configuration)."""
+    ``EnvSpec`` or a configuration dict, for the env configuration) and for its internal consistency
+    (``training.bound_checks``; the state dimension is the env's when ``env_config`` has a geometry)."""
     path = Path(path)
     if not regular_file(path, "error-bound file", MAX_JSON_BYTES):
         raise FileNotFoundError(f"error-bound file not found: {path}")
-    try:
-        payload = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise ValueError(f"{path}: not valid JSON ({err})") from err
+    payload = read_json(path, "error-bound file")
     if not isinstance(payload, dict) or payload.get("format") != BOUND_FORMAT:
         raise ValueError(f"{path}: not a SafeNav error-bound file")
-    if payload.get("version", 1) not in (1, BOUND_VERSION):
+    if payload.get("version", 1) not in READ_VERSIONS:
         version = payload.get("version")
         raise ValueError(f"{path}: error-bound file version {version}, expected {BOUND_VERSION}")
+    bound_checks.check_digest(payload, path)
+    bound_checks.check_bounds(payload, path, _state_dim(env_config))
     if env_id is not None and payload.get("env_id") not in (None, env_id):
         raise ValueError(f"{path}: bound of {payload.get('env_id')!r}, not {env_id!r}")
     if env_config is not None:
@@ -446,15 +474,39 @@ def read_file(
     return payload
 
 
+def read_json(path: Path, what: str) -> Any:
+    """A JSON file's content; ValueError naming the file when it is not JSON or nested too deeply."""
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f"{path}: not valid JSON ({err})") from err
+    except RecursionError:
+        raise ValueError(f"{path}: the {what} is nested too deeply to be read (JSON arrays or objects "
+                         "inside each other thousands of levels deep): not a SafeNav file") from None
+
+
+def _state_dim(env_config: Any) -> int | None:
+    """The state dimension of an env or ``EnvSpec`` (None for a configuration dict or nothing)."""
+    unwrapped = getattr(env_config, "unwrapped", env_config)
+    geometry = getattr(unwrapped, "geometry", None)
+    return None if geometry is None else int(geometry.dim)
+
+
 def load(
     path: str | os.PathLike[str],
     kind: str = "3sigma",
     env_id: str | None = None,
     model: ScaledModel | None = None,
     env_config: Any = None,
+    policy_file: str | os.PathLike[str] | None = None,
+    policy_fingerprint: str | None = None,
 ) -> ErrorBound:
     """Read one bound from a file written by ``save``; ValueError if absent, corrupt or of another env
     (or, with ``env_config``: an env, an ``EnvSpec`` or a configuration dict, another env configuration).
+
+    With ``policy_file`` (or ``policy_fingerprint``, for a controller without a file) the bound must be
+    that policy's: a closed-loop file recording another policy's SHA-256, or none, is refused
+    (``training.bound_checks.check_policy``); a bound of the validation split belongs to no policy.
 
     A local kind comes back with its model attached (``bound.at`` works): ``model`` when given, else the
     file's ``model_file`` loaded from beside the bound file. Either way the model's ``weights_hash()`` must
@@ -464,6 +516,8 @@ def load(
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
     path = Path(path)
     payload = read_file(path, env_id, env_config)
+    if policy_file is not None or policy_fingerprint is not None:
+        bound_checks.check_policy(payload, path, policy_file, policy_fingerprint)
     bounds = payload.get("bounds", {})
     if kind not in bounds:
         raise ValueError(f"{path}: no {kind!r} bound in the file (has {sorted(bounds)})")

@@ -16,7 +16,7 @@ import numpy as np
 from safe_nav_core.interfaces import DynamicsModel, ErrorBound, StatePolicy
 from verifier.levelset.grid import Grid
 from verifier.levelset.settings import SolverSettings
-from verifier.problem import fingerprints_of
+from verifier.problem import bound_print_values, bound_values, env_parts, fingerprints_of, is_local
 from verifier.report import SafetyReport
 from verifier.safe_starts import REJECTION_TRIES, draw_start, first_mismatch, seed_env
 from verifier.verification import verify
@@ -37,7 +37,8 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
         report: an existing :class:`~verifier.report.SafetyReport` for this env and controller; None:
             verified here, from ``model`` and ``error_bound``.
         model, error_bound: the learnt dynamics model and its per-step error bound; needed only when
-            ``report`` is None.
+            ``report`` is None. Given with a report, each must be the one the report verified (its
+            recorded fingerprint), else ``ValueError``.
         grid, horizon, solver, with_true_dynamics, progress: :func:`verifier.verification.verify`'s, when
             the report is computed here.
 
@@ -86,6 +87,7 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
         elif report.env_id != geometry.name:
             raise ValueError(f"the report is for {report.env_id}, the env is {geometry.name}")
         _check_report_matches(report, env, policy)
+        _check_model_and_bound(report, env, model, error_bound)
         self.report = report
         self._policy = policy
         self._safe_nodes: np.ndarray | None = None
@@ -158,3 +160,27 @@ def _check_report_matches(report: SafetyReport, env: gym.Env, policy: StatePolic
     if not report.s_safe_trusted:
         raise ValueError("the report's BRT self-check failed (a colliding rollout starts inside S_safe): "
                          "S_safe cannot be trusted; verify again on a finer grid")
+
+
+def _check_model_and_bound(report: SafetyReport, env: gym.Env, model: DynamicsModel | None,
+                           error_bound: ErrorBound | Sequence[float] | None) -> None:
+    """Refuse a ``model`` or an ``error_bound`` given beside a report that verified another one (their
+    fingerprints, ``verifier.fingerprint``, against those the report records)."""
+    stored = report.fingerprints or {}
+    given = {}
+    if model is not None:
+        given["model"] = fingerprints_of(env, model, None, None).get("model")
+    if error_bound is not None:
+        parts = env_parts(env)
+        d, kind = bound_values(error_bound, parts.geometry.dim)
+        values = bound_print_values(error_bound, parts.geometry, parts, d, is_local(error_bound))
+        given["bound"] = fingerprints_of(env, None, None, (values, kind))["bound"]
+    for key, mine in given.items():
+        if mine is None:
+            continue
+        if key not in stored:
+            raise ValueError(f"the report records no {key} fingerprint, so the {key} passed cannot be shown "
+                             f"to be the one it verified: verify again, or leave {key} out")
+        if stored[key] != mine:
+            raise ValueError(f"the report verified another {key} (fingerprint {stored[key]}, the {key} "
+                             f"passed {mine}): pass the {key} the report was made with, or verify again")

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from safe_nav.reproduction.naming import (
+    controller_bound,
     controller_bound_file,
     controller_folder,
     controller_label,
@@ -85,7 +86,8 @@ def bound_field(plan: EnvPlan, model_dir: Path, controller: str, variant: Varian
 
     with load_run(model_dir, env_id=plan.env_id) as run:
         policy = controller_policy(run, controller)
-        bound = run.bound(variant.kind, file=controller_bound_file(model_dir, controller, variant))
+        file = controller_bound_file(model_dir, controller, variant)
+        bound = controller_bound(run, controller, variant.kind, file, policy)
         points = grid.points.reshape(-1, grid.ndim)
         actions = run.env.unwrapped.process_actions(policy(points))
         d = np.asarray(bound.at(points, actions), dtype=np.float64)

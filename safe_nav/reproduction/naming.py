@@ -68,6 +68,13 @@ def controller_policy(run: Any, controller: str) -> Any:
     raise ValueError(f"unknown controller {controller!r}")
 
 
+def controller_bound(run: Any, controller: str, kind: str, file: Path, policy: Any) -> Any:
+    """The bound ``kind`` of ``file`` for the controller (``policy``, loaded), checked to be its bound: a
+    closed-loop file must record the checkpoint's SHA-256, or a code controller's behavioural
+    fingerprint (``Run.bound``)."""
+    return run.bound(kind, controller_file(controller), file=file, controller=policy)
+
+
 def closed_loop_bound_name(controller: str) -> str:
     """``error_bound_<policy stem>.json``: the file ``safe-nav calibrate`` writes for that policy."""
     from training.error_bound import policy_bound_name

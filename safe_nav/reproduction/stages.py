@@ -42,6 +42,7 @@ from safe_nav.reproduction.cache import (
 from safe_nav.reproduction.figures import figure_names, figure_writer, figures_code
 from safe_nav.reproduction.naming import (
     closed_loop_bound_name,
+    controller_bound,
     controller_bound_file,
     controller_file,
     controller_folder,
@@ -170,9 +171,11 @@ def calibrate_stage(plan: EnvPlan, n: int, controller: str, model_dir: Path, see
             rng = np.random.default_rng(seeds.data)
             result = calibrate_policy(loaded.model, policy, loaded.env, rng, cfg)
             extra = {"seed": seeds.data, "alpha": plan.alpha, "holdout_fraction": 0.3, "starts": "S0"}
+            from verifier.fingerprint import policy_fingerprint
+
             save_result(model_dir / out, result, loaded.model, model_dir / "model.pt",
                         model_dir / (controller_file(controller) or controller), extra,
-                        model_dir / "error_bound.json")
+                        model_dir / "error_bound.json", policy_fingerprint(policy, loaded.geometry))
         return {"summary": {k: v for k, v in result.summary().items() if k != "coverage"}}
 
     return Stage(f"{plan.folder_name}/model_{n}/calibrate_{controller}", model_dir, config, inputs, [out],
@@ -195,7 +198,7 @@ def verify_stage(plan: EnvPlan, n: int, controller: str, folder: Path, variant: 
 
         with load_run(model_dir, env_id=plan.env_id) as loaded:
             policy = controller_policy(loaded, controller)
-            bound = loaded.bound(kind, file=bound_file)
+            bound = controller_bound(loaded, controller, kind, bound_file, policy)
             report = verify_policy(loaded, policy, bound, grid=plan.grid, horizon=plan.horizon,
                                    solver=SolverSettings(scheme=plan.scheme), progress=progress)
         report.save(out / "verification.json")
@@ -231,7 +234,7 @@ def ground_truth_stage(plan: EnvPlan, n: int, controller: str, folder: Path, see
         report = SafetyReport.load(folder / "verification.json")
         with load_run(model_dir, env_id=plan.env_id) as loaded:
             policy = controller_policy(loaded, controller)
-            bound = loaded.bound(kind, file=bound_file)
+            bound = controller_bound(loaded, controller, kind, bound_file, policy)
             truth = check_ground_truth(loaded, report, policy, bound, starts=plan.gt_starts,
                                        seed=seeds.ground_truth,
                                        adversarial_sequences=plan.adversarial_sequences)
