@@ -3,7 +3,9 @@
 ``-v`` / ``-q`` set the log level (INFO by default; ``-v`` DEBUG, and a failing command shows its
 traceback; ``-q`` warnings and errors only, and no progress bars). An error after parsing prints one line
 on stderr: what is wrong, and what to do about it; the exit code is 1 (130 for Ctrl-C). A run folder the
-failed command had just created, and that holds nothing but its env record, is removed.
+failed command had just created, and that holds nothing but its env record, is removed. SIGTERM ends a
+command as Ctrl-C does (every file being written is removed, nothing is left half-written), with a line
+on stderr and the shell's code for it, 143.
 
 Nothing heavy is imported before a command runs: ``safe-nav --help`` loads neither torch nor numba.
 """
@@ -14,6 +16,7 @@ import argparse
 import importlib
 import logging
 import shutil
+import signal
 import sys
 import traceback
 from pathlib import Path
@@ -94,17 +97,61 @@ def _remove_new_empty_folders(args: argparse.Namespace) -> None:
             shutil.rmtree(folder, ignore_errors=True)
 
 
+EXIT_SIGTERM = 128 + signal.SIGTERM  # 143, what a shell reports for a process ended by SIGTERM
+
+
+class Terminated(KeyboardInterrupt):
+    """Raised in the main thread on SIGTERM: the writers clean up on it as on Ctrl-C."""
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise Terminated(f"signal {signum}")
+
+
+def _on_sigterm() -> object:
+    """Make SIGTERM raise :class:`Terminated` (the main thread only); returns the previous handler."""
+    try:
+        return signal.signal(signal.SIGTERM, _raise_terminated)
+    except ValueError:  # not the main thread (an embedding application): leave its handler alone
+        return None
+
+
+# options whose value may start with "-" (``--action-rescale -1,1``): argparse would take it for an option
+NEGATIVE_VALUE_OPTIONS = ("--action-rescale",)
+
+
+def join_negative_values(argv: list[str]) -> list[str]:
+    """``--action-rescale -1,1`` as ``--action-rescale=-1,1``, which argparse reads as the value."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        value = argv[i + 1] if i + 1 < len(argv) else ""
+        if argv[i] in NEGATIVE_VALUE_OPTIONS and value[:1] == "-" and value[1:2] not in ("", "-"):
+            out.append(f"{argv[i]}={value}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv)))
     args.verbosity = args.verbose - args.quiet
     configure_logging(args.verbosity)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
     args.created_dirs = []
+    previous = _on_sigterm()
     try:
         return int(args.func(args) or 0)
+    except Terminated:
+        _remove_new_empty_folders(args)
+        print(f"safe-nav {args.command}: terminated (SIGTERM); the files being written were removed, the "
+              "previous ones are unchanged", file=sys.stderr)
+        return EXIT_SIGTERM
     except KeyboardInterrupt:
         _remove_new_empty_folders(args)
         print(f"safe-nav {args.command}: interrupted", file=sys.stderr)
@@ -119,6 +166,9 @@ def main(argv: list[str] | None = None) -> int:
         hint = "" if args.verbosity > 0 else " (run with -v for the traceback)"
         print(f"safe-nav {args.command}: error: {_one_line(err)}{hint}", file=sys.stderr)
         return 1
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from safe_nav_core.io import folder_swap
+from safe_nav_core.io import folder_swap, sweep_stale
 from safe_nav_core.limits import regular_file
 
 if TYPE_CHECKING:
@@ -253,13 +253,32 @@ def check_ground_truth(run: Run, report: SafetyReport, policy: StatePolicy, boun
                                  process_actions=env.process_actions, error_bound=bound, progress=progress)
 
 
+# the options that change a report's content, their defaults and their tag in the folder name
+REPORT_OPTIONS = {"cfl": (0.75, "cfl{}"), "dtype": ("float32", "{}"), "gt_starts": (2000, "gt{}"),
+                  "seed": (0, "seed{}"), "plots": (True, "noplots")}
+
+
 def report_folder_name(policy_path: Path, report: SafetyReport, bound_kind: str, grid: int | str | None,
-                       bound_file: Path, scheme: str) -> str:
-    """``verify_<policy>_<fingerprint>[_<bound>][_grid<N>][_closedloop][_<scheme>]``."""
+                       bound_file: Path, scheme: str, options: dict[str, Any] | None = None) -> str:
+    """``verify_<policy>_<fingerprint>[_<bound>][_grid<N>][_closedloop][_<scheme>][_<options>]``: every
+    option that changes the report's content gives its own folder, so that no verify replaces the report
+    of another (``options``: the ``REPORT_OPTIONS`` that differ from their defaults are named, e.g.
+    ``_float64_gt0_seed3_noplots``)."""
     suffix = ("" if bound_kind == "3sigma" else f"_{bound_kind}") + ("" if grid is None else f"_grid{grid}")
     suffix += "" if bound_file.name == BOUND_FILE else "_closedloop"
     suffix += "" if scheme == "weno5" else f"_{scheme}"
+    for key, (default, tag) in REPORT_OPTIONS.items():
+        value = (options or {}).get(key, default)
+        if value != default:
+            suffix += "_" + tag.format(f"{value:g}" if isinstance(value, float) else value)
     return f"verify_{policy_path.stem}_{report.fingerprints['policy'][:8]}{suffix}"
+
+
+def check_writable(folder: Path) -> None:
+    """Refuse, before any work, a folder the report cannot be written into (read-only, not ours)."""
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise PermissionError(f"the run folder {folder} is not writable: the report could not be written "
+                              "after the verification; make it writable (chmod u+w) or copy the run folder")
 
 
 def resolve_bound(run: Run, policy_path: Path, bound_kind: str = CALIBRATED, calibration: str = "auto",
@@ -306,12 +325,17 @@ def verify_run(
     kind of the bound files (``3sigma``: the paper's)."""
     loaded = run if isinstance(run, Run) else load_run(run)
     try:
+        check_writable(loaded.path)
+        _sweep(loaded.path)
         if gt_starts:  # its cost is known before the verification: refuse it now, not after
             from verifier.ground_truth_cost import check_ground_truth_cost
 
             geometry = loaded.geometry
             check_ground_truth_cost(geometry, gt_starts, int(round(geometry.horizon / geometry.dt)))
         policy_path = loaded.policy_path(policy_file)
+        import logging
+
+        logging.getLogger("safe_nav").info(f"verifying the policy file {policy_path.resolve()}")
         policy = loaded.policy(policy_path, trusted=trusted, **(policy_options or {}))
         bound, bound_kind, bound_file = resolve_bound(loaded, policy_path, bound_kind, calibration, seed,
                                                       policy=policy)
@@ -320,8 +344,11 @@ def verify_run(
         if gt_starts > 0:
             truth = check_ground_truth(loaded, report, policy, bound, starts=gt_starts, seed=seed,
                                        progress=progress)
+        settings = solver or _default_solver()
+        options = {"cfl": settings.cfl, "dtype": settings.dtype, "gt_starts": gt_starts, "seed": seed,
+                   "plots": plots}
         out = loaded.path / report_folder_name(policy_path, report, bound_kind, grid, bound_file,
-                                               report.scheme)
+                                               report.scheme, options)
         paths = None
         if plots:  # the counterexample's evidence, drawn in the figures
             from verifier.ground_truth import counterexample_trajectories
@@ -334,6 +361,21 @@ def verify_run(
         if not isinstance(run, Run):
             loaded.close()
     return report, path
+
+
+def _sweep(folder: Path) -> None:
+    """Remove what killed writers left in the run folder (``safe_nav_core.io.sweep_stale``), saying so."""
+    import logging
+
+    for entry in sweep_stale(folder):
+        logging.getLogger("safe_nav").info(f"removed {entry.name}, left in {folder} by a process that was "
+                                           "killed while writing")
+
+
+def _default_solver() -> SolverSettings:
+    from verifier.levelset.settings import SolverSettings
+
+    return SolverSettings()
 
 
 def safe_set_run(run: str | os.PathLike[str], grid=None, bound_kind: str = "3sigma",

@@ -15,6 +15,11 @@ once replace it one after the other (the last one wins) instead of failing half-
 a folder that several steps fill one after the other. Where other writers add files and folders beside
 it at the same time (a run folder), ``move_in(tmp, folder)`` moves a complete folder's entries in under
 the same lock instead, the ``last`` of them (a cache record) after all the others.
+
+Every temporary name carries the id of the process that made it (``.<name>.pid<id>.<random>``): a
+process killed before it could clean up (SIGKILL, a power cut) leaves such an entry behind, and
+``sweep_stale(folder)`` removes the ones whose process is gone (or was started after the entry was made:
+the id was reused), never one of a live writer.
 """
 
 from __future__ import annotations
@@ -24,12 +29,75 @@ import errno
 import hashlib
 import json
 import os
+import re
 import shutil
 import tempfile
+import time
 import uuid
 from collections.abc import Callable, Collection, Iterator
 from pathlib import Path
 from typing import Any
+
+_STALE = re.compile(r"^\..+\.pid(\d+)\.")
+
+
+def _tmp_prefix(name: str) -> str:
+    """The prefix of a temporary entry for ``name``: hidden, with this process's id (``sweep_stale``)."""
+    return f".{name}.pid{os.getpid()}."
+
+
+def _owner_alive(pid: int, made: float) -> bool:
+    """Whether the process ``pid`` that made an entry at time ``made`` still runs (a process of that id
+    started after the entry is another one)."""
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    started = _process_start(pid)
+    return started is None or started <= made + 1.0
+
+
+def _process_start(pid: int) -> float | None:
+    """When the process ``pid`` started (seconds since the epoch), from Linux's ``/proc``; None where that
+    cannot be read (then it is taken to be the entry's maker)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        boot = next(float(line.split()[1]) for line in Path("/proc/stat").read_text().splitlines()
+                    if line.startswith("btime "))
+        return boot + int(fields[19]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError, StopIteration):
+        return None
+
+
+def sweep_stale(folder: str | os.PathLike[str], min_age: float = 0.0) -> list[Path]:
+    """Remove the temporary entries (files and folders) in ``folder`` left by processes that are gone
+    (module docstring), at least ``min_age`` seconds old; returns what was removed."""
+    removed = []
+    folder = Path(folder)
+    if not folder.is_dir():
+        return removed
+    now = time.time()
+    for entry in folder.iterdir():
+        match = _STALE.match(entry.name)
+        if match is None:
+            continue
+        try:
+            made = entry.lstat().st_mtime
+        except OSError:
+            continue
+        if now - made < min_age or _owner_alive(int(match.group(1)), made):
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry, ignore_errors=True)
+        else:
+            with contextlib.suppress(FileNotFoundError):
+                entry.unlink()
+        removed.append(entry)
+    return removed
 
 
 def current_umask() -> int:
@@ -58,7 +126,8 @@ def atomic_path(path: str | os.PathLike[str], suffix: str | None = None) -> Iter
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(
-        dir=target.parent, prefix=f".{target.name}.", suffix=(target.suffix if suffix is None else suffix)
+        dir=target.parent, prefix=_tmp_prefix(target.name),
+        suffix=(target.suffix if suffix is None else suffix)
     )
     os.close(fd)
     tmp = Path(tmp_name)
@@ -156,7 +225,7 @@ def _swap_unlocked(tmp: Path, out: Path) -> None:
     """:func:`swap_in_dir` without the lock (its caller holds the lock on ``out.parent``)."""
     old = None
     if out.exists() or out.is_symlink():
-        old = out.with_name(f".{out.name}.old-{uuid.uuid4().hex[:12]}")
+        old = out.with_name(f"{_tmp_prefix(out.name)}old-{uuid.uuid4().hex[:12]}")
         out.rename(old)
     try:
         tmp.rename(out)
@@ -198,7 +267,7 @@ def folder_swap(out: str | os.PathLike[str], carry: Collection[str] = ()) -> Ite
     The fresh folder starts empty, or with the entries ``carry`` of ``out`` (those that exist): the
     files that other steps wrote there, kept beside what this block writes."""
     out = Path(out)
-    tmp = new_dir(out.parent, prefix=f".{out.name}.")
+    tmp = new_dir(out.parent, prefix=_tmp_prefix(out.name))
     try:
         if carry and out.is_dir():
             _carry(out, tmp, carry)

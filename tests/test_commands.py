@@ -16,12 +16,13 @@ def test_run_then_verify_with_other_settings(tmp_path, capsys) -> None:
     out = capsys.readouterr().out
     assert "verdict (augmented learnt model)" in out and "false-safe rate" in out
     # the default bound: calibrated on closed-loop episodes in the real env (conformal: one model)
-    (folder,) = run.glob("verify_policy_ep17_*_conformal_grid41_closedloop")  # with the policy's fingerprint
+    # with the policy's fingerprint and the ground truth's size
+    (folder,) = run.glob("verify_policy_ep17_*_conformal_grid41_closedloop_gt60")
     first = folder / "report.json"
     assert first.is_file() and (folder / "verification.png").is_file()
     report = SafetyReport.load(first)
     fingerprint = report.fingerprints["policy"][:8]
-    assert folder.name == f"verify_policy_ep17_{fingerprint}_conformal_grid41_closedloop"
+    assert folder.name == f"verify_policy_ep17_{fingerprint}_conformal_grid41_closedloop_gt60"
     assert report.bound["source"] == "closed-loop" and (run / "error_bound_policy_ep17.json").is_file()
     assert "bound" in out and "held-out coverage: steps" in out
     assert report.grid_shape == [41, 41] and report.ground_truth["sampled_starts"] == 60
@@ -33,7 +34,7 @@ def test_run_then_verify_with_other_settings(tmp_path, capsys) -> None:
     # other settings write beside it, never over it: the paper's 3-sigma bound of the validation split
     assert main(["verify", "--run", str(run), "--policy", "policy_ep17.zip", "--bound", "3sigma",
                  "--calibration", "validation", "--no-plots", *small]) == 0
-    (second,) = run.glob("verify_policy_ep17_*_grid41/report.json")
+    (second,) = run.glob("verify_policy_ep17_*_grid41_gt60_noplots/report.json")
     assert json.loads(second.read_text())["bound_kind"] == "3sigma"
     assert SafetyReport.load(first).bound_kind == "conformal"
 
@@ -45,7 +46,7 @@ def test_run_then_verify_with_other_settings(tmp_path, capsys) -> None:
     # policy_ep1 is an earlier checkpoint than ep17: another file under the same name
     (elsewhere / "policy_ep17.zip").write_bytes((run / "policy_ep1.zip").read_bytes())
     assert main(["verify", "--run", str(run), "--policy", str(elsewhere / "policy_ep17.zip"), *small]) == 0
-    assert len(list(run.glob("verify_policy_ep17_*_conformal_grid41_closedloop"))) == 2
+    assert len(list(run.glob("verify_policy_ep17_*_conformal_grid41_closedloop_gt60"))) == 2
     assert (run / "error_bound_policy_ep17.json").read_bytes() == bound_bytes
     assert len(list(run.glob("error_bound_policy_ep17_*.json"))) == 1  # its own, named by its hash
     assert SafetyReport.load(first).fingerprints == report.fingerprints

@@ -68,10 +68,18 @@ def test_two_iterations_append_policy_data_and_retrain(tmp_path, capsys, monkeyp
     assert payload["model_file"] == "iter1/model.pt" and set(payload["bounds"]) == set(eb.KINDS)
     assert set(payload["reference_coverage"]["coverage"]) == {"3sigma", "local"}  # 36 val: no conformal
     cli_error([*args, "--episodes", "20", "--out", str(tmp_path / "c.json")], "needs at least")
-    # --report: starts only in the report's S_safe (here: a stand-in report, S_safe = the half x > 0)
+    # --report: starts only in the report's S_safe (here: a stand-in report, S_safe = the half x > 0, made
+    # for this policy, model and env: their fingerprints)
+    from safe_nav.runs import load_run
+    from verifier.problem import fingerprints_of
     from verifier.report import SafetyReport
 
+    with load_run(tmp_path / "iter1") as run:
+        prints = fingerprints_of(run.env, run.model, run.policy("policy_ep2.zip"), None)
+
     class HalfSafe:
+        fingerprints = prints
+
         def is_safe_start(self, states, geometry=None):
             return states[:, 0] > 0
 

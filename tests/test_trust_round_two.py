@@ -7,6 +7,7 @@ import json
 import shutil
 import warnings
 
+import gymnasium as gym
 import pytest
 
 from safe_nav.cli import main
@@ -15,6 +16,7 @@ from tests.helpers import tiny_mbrl_run
 from training import bound_checks
 from training import error_bound as eb
 
+ENV = "SafeLandNav-v0"
 pytestmark = pytest.mark.filterwarnings("ignore")
 
 
@@ -177,3 +179,135 @@ def test_a_policy_name_is_the_run_folders_not_the_working_directorys(tiny, tmp_p
     monkeypatch.chdir(cwd)
     with load_run(tiny) as run:
         assert run.policy_path("policy_ep3.zip") == tiny / "policy_ep3.zip"
+
+
+def test_calibrate_refuses_the_report_of_another_policy(tiny, cli_error) -> None:
+    from safe_nav.runs import verify_policy
+
+    with load_run(tiny) as run:
+        bound = run.bound("3sigma", calibration="validation")
+        report = verify_policy(run, run.policy("policy_ep1.zip"), bound, grid=41)
+    report.save(tiny / "report_ep1.json")
+    before = (tiny / "error_bound_policy_ep3.json").read_bytes()
+    cli_error(["calibrate", "--run", str(tiny), "--policy", "policy_ep3.zip", "--report",
+               str(tiny / "report_ep1.json"), "--episodes", "40"], "made for another policy")
+    assert (tiny / "error_bound_policy_ep3.json").read_bytes() == before
+
+
+def test_verified_policy_compares_the_model_and_bound_with_the_report() -> None:
+    from tests.helpers import HORIZON, KinematicModel, heading
+    from verifier.verification import verify
+    from verifier.wrapper import VerifiedPolicy
+
+    class Slower(KinematicModel):
+        def predict(self, states, actions):
+            return 0.5 * super().predict(states, actions)
+
+    env = gym.make(ENV)
+    east = heading(0.0)
+    report = verify(env, KinematicModel(), east, (0.001, 0.001), grid=41, horizon=HORIZON,
+                    with_true_dynamics=False)
+    VerifiedPolicy(env, east, report, model=KinematicModel(), error_bound=(0.001, 0.001))  # its own: fine
+    with pytest.raises(ValueError, match="another model"):
+        VerifiedPolicy(env, east, report, model=Slower())
+    with pytest.raises(ValueError, match="another bound"):
+        VerifiedPolicy(env, east, report, error_bound=(0.01, 0.01))
+
+
+def test_train_model_never_replaces_a_model_without_saying_so(tiny, cli_error, capsys) -> None:
+    before = {name: (tiny / name).read_bytes() for name in ("model.pt", "error_bound.json")}
+    args = ["train-model", "--out", str(tiny), "--env", ENV, "--samples", "150", "--hidden", "8",
+            "--ensemble", "1", "--no-progress"]
+    cli_error(args, "already holds a model.pt and .* made with it .*policy_ep1.zip.*--force")
+    assert {name: (tiny / name).read_bytes() for name in before} == before
+    assert main([*args, "--force"]) == 0
+    assert "previous model.pt" in capsys.readouterr().err
+    (kept,) = tiny.glob("previous_model_*")
+    assert {name: (kept / name).read_bytes() for name in before} == before
+
+
+VERIFY = ["--policy", "policy_ep3.zip", "--grid", "41", "--no-progress"]
+
+
+def _tree_bytes(folder):
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file()}
+
+
+def test_report_options_give_distinct_report_folders(tiny, capsys) -> None:
+    assert main(["verify", "--run", str(tiny), *VERIFY, "--gt-starts", "20", "--json"]) == 0
+    first = json.loads(capsys.readouterr().out)["report"]
+    kept = _tree_bytes(tiny / first.rsplit("/", 2)[-2])
+    paths = {first}
+    for extra in (["--gt-starts", "0", "--no-plots"], ["--gt-starts", "20", "--seed", "3"],
+                  ["--gt-starts", "20", "--dtype", "float64"]):
+        assert main(["verify", "--run", str(tiny), *VERIFY, *extra, "--json"]) == 0
+        paths.add(json.loads(capsys.readouterr().out)["report"])
+    assert len(paths) == 4  # four contents, four folders
+    assert _tree_bytes(tiny / first.rsplit("/", 2)[-2]) == kept  # the first report and its figures
+
+
+def test_sigterm_while_writing_the_report_leaves_nothing_behind(tiny, capsys, monkeypatch) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from safe_nav.cli import EXIT_SIGTERM
+    from verifier.report import SafetyReport
+
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    stale = tiny / f".verify_old.pid{gone.pid}.x1"  # left by a writer killed before: swept
+    stale.mkdir()
+    live = tiny / f".verify_other.pid{os.getpid()}.x2"  # a live writer's: kept
+    live.mkdir()
+    save = SafetyReport.save
+
+    def killed_while_saving(self, path, *args, **kwargs):
+        save(self, path, *args, **kwargs)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(SafetyReport, "save", killed_while_saving)
+    capsys.readouterr()
+    assert main(["verify", "--run", str(tiny), *VERIFY, "--gt-starts", "0", "--no-plots"]) == EXIT_SIGTERM
+    assert "terminated (SIGTERM)" in capsys.readouterr().err
+    left = sorted(p.name for p in tiny.iterdir() if p.name.startswith("."))
+    assert left == [live.name]
+    assert not list(tiny.glob("verify_*"))  # no half-written report either
+
+
+def test_a_read_only_run_folder_is_refused_before_the_verification(tiny, monkeypatch, cli_error) -> None:
+    import os
+
+    import safe_nav.runs as runs
+
+    real = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode: False if str(p) == str(tiny) else real(p, mode))
+    monkeypatch.setattr(runs, "verify_policy", lambda *a, **k: pytest.fail("verified before refusing"))
+    cli_error(["verify", "--run", str(tiny), *VERIFY, "--gt-starts", "0"], "not writable")
+
+
+def test_verify_says_which_policy_file_it_verified(tiny, tmp_path, monkeypatch, capsys) -> None:
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    shutil.copy(tiny / "policy_ep1.zip", cwd / "policy_ep3.zip")  # another policy under the run's name
+    monkeypatch.chdir(cwd)
+    assert main(["verify", "--run", str(tiny.resolve()), *VERIFY, "--gt-starts", "0", "--no-plots"]) == 0
+    assert f"verifying the policy file {(tiny / 'policy_ep3.zip').resolve()}" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ 6. clear errors
+def test_action_rescale_takes_a_negative_low_as_the_readme_writes_it() -> None:
+    from safe_nav.cli import build_parser, join_negative_values
+
+    parser = build_parser()
+    for argv in (["--action-rescale", "-1,1"], ["--action-rescale=-1,1"]):
+        args = parser.parse_args(join_negative_values(["verify", "--run", "R", *argv]))
+        assert args.action_rescale == (-1.0, 1.0)
+
+
+def test_action_rescale_beyond_float32_is_refused_naming_the_option(capsys) -> None:
+    with pytest.raises(SystemExit):
+        main(["verify", "--run", "R", "--action-rescale=1e39,2e39"])
+    assert "--action-rescale" in capsys.readouterr().err

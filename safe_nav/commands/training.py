@@ -206,9 +206,53 @@ def _train_model(args: argparse.Namespace, out: Path) -> tuple[Any, dict[str, An
     return fit_and_save_model(data, out, config, args.seed, args.alpha, progress=progress_of(args))
 
 
+MODEL_FILES = ("model.pt", "error_bound.json", "model_report.json")  # what train-model writes
+
+
+def _dependants(out: Path) -> list[str]:
+    """The files of a run folder made with its model.pt: policies, closed-loop bounds, reports."""
+    names = [p.name for p in sorted(out.glob("policy_ep*.zip"))]
+    names += [p.name for p in sorted(out.glob("error_bound_*.json"))]
+    return names + [p.name for p in sorted(out.glob("verify_*")) if p.is_dir()]
+
+
+def keep_previous_model(out: Path, force: bool) -> Path | None:
+    """Before train-model replaces ``out/model.pt``: refuse without ``force``, naming what was made with
+    it; with ``force`` keep it (and its error_bound.json and model_report.json) as hard links in
+    ``out/previous_model_<sha256[:8]>/``, and return that folder. None: there was no model."""
+    import os
+    import shutil
+
+    from safe_nav_core.io import file_sha256
+
+    model = out / "model.pt"
+    if not model.exists():
+        return None
+    made = _dependants(out)
+    if not force:
+        more = ", ..." if len(made) > 4 else ""
+        uses = f" and {len(made)} file(s) made with it ({', '.join(made[:4])}{more})" if made else ""
+        raise ValueError(f"{out} already holds a model.pt{uses}: a new model would replace it (and every "
+                         "later verify of those files would fail on the model hash). Use a fresh --out, or "
+                         "--force to train anyway, keeping the old model in previous_model_<hash>/")
+    keep = out / f"previous_model_{file_sha256(model)[:8]}"
+    keep.mkdir(exist_ok=True)
+    for name in MODEL_FILES:
+        if (out / name).is_file() and not (keep / name).exists():
+            try:
+                os.link(out / name, keep / name)  # the writers replace files, never edit them: safe
+            except OSError:
+                shutil.copy2(out / name, keep / name)
+    return keep
+
+
 def cmd_train_model(args: argparse.Namespace) -> int:
     _set_threads(args.threads)
     out = _out(args)
+    kept = keep_previous_model(out, args.force)
+    if kept is not None:
+        print(f"train-model: the previous model.pt of {out} is kept in {kept} (with its error_bound.json "
+              "and model_report.json); files made with it still name model.pt", file=sys.stderr)
     _, bounds, summary = _train_model(args, out)
     conf, loc = bounds.get("conformal"), bounds.get("local")
     print(
@@ -302,7 +346,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         out=args.out, threads=args.threads)
     s = result.summary()
     print(
-        f"calibrate: {policy_path.name} on {env_id}, {s['calibration_episodes']} episodes "
+        f"calibrate: {policy_path} on {env_id}, {s['calibration_episodes']} episodes "
         f"({s['calibration_steps']} steps) for calibration, {s['holdout_episodes']} held out, starts from "
         f"{starts_from}, outcomes {s['outcomes']} -> {out} | {time.perf_counter() - t0:.1f}s"
     )
@@ -379,6 +423,8 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p = add_parser(subparsers, "train-model", "learn the dynamics model and its error bound")
     _common(p, "transitions to train on")
     _add_model_options(p)
+    p.add_argument("--force", action="store_true",
+                   help="replace the run folder's model.pt, keeping the old one in previous_model_<hash>/")
     p.set_defaults(func=cmd_train_model)
 
     p = add_parser(subparsers, "train-policy", "train an SB3 SAC policy on the learnt model")

@@ -219,6 +219,9 @@ def format_report(report: SafetyReport) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
+FLOAT32_MAX = 3.4028234663852886e38  # policies compute in float32: a range beyond it overflows
+
+
 def action_range(text: str) -> tuple[float, float]:
     """``--action-rescale LOW,HIGH``: two finite numbers, LOW < HIGH."""
     parts = text.split(",")
@@ -229,6 +232,9 @@ def action_range(text: str) -> tuple[float, float]:
                                          ) from None
     if not (math.isfinite(low) and math.isfinite(high) and low < high):
         raise argparse.ArgumentTypeError(f"--action-rescale needs finite LOW < HIGH, got {text!r}")
+    if high - low > FLOAT32_MAX or max(abs(low), abs(high)) > FLOAT32_MAX / 2:
+        raise argparse.ArgumentTypeError(f"--action-rescale {text}: beyond what a float32 policy output can "
+                                         f"hold (|LOW|, |HIGH| and HIGH - LOW at most {FLOAT32_MAX / 2:.3g})")
     return low, high
 
 
