@@ -8,13 +8,14 @@ each with the default configuration or a given ``AerialNavConfig`` (a configured
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
 
 from safe_nav_envs.base import NavEnv, check_actions, finite_states
-from safe_nav_envs.config import NavConfig
+from safe_nav_envs.config import PHYSICAL_RANGES, NavConfig
 from safe_nav_envs.geometry import AERIAL_GEOMETRY, Ball, Box, Cylinder, NavGeometry
 
 # ---------------------------------------------------------------- the true dynamics
@@ -23,6 +24,7 @@ from safe_nav_envs.geometry import AERIAL_GEOMETRY, Ball, Box, Cylinder, NavGeom
 WIND_SPEED = 0.08
 WIND_SCALE_HEIGHT = 2.0
 WIND_DIRECTION = (0.8, -0.6)
+MAX_WIND_DIRECTION = 10.0  # the direction multiplies wind_speed: its norm is bounded as the speed is
 # Quadratic drag: the achieved airspeed is v * (1 - DRAG * v), 0.9 m/s at the full 1 m/s.
 DRAG = 0.1
 
@@ -61,6 +63,13 @@ class AerialNavConfig(NavConfig):
             raise ValueError(f"wind_speed must be non-negative, got {self.wind_speed}")
         if not self.wind_scale_height > 0.0:
             raise ValueError(f"wind_scale_height must be positive (a size), got {self.wind_scale_height}")
+        norm = math.hypot(*self.wind_direction)
+        top = PHYSICAL_RANGES["wind_speed"][1]
+        if not (norm <= MAX_WIND_DIRECTION and self.wind_speed * norm <= top):
+            raise ValueError(
+                f"wind_direction = {list(self.wind_direction)} (norm {norm:.3g}) is outside its physical "
+                f"range: its norm must be at most {MAX_WIND_DIRECTION:g} and wind_speed x norm (the wind's "
+                f"strength) at most {top:g} m/s, as wind_speed is bounded; a configuration error")
         if not 0.0 <= self.drag <= 0.5:
             raise ValueError(
                 f"drag must lie in [0, 0.5] (the achieved speed v (1 - drag v) grows with v), got {self.drag}"

@@ -8,6 +8,7 @@ import shutil
 import warnings
 
 import gymnasium as gym
+import numpy as np
 import pytest
 
 from safe_nav.cli import main
@@ -311,3 +312,95 @@ def test_action_rescale_beyond_float32_is_refused_naming_the_option(capsys) -> N
     with pytest.raises(SystemExit):
         main(["verify", "--run", "R", "--action-rescale=1e39,2e39"])
     assert "--action-rescale" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ 5. physics and controllers that lie
+@pytest.mark.parametrize("direction", [(1e300, 0.0), (1e6, 0.0), (0.0, -200.0)])
+def test_a_huge_wind_direction_is_refused_as_the_speed_is(direction) -> None:
+    import safe_nav_envs  # noqa: F401  (registers the envs)
+
+    with pytest.raises(ValueError, match="wind_direction.*physical range"):
+        gym.make("SafeAerialNav-v0", wind_direction=direction)
+    gym.make("SafeAerialNav-v0", wind_direction=(3.0, 4.0)).close()  # 0.4 m/s: a strong, real wind
+
+
+def _onnx(path, nodes, initializers=(), out_cols: int | str = 2):
+    """A graph ``obs (batch, 2) -> action (batch, out_cols)`` of ``nodes``, saved to ``path``."""
+    from onnx import TensorProto, helper
+
+    x = helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", 2])
+    y = helper.make_tensor_value_info("action", TensorProto.FLOAT, ["batch", out_cols])
+    graph = helper.make_graph(nodes, "g", [x], [y], initializer=list(initializers))
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    path.write_bytes(model.SerializeToString())
+    return path
+
+
+def _const(name, value, dtype):
+    from onnx import numpy_helper
+
+    return numpy_helper.from_array(np.asarray(value, dtype=dtype), name)
+
+
+def _loop(trips_input: str):
+    """A Loop node carrying obs through an identity body, ``trips_input`` times."""
+    from onnx import TensorProto, helper
+
+    body = helper.make_graph(
+        [helper.make_node("Identity", ["c"], ["c_out"]), helper.make_node("Identity", ["v"], ["v_out"])],
+        "body", [helper.make_tensor_value_info("i", TensorProto.INT64, []),
+                 helper.make_tensor_value_info("c", TensorProto.BOOL, []),
+                 helper.make_tensor_value_info("v", TensorProto.FLOAT, ["batch", 2])],
+        [helper.make_tensor_value_info("c_out", TensorProto.BOOL, []),
+         helper.make_tensor_value_info("v_out", TensorProto.FLOAT, ["batch", 2])])
+    return helper.make_node("Loop", [trips_input, "cond", "obs"], ["action"], body=body)
+
+
+def test_lying_onnx_graphs_are_refused_at_load(tmp_path, monkeypatch) -> None:
+    pytest.importorskip("onnxruntime")
+    from onnx import helper
+
+    from training import onnx_policy
+    from training.policy import load_policy
+
+    def load(path):
+        return load_policy(path, ENV)
+
+    cond = _const("cond", True, np.bool_)
+    huge = _onnx(tmp_path / "loop.onnx", [_loop("M")], [_const("M", 10**12, np.int64), cond])
+    with pytest.raises(ValueError, match=r"loop\.onnx.*Loop node.*iterations"):
+        load(huge)
+    # a trip count computed from the input: no constant to read, the timed evaluation stops it
+    nodes = [helper.make_node("ReduceSum", ["obs"], ["s"], keepdims=0),
+             helper.make_node("Mul", ["s", "zero"], ["z"]), helper.make_node("Add", ["z", "big"], ["f"]),
+             helper.make_node("Cast", ["f"], ["M"], to=7), _loop("M")]
+    hidden = _onnx(tmp_path / "hidden_loop.onnx", nodes,
+                   [_const("zero", 0.0, np.float32), _const("big", 1e12, np.float32), cond])
+    monkeypatch.setattr(onnx_policy, "PROBE_SECONDS", 0.5)
+    with pytest.raises(ValueError, match=r"hidden_loop\.onnx.*took more than 0.5 s"):
+        load(hidden)
+    zeros = [helper.make_node("ConstantOfShape", ["shape"], ["big"]),
+             helper.make_node("Add", ["obs", "big"], ["action"])]
+    with pytest.raises(ValueError, match=r"ConstantOfShape.*GiB"):
+        load(_onnx(tmp_path / "zeros.onnx", zeros, [_const("shape", [400_000, 100_000], np.int64)]))
+    mean = [helper.make_node("ReduceMean", ["obs"], ["m"], axes=[0], keepdims=1),
+            helper.make_node("Sub", ["obs", "m"], ["action"])]
+    with pytest.raises(ValueError, match=r"mean\.onnx.*depends on the other observations"):
+        load(_onnx(tmp_path / "mean.onnx", mean))
+    three = [helper.make_node("Concat", ["obs", "one"], ["action"], axis=1)]
+    with pytest.raises(ValueError, match=r"three\.onnx.*output has shape \[64, 3\].*\(64, 2\)"):
+        load(_onnx(tmp_path / "three.onnx", three, [_const("one", np.ones((64, 1)), np.float32)], out_cols=3))
+
+
+def test_nan_actions_name_the_file_and_the_state(tmp_path) -> None:
+    pytest.importorskip("onnxruntime")
+    from onnx import helper
+
+    from training.policy import load_policy
+
+    # sqrt(obs + 1000): finite at the load's random probe, NaN at a state far to the west
+    nodes = [helper.make_node("Sub", ["obs", "c"], ["d"]), helper.make_node("Sqrt", ["d"], ["action"])]
+    path = _onnx(tmp_path / "sqrt.onnx", nodes, [_const("c", [[-1e3, -1e3]], np.float32)])
+    policy = load_policy(path, ENV)
+    with pytest.raises(ValueError, match=r"sqrt\.onnx.*not finite.*1 of 2 states.*\[-2000\.0, 0\.0\]"):
+        policy(np.array([[0.0, 0.0], [-2000.0, 0.0]]))

@@ -16,6 +16,13 @@ output. Reading it runs no code from the file:
   observations when loaded, and a graph with other operators (or a twin that disagrees) gives a policy
   without ``torch_actions`` (the attack then uses finite differences).
 
+A graph is evaluated once when loaded (``probe_graph``), before anything relies on it: on a batch of random
+observations, under a time limit (``PROBE_SECONDS``: a ``Loop`` with a huge trip count is stopped), after a
+static check of the sizes it would allocate from constants (``ConstantOfShape``, ``Expand``, a ``Loop``'s
+trip count). Its output must be ``(batch, m)`` for the env's m actions, and each row's action must be the
+one the row alone gives (a graph whose output depends on the rest of the batch, e.g. a ReduceMean over
+it, is no state policy). Actions that are not finite name the file and the first such state.
+
 A Stable-Baselines3 policy exports as in SB3's documentation, its deterministic actor's output in
 [-1, 1] (SAC, TD3: ``policy.actor(obs, deterministic=True)``); load it with ``action_rescale=(-1, 1)``,
 which maps that output onto the env's action box as SB3's ``predict`` unscales it.
@@ -44,6 +51,10 @@ MAX_ONNX_BYTES = 256 * 2**20  # a controller's graph is kB to MB
 STANDARD_DOMAINS = ("", "ai.onnx")
 TWIN_TOLERANCE = 1e-5  # largest |twin - onnxruntime| on the check batch for the twin to be used
 TWIN_CHECK_STATES = 256
+PROBE_SECONDS = 10.0  # one evaluation of a controller on PROBE_STATES observations takes milliseconds
+PROBE_STATES = 64
+MAX_CONSTANT_BYTES = 256 * 2**20  # what a constant-shaped tensor of the graph may allocate
+MAX_LOOP_TRIPS = 10**6
 
 
 def _require_onnx() -> tuple[Any, Any]:
@@ -308,7 +319,16 @@ class OnnxStatePolicy:
         obs = np.ascontiguousarray(self._observations(states), dtype=np.float32)
         if len(obs) == 0:
             return np.empty((0, self.action_dim), dtype=np.float32)
-        return self._finish(self.raw_actions(obs))
+        raw = self.raw_actions(obs)
+        bad = ~np.isfinite(raw).all(axis=1)
+        if bad.any():
+            first = int(np.flatnonzero(bad)[0])
+            state = np.asarray(states, dtype=np.float64).reshape(len(obs), -1)[first]
+            raise ValueError(f"{self.path}: the graph's actions are not finite (NaN or Inf) at "
+                             f"{int(bad.sum())} of {len(obs)} states, the first at state "
+                             f"{np.round(state, 6).tolist()}: the controller (or its observation "
+                             "normalisation) is broken there")
+        return self._finish(raw)
 
 
 class OnnxTorchStatePolicy(OnnxStatePolicy):
@@ -336,6 +356,98 @@ class OnnxTorchStatePolicy(OnnxStatePolicy):
         return a
 
 
+def _constants(graph: Any) -> dict[str, np.ndarray]:
+    """The graph's small constant tensors by name: initializers and ``Constant`` nodes' values (a few
+    elements each: the shapes and counts that the size checks read)."""
+    from onnx import numpy_helper
+
+    out = {}
+    tensors = [(t.name, t) for t in graph.initializer]
+    tensors += [(n.output[0], a.t) for n in _nodes(graph) if n.op_type == "Constant" for a in n.attribute
+                if a.name == "value"]
+    for name, tensor in tensors:
+        if int(np.prod(tensor.dims)) <= 16:
+            out[name] = numpy_helper.to_array(tensor)
+    return out
+
+
+def check_sizes(model: Any, path: Path) -> None:
+    """Refuse a graph that would allocate more than ``MAX_CONSTANT_BYTES`` for a tensor of a constant
+    shape (``ConstantOfShape``, ``Expand``) or loop more than ``MAX_LOOP_TRIPS`` times, read off its
+    constants before anything runs."""
+    consts = _constants(model.graph)
+    for node in _nodes(model.graph):
+        name = f"{node.op_type} node {node.name or node.output[0]!r}"
+        shape_input = {"ConstantOfShape": 0, "Expand": 1}.get(node.op_type)
+        if shape_input is not None and len(node.input) > shape_input and node.input[shape_input] in consts:
+            shape = consts[node.input[shape_input]].astype(np.float64).reshape(-1)
+            size = float(np.prod(np.maximum(shape, 0))) * 8
+            if size > MAX_CONSTANT_BYTES:
+                raise ValueError(f"{path}: the graph's {name} makes a tensor of shape "
+                                 f"{shape.astype(int).tolist()} ({size / 2**30:.3g} GiB), more than the "
+                                 f"{MAX_CONSTANT_BYTES / 2**20:.0f} MiB a controller needs: refused before "
+                                 "running it")
+        if node.op_type == "Loop" and node.input and node.input[0] in consts:
+            trips = int(consts[node.input[0]].reshape(-1)[0])
+            if trips > MAX_LOOP_TRIPS:
+                raise ValueError(f"{path}: the graph's {name} runs up to {trips} iterations (more than "
+                                 f"{MAX_LOOP_TRIPS}): no controller step needs that; refused before running "
+                                 "it")
+
+
+def _timed_run(session: Any, output: str, feed: dict[str, np.ndarray], seconds: float, path: Path
+               ) -> np.ndarray:
+    """One ``session.run`` stopped after ``seconds`` (onnxruntime's terminate flag), ValueError then."""
+    import threading
+
+    import onnxruntime as ort
+
+    options = ort.RunOptions()
+    options.log_severity_level = 4
+    timer = threading.Timer(seconds, lambda: setattr(options, "terminate", True))
+    timer.start()
+    try:
+        return np.asarray(session.run([output], feed, options)[0])
+    except Exception as err:  # onnxruntime's own exceptions
+        if options.terminate:
+            raise ValueError(f"{path}: evaluating the graph once on {len(next(iter(feed.values())))} "
+                             f"observations took more than {seconds:g} s (a Loop with a huge trip count?): "
+                             "refused") from None
+        raise ValueError(f"{path}: onnxruntime fails to evaluate the graph ({type(err).__name__}: "
+                         f"{str(err)[:300]})") from None
+    finally:
+        timer.cancel()
+
+
+def probe_graph(policy: OnnxStatePolicy, obs_shape: tuple[int, ...], batch: int | None,
+                seconds: float | None = None) -> None:
+    """Evaluate the graph once (module docstring): the output's shape, and the rows' independence of
+    the batch. ``batch``: the graph's fixed batch size (None: free); ``seconds``: the time limit of each
+    evaluation (None: ``PROBE_SECONDS``)."""
+    path, n = policy.path, batch or PROBE_STATES
+    seconds = PROBE_SECONDS if seconds is None else seconds
+    obs = np.random.default_rng(1).normal(size=(n, *obs_shape)).astype(np.float32)
+    feed = {policy.input_name: obs}
+    out = _timed_run(policy.session, policy.output_name, feed, seconds, path)
+    if out.ndim < 1 or out.shape[0] != n or out.size != n * policy.action_dim:
+        raise ValueError(f"{path}: the graph's output has shape {list(out.shape)} for a batch of {n} "
+                         f"observations; a controller of this env gives ({n}, {policy.action_dim}): one "
+                         f"action of {policy.action_dim} numbers per observation")
+    if batch is not None:
+        return
+    out = out.reshape(n, policy.action_dim)
+    for rows in (obs[:1], obs[n // 2 :]):
+        alone = _timed_run(policy.session, policy.output_name, {policy.input_name: rows}, seconds, path)
+        expected = out[: len(rows)] if len(rows) == 1 else out[n // 2 :]
+        gap = float(np.max(np.abs(alone.reshape(expected.shape) - expected)))
+        if not gap <= 1e-4 * (1.0 + float(np.max(np.abs(expected)))):
+            raise ValueError(f"{path}: the graph's action for an observation depends on the other "
+                             f"observations of its batch (they differ by {gap:.3g} between a batch of {n} "
+                             f"and of {len(rows)}): a state policy acts on each state alone; export the "
+                             "controller without operators across the batch (a ReduceMean or a BatchNorm in "
+                             "training mode)")
+
+
 def _static_dims(value_info: Any) -> list[int | None]:
     dims = value_info.type.tensor_type.shape.dim
     return [int(d.dim_value) if d.HasField("dim_value") else None for d in dims]
@@ -350,6 +462,7 @@ def load_onnx_policy(path: str | os.PathLike[str], env_id: str | None = None, *,
     onnx, ort = _require_onnx()
     path = Path(path)
     model = read_onnx(path)
+    check_sizes(model, path)
     graph = model.graph
     init_names = {t.name for t in graph.initializer}
     inputs = [i for i in graph.input if i.name not in init_names]
@@ -384,6 +497,7 @@ def load_onnx_policy(path: str | os.PathLike[str], env_id: str | None = None, *,
     if action_dim is None:
         raise ValueError(f"{path}: the output's action size is not fixed ({out_dims}): pass env_id")
     options = ort.SessionOptions()
+    options.log_severity_level = 4  # its errors come back as exceptions, with the file named
     options.intra_op_num_threads = 1
     options.inter_op_num_threads = 1
     try:
@@ -394,6 +508,7 @@ def load_onnx_policy(path: str | os.PathLike[str], env_id: str | None = None, *,
     common = dict(path=path, geometry=geometry, env_id=env_id, obs_normalization=vecnormalize,
                   action_rescale=rescaled, action_space=act_space)
     plain = OnnxStatePolicy(session, obs_shape, action_dim, **common)
+    probe_graph(plain, obs_shape, in_dims[0])
     try:
         twin = TorchTwin(model)
         twin.eval()
