@@ -404,3 +404,38 @@ def test_nan_actions_name_the_file_and_the_state(tmp_path) -> None:
     policy = load_policy(path, ENV)
     with pytest.raises(ValueError, match=r"sqrt\.onnx.*not finite.*1 of 2 states.*\[-2000\.0, 0\.0\]"):
         policy(np.array([[0.0, 0.0], [-2000.0, 0.0]]))
+
+
+# ------------------------------------------------------------------ 4. refuse before work, with an estimate
+@pytest.mark.parametrize("extra", [["--grid", "3001"], ["--horizon", "1e7"]])
+def test_a_safe_set_that_would_run_for_hours_is_refused_up_front(tiny, cli_error, extra) -> None:
+    import time
+
+    t0 = time.perf_counter()
+    cli_error(["safe-set", "--run", str(tiny), "--no-plots", *extra], r"would take about .* s .*max_seconds")
+    assert time.perf_counter() - t0 < 30
+    assert not (tiny / "safe_set").exists()
+
+
+def test_calibrate_refuses_more_episodes_than_memory_holds(tiny, cli_error) -> None:
+    import tracemalloc
+
+    tracemalloc.start()
+    cli_error(["calibrate", "--run", str(tiny), "--policy", "policy_ep3.zip", "--episodes", "2000000000"],
+              r"2000000000 episodes .* would need about .* fewer episodes")
+    assert tracemalloc.get_traced_memory()[1] < 200 * 2**20  # refused before sampling the starts
+    tracemalloc.stop()
+
+
+def test_verify_refuses_a_search_that_cannot_fit_and_bad_grid_and_horizon_arguments() -> None:
+    from tests.helpers import KinematicModel, heading
+    from verifier.verification import verify
+
+    env = gym.make(ENV)
+    with pytest.raises(ValueError, match=r"search_starts=1000000000 would need about .*fewer search_starts"):
+        verify(env, KinematicModel(), heading(0.0), (0.001, 0.001), grid=41, search_starts=10**9)
+    for grid in (np.nan, {"n": 41}, 41.7, True):
+        with pytest.raises(ValueError, match=r"grid must be a whole number of nodes per axis.*got"):
+            verify(env, KinematicModel(), heading(0.0), (0.001, 0.001), grid=grid)
+    with pytest.raises(ValueError, match=r"horizon = 1e-09 s is shorter than one step"):
+        verify(env, KinematicModel(), heading(0.0), (0.001, 0.001), grid=41, horizon=1e-9)

@@ -226,6 +226,24 @@ def calibrate(
     return CalibrationResult(bounds, cal, hold, dict(rollouts.outcomes))
 
 
+ROLLOUT_COPIES = 3  # the per-step columns, their concatenation and the episode-ordered copy
+
+
+def check_rollout_memory(episodes: int, steps: int, state_dim: int, action_dim: int,
+                         max_memory: float | None = None) -> None:
+    """Refuse, before any rollout, ``episodes`` of up to ``steps`` steps whose transitions would not fit
+    in memory (``safe_nav_core.system.memory_cap``), with the estimate and what to do."""
+    from safe_nav_core.system import format_bytes, memory_cap
+
+    need = float(episodes) * steps * (2 * state_dim + action_dim + 2) * 8 * ROLLOUT_COPIES
+    cap = memory_cap(max_memory)
+    if need > cap:
+        raise ValueError(f"calibrating on {episodes} episodes of up to {steps} steps would need about "
+                         f"{format_bytes(need)} for their transitions, but {format_bytes(cap)} is allowed: "
+                         f"use fewer episodes (--episodes; {CalibrationConfig.episodes} give a conformal "
+                         "bound)")
+
+
 def calibrate_policy(
     model: Any,
     policy: Callable[[np.ndarray], np.ndarray],
@@ -239,8 +257,9 @@ def calibrate_policy(
     config = config or CalibrationConfig()
     unwrapped = getattr(env, "unwrapped", env)
     geometry = unwrapped.geometry
-    starts = sample_starts(geometry, config.episodes, rng, accept=accept_start)
     steps = config.max_steps or int(geometry.max_episode_steps)
+    check_rollout_memory(config.episodes, steps, geometry.dim, int(np.prod(unwrapped.action_space.shape)))
+    starts = sample_starts(geometry, config.episodes, rng, accept=accept_start)
     process = getattr(unwrapped, "process_actions", None)
     rolls = rollout(policy, unwrapped.true_step, geometry, starts, steps, process)
     return calibrate(model, rolls, rng, config.alpha, config.holdout_fraction)

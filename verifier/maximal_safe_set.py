@@ -320,6 +320,27 @@ def _validate_arrays(values: dict[str, np.ndarray], shape: tuple[int, ...], k: i
 
 
 # ------------------------------------------------------------------------------------------ the solve
+DEFAULT_MAX_SECONDS = 900.0  # as verify's: refuse, with the estimate, a safe set that would run for long
+
+
+def estimate_seconds(geometry: NavGeometry, model: DynamicsModel, error_bound: ErrorBound | Sequence[float],
+                     actions: np.ndarray, grid: Grid, horizon: float, solver: SolverSettings
+                     ) -> tuple[float, int]:
+    """Seconds and CFL steps of the controlled solve, from the candidate fields' and the bound's largest
+    speeds on ``verifier.solve_cost``'s probe states: steps x (nodes x actions x the scheme's per-node
+    cost + the per-step overhead). Indicative, as verify's estimate."""
+    from verifier import solve_cost
+    from verifier.problem import NODE_STEP_COST
+
+    probe = solve_cost.probe_states(grid, geometry)
+    speed = np.abs(candidate_fields(geometry, model, probe, actions)).max(axis=(0, 1))
+    per_node = node_bound(error_bound, probe, actions)
+    d = bound_values(error_bound, geometry.dim)[0] if per_node is None else per_node.max(axis=0)
+    steps = solve_cost.cfl_steps(speed + d / geometry.dt, grid.spacing, horizon, solver.cfl)
+    per_step = grid.size * grid.ndim * len(actions) * NODE_STEP_COST.get(solver.scheme, 8e-9)
+    return steps * (per_step + solve_cost.STEP_OVERHEAD), steps
+
+
 def safe_set(
     env: Any,
     model: DynamicsModel,
@@ -331,6 +352,7 @@ def safe_set(
     solver: SolverSettings | None = None,
     progress: bool = False,
     max_memory: int | None = None,
+    max_seconds: float | None = DEFAULT_MAX_SECONDS,
 ) -> SafeSetReport:
     """The maximal safe set S* of ``model`` augmented by ``error_bound`` (see the module docstring).
 
@@ -345,6 +367,8 @@ def safe_set(
         solver: the :class:`SolverSettings` of the solve (default ``SolverSettings()``).
         max_memory: refuse (``GridTooLargeError``) a solve estimated to need more bytes (default
             ``safe_nav_core.system.memory_cap``: 90 % of the available memory).
+        max_seconds: refuse (``GridTooLargeError``, with the estimate) a solve estimated to take longer
+            (:func:`estimate_seconds`; None: no limit), before anything grid-sized is computed.
     """
     solver = SolverSettings() if solver is None else solver
     unwrapped = getattr(env, "unwrapped", env)
@@ -365,6 +389,12 @@ def safe_set(
         raise GridTooLargeError(f"the safe set on grid {grid.shape} with {k} actions would need about "
                                 f"{format_bytes(memory)} but {format_bytes(cap)} is allowed: use a coarser "
                                 "grid or fewer actions")
+    seconds, steps = estimate_seconds(geometry, model, error_bound, lattice, grid, horizon, solver)
+    if max_seconds is not None and seconds > max_seconds:
+        raise GridTooLargeError(f"the safe set on grid {grid.shape} with {k} actions over horizon "
+                                f"{horizon:g} s would take about {seconds:.3g} s ({steps} solver steps; "
+                                f"> max_seconds={max_seconds:g}): use a coarser grid, a shorter horizon or "
+                                "fewer actions")
 
     t0 = time.perf_counter()
     points = grid.points.reshape(-1, n)

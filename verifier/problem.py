@@ -77,14 +77,41 @@ def check_problem(geometry: NavGeometry, model: DynamicsModel, grid: Any, horizo
     if abs(float(model.dt) - geometry.dt) > 1e-12:
         raise ValueError(f"model dt {model.dt} differs from the env's dt {geometry.dt}")
     if not isinstance(grid, Grid):
+        check_grid_argument(grid, geometry.dim)
         grid = (make_grid or default_grid)(geometry, grid)
     if grid.ndim != geometry.dim:
         raise ValueError(f"grid has {grid.ndim} dimensions, the env's state has {geometry.dim}")
     check_grid_bounds(grid, geometry)
-    horizon = geometry.horizon if horizon is None else float(horizon)
+    horizon = geometry.horizon if horizon is None else _number(horizon, "horizon")
     if not np.isfinite(horizon) or horizon <= 0:
         raise ValueError(f"horizon must be finite and > 0, got {horizon}")
+    if horizon < geometry.dt:
+        raise ValueError(f"horizon = {horizon:g} s is shorter than one step of the env (dt = "
+                         f"{geometry.dt:g} s): the closed loop is verified step by step; give at least one "
+                         "step")
     return grid, horizon
+
+
+def _number(value: Any, name: str) -> float:
+    """``value`` as a float; ValueError naming ``name`` when it is not a number."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a number of seconds, got {value!r}")
+    return float(value)
+
+
+def _whole(value: Any) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
+def check_grid_argument(grid: Any, dim: int) -> None:
+    """Refuse a ``grid`` argument that is none of the accepted kinds, in one message that names them (a
+    float such as 41.7 is never truncated to 41)."""
+    if grid is None or _whole(grid):
+        return
+    if isinstance(grid, (list, tuple, np.ndarray)) and len(grid) == dim and all(_whole(v) for v in grid):
+        return
+    raise ValueError(f"grid must be a whole number of nodes per axis (e.g. 201), {dim} such numbers (one per "
+                     f"axis), a verifier Grid, 'auto' (verify only) or None (the default); got {grid!r}")
 
 
 def is_local(error_bound: ErrorBound | Sequence[float]) -> bool:

@@ -92,6 +92,7 @@ BRT_STARTS = 64  # plus up to this many S0 grid nodes inside the BRT (the likeli
 ADVERSARY_CELLS = 3  # the value adversary starts from every S0 node within this many cells of the BRT ...
 ADVERSARY_NODES = 256  # ... and from at least (at most, subsampled) this many S0 nodes nearest it
 DEFAULT_MAX_SECONDS = 900.0
+SEARCH_BYTES = 32  # per start, step and state dimension: the search's rollouts, disturbances and checks
 
 
 
@@ -309,6 +310,12 @@ def _verify_once(
     if memory > cap:
         raise GridTooLargeError(f"verifying on grid {grid.shape} would need about {format_bytes(memory)} "
                                 f"but {format_bytes(cap)} is allowed: use a coarser grid")
+    search = search_starts * (steps + 1) * geometry.dim * SEARCH_BYTES
+    if search > cap - memory:
+        raise ValueError(f"verify(): search_starts={search_starts} would need about {format_bytes(search)} "
+                         f"for the rollouts of the counterexample search ({steps} steps each) beside the "
+                         f"solves' {format_bytes(memory)}, but {format_bytes(cap)} is allowed: use fewer "
+                         f"search_starts (the default is {SEARCH_STARTS})")
     if max_seconds is not None and seconds > max_seconds:
         speed = solve_cost.speeds(grid, geometry, loop, true_step if with_true else None)
         raise GridTooLargeError(f"verifying on grid {grid.shape} would take about {seconds:.3g} s "
