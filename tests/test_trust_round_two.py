@@ -439,3 +439,19 @@ def test_verify_refuses_a_search_that_cannot_fit_and_bad_grid_and_horizon_argume
             verify(env, KinematicModel(), heading(0.0), (0.001, 0.001), grid=grid)
     with pytest.raises(ValueError, match=r"horizon = 1e-09 s is shorter than one step"):
         verify(env, KinematicModel(), heading(0.0), (0.001, 0.001), grid=41, horizon=1e-9)
+
+
+def test_an_env_with_more_obstacles_than_a_report_holds_is_refused_before_solving() -> None:
+    import dataclasses
+    import time
+
+    from safe_nav_envs.geometry import LAND_GEOMETRY, Box
+    from tests.helpers import KinematicModel, heading
+    from verifier.verification import verify
+
+    boxes = tuple(Box((4.0 + 0.01 * (i % 50), 3.0 + 0.01 * (i // 50)), (0.004, 0.004)) for i in range(1000))
+    crowded = dataclasses.replace(LAND_GEOMETRY, obstacles=boxes)
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=r"1000 obstacles.*at most"):
+        verify(crowded, KinematicModel(), heading(0.0), (0.001, 0.001), grid=41, with_true_dynamics=False)
+    assert time.perf_counter() - t0 < 10

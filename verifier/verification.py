@@ -49,7 +49,7 @@ from safe_nav_envs.geometry import NavGeometry
 from safe_nav_envs.starts import sample_starts
 from verifier import counterexample as cex_search
 from verifier import exclusions as excl
-from verifier import solve_cost
+from verifier import report_checks, solve_cost
 from verifier.arguments import check_verify_arguments
 from verifier.closed_loop import ClosedLoop, TrueStep, disturbance_from_bound, periodic_difference
 from verifier.levelset.grid import Grid
@@ -92,6 +92,8 @@ BRT_STARTS = 64  # plus up to this many S0 grid nodes inside the BRT (the likeli
 ADVERSARY_CELLS = 3  # the value adversary starts from every S0 node within this many cells of the BRT ...
 ADVERSARY_NODES = 256  # ... and from at least (at most, subsampled) this many S0 nodes nearest it
 DEFAULT_MAX_SECONDS = 900.0
+# a report holds one BRT per obstacle beside a few other arrays, at most report_checks.MAX_ARRAYS in all
+MAX_OBSTACLES = report_checks.MAX_ARRAYS - 16
 SEARCH_BYTES = 32  # per start, step and state dimension: the search's rollouts, disturbances and checks
 
 
@@ -182,6 +184,15 @@ def _verify_finite(*args: Any, **kw: Any) -> SafetyReport:
         report.notes.append(f"the float32 solves became non-finite ({err}); the verification was redone in "
                             "float64")
         return report
+
+
+def check_obstacle_count(geometry: NavGeometry) -> None:
+    """Refuse, before any solve, an env with more obstacles than a report can hold BRTs of (one each)."""
+    k = len(geometry.obstacles)
+    if k > MAX_OBSTACLES:
+        raise ValueError(f"the env has {k} obstacles; a verification solves one BRT per obstacle and its "
+                         f"report holds at most {MAX_OBSTACLES}: merge obstacles (a box around a cluster is "
+                         "a conservative unsafe set) or verify a part of the arena")
 
 
 def _verify_auto(env_or_geometry, model, policy, error_bound, horizon, **kw) -> SafetyReport:
@@ -304,6 +315,7 @@ def _verify_once(
     steps = int(round(horizon / geometry.dt))
 
     # -- the cost, before anything grid-sized is allocated
+    check_obstacle_count(geometry)
     with_true = with_true_dynamics and true_step is not None
     memory, seconds = estimate_cost(grid, geometry, loop, horizon, solver, with_true, true_step)
     cap = memory_cap(max_memory)
