@@ -422,11 +422,19 @@ def load_env_config(
         ValueError: a file that is not JSON or not an object, a file for another env than ``env_id``,
             or an invalid configuration.
     """
+    from safe_nav_core.limits import MAX_JSON_BYTES, regular_file
+
+    if not regular_file(path, "env configuration file", MAX_JSON_BYTES):
+        raise FileNotFoundError(f"env configuration file not found: {path}")
     try:
         with open(path, encoding="utf-8") as fh:
             data = json.load(fh)
     except json.JSONDecodeError as err:
         raise ValueError(f"{path}: not a JSON file ({err})") from err
+    except RecursionError:
+        raise ValueError(f"{path}: the env configuration file is nested too deeply to be read (JSON arrays "
+                         "or objects inside each other thousands of levels deep): not a configuration"
+                         ) from None
     if not isinstance(data, dict):
         raise ValueError(f"{path}: an env configuration must be a JSON object, got {type(data).__name__}")
     file_env = None

@@ -455,3 +455,47 @@ def test_an_env_with_more_obstacles_than_a_report_holds_is_refused_before_solvin
     with pytest.raises(ValueError, match=r"1000 obstacles.*at most"):
         verify(crowded, KinematicModel(), heading(0.0), (0.001, 0.001), grid=41, with_true_dynamics=False)
     assert time.perf_counter() - t0 < 10
+
+
+def test_deeply_nested_env_config_and_fifo_statistics_say_what_they_are(tmp_path) -> None:
+    import os
+
+    from safe_nav_envs.config import load_env_config
+    from training.vecnormalize import load_vecnormalize
+
+    deep = tmp_path / "env.json"
+    deep.write_text('{"a": ' + "[" * 100000 + "]" * 100000 + "}")
+    with pytest.raises(ValueError, match=r"env\.json.*nested too deeply"):
+        load_env_config(deep)
+    fifo = tmp_path / "stats.npz"
+    os.mkfifo(fifo)
+    with pytest.raises(ValueError, match=r"stats\.npz.*FIFO"):
+        load_vecnormalize(fifo)
+
+
+def test_vecnormalize_with_zero_variance_and_epsilon_is_refused_naming_the_file(tmp_path) -> None:
+    from training.vecnormalize import load_vecnormalize
+
+    path = tmp_path / "stats.npz"
+    np.savez(path, mean=np.zeros(2), var=np.array([1.0, 0.0]), clip_obs=10.0, epsilon=0.0)
+    with pytest.raises(ValueError, match=r"stats\.npz.*variance is 0 at \[1\] and epsilon is 0"):
+        load_vecnormalize(path)
+
+
+def test_json_to_a_closed_stdout_exits_non_zero(tiny, monkeypatch, capsys) -> None:
+    import sys
+
+    monkeypatch.setattr(sys, "stdout", None)  # what Python gives a process started with stdout closed
+    code = main(["verify", "--run", str(tiny), *VERIFY, "--gt-starts", "0", "--no-plots", "--json"])
+    monkeypatch.undo()
+    assert code == 1
+    assert "JSON summary could not be written" in capsys.readouterr().err
+
+
+def test_a_transposed_policy_output_is_named_as_such() -> None:
+    from verifier.closed_loop import policy_actions
+
+    states = np.zeros((4096, 2))
+    expected = r"shape \(2, 4096\) for 4096 states, expected \(4096, m\).*transpose"
+    with pytest.raises(ValueError, match=expected):
+        policy_actions(lambda s: np.zeros((2, len(s))), states)

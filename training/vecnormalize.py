@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from safe_nav_core.limits import regular_file
+
 MAX_FILE_BYTES = 64 * 2**20  # a VecNormalize pickle is a few kB
 
 
@@ -207,15 +209,19 @@ def _from_fields(mean: Any, var: Any, clip_obs: Any, epsilon: Any, norm_obs: Any
     m, v = _array(mean, "the observation mean", path), _array(var, "the observation variance", path)
     if m.shape != v.shape or np.any(v < 0):
         raise ValueError(f"{path}: mean {m.shape} and variance {v.shape} must have one shape, var >= 0")
-    return ObsNormalization(m, v, _number(clip_obs, "clip_obs", path), _number(epsilon, "epsilon", path),
-                            bool(norm_obs), str(path))
+    eps = _number(epsilon, "epsilon", path)
+    if bool(norm_obs) and np.any(v + eps <= 0):
+        zero = np.flatnonzero((v + eps).reshape(-1) <= 0).tolist()[:5]
+        raise ValueError(f"{path}: the observation variance is 0 at {zero} and epsilon is 0, so observations "
+                         "would be divided by 0: VecNormalize's epsilon (1e-8 by default) must be > 0")
+    return ObsNormalization(m, v, _number(clip_obs, "clip_obs", path), eps, bool(norm_obs), str(path))
 
 
 def load_vecnormalize(path: str | os.PathLike[str]) -> ObsNormalization:
     """The observation statistics of ``VecNormalize.save(path)`` (.pkl) or of an ``.npz`` (see the module
     docstring), read without running code from the file."""
     path = Path(path)
-    if not path.is_file():
+    if not regular_file(path, "VecNormalize statistics file"):
         raise FileNotFoundError(f"VecNormalize statistics not found: {path}")
     if path.stat().st_size > MAX_FILE_BYTES:
         raise ValueError(f"{path}: {path.stat().st_size} bytes is too large for VecNormalize statistics")

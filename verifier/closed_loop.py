@@ -42,10 +42,12 @@ def _checked(
 def policy_actions(policy: StatePolicy, states: np.ndarray, action_dim: int | None = None) -> np.ndarray:
     """``pi(states)`` as a checked float64 array of shape (M, m)."""
     actions = np.asarray(policy(states), dtype=np.float64)
-    if actions.ndim != 2:  # e.g. (M,): one number per state is not an action row per state
+    if actions.ndim != 2 or actions.shape[0] != len(states):  # (M,), or (m, M): not a row per state
         m_text = "m" if action_dim is None else str(action_dim)
+        hint = (" (its transpose: return actions of shape (states, action size))"
+                if actions.ndim == 2 and actions.shape[1] == len(states) else "")
         raise ValueError(f"policy returned shape {actions.shape} for {len(states)} states, expected "
-                         f"({len(states)}, {m_text}): one action row per state")
+                         f"({len(states)}, {m_text}): one action row per state{hint}")
     m = actions.shape[-1] if action_dim is None else action_dim
     return _checked("policy", actions, (len(states), m), states)
 

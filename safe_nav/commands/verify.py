@@ -309,9 +309,22 @@ def _finish(report: SafetyReport, path: Path, args: argparse.Namespace, tail: st
     table = sys.stderr if args.json else sys.stdout
     print(format_report(report), file=table)
     print(tail, file=table)
-    if args.json:
-        print(json.dumps(summary(report, path), sort_keys=False), flush=True)
+    if args.json and not _write_stdout(json.dumps(summary(report, path), sort_keys=False)):
+        print(f"safe-nav {args.command}: error: the JSON summary could not be written to stdout (closed?); "
+              f"the report is {path}", file=sys.stderr)
+        return 1
     return EXIT_VERDICT if fails(report.verdict, args.fail_on) else 0
+
+
+def _write_stdout(text: str) -> bool:
+    """Print ``text`` on stdout; False when it cannot be written (stdout closed, a broken pipe)."""
+    if sys.stdout is None:  # the process was started with stdout closed
+        return False
+    try:
+        print(text, flush=True)
+    except (OSError, ValueError):  # a broken pipe, a closed file
+        return False
+    return True
 
 
 def _verify_options(args: argparse.Namespace) -> dict:
