@@ -499,3 +499,13 @@ def test_a_transposed_policy_output_is_named_as_such() -> None:
     expected = r"shape \(2, 4096\) for 4096 states, expected \(4096, m\).*transpose"
     with pytest.raises(ValueError, match=expected):
         policy_actions(lambda s: np.zeros((2, len(s))), states)
+
+
+def test_a_verification_slow_for_its_horizon_blames_the_horizon_not_the_grid() -> None:
+    from tests.helpers import KinematicModel, heading
+    from verifier.levelset.solver import GridTooLargeError
+    from verifier.verification import verify
+
+    env = gym.make(ENV, max_episode_steps=10**6)
+    with pytest.raises(GridTooLargeError, match=r"horizon T = 100000 s .*shorten it"):
+        verify(env, KinematicModel(), heading(0.0), (0.001, 0.001), grid=41)

@@ -70,8 +70,16 @@ def solve_steps(s: Speeds, spacing: Any, horizon: float, cfl: float, learnt_solv
     return steps
 
 
-def slow_advice(s: Speeds, spacing: Any, dt: float) -> str:
-    """What to change when the solves would take too long: the cause with the largest CFL rate."""
+LONG_HORIZON_STEPS = 1000  # env steps; the tasks here end within a few hundred
+
+
+def slow_advice(s: Speeds, spacing: Any, dt: float, horizon: float | None = None) -> str:
+    """What to change when the solves would take too long: a horizon of more than ``LONG_HORIZON_STEPS``
+    env steps, else the cause with the largest CFL rate."""
+    if horizon is not None and horizon / dt > LONG_HORIZON_STEPS:
+        return (f"the horizon T = {horizon:g} s ({horizon / dt:.0f} env steps: the env's max_episode_steps, "
+                "or the horizon given) is what makes the solves long: shorten it (a coarser grid would not "
+                "help much)")
     h = np.asarray(spacing, dtype=np.float64)
     rates = {"field": float(np.sum(s.field / h)), "bound": float(np.sum(s.bound / h)),
              "true": float(np.sum(s.true / h)) if s.true is not None else 0.0}

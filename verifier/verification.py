@@ -332,7 +332,7 @@ def _verify_once(
         speed = solve_cost.speeds(grid, geometry, loop, true_step if with_true else None)
         raise GridTooLargeError(f"verifying on grid {grid.shape} would take about {seconds:.3g} s "
                                 f"(> max_seconds={max_seconds:g}): "
-                                f"{solve_cost.slow_advice(speed, grid.spacing, geometry.dt)}")
+                                f"{solve_cost.slow_advice(speed, grid.spacing, geometry.dt, horizon)}")
 
     timings: dict[str, float] = {}
     solve = dict(solver=solver, progress=progress)
