@@ -5,6 +5,7 @@ Clopper-Pearson bound against scipy, a calibration in the real env, and files th
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -14,6 +15,7 @@ from scipy.stats import beta
 import safe_nav_envs  # noqa: F401  (registers the envs)
 from safe_nav_core import trajectory_scores as ts
 from tests.helpers import ScaledKinematics, towards
+from training import bound_checks
 from training import error_bound as eb
 from training import trajectory_bound as tb
 from training.calibration import CalibrationConfig, calibrate_policy
@@ -115,18 +117,26 @@ def test_a_bound_file_holds_the_trajectory_bound_and_refuses_edits(calibrated, t
         "q": -1.0, "alpha": 7.5, "n_episodes": -3, "dims": [0, 5], "steps": 0,
         "coverage": {**bound.coverage, "episode_coverage": 1.0},  # contradicts covered / episodes
     }
-    for key, value in edits.items():
+    def edited(key: str, change) -> Path:
+        """The file with one change: as saved (its digest then fails) and, as a file of before digests
+        (version 2, none recorded), where the trajectory bound's own checks must catch it."""
         bad = json.loads(json.dumps(payload))
-        bad["bounds"]["trajectory"][key] = value
-        edited = tmp_path / f"edited_{key}.json"
-        edited.write_text(json.dumps(bad))
+        change(bad["bounds"]["trajectory"])
+        with_digest = tmp_path / f"edited_{key}.json"
+        with_digest.write_text(json.dumps(bad))
+        with pytest.raises(ValueError, match="digest"):
+            tb.load(with_digest)
+        bad.pop(bound_checks.DIGEST_KEY)
+        bad["version"] = 2
+        old = tmp_path / f"edited_{key}_v2.json"
+        old.write_text(json.dumps(bad))
+        return old
+
+    for key, value in edits.items():
         with pytest.raises(ValueError, match="trajectory"):
-            tb.load(edited)
-    pac = json.loads(json.dumps(payload))
-    pac["bounds"]["trajectory"]["coverage"]["pac_coverage_95"] = 0.999
-    (tmp_path / "pac.json").write_text(json.dumps(pac))
+            tb.load(edited(key, lambda entry, k=key, v=value: entry.__setitem__(k, v)))
     with pytest.raises(ValueError, match="pac_coverage_95"):
-        tb.load(tmp_path / "pac.json")
+        tb.load(edited("pac", lambda entry: entry["coverage"].__setitem__("pac_coverage_95", 0.999)))
 
 
 def test_a_trajectory_bound_of_another_model_is_refused(calibrated, tmp_path) -> None:

@@ -277,6 +277,24 @@ def _trajectory_bound(rollouts: Rollouts, nominal: np.ndarray, geometry: Any, ca
                         nominal.shape[1] - 1, model_hash, holdout)
 
 
+ROLLOUT_COPIES = 3  # the per-step columns, their concatenation and the episode-ordered copy
+
+
+def check_rollout_memory(episodes: int, steps: int, state_dim: int, action_dim: int,
+                         max_memory: float | None = None) -> None:
+    """Refuse, before any rollout, ``episodes`` of up to ``steps`` steps whose transitions would not fit
+    in memory (``safe_nav_core.system.memory_cap``), with the estimate and what to do."""
+    from safe_nav_core.system import format_bytes, memory_cap
+
+    need = float(episodes) * steps * (2 * state_dim + action_dim + 2) * 8 * ROLLOUT_COPIES
+    cap = memory_cap(max_memory)
+    if need > cap:
+        raise ValueError(f"calibrating on {episodes} episodes of up to {steps} steps would need about "
+                         f"{format_bytes(need)} for their transitions, but {format_bytes(cap)} is allowed: "
+                         f"use fewer episodes (--episodes; {CalibrationConfig.episodes} give a conformal "
+                         "bound)")
+
+
 def calibrate_policy(
     model: Any,
     policy: Callable[[np.ndarray], np.ndarray],
@@ -290,8 +308,9 @@ def calibrate_policy(
     config = config or CalibrationConfig()
     unwrapped = getattr(env, "unwrapped", env)
     geometry = unwrapped.geometry
-    starts = sample_starts(geometry, config.episodes, rng, accept=accept_start)
     steps = config.max_steps or int(geometry.max_episode_steps)
+    check_rollout_memory(config.episodes, steps, geometry.dim, int(np.prod(unwrapped.action_space.shape)))
+    starts = sample_starts(geometry, config.episodes, rng, accept=accept_start)
     process = getattr(unwrapped, "process_actions", None)
     rolls = rollout(policy, unwrapped.true_step, geometry, starts, steps, process)
     # the nominal paths over the verifier's horizon (the env's time limit), not only max_steps
@@ -302,21 +321,25 @@ def calibrate_policy(
 
 
 # -------------------------------------------------------------------- files
-bound_file_for = eb.policy_bound_name  # error_bound_<policy stem>.json
+bound_file_for = eb.policy_bound_name  # error_bound_<policy key>.json
+closed_loop_path = eb.closed_loop_path  # the one naming rule of calibrate and verify
 
 
 def is_calibrated_for(bound_path: str | os.PathLike[str], policy_path: str | os.PathLike[str]) -> bool:
     """Whether ``bound_path`` is a closed-loop bound file made for this very policy file: it exists, records
-    the policy file's SHA-256 (a file without one, from before the hash was recorded, is taken on its
-    name) and holds the trajectory bound (a file from before that bound is calibrated again)."""
+    the policy file's SHA-256 and holds the trajectory bound (a file from before that bound is calibrated
+    again). A file that records no hash (of before the hash was recorded) cannot be shown to be this
+    policy's bound: ValueError, naming it (it is neither used nor replaced)."""
     path = Path(bound_path)
     if not path.is_file():
         return False
     payload = eb.read_file(path)
-    if tb.KIND not in (payload.get("bounds") or {}):
-        return False
     recorded = payload.get("policy_sha256")
-    return recorded is None or recorded == file_sha256(policy_path)
+    if recorded is None:
+        raise ValueError(f"{path}: a closed-loop bound file that records no policy_sha256, so it cannot be "
+                         f"shown to be the bound of {policy_path}: move it away (it is kept) and calibrate "
+                         "again")
+    return recorded == file_sha256(policy_path) and tb.KIND in (payload.get("bounds") or {})
 
 
 def save_result(
@@ -327,12 +350,14 @@ def save_result(
     policy_path: str | os.PathLike[str],
     extra: dict[str, Any] | None = None,
     reference: str | os.PathLike[str] | None = None,
+    policy_fingerprint: str | None = None,
 ) -> Path:
     """Write ``result`` as a bound file (``training.error_bound.save``) naming the model (relative path) and
     its hash and the policy (with the policy file's SHA-256 when it is a file: ``is_calibrated_for``);
     ``extra`` goes into its "calibration" entry. With ``reference`` (a bound file
     such as error_bound.json) the coverage of that file's bounds on the same held-out episodes is stored
-    too, under "reference_coverage" (kinds calibrated for another model are skipped)."""
+    too, under "reference_coverage" (kinds calibrated for another model are skipped). ``policy_fingerprint``
+    (``verifier.fingerprint.policy_fingerprint`` of the controller) identifies a controller without a file."""
     from training.envs import config_fingerprint, env_spec
 
     path = Path(path)
@@ -341,6 +366,8 @@ def save_result(
     info: dict[str, Any] = {"policy_file": Path(policy_path).name, "calibration": summary | dict(extra or {})}
     if Path(policy_path).is_file():  # a controller in code (reproduce's "goal") has no file to hash
         info["policy_sha256"] = file_sha256(policy_path)
+    if policy_fingerprint is not None:
+        info["policy_fingerprint"] = policy_fingerprint
     if reference is not None and Path(reference).is_file():
         ref: dict[str, Any] = {}
         for kind in eb.KINDS:

@@ -40,6 +40,7 @@ import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -226,12 +227,18 @@ def calibrate(
     return replace(bound, coverage=cov)
 
 
-def load(path: str | os.PathLike[str], env_id: str | None = None, model: Any = None, env_config: Any = None
+def load(path: str | os.PathLike[str], env_id: str | None = None, model: Any = None, env_config: Any = None,
+         policy_file: str | os.PathLike[str] | None = None, policy_fingerprint: str | None = None
          ) -> TrajectoryBound:
     """The trajectory bound of a closed-loop bound file (``training.error_bound.read_file``'s checks of
-    format, env and configuration), checked against ``model`` (its weights' hash) when given; every error
-    names the file."""
+    format, digest, env and configuration), checked against ``model`` (its weights' hash) when given, and
+    against the policy it is for (``policy_file``'s SHA-256 or a code controller's ``policy_fingerprint``:
+    ``training.bound_checks.check_policy``); every error names the file."""
+    from training import bound_checks
+
     payload = eb.read_file(path, env_id, env_config)
+    if policy_file is not None or policy_fingerprint is not None:
+        bound_checks.check_policy(payload, Path(path), policy_file, policy_fingerprint)
     bounds = payload.get("bounds")
     if not isinstance(bounds, dict) or KIND not in bounds:
         has = sorted(bounds) if isinstance(bounds, dict) else []

@@ -49,7 +49,7 @@ from safe_nav_envs.geometry import NavGeometry
 from safe_nav_envs.starts import sample_starts
 from verifier import counterexample as cex_search
 from verifier import exclusions as excl
-from verifier import real_system, solve_cost
+from verifier import real_system, report_checks, solve_cost
 from verifier import trajectory_route as traj_route
 from verifier.arguments import check_verify_arguments
 from verifier.closed_loop import ClosedLoop, TrueStep, disturbance_from_bound, periodic_difference
@@ -93,6 +93,9 @@ BRT_STARTS = 64  # plus up to this many S0 grid nodes inside the BRT (the likeli
 ADVERSARY_CELLS = 3  # the value adversary starts from every S0 node within this many cells of the BRT ...
 ADVERSARY_NODES = 256  # ... and from at least (at most, subsampled) this many S0 nodes nearest it
 DEFAULT_MAX_SECONDS = 900.0
+# a report holds one BRT per obstacle beside a few other arrays, at most report_checks.MAX_ARRAYS in all
+MAX_OBSTACLES = report_checks.MAX_ARRAYS - 16
+SEARCH_BYTES = 32  # per start, step and state dimension: the search's rollouts, disturbances and checks
 
 
 
@@ -182,6 +185,15 @@ def _verify_finite(*args: Any, **kw: Any) -> SafetyReport:
         report.notes.append(f"the float32 solves became non-finite ({err}); the verification was redone in "
                             "float64")
         return report
+
+
+def check_obstacle_count(geometry: NavGeometry) -> None:
+    """Refuse, before any solve, an env with more obstacles than a report can hold BRTs of (one each)."""
+    k = len(geometry.obstacles)
+    if k > MAX_OBSTACLES:
+        raise ValueError(f"the env has {k} obstacles; a verification solves one BRT per obstacle and its "
+                         f"report holds at most {MAX_OBSTACLES}: merge obstacles (a box around a cluster is "
+                         "a conservative unsafe set) or verify a part of the arena")
 
 
 def _verify_auto(env_or_geometry, model, policy, error_bound, horizon, **kw) -> SafetyReport:
@@ -305,19 +317,9 @@ def _verify_once(
                       wrap=geometry.wrap_states if geometry.periodic_dims else None)
     steps = int(round(horizon / geometry.dt))
 
-    # -- the cost, before anything grid-sized is allocated
     with_true = with_true_dynamics and true_step is not None
-    memory, seconds = estimate_cost(grid, geometry, loop, horizon, solver, with_true, true_step)
-    cap = memory_cap(max_memory)
-    if memory > cap:
-        raise GridTooLargeError(f"verifying on grid {grid.shape} would need about {format_bytes(memory)} "
-                                f"but {format_bytes(cap)} is allowed: use a coarser grid")
-    if max_seconds is not None and seconds > max_seconds:
-        speed = solve_cost.speeds(grid, geometry, loop, true_step if with_true else None)
-        raise GridTooLargeError(f"verifying on grid {grid.shape} would take about {seconds:.3g} s "
-                                f"(> max_seconds={max_seconds:g}): "
-                                f"{solve_cost.slow_advice(speed, grid.spacing, geometry.dt)}")
-
+    memory, seconds = _checked_cost(grid, geometry, loop, horizon, solver, with_true, true_step, steps,
+                                    search_starts, max_memory, max_seconds)
     timings: dict[str, float] = {}
     solve = dict(solver=solver, progress=progress)
     tubes = _solve_tubes(sets, loop, grid, horizon, d, local, solve, safe_start_margin_cells, timings)
@@ -367,6 +369,31 @@ def _verify_once(
     for reason in report.reasons:
         log.debug("verify %s: reason: %s", geometry.name, reason)
     return report
+
+
+def _checked_cost(grid: Grid, geometry: NavGeometry, loop: ClosedLoop, horizon: float, solver: SolverSettings,
+                  with_true: bool, true_step: TrueStep | None, steps: int, search_starts: int,
+                  max_memory: int | None, max_seconds: float | None) -> tuple[int, float]:
+    """The cost, before anything grid-sized is allocated: the bytes and seconds of the whole verification
+    (``verifier.problem.estimate_cost``), refused with the estimate when over the caps."""
+    check_obstacle_count(geometry)
+    memory, seconds = estimate_cost(grid, geometry, loop, horizon, solver, with_true, true_step)
+    cap = memory_cap(max_memory)
+    if memory > cap:
+        raise GridTooLargeError(f"verifying on grid {grid.shape} would need about {format_bytes(memory)} "
+                                f"but {format_bytes(cap)} is allowed: use a coarser grid")
+    search = search_starts * (steps + 1) * geometry.dim * SEARCH_BYTES
+    if search > cap - memory:
+        raise ValueError(f"verify(): search_starts={search_starts} would need about {format_bytes(search)} "
+                         f"for the rollouts of the counterexample search ({steps} steps each) beside the "
+                         f"solves' {format_bytes(memory)}, but {format_bytes(cap)} is allowed: use fewer "
+                         f"search_starts (the default is {SEARCH_STARTS})")
+    if max_seconds is not None and seconds > max_seconds:
+        speed = solve_cost.speeds(grid, geometry, loop, true_step if with_true else None)
+        raise GridTooLargeError(f"verifying on grid {grid.shape} would take about {seconds:.3g} s "
+                                f"(> max_seconds={max_seconds:g}): "
+                                f"{solve_cost.slow_advice(speed, grid.spacing, geometry.dt, horizon)}")
+    return memory, seconds
 
 
 def _bound_setup(geometry: NavGeometry, error_bound: Any) -> tuple[bool, NavGeometry, np.ndarray, str]:

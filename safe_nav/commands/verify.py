@@ -264,6 +264,9 @@ def format_report(report: SafetyReport) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
+FLOAT32_MAX = 3.4028234663852886e38  # policies compute in float32: a range beyond it overflows
+
+
 def action_range(text: str) -> tuple[float, float]:
     """``--action-rescale LOW,HIGH``: two finite numbers, LOW < HIGH."""
     parts = text.split(",")
@@ -274,6 +277,9 @@ def action_range(text: str) -> tuple[float, float]:
                                          ) from None
     if not (math.isfinite(low) and math.isfinite(high) and low < high):
         raise argparse.ArgumentTypeError(f"--action-rescale needs finite LOW < HIGH, got {text!r}")
+    if high - low > FLOAT32_MAX or max(abs(low), abs(high)) > FLOAT32_MAX / 2:
+        raise argparse.ArgumentTypeError(f"--action-rescale {text}: beyond what a float32 policy output can "
+                                         f"hold (|LOW|, |HIGH| and HIGH - LOW at most {FLOAT32_MAX / 2:.3g})")
     return low, high
 
 
@@ -354,9 +360,22 @@ def _finish(report: SafetyReport, path: Path, args: argparse.Namespace, tail: st
     table = sys.stderr if args.json else sys.stdout
     print(format_report(report), file=table)
     print(tail, file=table)
-    if args.json:
-        print(json.dumps(summary(report, path), sort_keys=False), flush=True)
+    if args.json and not _write_stdout(json.dumps(summary(report, path), sort_keys=False)):
+        print(f"safe-nav {args.command}: error: the JSON summary could not be written to stdout (closed?); "
+              f"the report is {path}", file=sys.stderr)
+        return 1
     return EXIT_VERDICT if fails(report.verdict, args.fail_on) else 0
+
+
+def _write_stdout(text: str) -> bool:
+    """Print ``text`` on stdout; False when it cannot be written (stdout closed, a broken pipe)."""
+    if sys.stdout is None:  # the process was started with stdout closed
+        return False
+    try:
+        print(text, flush=True)
+    except (OSError, ValueError):  # a broken pipe, a closed file
+        return False
+    return True
 
 
 def _verify_options(args: argparse.Namespace) -> dict:
