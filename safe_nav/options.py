@@ -18,8 +18,8 @@ DEFAULT_ENV = "SafeLandNav-v0"
 SCHEMES = ("first", "eno2", "weno3", "weno5")
 BOUND_KINDS = ("3sigma", "conformal", "local", "local_episode")  # per-step boxes
 TRAJECTORY_BOUND = "trajectory"  # whole closed-loop episodes against the model's path (closed-loop only)
-# verify / run: "calibrated" (the default) is the policy's closed-loop conformal bound
-# (safe_nav.runs.resolve_bound)
+# verify / run: "trajectory" (the default) and "calibrated" (a per-step box) come from the policy's
+# closed-loop episodes (safe_nav.runs.resolve_bound)
 VERIFY_BOUNDS = ("calibrated", *BOUND_KINDS, TRAJECTORY_BOUND)
 BOUND_COVERAGE_TARGET = 0.95  # the share of held-out closed-loop steps a bound should cover
 DTYPES = ("float32", "float64")

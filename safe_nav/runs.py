@@ -309,7 +309,7 @@ def resolve_bound(run: Run, policy_path: Path, bound_kind: str = CALIBRATED, cal
 def verify_run(
     run: str | os.PathLike[str] | Run,
     policy_file: str | os.PathLike[str],
-    bound_kind: str = CALIBRATED,
+    bound_kind: str = TRAJECTORY,
     grid: int | str | None = None,
     *,
     solver: SolverSettings | None = None,
@@ -326,9 +326,10 @@ def verify_run(
     the report and the path of ``report.json``. ``policy_options``: ``load_policy``'s ``vecnormalize``
     and ``action_rescale``; ``solver``: the ``verifier.SolverSettings`` of the verification.
 
-    ``bound_kind``: ``calibrated`` (the default: closed-loop, conformal, see :func:`resolve_bound`) or a
-    kind of the bound files (``3sigma``: the paper's; ``trajectory``: the trajectory route, whose default
-    ``grid`` is ``"auto"``: its nominal paths keep only q plus the grid's band from C)."""
+    ``bound_kind``: ``trajectory`` (the default: the trajectory route of the policy's closed-loop
+    episodes, whose default ``grid`` is ``"auto"``: its nominal paths keep only q plus the grid's band from
+    C), ``calibrated`` (a per-step box on the same episodes, see :func:`resolve_bound`) or a kind of the
+    bound files (``3sigma``: the paper's)."""
     loaded = run if isinstance(run, Run) else load_run(run)
     try:
         check_writable(loaded.path)

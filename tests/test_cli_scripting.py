@@ -33,7 +33,7 @@ def test_fail_on_is_a_choice(cli_error, capsys) -> None:
 
 def test_json_on_stdout_table_on_stderr_and_the_exit_code(small_run, capsys) -> None:
     run, run_out, _ = small_run
-    assert "verdict (augmented learnt model)" in run_out  # without --json the table is on stdout
+    assert "verdict (learnt model's nominal paths)" in run_out  # without --json the table is on stdout
     capsys.readouterr()
     small = ["--grid", "41", "--no-plots", "--json"]
     code = main(["verify", "--run", str(run), "--policy", "policy_ep5.zip", "--gt-starts", "20", *small,
@@ -51,14 +51,14 @@ def test_json_on_stdout_table_on_stderr_and_the_exit_code(small_run, capsys) -> 
     gt = summary["ground_truth"]
     assert gt["sampled_starts"] == 20 and gt["starts"] == 20 + gt["known_starts"]
     assert gt["verdict"] == report["ground_truth"]["verdict"]
-    assert "verdict (augmented learnt model)" in err and "report: " in err  # the table went to stderr
+    assert "verdict (learnt model's nominal paths)" in err and "report: " in err  # the table: stderr
     # what holds for the real robot: k collisions in N i.i.d. real episodes, Clopper-Pearson at 95 %
     claim = summary["real_system"]
     assert claim == report["real_system"] and {"episodes", "collisions", "epsilon_95", "source"} <= set(claim)
     k, n = claim["collisions"], claim["episodes"]
     assert n == sum(p["episodes"] for p in claim["parts"]) and "ground truth" in claim["source"]
     assert claim["epsilon_95"] == pytest.approx(1.0 if k == n else beta.ppf(0.95, k + 1, n - k), rel=1e-12)
-    assert summary["guarantee"]["kind"] == "robust" and "real system" in err
+    assert summary["guarantee"]["kind"] == "probabilistic" and "real system" in err
     # without --gt-starts the ground-truth figures are null
     assert main(["verify", "--run", str(run), "--policy", "policy_ep1.zip", "--gt-starts", "0", *small,
                  "-q"]) == 0  # --fail-on never (the default): exit 0

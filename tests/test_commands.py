@@ -14,19 +14,19 @@ def test_run_then_verify_with_other_settings(tmp_path, capsys) -> None:
     args = ["run", "SafeLandNav-v0", "--samples", "300", "--episodes", "1,17", "--out", str(run), *small]
     assert main(args) == 0
     out = capsys.readouterr().out
-    assert "verdict (augmented learnt model)" in out and "false-safe rate" in out
-    # the default bound: calibrated on closed-loop episodes in the real env (conformal: one model)
+    assert "verdict (learnt model's nominal paths)" in out and "false-safe rate" in out
+    # the default bound: the trajectory bound of closed-loop episodes in the real env, the folder named
     # with the policy's fingerprint and the ground truth's size
-    (folder,) = run.glob("verify_policy_ep17_*_conformal_grid41_closedloop_gt60")
+    (folder,) = run.glob("verify_policy_ep17_*_trajectory_grid41_closedloop_gt60")
     first = folder / "report.json"
     assert first.is_file() and (folder / "verification.png").is_file()
     report = SafetyReport.load(first)
     fingerprint = report.fingerprints["policy"][:8]
-    assert folder.name == f"verify_policy_ep17_{fingerprint}_conformal_grid41_closedloop_gt60"
+    assert folder.name == f"verify_policy_ep17_{fingerprint}_trajectory_grid41_closedloop_gt60"
     assert report.bound["source"] == "closed-loop" and (run / "error_bound_policy_ep17.json").is_file()
-    assert "bound" in out and "held-out coverage: " in out and " of steps and " in out
+    assert "bound" in out and "held-out coverage: " in out and " of whole episodes stray less than q" in out
     assert report.grid_shape == [41, 41] and report.ground_truth["sampled_starts"] == 60
-    label = "verdict (augmented learnt model)"
+    label = "verdict (learnt model's nominal paths)"
     (row,) = [line for line in out.splitlines() if line.startswith(label)]
     assert row[len(label):].split()[0] == report.verdict  # the printed verdict is the report's
     assert report.verdict in ("safe", "unsafe", "inconclusive")
@@ -36,7 +36,7 @@ def test_run_then_verify_with_other_settings(tmp_path, capsys) -> None:
                  "--calibration", "validation", "--no-plots", *small]) == 0
     (second,) = run.glob("verify_policy_ep17_*_grid41_gt60_noplots/report.json")
     assert json.loads(second.read_text())["bound_kind"] == "3sigma"
-    assert SafetyReport.load(first).bound_kind == "conformal"
+    assert SafetyReport.load(first).bound_kind == "trajectory"
 
     # a policy file of the same name from elsewhere (another checkpoint) never replaces this report, nor
     # the bound file calibrated for this one
@@ -46,7 +46,7 @@ def test_run_then_verify_with_other_settings(tmp_path, capsys) -> None:
     # policy_ep1 is an earlier checkpoint than ep17: another file under the same name
     (elsewhere / "policy_ep17.zip").write_bytes((run / "policy_ep1.zip").read_bytes())
     assert main(["verify", "--run", str(run), "--policy", str(elsewhere / "policy_ep17.zip"), *small]) == 0
-    assert len(list(run.glob("verify_policy_ep17_*_conformal_grid41_closedloop_gt60"))) == 2
+    assert len(list(run.glob("verify_policy_ep17_*_trajectory_grid41_closedloop_gt60"))) == 2
     assert (run / "error_bound_policy_ep17.json").read_bytes() == bound_bytes
     assert len(list(run.glob("error_bound_policy_ep17_*.json"))) == 1  # its own, named by its hash
     assert SafetyReport.load(first).fingerprints == report.fingerprints

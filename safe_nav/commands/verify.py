@@ -75,13 +75,14 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _add_verify_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--bound", choices=VERIFY_BOUNDS, default="calibrated",
-                   help="error bound: calibrated (split conformal on the policy's closed-loop steps in the "
-                   "real env, calibrated first if the run has no error_bound_<policy>.json: local "
-                   "q * sigma(s, a) for an ensemble, constant conformal for one model), or a kind of the "
-                   "bound files (3sigma: the paper's, on the validation split; trajectory: how far the "
-                   "policy's real episodes stray from the model's own path, its nominal loop verified "
-                   "against C grown by that much, a probabilistic statement at level alpha)")
+    p.add_argument("--bound", choices=VERIFY_BOUNDS, default="trajectory",
+                   help="error bound: trajectory (how far the policy's real episodes stray from the learnt "
+                   "model's own path, calibrated first if the run has no error_bound_<policy>.json; the "
+                   "nominal loop is verified against C grown by that much: P(collision) <= alpha for a "
+                   "fresh episode), calibrated (a per-step box, split conformal on the same closed-loop "
+                   "steps: local q * sigma(s, a) for an ensemble, constant conformal for one model: a "
+                   "robust statement for the augmented model), or a kind of the bound files (3sigma: the "
+                   "paper's, on the validation split)")
     p.add_argument("--calibration", choices=("auto", "validation"), default="auto",
                    help="auto: the policy's closed-loop bound file (safe-nav calibrate) when it exists, else "
                    "the model's validation split (error_bound.json)")
