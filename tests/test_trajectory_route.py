@@ -78,6 +78,8 @@ def test_a_nominal_path_within_q_of_c_is_evidence_not_a_counterexample(env) -> N
     report = verify(env, KinematicModel(), funnel, bound(0.4), grid=101, horizon=5.0)
     assert report.verdict == "inconclusive" and report.counterexample is None
     assert report.reasons[0].startswith("evidence, not a counterexample")
+    said = [w for r in report.routes.values() for w in r["why"]] + report.reasons
+    assert not any("counterexample confirms" in w for w in said)  # no text contradicts the verdict
     assert report.search["evidence"]["start"] and report.search["real_colliding"] == 0
     assert report.safe_fraction < 1.0
 
@@ -87,6 +89,8 @@ def test_a_controller_into_obstacle_two_is_unsafe_with_a_real_counterexample(env
     model = KinematicModel()
     report = verify(env, model, policy, bound(0.02), grid=101, horizon=5.0)
     assert report.verdict == "unsafe" and report.route is None
+    said = [w for r in report.routes.values() for w in r["why"]] + report.reasons
+    assert not any("no counterexample was found" in w for w in said)  # beside the one that was
     cex = Counterexample.from_dict(report.counterexample)
     assert cex.kind == "real-env" and cex.true_dynamics_collides
     assert real_episode_collides(env, policy, cex.start, 50)  # it collides in the real env ...

@@ -124,24 +124,27 @@ def brt_resolution_band(grid: Grid, field: np.ndarray, v: np.ndarray, l_0: np.nd
     return diag * max(1.0, slope) + gap, gap, slope
 
 
-def frt_route(check: TubeCheck, c_f: float, band_f: float, frt_ok, unsafe_fraction: float | None) -> Route:
-    """The FRT route (module docstring); ``unsafe_fraction`` None: no BRT was computed."""
+def frt_route(check: TubeCheck, c_f: float, band_f: float, frt_ok, unsafe_fraction: float | None,
+              found: bool = False) -> Route:
+    """The FRT route (module docstring); ``unsafe_fraction`` None: no BRT was computed; ``found``: the
+    search found a counterexample (then the texts say that it confirms the tube, never that none was
+    found)."""
     why: list[str] = []
+    unexplained = ("a counterexample confirms it" if found else "but no counterexample was found: the tube "
+                   "may be conservative; refine the grid or tighten the error bound")
     if not frt_ok.passed:
         f = frt_ok.failures[0]
         why.append(f"FRT thinner than the grid near {f['state']} (a {f['kind']} rollout leaves it at "
                    f"t = {f['time']:.2f} s; {frt_ok.failed} of {frt_ok.checked} rollouts leave it): refine "
                    "the grid")
     if not check.safe:
-        why.append(f"FRT meets C (obstacles {check.hit_obstacles}, margin {check.margin:.4g}) but no "
-                   "counterexample was found: the tube may be conservative; refine the grid or tighten the "
-                   "error bound")
+        why.append(f"FRT meets C (obstacles {check.hit_obstacles}, margin {check.margin:.4g}); {unexplained}")
     elif c_f <= band_f:
         why.append(f"FRT clearance {c_f:.4g} m from C is within the grid's resolution band {band_f:.4g} m: "
                    "refine the grid")
     if unsafe_fraction is not None and unsafe_fraction > 0:
-        why.append(f"S_unsafe = BRT n S0 covers {100 * unsafe_fraction:.1f} % of S0 but no counterexample "
-                   "was found: the BRT may be conservative; refine the grid or tighten the error bound")
+        why.append(f"S_unsafe = BRT n S0 covers {100 * unsafe_fraction:.1f} % of S0; "
+                   + unexplained.replace("the tube", "the BRT"))
     return Route("frt", not why, c_f, band_f, bool(frt_ok.passed), why)
 
 

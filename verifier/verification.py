@@ -500,7 +500,7 @@ def _search_and_judge(tubes: _Tubes, loop: ClosedLoop, geometry: NavGeometry, st
     search = {**found.stats, "discretisation_gap": gap_f, "brt_discretisation_gap": gap_b,
               "brt_value_slope": slope_b, "value_adversary_starts": int(len(guided_starts))}
     unsafe = 1.0 - safe_fraction
-    f_route = frt_route(tubes.check, f_clearance, band_f, frt_ok, unsafe)
+    f_route = frt_route(tubes.check, f_clearance, band_f, frt_ok, unsafe, found.counterexample is not None)
     b_route = brt_route(unsafe, c_b, band_b, [complete_ok, value_ok], f_route, not tubes.check.safe)
     verdict, reasons, route, judged_notes = judge(f_route, b_route, found.counterexample, complete_ok)
     return _Judged(
@@ -534,6 +534,9 @@ def _judge_trajectory(judged: _Judged, tubes: _Tubes, loop: ClosedLoop, geometry
                           f"{stats['real_colliding']} of {stats['real_replays']} replayed starts collide)"]
     elif evidence is not None:
         judged.verdict, judged.counterexample = "inconclusive", None
+        for r in judged.routes.values():  # the model's rollout is evidence here, no counterexample
+            r["why"] = [w.replace("a counterexample confirms it", "a nominal path of the model enters the "
+                                  "grown set (evidence, not a counterexample)") for w in r["why"]]
         where = np.round(evidence["start"], 3).tolist()
         judged.reasons = [
             f"evidence, not a counterexample: from {where} the model's nominal path enters C grown by the "
@@ -597,7 +600,8 @@ def _true_dynamics(tubes: _Tubes, policy: StatePolicy, env: EnvParts, geometry: 
                                   true_found.kinds, geometry.dt)
     true_band, _ = resolution_band(grid, field_true, w_true, l_c, geometry.dt)
     true_clearance = clearance(w_true, l_c)
-    route = frt_route(true_check, true_clearance, true_band, true_frt_ok, None)
+    route = frt_route(true_check, true_clearance, true_band, true_frt_ok, None,
+                      true_found.counterexample is not None)
     verdict, reasons, _, _ = judge(route, None, true_found.counterexample)
     timings["true_checks"] = time.perf_counter() - t0
     return {"verdict": verdict, "margin": true_check.margin, "clearance": true_clearance,
