@@ -528,6 +528,9 @@ def _judge_trajectory(judged: _Judged, tubes: _Tubes, loop: ClosedLoop, geometry
     evidence = judged.counterexample
     if found is not None:
         judged.verdict, judged.route, judged.counterexample = "unsafe", None, found.to_dict()
+        for r in judged.routes.values():  # the tubes' "no counterexample" texts predate the replays
+            r["why"] = [w.split("; but no counterexample")[0] + "; a real-env counterexample confirms it"
+                        if "; but no counterexample" in w else w for w in r["why"]]
         judged.reasons = [f"counterexample: from {np.round(found.start, 3).tolist()} the real closed loop "
                           f"enters obstacle {found.obstacle} at step {found.collision_step} (a "
                           f"real-env episode; "
