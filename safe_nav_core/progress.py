@@ -213,6 +213,12 @@ def phase(desc: str, enabled: bool = True) -> Iterator[None]:
     _line(f"{desc}: done in {time.perf_counter() - t0:.1f} s", LOGGER)
 
 
+def note(text: str, enabled: bool = True) -> None:
+    """One line of progress (as a phase's), e.g. the estimate of what is to come."""
+    if enabled:
+        _line(text, LOGGER)
+
+
 def _line(text: str, logger: logging.Logger) -> None:
     if logger.isEnabledFor(logging.INFO) and logger.hasHandlers():
         logger.info(text)
@@ -221,4 +227,4 @@ def _line(text: str, logger: logging.Logger) -> None:
         sys.stderr.flush()
 
 
-__all__ = ["ProgressLines", "TerminalBar", "interactive", "phase", "progress_bar"]
+__all__ = ["ProgressLines", "TerminalBar", "interactive", "note", "phase", "progress_bar"]

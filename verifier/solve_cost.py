@@ -10,6 +10,7 @@ may not know: a strong drift) set those of the true-dynamics FRT. Each is probed
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,11 +28,13 @@ STEP_OVERHEAD = 5e-4
 @dataclass(frozen=True)
 class Speeds:
     """Largest speed per axis on the probe states, m/s: the learnt field, the disturbance, the true field
-    (None without true dynamics)."""
+    (None without true dynamics); and the seconds one closed-loop step of one state took (the networks'
+    batched pass: what every rollout of the search and the self-checks costs)."""
 
     field: np.ndarray
     bound: np.ndarray
     true: np.ndarray | None
+    seconds_per_state: float = 0.0
 
 
 def probe_states(grid: Any, geometry: Any) -> np.ndarray:
@@ -43,14 +46,26 @@ def probe_states(grid: Any, geometry: Any) -> np.ndarray:
 def speeds(grid: Any, geometry: Any, loop: Any, true_step: Any = None) -> Speeds:
     """The :class:`Speeds` of a verification (``loop``: its ``ClosedLoop``; ``true_step``: the env's)."""
     probe = probe_states(grid, geometry)
+    t0 = time.perf_counter()
     field = np.abs(loop.field(probe)).max(axis=0)
+    per_state = (time.perf_counter() - t0) / len(probe)
     bound = loop.bound_at(probe).max(axis=0) / loop.dt
     true = None
     if true_step is not None:
         nxt = np.asarray(true_step(probe, loop.actions(probe)), dtype=np.float64)
         delta = periodic_difference(nxt, probe, geometry.periodic_dims, geometry.arena_lo, geometry.arena_hi)
         true = np.abs(delta).max(axis=0) / loop.dt
-    return Speeds(field, bound, true)
+    return Speeds(field, bound, true, per_state)
+
+
+def trace_seconds(s: Speeds, dim: int, steps: int) -> float:
+    """The most the tracing of unsafe slivers may add to the self-checks (``verifier.exclusions``: at most
+    ``MAX_PROBES`` starts, each rolled out under every disturbance sequence of the search for the whole
+    horizon): an upper estimate, spent only when a colliding start lies in the BRT's S_safe."""
+    from verifier.exclusions import MAX_PROBES
+
+    sequences = 1 + 2**dim + 2 + 2 + 1  # nominal, the corners, random, switching, the value adversary
+    return MAX_PROBES * sequences * steps * s.seconds_per_state
 
 
 def cfl_steps(speed: np.ndarray, spacing: Any, horizon: float, cfl: float) -> int:

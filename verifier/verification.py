@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from safe_nav_core.interfaces import DynamicsModel, ErrorBound, StatePolicy
-from safe_nav_core.progress import phase
+from safe_nav_core.progress import note, phase
 from safe_nav_core.system import format_bytes, memory_cap, versions
 from safe_nav_envs.geometry import NavGeometry
 from safe_nav_envs.starts import sample_starts
@@ -318,8 +318,10 @@ def _verify_once(
     steps = int(round(horizon / geometry.dt))
 
     with_true = with_true_dynamics and true_step is not None
-    memory, seconds = _checked_cost(grid, geometry, loop, horizon, solver, with_true, true_step, steps,
-                                    search_starts, max_memory, max_seconds)
+    memory, seconds, tracing = _checked_cost(grid, geometry, loop, horizon, solver, with_true, true_step,
+                                             steps, search_starts, max_memory, max_seconds)
+    note(f"verify on grid {'x'.join(map(str, grid.shape))}: about {seconds:.3g} s for the solves, up to "
+         f"{tracing:.3g} s more if colliding starts must be traced out of S_safe", enabled=bool(progress))
     timings: dict[str, float] = {}
     solve = dict(solver=solver, progress=progress)
     tubes = _solve_tubes(sets, loop, grid, horizon, d, local, solve, safe_start_margin_cells, timings)
@@ -337,6 +339,7 @@ def _verify_once(
     executed = {"actions": "env.process_actions" if env.process is not None else "unprocessed",
                 "state_clamp": [list(map(float, geometry.hard_lo)), list(map(float, geometry.hard_hi))]
                 if hard else None, "steps": steps, "estimated_seconds": round(seconds, 3),
+                "estimated_trace_seconds": round(tracing, 3),
                 "estimated_bytes": memory}
     s0_measure = float(geometry.initial_set.volume())
     summary = bound_summary(error_bound, kind, d, local)
@@ -373,9 +376,11 @@ def _verify_once(
 
 def _checked_cost(grid: Grid, geometry: NavGeometry, loop: ClosedLoop, horizon: float, solver: SolverSettings,
                   with_true: bool, true_step: TrueStep | None, steps: int, search_starts: int,
-                  max_memory: int | None, max_seconds: float | None) -> tuple[int, float]:
+                  max_memory: int | None, max_seconds: float | None) -> tuple[int, float, float]:
     """The cost, before anything grid-sized is allocated: the bytes and seconds of the whole verification
-    (``verifier.problem.estimate_cost``), refused with the estimate when over the caps."""
+    (``verifier.problem.estimate_cost``), refused with the estimate when over the caps, and the most the
+    self-checks' tracing of slivers may add (``verifier.solve_cost.trace_seconds``, spent only when a
+    colliding start lies in the BRT's S_safe)."""
     check_obstacle_count(geometry)
     memory, seconds = estimate_cost(grid, geometry, loop, horizon, solver, with_true, true_step)
     cap = memory_cap(max_memory)
@@ -393,7 +398,8 @@ def _checked_cost(grid: Grid, geometry: NavGeometry, loop: ClosedLoop, horizon: 
         raise GridTooLargeError(f"verifying on grid {grid.shape} would take about {seconds:.3g} s "
                                 f"(> max_seconds={max_seconds:g}): "
                                 f"{solve_cost.slow_advice(speed, grid.spacing, geometry.dt, horizon)}")
-    return memory, seconds
+    speed = solve_cost.speeds(grid, geometry, loop)
+    return memory, seconds, solve_cost.trace_seconds(speed, geometry.dim, steps)
 
 
 def _bound_setup(geometry: NavGeometry, error_bound: Any) -> tuple[bool, NavGeometry, np.ndarray, str]:
