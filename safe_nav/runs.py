@@ -327,9 +327,9 @@ def verify_run(
     and ``action_rescale``; ``solver``: the ``verifier.SolverSettings`` of the verification.
 
     ``bound_kind``: ``trajectory`` (the default: the trajectory route of the policy's closed-loop
-    episodes, whose default ``grid`` is ``"auto"``: its nominal paths keep only q plus the grid's band from
-    C), ``calibrated`` (a per-step box on the same episodes, see :func:`resolve_bound`) or a kind of the
-    bound files (``3sigma``: the paper's)."""
+    episodes, whose default ``grid`` is ``"auto"`` in 2-D: its nominal paths keep only q plus the grid's
+    band from C), ``calibrated`` (a per-step box on the same episodes, see :func:`resolve_bound`) or a kind
+    of the bound files (``3sigma``: the paper's)."""
     loaded = run if isinstance(run, Run) else load_run(run)
     try:
         check_writable(loaded.path)
@@ -346,8 +346,8 @@ def verify_run(
         policy = loaded.policy(policy_path, trusted=trusted, **(policy_options or {}))
         bound, bound_kind, bound_file = resolve_bound(loaded, policy_path, bound_kind, calibration, seed,
                                                       policy=policy)
-        if grid is None and bound_kind == TRAJECTORY:  # its paths keep only q plus the band from C
-            grid = "auto"
+        if grid is None and bound_kind == TRAJECTORY and loaded.geometry.dim == 2:
+            grid = "auto"  # its paths keep only q plus the band from C; a 3-D refinement takes minutes
         report = verify_policy(loaded, policy, bound, grid=grid, solver=solver, seed=seed, progress=progress)
         truth = None
         if gt_starts > 0:

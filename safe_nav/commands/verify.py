@@ -87,9 +87,9 @@ def _add_verify_options(p: argparse.ArgumentParser) -> None:
                    help="auto: the policy's closed-loop bound file (safe-nav calibrate) when it exists, else "
                    "the model's validation split (error_bound.json)")
     p.add_argument("--grid", type=grid_option, default=None,
-                   help="grid nodes per dimension (none: 201 in 2-D, 81 in 3-D; 'auto' under --bound "
-                   "trajectory), or 'auto': refine 201 -> ... -> 801 (2-D) or 81 -> 121 -> 161 (3-D) until "
-                   "the verdict is conclusive")
+                   help="grid nodes per dimension (none: 201 in 2-D, 81 in 3-D; 'auto' in 2-D under "
+                   "--bound trajectory), or 'auto': refine 201 -> ... -> 801 (2-D) or 81 -> 121 -> 161 "
+                   "(3-D) until the verdict is conclusive")
     p.add_argument("--trust-policy-file", action="store_true",
                    help="load the policy with SB3's full loader, which runs code stored in the file")
     add_progress(p)
