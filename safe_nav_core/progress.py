@@ -84,12 +84,18 @@ class ProgressLines:
             extra = f", {self.postfix}" if self.postfix else ""
             self._emit(f"{self.desc}: {self.n}{of} {self.unit}{share}, {now - self._t0:.1f} s{extra}")
 
-    def close(self) -> None:
+    def close(self, stopped: str | None = None) -> None:
+        """The last line: "done" with the count, or, with ``stopped`` (why: "stopped by KeyboardInterrupt"),
+        where it stopped, never "done"."""
         if self._closed:
             return
         self._closed = True
         extra = f", {self.postfix}" if self.postfix else ""
         seconds = time.perf_counter() - self._t0
+        if stopped:
+            of = f"/{self.total}" if self.total else ""
+            self._emit(f"{self.desc}: {stopped} at {self.n}{of} {self.unit} after {seconds:.1f} s{extra}")
+            return
         self._emit(f"{self.desc}: done, {self.n} {self.unit} in {seconds:.1f} s{extra}")
 
     def _emit(self, text: str) -> None:
@@ -100,8 +106,8 @@ class ProgressLines:
     def __enter__(self) -> ProgressLines:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
+        self.close(None if exc_type is None else f"stopped by {exc_type.__name__}")
 
 
 class TerminalBar(ProgressLines):
@@ -138,12 +144,14 @@ class TerminalBar(ProgressLines):
         self.n += int(n)
         self._draw()
 
-    def close(self) -> None:
+    def close(self, stopped: str | None = None) -> None:
         if self._closed:
             return
         self._closed = True
+        if stopped:
+            self.postfix = f"{self.postfix} {stopped}".strip()
         self._draw(force=True)
-        sys.stderr.write("\n" if self.leave else "\r\x1b[K")
+        sys.stderr.write("\n" if self.leave or stopped else "\r\x1b[K")
         sys.stderr.flush()
 
 
@@ -163,7 +171,7 @@ class _NoProgress:
     def set_description(self, desc: str, refresh: bool = True) -> None:
         pass
 
-    def close(self) -> None:
+    def close(self, stopped: str | None = None) -> None:
         pass
 
     def __enter__(self) -> _NoProgress:
@@ -207,6 +215,9 @@ def phase(desc: str, enabled: bool = True) -> Iterator[None]:
     beat.start()
     try:
         yield
+    except BaseException as err:
+        _line(f"{desc}: stopped by {type(err).__name__} after {time.perf_counter() - t0:.1f} s", LOGGER)
+        raise
     finally:
         stop.set()
         beat.join()

@@ -115,3 +115,31 @@ def test_a_long_phase_says_where_it_is_at_least_every_interval(monkeypatch, caps
     lines = capsys.readouterr().err.splitlines()
     assert lines[0] == "search: started" and lines[-1].startswith("search: done in")
     assert sum("search: still running" in line for line in lines) >= 3
+
+
+def test_an_interrupted_solve_says_where_it_stopped_never_done(monkeypatch, capsys) -> None:
+    """Ctrl-C in a solve: its progress line says it stopped (and at which step), not "done, 1 step"."""
+    import numpy as np
+
+    from safe_nav_core import progress
+    from verifier.levelset import solver
+    from verifier.levelset.grid import Grid
+
+    monkeypatch.setattr(progress, "interactive", lambda: False)
+
+    def interrupted(prob, threads):
+        prob.bar.update(3)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(solver, "_run_numba", interrupted)
+    grid = Grid.from_bounds(lo=(-1.0, -1.0), hi=(1.0, 1.0), shape=(21, 21))
+    field = np.zeros((*grid.shape, 2))
+    field[..., 0] = 1.0
+    with pytest.raises(KeyboardInterrupt):
+        solver.brt(grid, field, np.linalg.norm(grid.points, axis=-1) - 0.5, 1.0, progress="BRT test")
+    err = capsys.readouterr().err
+    assert "BRT test (weno5): stopped by KeyboardInterrupt at 3/" in err and "done" not in err
+    with pytest.raises(KeyboardInterrupt), progress.phase("search"):
+        raise KeyboardInterrupt
+    assert "search: stopped by KeyboardInterrupt" in capsys.readouterr().err
+

@@ -405,9 +405,12 @@ def _solve(grid, F, l0, horizon, dist, sch, cfl, dtype, device, saves, progress,
             values = _run_numba(prob, threads)
         else:
             values = _run_torch(prob, device)
-    finally:
+    except BaseException as err:  # Ctrl-C, SIGTERM, a non-finite value: the bar says where it stopped
         if bar is not None:
-            bar.close()
+            bar.close(stopped=f"stopped by {type(err).__name__}")
+        raise
+    if bar is not None:
+        bar.close()
     wall = _time.perf_counter() - t_start
     index = None
     if control is not None:
