@@ -33,7 +33,7 @@ def test_fail_on_is_a_choice(cli_error, capsys) -> None:
 
 def test_json_on_stdout_table_on_stderr_and_the_exit_code(small_run, capsys) -> None:
     run, run_out, _ = small_run
-    assert "verdict (augmented learnt model)" in run_out  # without --json the table is on stdout
+    assert "verdict (learnt model's nominal paths)" in run_out  # without --json the table is on stdout
     capsys.readouterr()
     small = ["--grid", "41", "--no-plots", "--json"]
     code = main(["verify", "--run", str(run), "--policy", "policy_ep5.zip", "--gt-starts", "20", *small,
@@ -51,14 +51,14 @@ def test_json_on_stdout_table_on_stderr_and_the_exit_code(small_run, capsys) -> 
     gt = summary["ground_truth"]
     assert gt["sampled_starts"] == 20 and gt["starts"] == 20 + gt["known_starts"]
     assert gt["verdict"] == report["ground_truth"]["verdict"]
-    assert "verdict (augmented learnt model)" in err and "report: " in err  # the table went to stderr
+    assert "verdict (learnt model's nominal paths)" in err and "report: " in err  # the table: stderr
     # what holds for the real robot: k collisions in N i.i.d. real episodes, Clopper-Pearson at 95 %
     claim = summary["real_system"]
     assert claim == report["real_system"] and {"episodes", "collisions", "epsilon_95", "source"} <= set(claim)
     k, n = claim["collisions"], claim["episodes"]
     assert n == sum(p["episodes"] for p in claim["parts"]) and "ground truth" in claim["source"]
     assert claim["epsilon_95"] == pytest.approx(1.0 if k == n else beta.ppf(0.95, k + 1, n - k), rel=1e-12)
-    assert summary["guarantee"]["kind"] == "robust" and "real system" in err
+    assert summary["guarantee"]["kind"] == "probabilistic" and "real system" in err
     # without --gt-starts the ground-truth figures are null
     assert main(["verify", "--run", str(run), "--policy", "policy_ep1.zip", "--gt-starts", "0", *small,
                  "-q"]) == 0  # --fail-on never (the default): exit 0
@@ -115,3 +115,31 @@ def test_a_long_phase_says_where_it_is_at_least_every_interval(monkeypatch, caps
     lines = capsys.readouterr().err.splitlines()
     assert lines[0] == "search: started" and lines[-1].startswith("search: done in")
     assert sum("search: still running" in line for line in lines) >= 3
+
+
+def test_an_interrupted_solve_says_where_it_stopped_never_done(monkeypatch, capsys) -> None:
+    """Ctrl-C in a solve: its progress line says it stopped (and at which step), not "done, 1 step"."""
+    import numpy as np
+
+    from safe_nav_core import progress
+    from verifier.levelset import solver
+    from verifier.levelset.grid import Grid
+
+    monkeypatch.setattr(progress, "interactive", lambda: False)
+
+    def interrupted(prob, threads):
+        prob.bar.update(3)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(solver, "_run_numba", interrupted)
+    grid = Grid.from_bounds(lo=(-1.0, -1.0), hi=(1.0, 1.0), shape=(21, 21))
+    field = np.zeros((*grid.shape, 2))
+    field[..., 0] = 1.0
+    with pytest.raises(KeyboardInterrupt):
+        solver.brt(grid, field, np.linalg.norm(grid.points, axis=-1) - 0.5, 1.0, progress="BRT test")
+    err = capsys.readouterr().err
+    assert "BRT test (weno5): stopped by KeyboardInterrupt at 3/" in err and "done" not in err
+    with pytest.raises(KeyboardInterrupt), progress.phase("search"):
+        raise KeyboardInterrupt
+    assert "search: stopped by KeyboardInterrupt" in capsys.readouterr().err
+

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from safe_nav_core.interfaces import DynamicsModel, ErrorBound, StatePolicy
-from safe_nav_core.progress import phase
+from safe_nav_core.progress import note, phase
 from safe_nav_core.system import format_bytes, memory_cap, versions
 from safe_nav_envs.geometry import NavGeometry
 from safe_nav_envs.starts import sample_starts
@@ -318,8 +318,10 @@ def _verify_once(
     steps = int(round(horizon / geometry.dt))
 
     with_true = with_true_dynamics and true_step is not None
-    memory, seconds = _checked_cost(grid, geometry, loop, horizon, solver, with_true, true_step, steps,
-                                    search_starts, max_memory, max_seconds)
+    memory, seconds, tracing = _checked_cost(grid, geometry, loop, horizon, solver, with_true, true_step,
+                                             steps, search_starts, max_memory, max_seconds)
+    note(f"verify on grid {'x'.join(map(str, grid.shape))}: about {seconds:.3g} s for the solves, up to "
+         f"{tracing:.3g} s more if colliding starts must be traced out of S_safe", enabled=bool(progress))
     timings: dict[str, float] = {}
     solve = dict(solver=solver, progress=progress)
     tubes = _solve_tubes(sets, loop, grid, horizon, d, local, solve, safe_start_margin_cells, timings)
@@ -337,6 +339,7 @@ def _verify_once(
     executed = {"actions": "env.process_actions" if env.process is not None else "unprocessed",
                 "state_clamp": [list(map(float, geometry.hard_lo)), list(map(float, geometry.hard_hi))]
                 if hard else None, "steps": steps, "estimated_seconds": round(seconds, 3),
+                "estimated_trace_seconds": round(tracing, 3),
                 "estimated_bytes": memory}
     s0_measure = float(geometry.initial_set.volume())
     summary = bound_summary(error_bound, kind, d, local)
@@ -373,9 +376,11 @@ def _verify_once(
 
 def _checked_cost(grid: Grid, geometry: NavGeometry, loop: ClosedLoop, horizon: float, solver: SolverSettings,
                   with_true: bool, true_step: TrueStep | None, steps: int, search_starts: int,
-                  max_memory: int | None, max_seconds: float | None) -> tuple[int, float]:
+                  max_memory: int | None, max_seconds: float | None) -> tuple[int, float, float]:
     """The cost, before anything grid-sized is allocated: the bytes and seconds of the whole verification
-    (``verifier.problem.estimate_cost``), refused with the estimate when over the caps."""
+    (``verifier.problem.estimate_cost``), refused with the estimate when over the caps, and the most the
+    self-checks' tracing of slivers may add (``verifier.solve_cost.trace_seconds``, spent only when a
+    colliding start lies in the BRT's S_safe)."""
     check_obstacle_count(geometry)
     memory, seconds = estimate_cost(grid, geometry, loop, horizon, solver, with_true, true_step)
     cap = memory_cap(max_memory)
@@ -393,7 +398,8 @@ def _checked_cost(grid: Grid, geometry: NavGeometry, loop: ClosedLoop, horizon: 
         raise GridTooLargeError(f"verifying on grid {grid.shape} would take about {seconds:.3g} s "
                                 f"(> max_seconds={max_seconds:g}): "
                                 f"{solve_cost.slow_advice(speed, grid.spacing, geometry.dt, horizon)}")
-    return memory, seconds
+    speed = solve_cost.speeds(grid, geometry, loop)
+    return memory, seconds, solve_cost.trace_seconds(speed, geometry.dim, steps)
 
 
 def _bound_setup(geometry: NavGeometry, error_bound: Any) -> tuple[bool, NavGeometry, np.ndarray, str]:
@@ -500,7 +506,7 @@ def _search_and_judge(tubes: _Tubes, loop: ClosedLoop, geometry: NavGeometry, st
     search = {**found.stats, "discretisation_gap": gap_f, "brt_discretisation_gap": gap_b,
               "brt_value_slope": slope_b, "value_adversary_starts": int(len(guided_starts))}
     unsafe = 1.0 - safe_fraction
-    f_route = frt_route(tubes.check, f_clearance, band_f, frt_ok, unsafe)
+    f_route = frt_route(tubes.check, f_clearance, band_f, frt_ok, unsafe, found.counterexample is not None)
     b_route = brt_route(unsafe, c_b, band_b, [complete_ok, value_ok], f_route, not tubes.check.safe)
     verdict, reasons, route, judged_notes = judge(f_route, b_route, found.counterexample, complete_ok)
     return _Judged(
@@ -528,12 +534,18 @@ def _judge_trajectory(judged: _Judged, tubes: _Tubes, loop: ClosedLoop, geometry
     evidence = judged.counterexample
     if found is not None:
         judged.verdict, judged.route, judged.counterexample = "unsafe", None, found.to_dict()
+        for r in judged.routes.values():  # the tubes' "no counterexample" texts predate the replays
+            r["why"] = [w.split("; but no counterexample")[0] + "; a real-env counterexample confirms it"
+                        if "; but no counterexample" in w else w for w in r["why"]]
         judged.reasons = [f"counterexample: from {np.round(found.start, 3).tolist()} the real closed loop "
                           f"enters obstacle {found.obstacle} at step {found.collision_step} (a "
                           f"real-env episode; "
                           f"{stats['real_colliding']} of {stats['real_replays']} replayed starts collide)"]
     elif evidence is not None:
         judged.verdict, judged.counterexample = "inconclusive", None
+        for r in judged.routes.values():  # the model's rollout is evidence here, no counterexample
+            r["why"] = [w.replace("a counterexample confirms it", "a nominal path of the model enters the "
+                                  "grown set (evidence, not a counterexample)") for w in r["why"]]
         where = np.round(evidence["start"], 3).tolist()
         judged.reasons = [
             f"evidence, not a counterexample: from {where} the model's nominal path enters C grown by the "
@@ -597,7 +609,8 @@ def _true_dynamics(tubes: _Tubes, policy: StatePolicy, env: EnvParts, geometry: 
                                   true_found.kinds, geometry.dt)
     true_band, _ = resolution_band(grid, field_true, w_true, l_c, geometry.dt)
     true_clearance = clearance(w_true, l_c)
-    route = frt_route(true_check, true_clearance, true_band, true_frt_ok, None)
+    route = frt_route(true_check, true_clearance, true_band, true_frt_ok, None,
+                      true_found.counterexample is not None)
     verdict, reasons, _, _ = judge(route, None, true_found.counterexample)
     timings["true_checks"] = time.perf_counter() - t0
     return {"verdict": verdict, "margin": true_check.margin, "clearance": true_clearance,
