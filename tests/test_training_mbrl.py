@@ -65,7 +65,7 @@ def test_two_iterations_append_policy_data_and_retrain(tmp_path, capsys, monkeyp
     out = capsys.readouterr().out
     assert "28 episodes" in out and "12 held out" in out and "local_episode" in out and "held-out" in out
     payload = json.loads((tmp_path / "b.json").read_text())
-    assert payload["model_file"] == "iter1/model.pt" and set(payload["bounds"]) == set(eb.FILE_KINDS)  # the trajectory bound too
+    assert payload["model_file"] == "iter1/model.pt" and set(payload["bounds"]) == set(eb.FILE_KINDS)
     assert set(payload["reference_coverage"]["coverage"]) == {"3sigma", "local"}  # 36 val: no conformal
     cli_error([*args, "--episodes", "20", "--out", str(tmp_path / "c.json")], "needs at least")
     # --report: starts only in the report's S_safe (here: a stand-in report, S_safe = the half x > 0, made
