@@ -9,6 +9,9 @@ construction: the model's nominal loop against C grown by the bound's q.
 - calibrated on 200 real episodes: a controller unsafe from the upper cap of S0 gets an S_safe within
   IoU 0.7 of the ground truth (the per-step conformal box of the same episodes is far more conservative),
   with no false-safe start, and the funnel is "safe";
+- the traps of tests/test_verdicts.py (a stream that collides late, a switching controller partly safe,
+  a UAV that dives to the ground and slides into a cylinder) are never "safe": each is "unsafe" with a
+  real-env counterexample that collides in the real env, and the safe detour is "safe";
 - the report round-trips with its real-system statement, and an edited one is refused.
 """
 
@@ -21,7 +24,17 @@ import numpy as np
 import pytest
 
 import safe_nav_envs  # noqa: F401  (registers the envs)
-from tests.helpers import KinematicModel, ScaledKinematics, heading, real_episode_collides
+from tests.helpers import (
+    KinematicModel,
+    Kinematics3D,
+    ScaledKinematics,
+    detour,
+    dive_then_slide,
+    heading,
+    real_episode_collides,
+    stream,
+    switching,
+)
 from training.calibration import CalibrationConfig, calibrate_policy
 from training.trajectory_bound import TrajectoryBound, pac_coverage
 from verifier.closed_loop import ClosedLoop
@@ -148,4 +161,24 @@ def test_calibrated_on_real_episodes_s_safe_matches_the_ground_truth(env, policy
             assert report.counterexample["kind"] == "real-env"
             assert real_episode_collides(env, policy, report.counterexample["start"], 100)
     assert iou["trajectory"] >= 0.7 and iou["trajectory"] >= iou["conformal"], iou
+
+
+@pytest.mark.parametrize(("env_id", "model", "policy", "grid", "horizon", "verdict"), [
+    ("SafeLandNav-v0", KinematicModel(), stream, 101, 10.0, "unsafe"),
+    ("SafeLandNav-v0", KinematicModel(), switching, 161, 6.0, "unsafe"),
+    ("SafeAerialNav-v0", Kinematics3D(), dive_then_slide(), 41, 8.0, "unsafe"),
+    ("SafeLandNav-v0", KinematicModel(), detour, 101, 10.0, "safe"),
+], ids=["stream", "switching", "dive-and-slide", "detour"])
+def test_the_traps_are_never_safe_under_a_trajectory_bound(env_id, model, policy, grid, horizon,
+                                                           verdict) -> None:
+    env = gym.make(env_id)
+    g = env.unwrapped.geometry
+    q = TrajectoryBound(q=0.02, q_time=0.04, alpha=0.05, n_episodes=140, dims=g.position_dims,
+                        state_dim=g.dim, steps=int(round(horizon / g.dt)))
+    report = verify(env, model, policy, q, grid=grid, horizon=horizon)
+    assert report.verdict == verdict, report.reasons
+    if verdict == "unsafe":
+        cex = report.counterexample
+        assert cex["kind"] == "real-env" and real_episode_collides(env, policy, cex["start"], q.steps)
+        assert report.safe_fraction < 1.0
 

@@ -17,8 +17,13 @@ from tests.helpers import (
     KinematicModel,
     Kinematics3D,
     assert_counterexample_replays,
+    detour,
+    dive_then_slide,
+    policy_of,
     real_episode_collides,
     segment_fraction,
+    stream,
+    switching,
 )
 from verifier.closed_loop import ClosedLoop
 from verifier.counterexample import Counterexample, replay
@@ -33,25 +38,6 @@ BOUND = (0.006, 0.005)  # the order of the 3-sigma bound of the `safe-nav run` m
 
 def land_env() -> gym.Env:
     return gym.make("SafeLandNav-v0")
-
-
-def policy_of(heading_fn):
-    """A full-speed land policy with the heading ``heading_fn(x, y)``."""
-
-    def policy(states: np.ndarray) -> np.ndarray:
-        s = np.atleast_2d(states)
-        psi = heading_fn(s[:, 0], s[:, 1])
-        return np.stack([np.ones(len(s)), psi], axis=1)
-
-    return policy
-
-
-# Onto the corridor y = 3.3, then, past x = 3.6, straight down into obstacle 2 (top face y = 2.5).
-stream = policy_of(lambda x, y: np.where(x < 3.6, np.arctan2(2.0 * (3.3 - y), 1.0), -np.pi / 2))
-# North-east until x = 1, then east: unsafe iff y0 - x0 >= -0.6 (then y in [0.4, 2.6] along obstacle 2).
-switching = policy_of(lambda x, y: np.where(x < 1.0, np.pi / 4, 0.0))
-# South-east until x = 2, then east, far below obstacle 2 (y <= -1.0), out of the arena: safe.
-detour = policy_of(lambda x, y: np.where(x < 2.0, -np.pi / 4, 0.0))
 
 
 @pytest.fixture(scope="module")
@@ -207,17 +193,6 @@ def test_report_load_validates(tmp_path, stream_report: SafetyReport) -> None:
 
 
 # ------------------------------------------------------------------------------------ aerial
-def dive_then_slide(target=(2.0, 4.0)):
-    """Pitch down at 0.5 rad towards cylinder 1: the ground stops the descent and the UAV slides along it."""
-
-    def policy(states: np.ndarray) -> np.ndarray:
-        d = np.asarray(target) - states[:, :2]
-        psi = np.arctan2(d[:, 1], d[:, 0])
-        return np.stack([np.ones(len(states)), psi, np.full(len(states), -0.5)], axis=1)
-
-    return policy
-
-
 def test_a_uav_that_dives_to_the_ground_and_slides_into_a_cylinder_is_unsafe() -> None:
     env = gym.make("SafeAerialNav-v0")
     policy = dive_then_slide()
