@@ -47,7 +47,7 @@ def _bound(run, kind: str, policy_file: str):
     (calibrated first when missing: 200 real-env episodes)."""
     if kind != "trajectory":
         return run.bound(kind, calibration="validation")
-    return run.bound(kind, file=run.closed_loop_bound_file(policy_file))
+    return run.bound(kind, policy_file, file=run.closed_loop_bound_file(policy_file))
 
 
 def bench_env(env_id: str, run_dir: Path, repeats: int, gt_starts: int, policy_file: str,
