@@ -287,15 +287,15 @@ def test_interrupt_between_segments_is_a_plain_keyboard_interrupt(monkeypatch):
             if len(calls) == 2:
                 raise KeyboardInterrupt
 
-        def close(self):
-            pass
+        def close(self, stopped=None):
+            calls.append(stopped)
 
     monkeypatch.setattr(solver, "SEGMENT_WORK", 1)
     monkeypatch.setattr(safe_nav_core.progress, "progress_bar", lambda *args, **kw: Bar())
     with pytest.raises(KeyboardInterrupt) as err:
         brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, progress=True)
     assert err.value.__context__ is None and err.value.__cause__ is None
-    assert calls == [1, 1]
+    assert calls == [1, 1, "stopped by KeyboardInterrupt"]  # the bar says it stopped, not "done"
     import signal
 
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is restored
