@@ -349,7 +349,6 @@ def _validate_real_system(claim: Any, path: Path) -> None:
                          "episodes")
     expected = clopper_pearson_upper(claim["collisions"], claim["episodes"])
     if not isinstance(claim.get("epsilon_95"), (int, float)) or abs(claim["epsilon_95"] - expected) > 1e-9:
-        raise ValueError(f"{path}: real_system epsilon_95 {claim.get('epsilon_95')!r} is not the "
-                         f"bound its counts "
-                         f"give ({expected:.6g} for {claim['collisions']} of {claim['episodes']})")
+        raise ValueError(f"{path}: real_system epsilon_95 {claim.get('epsilon_95')!r} is not the bound its "
+                         f"counts give ({expected:.6g} for {claim['collisions']} of {claim['episodes']})")
 

@@ -51,10 +51,9 @@ def statement(bound: Any) -> dict[str, Any]:
         cov = bound.coverage or {}
         return {"rests_on": "trajectory bound", "kind": "probabilistic", "alpha": float(bound.alpha),
                 "q": float(bound.q),
-                "text": f"for a fresh episode from S0, P(collision) <= {bound.alpha:g}, given the "
-                        f"grid's band "
-                        f"and exchangeable episodes: the model's nominal paths keep {bound.q:.4g} m (the "
-                        f"trajectory bound's q) plus the band from C"
+                "text": f"for a fresh episode from S0, P(collision) <= {bound.alpha:g}, given the grid's "
+                        f"band and exchangeable episodes: the model's nominal paths keep {bound.q:.4g} m "
+                        "(the trajectory bound's q) plus the band from C"
                         + (f"; the bound covers {cov['episode_coverage']:.3f} of {cov['episodes']} held-out "
                            f"episodes, and at least {cov['pac_coverage_95']:.3f} of fresh ones with 95 % "
                            "confidence" if "pac_coverage_95" in cov else "")}

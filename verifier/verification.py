@@ -538,9 +538,9 @@ def _judge_trajectory(judged: _Judged, tubes: _Tubes, loop: ClosedLoop, geometry
             r["why"] = [w.split("; but no counterexample")[0] + "; a real-env counterexample confirms it"
                         if "; but no counterexample" in w else w for w in r["why"]]
         judged.reasons = [f"counterexample: from {np.round(found.start, 3).tolist()} the real closed loop "
-                          f"enters obstacle {found.obstacle} at step {found.collision_step} (a "
-                          f"real-env episode; "
-                          f"{stats['real_colliding']} of {stats['real_replays']} replayed starts collide)"]
+                          f"enters obstacle {found.obstacle} at step {found.collision_step} (a real-env "
+                          f"episode; {stats['real_colliding']} of {stats['real_replays']} replayed starts "
+                          "collide)"]
     elif evidence is not None:
         judged.verdict, judged.counterexample = "inconclusive", None
         for r in judged.routes.values():  # the model's rollout is evidence here, no counterexample
@@ -550,9 +550,9 @@ def _judge_trajectory(judged: _Judged, tubes: _Tubes, loop: ClosedLoop, geometry
         judged.reasons = [
             f"evidence, not a counterexample: from {where} the model's nominal path enters C grown by the "
             f"trajectory bound's q = {bound.q:.4g} m (obstacle {evidence['obstacle']}, step "
-            f"{evidence['collision_step']}), but no real-env episode of {stats['real_replays']} "
-            f"replayed starts "
-            "collides" + ("" if true_step is not None else " (no true dynamics were given to replay it)")]
+            f"{evidence['collision_step']}), but no real-env episode of {stats['real_replays']} replayed "
+            "starts collides" + ("" if true_step is not None else " (no true dynamics were given to replay "
+                                 "it)")]
         judged.reasons += [w for r in judged.routes.values() for w in r["why"] if w not in judged.reasons]
     if evidence is not None:
         judged.search["evidence"] = evidence

@@ -333,8 +333,7 @@ def _coverage_line(kind: str, bound: Any) -> str:
             f"  {kind:<13} q={bound.q:.4f} m (path), q_time={bound.q_time:.4f} m | held-out: episodes "
             f"{c.get('episode_coverage', nan):.1%} (path), {c.get('time_episode_coverage', nan):.1%} (time), "
             f"max score/q {c.get('max_score_over_q', nan):.2f}; coverage >= "
-            f"{c.get('pac_coverage_95', nan):.3f} "
-            "with 95 % confidence"
+            f"{c.get('pac_coverage_95', nan):.3f} with 95 % confidence"
         )
     q = f" q={bound.q:.2f}" if bound.q is not None else ""
     return (
