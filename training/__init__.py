@@ -10,6 +10,8 @@ Modules (one concept each; the public names below are imported on first use, PEP
 - ``model``: ``DynamicsMLP``, ``LearnedModel`` (``model.pt``), ``train_model``, ``ModelConfig``;
 - ``error_bound``: ``three_sigma``, ``conformal``, ``local``, ``ErrorBound`` (``error_bound.json``);
 - ``calibration``: closed-loop calibration of the bound on a policy's own transitions;
+- ``trajectory_bound``: ``TrajectoryBound``, ``load_trajectory_bound`` (how far real closed-loop episodes
+  stray from the learnt model's own path: a conformal quantile over whole episodes);
 - ``model_env``: ``LearnedModelEnv`` (Gymnasium) and ``LearnedModelVecEnv`` (SB3, batched);
 - ``policy``: ``SB3StatePolicy``, ``load_policy`` (an SB3 zip or an ONNX graph -> ``StatePolicy``,
   unpickling nothing), ``ActionRescale`` (a policy trained under ``RescaleAction``);
@@ -45,6 +47,8 @@ _EXPORTS = {
     "train_model": "training.model",
     "ErrorBound": "training.error_bound",
     "load_bound": "training.error_bound",
+    "TrajectoryBound": "training.trajectory_bound",
+    "load_trajectory_bound": "training.trajectory_bound",
     "CalibrationConfig": "training.calibration",
     "calibrate_policy": "training.calibration",
     "LearnedModelEnv": "training.model_env",
@@ -63,7 +67,7 @@ _EXPORTS = {
     "NominalModel": "training.analytic",
     "GoToGoal": "training.analytic",
 }
-_ALIASES = {"load_bound": "load"}  # exported name -> the name in its module
+_ALIASES = {"load_bound": "load", "load_trajectory_bound": "load"}  # exported name -> its module's name
 
 __all__ = [
     "ActionRescale",
@@ -81,6 +85,7 @@ __all__ = [
     "PolicyConfig",
     "PolicyLoadRefused",
     "SB3StatePolicy",
+    "TrajectoryBound",
     "TransitionData",
     "calibrate_policy",
     "collect_policy",
@@ -89,6 +94,7 @@ __all__ = [
     "load_bound",
     "load_policy",
     "load_run_env",
+    "load_trajectory_bound",
     "load_vecnormalize",
     "run_mbrl",
     "train_model",
@@ -108,6 +114,8 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
     from training.model_env import LearnedModelEnv, LearnedModelVecEnv
     from training.onnx_policy import OnnxStatePolicy
     from training.policy import ActionRescale, PolicyLoadRefused, SB3StatePolicy, load_policy
+    from training.trajectory_bound import TrajectoryBound
+    from training.trajectory_bound import load as load_trajectory_bound
     from training.vecnormalize import ObsNormalization, load_vecnormalize
 
 

@@ -49,7 +49,6 @@ from safe_nav_core import trajectory_scores as ts
 from training import error_bound as eb
 
 KIND = "trajectory"
-SCORES = ("path", "time")
 nominal_paths = ts.nominal_paths  # the model's nominal closed loop, shared with the verifier's ground truth
 episode_scores = ts.episode_scores
 
@@ -177,11 +176,6 @@ class TrajectoryBound:
                                      and 0 <= hold["collisions"] <= n):
             raise ValueError(f"trajectory bound: coverage holdout {hold!r} is inconsistent with its {n} "
                              "episodes")
-
-
-def is_trajectory(bound: Any) -> bool:
-    """Whether ``bound`` is a trajectory bound (verified by the nominal loop against C grown by ``q``)."""
-    return bool(getattr(bound, "is_trajectory", False))
 
 
 def pac_coverage(n: int, alpha: float, confidence: float = 0.95) -> dict[str, Any]:
