@@ -505,8 +505,11 @@ def load(
     The ``"trajectory"`` entry of a closed-loop file is no per-step box: ``training.trajectory_bound.load``
     reads it.
     """
-    if kind not in FILE_KINDS:
-        raise ValueError(f"kind must be one of {FILE_KINDS}, got {kind!r}")
+    if kind == TRAJECTORY_KIND:
+        raise ValueError(f"the {kind!r} bound of {path} is not a per-step box: load it with "
+                         "training.trajectory_bound.load(path, model=...)")
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
     path = Path(path)
     payload = read_file(path, env_id, env_config)
     if policy_file is not None or policy_fingerprint is not None:
@@ -514,12 +517,7 @@ def load(
     bounds = payload.get("bounds", {})
     if not isinstance(bounds, dict) or kind not in bounds:
         has = sorted(bounds) if isinstance(bounds, dict) else []
-        hint = (": it is calibrated on closed-loop episodes (safe-nav calibrate, or verify --bound "
-                "trajectory, which calibrates it)") if kind == TRAJECTORY_KIND else ""
-        raise ValueError(f"{path}: no {kind!r} bound in the file (has {has}){hint}")
-    if kind == TRAJECTORY_KIND:
-        raise ValueError(f"{path}: the {kind!r} bound is not a per-step box: load it with "
-                         "training.trajectory_bound.load(path, model=...)")
+        raise ValueError(f"{path}: no {kind!r} bound in the file (has {has})")
     try:
         bound = ErrorBound.from_dict(bounds[kind])
     except (KeyError, TypeError, ValueError) as err:
