@@ -356,7 +356,8 @@ def evaluate(
             bound_covers_residuals=bool(truth.exceeding_steps == 0),
             residual_steps_exceeding_bound=truth.exceeding_steps,
             residual_steps=truth.residual_steps,
-            coverage=_trajectory_coverage(error_bound, truth, model, policy, geometry, process_actions)
+            coverage=_trajectory_coverage(error_bound, truth, model, policy, geometry, process_actions,
+                                          slice(n_lattice, len(points) - len(known)))
             if trajectory else {
                 "steps": truth.residual_steps,
                 "step_coverage": 1.0 - truth.exceeding_steps / max(1, truth.residual_steps),
@@ -383,11 +384,16 @@ def evaluate(
 
 
 def _trajectory_coverage(bound, truth: TrueRollouts, model: DynamicsModel, policy: StatePolicy,
-                         geometry: NavGeometry, process_actions: ActionMap | None) -> dict:
+                         geometry: NavGeometry, process_actions: ActionMap | None, iid: slice) -> dict:
     """The trajectory bound's coverage of the ground-truth episodes: each real episode's path score
-    against the model's nominal path from the same start (``safe_nav_core.trajectory_scores``)."""
+    against the model's nominal path from the same start (``safe_nav_core.trajectory_scores``), over the
+    i.i.d. starts ``iid`` (what the guarantee is about: a lattice puts many starts on S0's faces), with
+    the coverage of every start beside it (``all_starts``)."""
     nominal = ts.nominal_paths(model, policy, geometry, truth.starts, int(bound.steps), process_actions)
     scores = ts.episode_scores(truth.paths, nominal, bound.dims)
-    return ts.coverage(bound.q, bound.q_time, scores) | {
-        "bound_kind": str(bound.kind),
-        "data": "held-out: the ground-truth episodes of the verified policy in the real env"}
+    every = ts.coverage(bound.q, bound.q_time, scores)
+    fresh = ts.coverage(bound.q, bound.q_time, {k: v[iid] for k, v in scores.items()}) if \
+        iid.stop > iid.start else every
+    return fresh | {"all_starts": every, "bound_kind": str(bound.kind),
+                    "data": "held-out: the ground-truth episodes of the verified policy from i.i.d. starts "
+                            "in S0, in the real env"}

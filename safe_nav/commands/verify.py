@@ -138,6 +138,8 @@ def bound_coverage(report: SafetyReport) -> tuple[str, dict | None]:
     were run (held out from any calibration), else the calibration's own held-out episodes."""
     gt_cov = (report.ground_truth or {}).get("coverage")
     if gt_cov:
+        if "all_starts" in gt_cov:  # the trajectory bound: over the ground truth's i.i.d. starts
+            return f"{gt_cov['episodes']} G.T. episodes from i.i.d. starts", gt_cov
         return f"{report.ground_truth['starts']} G.T. episodes", gt_cov
     cov = report.bound.get("coverage")
     if cov and "episodes" in cov:
