@@ -200,22 +200,24 @@ def fingerprints_of(env_or_geometry: Any, model: DynamicsModel | None, policy: S
 
 
 def estimate_cost(grid: Grid, geometry: NavGeometry, loop: ClosedLoop, horizon: float,
-                  solver: SolverSettings, with_true: bool, true_step: TrueStep | None = None
-                  ) -> tuple[int, float]:
+                  solver: SolverSettings, with_true: bool, true_step: TrueStep | None = None,
+                  speed: solve_cost.Speeds | None = None) -> tuple[int, float]:
     """Bytes and seconds the whole verification will take, before any grid-sized allocation.
 
     Memory: the grid points, both fields, the level sets and every stored value function, plus one
     solve's working set. Time: CFL steps x (nodes x ``NODE_STEP_COST`` + ``STEP_OVERHEAD``) summed over
     the solves, the step counts from the speeds on 4096 probe states (``verifier.solve_cost``: the learnt
     field and the bound for the learnt solves, the true field, given ``true_step``, for the true FRT);
-    the time is indicative, the memory an upper estimate.
+    the time is indicative, the memory an upper estimate. ``speed``: those speeds when already probed
+    (``solve_cost.speeds`` with the same ``true_step``).
     """
     n, size = grid.ndim, grid.size
     k = len(geometry.obstacles)
     solves = k + 2 + int(with_true)
     per_node = n * 8 * 3 + 8 * (k + 2) + 4 * (solves + 1)
     memory = size * per_node + estimate_memory(grid.shape, n, solver.dtype, 0, callables=False)
-    speed = solve_cost.speeds(grid, geometry, loop, true_step if with_true else None)
+    if speed is None:
+        speed = solve_cost.speeds(grid, geometry, loop, true_step if with_true else None)
     steps = solve_cost.solve_steps(speed, grid.spacing, horizon, solver.cfl, k + 2)
     if with_true and true_step is None:
         steps += solve_cost.cfl_steps(speed.field, grid.spacing, horizon, solver.cfl)

@@ -382,7 +382,8 @@ def _checked_cost(grid: Grid, geometry: NavGeometry, loop: ClosedLoop, horizon: 
     self-checks' tracing of slivers may add (``verifier.solve_cost.trace_seconds``, spent only when a
     colliding start lies in the BRT's S_safe)."""
     check_obstacle_count(geometry)
-    memory, seconds = estimate_cost(grid, geometry, loop, horizon, solver, with_true, true_step)
+    speed = solve_cost.speeds(grid, geometry, loop, true_step if with_true else None)  # probed once
+    memory, seconds = estimate_cost(grid, geometry, loop, horizon, solver, with_true, true_step, speed)
     cap = memory_cap(max_memory)
     if memory > cap:
         raise GridTooLargeError(f"verifying on grid {grid.shape} would need about {format_bytes(memory)} "
@@ -394,11 +395,9 @@ def _checked_cost(grid: Grid, geometry: NavGeometry, loop: ClosedLoop, horizon: 
                          f"solves' {format_bytes(memory)}, but {format_bytes(cap)} is allowed: use fewer "
                          f"search_starts (the default is {SEARCH_STARTS})")
     if max_seconds is not None and seconds > max_seconds:
-        speed = solve_cost.speeds(grid, geometry, loop, true_step if with_true else None)
         raise GridTooLargeError(f"verifying on grid {grid.shape} would take about {seconds:.3g} s "
                                 f"(> max_seconds={max_seconds:g}): "
                                 f"{solve_cost.slow_advice(speed, grid.spacing, geometry.dt, horizon)}")
-    speed = solve_cost.speeds(grid, geometry, loop)
     return memory, seconds, solve_cost.trace_seconds(speed, geometry.dim, steps)
 
 
