@@ -247,30 +247,32 @@ def calibrate(
     }
     bounds = {k: replace(b, n_episodes=cal.n_episodes) for k, b in bounds.items()}
     holdout = None
-    if geometry is not None:
-        collided = np.array([bool(geometry.in_collision(p[-1:])[0]) for p in rollouts.paths()])
+    paths = None if geometry is None else rollouts.paths()  # each episode's real states, built once
+    if paths is not None:
+        collided = np.array([bool(geometry.in_collision(p[-1:])[0]) for p in paths])
         holdout = {"episodes": int(len(hold_ids)), "collisions": int(collided[hold_ids].sum()),
                    "starts": starts_from}
     held = {} if holdout is None else {"holdout": holdout}
     bounds = {k: replace(b, coverage=measure(b, model, hold) | held) for k, b in bounds.items()}
     all_bounds: dict[str, Any] = dict(bounds)
     if nominal is not None:
-        all_bounds[tb.KIND] = _trajectory_bound(rollouts, nominal, geometry, cal_ids, hold_ids, alpha, h,
-                                                holdout)
+        all_bounds[tb.KIND] = _trajectory_bound(rollouts, paths, nominal, geometry, cal_ids, hold_ids, alpha,
+                                                h, holdout)
     return CalibrationResult(all_bounds, cal, hold, dict(rollouts.outcomes))
 
 
-def _trajectory_bound(rollouts: Rollouts, nominal: np.ndarray, geometry: Any, cal_ids: np.ndarray,
-                      hold_ids: np.ndarray, alpha: float, model_hash: str | None,
+def _trajectory_bound(rollouts: Rollouts, paths: list[np.ndarray] | None, nominal: np.ndarray, geometry: Any,
+                      cal_ids: np.ndarray, hold_ids: np.ndarray, alpha: float, model_hash: str | None,
                       holdout: dict[str, Any] | None) -> tb.TrajectoryBound:
-    """The trajectory bound of the calibration episodes (same split as the per-step kinds)."""
+    """The trajectory bound of the calibration episodes (same split as the per-step kinds); ``paths``:
+    ``rollouts.paths()``."""
     if geometry is None:
         raise ValueError("the trajectory bound needs the task's geometry (its position dimensions)")
     nominal = np.asarray(nominal, dtype=np.float64)
     if nominal.ndim != 3 or len(nominal) != rollouts.n_episodes:
         raise ValueError(f"nominal paths must be (episodes={rollouts.n_episodes}, T + 1, n), got "
                          f"{nominal.shape}")
-    scores = tb.episode_scores(rollouts.paths(), nominal, geometry.position_dims)
+    scores = tb.episode_scores(paths, nominal, geometry.position_dims)
     cal_scores = {k: v[cal_ids] for k, v in scores.items()}
     hold_scores = {k: v[hold_ids] for k, v in scores.items()}
     return tb.calibrate(cal_scores, hold_scores, alpha, geometry.position_dims, geometry.dim,
