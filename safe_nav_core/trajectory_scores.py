@@ -1,12 +1,16 @@
-"""The scores of the trajectory bound: how far real closed-loop episodes stray from the model's own paths.
+"""The scores of the trajectory bound: how real closed-loop episodes differ from the model's own paths.
 
 Pure numpy over arrays, shared by the calibration (``training.trajectory_bound``, which defines the bound,
 its quantile and its guarantee) and the ground truth (``verifier.ground_truth``, which measures its coverage
 on held-out episodes). The model's *nominal* closed loop runs from each real episode's start with the same
-controller and no disturbance; each real episode gets two scores in the position coordinates ``P``:
+controller and no disturbance; each real episode gets up to three scores:
 
+- clearance: ``R_clear = min_y l_C(y) - min_k l_C(x_k)``, how much closer to C the real path comes than
+  the model's path (``l_C`` the signed distance to C, both paths sampled along each step's segment as the
+  ground truth samples it for contact). Only the approach to C counts: how far the real path strays where
+  C is far, or after it touched C, does not;
 - path: ``R_path = max_k dist(P x_k, P Γ̂(x_0))``, the distance of each real point (each step's segment
-  sampled as the ground truth samples it for contact) to the polyline of the model's path;
+  sampled the same way) to the polyline of the model's path, in the position coordinates ``P``;
 - time: ``R_time = max_k |P (x_k - x̂_k)|``, the time-indexed deviation.
 """
 
@@ -75,22 +79,27 @@ def segment_distances(points: np.ndarray, path: np.ndarray) -> np.ndarray:
     return np.linalg.norm(x - nearest, axis=-1).min(axis=1)
 
 
-def episode_scores(real: Sequence[np.ndarray], nominal: np.ndarray, dims: Sequence[int]
-                   ) -> dict[str, np.ndarray]:
+def episode_scores(real: Sequence[np.ndarray], nominal: np.ndarray, dims: Sequence[int],
+                   sdf: Callable[[np.ndarray], np.ndarray] | None = None) -> dict[str, np.ndarray]:
     """The path and time scores (module docstring) of each real episode ``real[e] (K_e + 1, n)`` against
-    the nominal path ``nominal[e] (T + 1, n)`` of the same start, in the coordinates ``dims``."""
+    the nominal path ``nominal[e] (T + 1, n)`` of the same start, in the coordinates ``dims``; with
+    ``sdf`` (``l_C`` of full states ``(M, n) -> (M,)``), the clearance score too."""
     if len(real) != len(nominal):
         raise ValueError(f"{len(real)} real episodes but {len(nominal)} nominal paths")
     keep = list(dims)
-    path = np.empty(len(real))
-    timed = np.empty(len(real))
+    names = ("path", "time") + (("clearance",) if sdf is not None else ())
+    out = {name: np.empty(len(real)) for name in names}
     for e, (x, y) in enumerate(zip(real, nominal, strict=True)):
-        px, py = np.asarray(x)[:, keep], np.asarray(y)[:, keep]
+        x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+        px, py = x[:, keep], y[:, keep]
         if len(px) > len(py):
             raise ValueError(f"episode {e} has {len(px)} states, longer than its nominal path ({len(py)})")
-        path[e] = segment_distances(_densified(px), py).max()
-        timed[e] = np.linalg.norm(px - py[:len(px)], axis=-1).max()
-    return {"path": path, "time": timed}
+        out["path"][e] = segment_distances(_densified(px), py).max()
+        out["time"][e] = np.linalg.norm(px - py[:len(px)], axis=-1).max()
+        if sdf is not None:
+            # R_clear = min over the model's path of l_C - min over the real path of l_C
+            out["clearance"][e] = float(np.min(sdf(_densified(y)))) - float(np.min(sdf(_densified(x))))
+    return out
 
 
 def _densified(points: np.ndarray) -> np.ndarray:
@@ -103,18 +112,36 @@ def _densified(points: np.ndarray) -> np.ndarray:
     return np.concatenate([inner.reshape(-1, points.shape[1]), points[-1:]], axis=0)
 
 
-def coverage(q: float, q_time: float, scores: dict[str, np.ndarray]) -> dict[str, Any]:
-    """How the quantiles ``q`` (path) and ``q_time`` cover held-out episodes' ``scores``: ``episodes``,
-    ``covered`` (path score <= q) and ``episode_coverage`` (their share), the same for the time score,
-    ``max_score_over_q`` and ``mean_path_score``."""
-    path, timed = np.asarray(scores["path"], dtype=np.float64), np.asarray(scores["time"], dtype=np.float64)
-    if path.size == 0:
+def quantiles(bound: Any) -> dict[str, float]:
+    """``{score name: quantile}`` of a trajectory bound: the verdict's score (``bound.score``, "path" for
+    a bound that names none), the path and the time scores."""
+    score = str(getattr(bound, "score", "path"))
+    q_path = bound.q if score == "path" else getattr(bound, "q_path", None)
+    return {score: float(bound.q), "time": float(bound.q_time)} | \
+        ({} if q_path is None else {"path": float(q_path)})
+
+
+def coverage(quantiles: dict[str, float], scores: dict[str, np.ndarray], score: str) -> dict[str, Any]:
+    """How the quantiles (``{score name: q}``) cover held-out episodes' ``scores``: ``episodes``;
+    for ``score`` (the one the verdict uses) ``covered`` (score <= its q), ``episode_coverage`` (their
+    share) and ``max_score_over_q``; for every score ``<name>_covered`` and ``<name>_episode_coverage``;
+    ``mean_path_score``."""
+    if score not in quantiles or score not in scores:
+        raise ValueError(f"coverage of the {score!r} score needs its quantile and its scores")
+    main = np.asarray(scores[score], dtype=np.float64)
+    if main.size == 0:
         raise ValueError("coverage needs at least one held-out episode")
-    covered = int(np.sum(path <= q))
-    top = float(np.max(path))
-    ratio = top / q if q > 0 else (0.0 if top == 0 else float("inf"))
-    return {"episodes": int(path.size), "covered": covered, "episode_coverage": covered / path.size,
-            "time_covered": int(np.sum(timed <= q_time)),
-            "time_episode_coverage": float(np.mean(timed <= q_time)),
-            "max_score_over_q": ratio, "mean_path_score": float(np.mean(path))}
+    q = float(quantiles[score])
+    covered = int(np.sum(main <= q))
+    top = float(np.max(main))
+    ratio = top / q if q > 0 else (0.0 if top <= 0 else float("inf"))
+    out: dict[str, Any] = {"episodes": int(main.size), "score": score, "covered": covered,
+                           "episode_coverage": covered / main.size, "max_score_over_q": ratio}
+    for name, value in quantiles.items():
+        if name in scores:
+            hits = np.asarray(scores[name], dtype=np.float64) <= float(value)
+            out[f"{name}_covered"] = int(hits.sum())
+            out[f"{name}_episode_coverage"] = float(hits.mean())
+    out["mean_path_score"] = float(np.mean(scores["path"]))
+    return out
 

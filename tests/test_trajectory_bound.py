@@ -48,6 +48,45 @@ def test_the_path_score_checks_each_real_step_along_its_segment() -> None:
     assert score == pytest.approx(0.5)  # (0.5, 0.5) is 0.5 from both legs of the path
 
 
+def _wall_geometry():
+    """l_C of a wall at y = 1 (C = {y >= 1}), for states (x, y)."""
+    class Wall:
+        def sdf_unsafe(self, states):
+            return 1.0 - np.asarray(states)[:, 1]
+    return Wall()
+
+
+def test_the_clearance_score_counts_only_the_approach_to_c() -> None:
+    """Three real episodes against a model path along y = 0.5 under a wall at y = 1: one strays 0.3 away
+    from the wall (path score 0.3, clearance score <= 0: it never came closer), one 0.2 towards it
+    (both scores 0.2), one touches the wall and slides along it, where the model's path goes on through
+    it (a large path score; a negative clearance score: the model's path comes closer to C than the real
+    one, so the route, which grows C around the model's path, already refuses that start)."""
+    t = np.arange(51)[:, None] / 50.0
+    nominal = np.concatenate([t, np.full_like(t, 0.5)], axis=1)
+    away = nominal + [0.0, -0.3]
+    toward = nominal + [0.0, 0.2]
+    through = np.concatenate([t, 0.5 + t], axis=1)  # the model's path crosses the wall at x = 0.5 ...
+    slide = np.concatenate([t, np.minimum(0.5 + t, 1.0) - 0.05 * (t > 0.5)], axis=1)  # ... the real slides
+    scores = ts.episode_scores([away, toward, slide], np.stack([nominal, nominal, through]), (0, 1),
+                               _wall_geometry().sdf_unsafe)
+    np.testing.assert_allclose(scores["path"][:2], [0.3, 0.2], atol=1e-12)
+    np.testing.assert_allclose(scores["clearance"][:2], [-0.3, 0.2], atol=1e-12)
+    assert scores["path"][2] > 0.35  # the slide strays far from the model's path through the wall
+    assert scores["clearance"][2] == pytest.approx(-0.5)  # the model's path reaches l_C = -0.5, the real 0
+
+
+def test_a_colliding_real_episode_is_never_covered_when_the_model_keeps_clear() -> None:
+    """Soundness of the route's use of q: if the model's path keeps l_C > q, every real episode scoring
+    at most q keeps l_C > 0; a real episode that touches C while the model keeps clear scores at least
+    the model's clearance."""
+    t = np.arange(51)[:, None] / 50.0
+    nominal = np.concatenate([t, np.full_like(t, 0.5)], axis=1)  # clearance 0.5
+    touch = np.concatenate([t, 0.5 + 0.5 * np.sin(np.pi * t)], axis=1)  # reaches y = 1 at t = 0.5
+    score = ts.episode_scores([touch], nominal[None], (0, 1), _wall_geometry().sdf_unsafe)["clearance"][0]
+    assert score >= 0.5 - 1e-12
+
+
 def test_pac_coverage_is_the_beta_law_of_the_conformal_quantile() -> None:
     for n, alpha in ((140, 0.05), (39, 0.1), (1000, 0.01)):
         k = eb.conformal_rank(n, alpha)
@@ -96,12 +135,19 @@ def test_calibration_gives_the_trajectory_bound_with_its_held_out_coverage(calib
     assert result.bounds["conformal"].coverage["holdout"] == cov["holdout"]
     # the model is exact outside the low-grip patch: real paths stay near the model's, timing drifts
     assert 0.0 <= bound.q < 0.1 and bound.q <= bound.q_time
-    # recomputed from scratch: the quantile of the calibration episodes' path scores
+    # recomputed from scratch: the quantile of the calibration episodes' clearance scores (floored at 0),
+    # the path score's beside it; a real point within R_path of the model's path comes at most R_path
+    # closer to C (l_C is 1-Lipschitz), so per episode R_clear <= R_path and q <= q_path
+    geometry = env.unwrapped.geometry
     paths = result.calibration.paths()
-    nominal = tb.nominal_paths(ScaledKinematics(), policy, env.unwrapped.geometry,
-                               result.calibration.starts, 100, env.unwrapped.process_actions)
-    scores = ts.episode_scores(paths, nominal, (0, 1))
-    assert bound.q == pytest.approx(eb.conformal_quantile(scores["path"], 0.05))
+    nominal = tb.nominal_paths(ScaledKinematics(), policy, geometry, result.calibration.starts, 100,
+                               env.unwrapped.process_actions)
+    scores = ts.episode_scores(paths, nominal, (0, 1), geometry.sdf_unsafe)
+    assert np.all(scores["clearance"] <= scores["path"] + 1e-12)
+    assert bound.score == "clearance" and cov["score"] == "clearance"
+    assert bound.q == pytest.approx(max(0.0, eb.conformal_quantile(scores["clearance"], 0.05)))
+    assert bound.q_path == pytest.approx(eb.conformal_quantile(scores["path"], 0.05))
+    assert bound.q <= bound.q_path
     assert cov["pac_coverage_95"] == pytest.approx(beta.ppf(0.05, 134, 7))
 
 

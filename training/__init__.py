@@ -10,8 +10,8 @@ Modules (one concept each; the public names below are imported on first use, PEP
 - ``model``: ``DynamicsMLP``, ``LearnedModel`` (``model.pt``), ``train_model``, ``ModelConfig``;
 - ``error_bound``: ``three_sigma``, ``conformal``, ``local``, ``ErrorBound`` (``error_bound.json``);
 - ``calibration``: closed-loop calibration of the bound on a policy's own transitions;
-- ``trajectory_bound``: ``TrajectoryBound``, ``load_trajectory_bound`` (how far real closed-loop episodes
-  stray from the learnt model's own path: a conformal quantile over whole episodes);
+- ``trajectory_bound``: ``TrajectoryBound``, ``load_trajectory_bound`` (how much closer to C real
+  closed-loop episodes come than the learnt model's own path: a conformal quantile over whole episodes);
 - ``model_env``: ``LearnedModelEnv`` (Gymnasium) and ``LearnedModelVecEnv`` (SB3, batched);
 - ``policy``: ``SB3StatePolicy``, ``load_policy`` (an SB3 zip or an ONNX graph -> ``StatePolicy``,
   unpickling nothing), ``ActionRescale`` (a policy trained under ``RescaleAction``);

@@ -16,8 +16,8 @@ module rolls the controller out in the real environment and calibrates the bound
    on the held-out episodes only (share of steps covered, share of whole episodes covered, largest
    ``|r_i| / d_i``) and stored with it;
 4. with the learnt model's nominal closed loop from the same starts (``calibrate_policy`` rolls it out),
-   the trajectory bound too (``training.trajectory_bound``: how far each real episode strays from the
-   model's own path), its coverage measured on the same held-out episodes.
+   the trajectory bound too (``training.trajectory_bound``: how much closer to C each real episode comes
+   than the model's own path), its coverage measured on the same held-out episodes.
 
 Episodes are exchangeable when their starts are i.i.d. and the controller and the env are fixed: then
 ``local_episode`` has ``P(every step of a fresh episode covered) >= 1 - alpha``. These transitions are
@@ -272,7 +272,7 @@ def _trajectory_bound(rollouts: Rollouts, paths: list[np.ndarray] | None, nomina
     if nominal.ndim != 3 or len(nominal) != rollouts.n_episodes:
         raise ValueError(f"nominal paths must be (episodes={rollouts.n_episodes}, T + 1, n), got "
                          f"{nominal.shape}")
-    scores = tb.episode_scores(paths, nominal, geometry.position_dims)
+    scores = tb.episode_scores(paths, nominal, geometry.position_dims, geometry.sdf_unsafe)
     cal_scores = {k: v[cal_ids] for k, v in scores.items()}
     hold_scores = {k: v[hold_ids] for k, v in scores.items()}
     return tb.calibrate(cal_scores, hold_scores, alpha, geometry.position_dims, geometry.dim,
@@ -329,9 +329,10 @@ closed_loop_path = eb.closed_loop_path  # the one naming rule of calibrate and v
 
 def is_calibrated_for(bound_path: str | os.PathLike[str], policy_path: str | os.PathLike[str]) -> bool:
     """Whether ``bound_path`` is a closed-loop bound file made for this very policy file: it exists, records
-    the policy file's SHA-256 and holds the trajectory bound (a file from before that bound is calibrated
-    again). A file that records no hash (of before the hash was recorded) cannot be shown to be this
-    policy's bound: ValueError, naming it (it is neither used nor replaced)."""
+    the policy file's SHA-256 and holds the trajectory bound of the clearance score (a file from before
+    that bound or that score is calibrated again). A file that records no hash (of before the hash was
+    recorded) cannot be shown to be this policy's bound: ValueError, naming it (it is neither used nor
+    replaced)."""
     path = Path(bound_path)
     if not path.is_file():
         return False
@@ -341,7 +342,10 @@ def is_calibrated_for(bound_path: str | os.PathLike[str], policy_path: str | os.
         raise ValueError(f"{path}: a closed-loop bound file that records no policy_sha256, so it cannot be "
                          f"shown to be the bound of {policy_path}: move it away (it is kept) and calibrate "
                          "again")
-    return recorded == file_sha256(policy_path) and tb.KIND in (payload.get("bounds") or {})
+    entry = (payload.get("bounds") or {}).get(tb.KIND)
+    # a trajectory bound of before the clearance score is sound but looser: calibrated again
+    current = isinstance(entry, dict) and entry.get("score") == "clearance"
+    return recorded == file_sha256(policy_path) and current
 
 
 def save_result(

@@ -1,4 +1,4 @@
-"""The trajectory bound: how far the real closed loop strays from the learnt model's own closed loop.
+"""The trajectory bound: how much closer to C the real closed loop comes than the learnt model's own one.
 
 A per-step box lets an adversary pick its worst corner at every step and keep it; the model's real errors
 are small, change sign, and are corrected by the controller. This bound scores whole episodes instead
@@ -7,29 +7,37 @@ are small, change sign, and are corrected by the controller. This bound scores w
 For each calibration episode, a real-env episode ``x_0 .. x_K`` from a start ``x_0`` in S0, the learnt
 model's *nominal* closed loop runs from the same start with the same controller, no disturbance, over the
 whole horizon: ``x̂_{k+1} = settle(x̂_k + f̂(x̂_k, process(π(x̂_k))))`` (``settle``: the env's state clamp
-and heading wrap), giving the model's path ``Γ̂(x_0)``, the polyline through ``x̂_0 .. x̂_T``. Two
-scores, both measured in the position coordinates ``P`` (the non-periodic state dimensions, in which the
-signed distance ``l_C`` to the unsafe set is 1-Lipschitz):
+and heading wrap), giving the model's path ``Γ̂(x_0)``, the polyline through ``x̂_0 .. x̂_T``. Three
+scores (``safe_nav_core.trajectory_scores``), each path sampled along every step's segment as the ground
+truth samples it for contact:
 
+- **clearance** (the one the verdict uses): ``R_clear = min_{y in Γ̂(x_0)} l_C(y) - min_k l_C(x_k)``, how
+  much closer to the unsafe set C the real path comes than the model's path (``l_C`` the signed distance
+  to C). A collision with a set that does not move is a property of the path's closest approach to it:
+  neither the path's timing nor how far it strays where C is far matters, nor what the robot does after
+  it touched C (it slides along an obstacle the model drives through: a large path score that says
+  nothing about the collision, which the clearance score already counts). Avoid and stay-in specs use it.
 - **path**: ``R_path = max_k dist(P x_k, P Γ̂(x_0))``, each real state's distance to the nearest point of
-  the model's path. A collision with a set that does not move is a property of the path, not of its
-  timing: a robot that crosses a low-grip patch slower than the model says falls out of step with it
-  along the same path. Avoid and stay-in specs use this score.
+  the model's path in the position coordinates ``P`` (the non-periodic state dimensions, in which ``l_C``
+  is 1-Lipschitz). Since ``l_C`` is 1-Lipschitz, ``R_clear <= R_path`` for every episode: the path score
+  is the spec-free form (any set that does not move), reported beside the clearance score (``q_path``).
 - **time**: ``R_time = max_k |P (x_k - x̂_k)|``, the time-indexed deviation. Timed specs (a window, a goal
-  at T) need it; it is measured and reported beside the path score.
+  at T) need it: a robot that crosses a low-grip patch slower than the model says falls out of step with
+  it along the same path. It is measured and reported beside the others (``q_time``).
 
-``q`` is the split-conformal quantile of the calibration episodes' scores: the ``ceil((n + 1)(1 -
+Each quantile is the split-conformal quantile of the calibration episodes' scores: the ``ceil((n + 1)(1 -
 alpha))``-th smallest of ``n``. If the episodes are exchangeable (i.i.d. starts from S0, the controller and
-the env fixed), a fresh episode scores at most ``q`` with probability at least ``1 - alpha``. Given the
+the env fixed), a fresh episode scores at most it with probability at least ``1 - alpha``. Given the
 calibration set, that coverage is itself random: it is distributed as ``Beta(k, n + 1 - k)`` with
 ``k = ceil((n + 1)(1 - alpha))`` (Vovk 2012; Angelopoulos and Bates 2021), whose 5 % quantile is the
 coverage held with 95 % confidence (``coverage["pac_coverage_95"]``).
 
-What it gives an avoid spec: if every point ``y`` of ``Γ̂(x_0)`` keeps ``l_C(y) > q`` and the episode
-scores at most ``q``, then each real state ``x_k`` lies within ``q`` of some ``y`` and
-``l_C(x_k) >= l_C(y) - |P x_k - P y| > 0``: the real episode does not enter C. So the verifier checks
-the nominal loop (no disturbance) against C grown by ``q`` (``verifier.verification``), and a "safe"
-verdict reads: for a fresh episode from S0, ``P(collision) <= alpha``.
+What it gives an avoid spec, with ``q`` the clearance quantile (floored at 0): if the model's path keeps
+``min_y l_C(y) > q`` and the episode scores at most ``q``, then ``min_k l_C(x_k) >= min_y l_C(y) - q > 0``:
+the real episode does not touch C. So the verifier checks the nominal loop (no disturbance) against C
+grown by ``q`` (``verifier.trajectory_route``), and a "safe" verdict reads: for a fresh episode from S0,
+``P(collision) <= alpha``. (With the path score the same holds through the Lipschitz bound: files of
+before the clearance score carry ``score = "path"`` and stay sound.)
 
 Everything is a function of arrays; nothing global.
 """
@@ -49,16 +57,18 @@ from safe_nav_core import trajectory_scores as ts
 from training import error_bound as eb
 
 KIND = "trajectory"
+SCORES = ("clearance", "path")  # what q may be the quantile of (the verdict's score)
 nominal_paths = ts.nominal_paths  # the model's nominal closed loop, shared with the verifier's ground truth
 episode_scores = ts.episode_scores
 
 
 @dataclass(frozen=True)
 class TrajectoryBound:
-    """A conformal bound on how far a real closed-loop episode strays from the model's nominal one.
+    """A conformal bound on how much closer to C a real closed-loop episode comes than the model's
+    nominal one (its ``score``), with the path and time deviations beside it.
 
     Attributes:
-        q: the path-score quantile (metres in the position coordinates ``dims``).
+        q: the quantile of ``score`` (metres), floored at 0: the verifier grows C by it.
         q_time: the time-indexed score's quantile (metres), for timed specs.
         alpha: the level: ``P(score of a fresh episode <= q) >= 1 - alpha``.
         n_episodes: calibration episodes (scores) the quantiles come from.
@@ -69,6 +79,10 @@ class TrajectoryBound:
         model_hash: ``weights_hash()`` of the model whose nominal loop was scored.
         coverage: measured on held-out episodes (:func:`coverage`; its ``holdout`` entry: their count,
             collisions and where their starts came from), None when not measured.
+        score: the score ``q`` is the quantile of: "clearance" (module docstring) or "path" (files of
+            before the clearance score).
+        q_path: the path score's quantile (metres in the position coordinates ``dims``), reported; None
+            when not measured.
     """
 
     q: float
@@ -82,11 +96,18 @@ class TrajectoryBound:
     source: str = "closed-loop"
     model_hash: str | None = None
     coverage: dict[str, Any] | None = None
+    score: str = "clearance"
+    q_path: float | None = None
 
     def __post_init__(self) -> None:
         if self.kind != KIND:
             raise ValueError(f"a TrajectoryBound has kind {KIND!r}, got {self.kind!r}")
-        for name in ("q", "q_time"):
+        if self.score not in SCORES:
+            raise ValueError(f"trajectory bound: score must be one of {', '.join(SCORES)}, "
+                             f"got {self.score!r}")
+        if self.q_path is None and self.score == "path":
+            object.__setattr__(self, "q_path", self.q)
+        for name in ("q", "q_time") + (("q_path",) if self.q_path is not None else ()):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"trajectory bound: {name} must be a finite number >= 0, got {value!r}")
@@ -144,13 +165,14 @@ class TrajectoryBound:
         for name in ("n_episodes", "state_dim", "steps"):
             if not isinstance(data[name], int) or isinstance(data[name], bool):
                 raise ValueError(f"trajectory bound: {name} must be an integer, got {data[name]!r}")
-        for name in ("q", "q_time", "alpha"):
+        data = {"score": "path", **data}  # a file of before the clearance score: q is the path quantile
+        for name in ("q", "q_time", "alpha") + (("q_path",) if data.get("q_path") is not None else ()):
             if not isinstance(data[name], (int, float)) or isinstance(data[name], bool):
                 raise ValueError(f"trajectory bound: {name} must be a number, got {data[name]!r}")
         if data.get("coverage") is not None and not isinstance(data["coverage"], dict):
             raise ValueError(f"trajectory bound: coverage must be an object, got {data['coverage']!r}")
-        bound = cls(**{**data, "dims": tuple(dims), "q": float(data["q"]), "q_time": float(data["q_time"]),
-                       "alpha": float(data["alpha"])})
+        floats = {k: float(data[k]) for k in ("q", "q_time", "alpha", "q_path") if data.get(k) is not None}
+        bound = cls(**{**data, "dims": tuple(dims), **floats})
         bound.check_coverage()
         return bound
 
@@ -191,9 +213,9 @@ def pac_coverage(n: int, alpha: float, confidence: float = 0.95) -> dict[str, An
 
 def coverage(bound: TrajectoryBound, scores: dict[str, np.ndarray]) -> dict[str, Any]:
     """How ``bound`` covers held-out episodes' ``scores`` (``safe_nav_core.trajectory_scores.coverage``:
-    episodes, covered, their share, the same for the time score, the largest score over q) and the PAC
-    form of the quantile's coverage (:func:`pac_coverage`)."""
-    return ts.coverage(bound.q, bound.q_time, scores) | pac_coverage(bound.n_episodes, bound.alpha)
+    episodes, covered and their share for the verdict's score, the same per score, the largest score over
+    q) and the PAC form of the quantile's coverage (:func:`pac_coverage`)."""
+    return ts.coverage(ts.quantiles(bound), scores, bound.score) | pac_coverage(bound.n_episodes, bound.alpha)
 
 
 def calibrate(
@@ -207,16 +229,20 @@ def calibrate(
     holdout: dict[str, Any] | None = None,
 ) -> TrajectoryBound:
     """The bound from the calibration episodes' scores; its coverage from the held-out ones' (``holdout``:
-    their collisions, stored with it)."""
+    their collisions, stored with it). ``q`` is the clearance score's quantile when the scores have it,
+    else the path score's."""
     n = len(cal_scores["path"])
+    score = "clearance" if "clearance" in cal_scores else "path"
     try:
-        q = eb.conformal_quantile(cal_scores["path"], alpha)
+        q_path = eb.conformal_quantile(cal_scores["path"], alpha)
         q_time = eb.conformal_quantile(cal_scores["time"], alpha)
+        # floored at 0: a model path that enters C is never accepted, whatever the scores
+        q = max(0.0, eb.conformal_quantile(cal_scores[score], alpha))
     except ValueError as err:
         raise ValueError(f"{err} (episodes); collect more calibration episodes or raise alpha") from err
     bound = TrajectoryBound(q=q, q_time=q_time, alpha=float(alpha), n_episodes=int(n),
                             dims=tuple(int(i) for i in dims), state_dim=int(state_dim), steps=int(steps),
-                            model_hash=model_hash)
+                            model_hash=model_hash, score=score, q_path=q_path)
     cov = coverage(bound, hold_scores) | ({} if holdout is None else {"holdout": dict(holdout)})
     return replace(bound, coverage=cov)
 

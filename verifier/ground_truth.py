@@ -385,15 +385,17 @@ def evaluate(
 
 def _trajectory_coverage(bound, truth: TrueRollouts, model: DynamicsModel, policy: StatePolicy,
                          geometry: NavGeometry, process_actions: ActionMap | None, iid: slice) -> dict:
-    """The trajectory bound's coverage of the ground-truth episodes: each real episode's path score
-    against the model's nominal path from the same start (``safe_nav_core.trajectory_scores``), over the
+    """The trajectory bound's coverage of the ground-truth episodes: each real episode's scores (the
+    verdict's, clearance or path, and the others beside it) against the model's nominal path from the
+    same start (``safe_nav_core.trajectory_scores``), over the
     i.i.d. starts ``iid`` (what the guarantee is about: a lattice puts many starts on S0's faces), with
     the coverage of every start beside it (``all_starts``)."""
     nominal = ts.nominal_paths(model, policy, geometry, truth.starts, int(bound.steps), process_actions)
-    scores = ts.episode_scores(truth.paths, nominal, bound.dims)
-    every = ts.coverage(bound.q, bound.q_time, scores)
-    fresh = ts.coverage(bound.q, bound.q_time, {k: v[iid] for k, v in scores.items()}) if \
-        iid.stop > iid.start else every
+    scores = ts.episode_scores(truth.paths, nominal, bound.dims, geometry.sdf_unsafe)
+    quantiles, score = ts.quantiles(bound), str(getattr(bound, "score", "path"))
+    every = ts.coverage(quantiles, scores, score)
+    fresh = every if iid.stop <= iid.start else \
+        ts.coverage(quantiles, {k: v[iid] for k, v in scores.items()}, score)
     return fresh | {"all_starts": every, "bound_kind": str(bound.kind),
                     "data": "held-out: the ground-truth episodes of the verified policy from i.i.d. starts "
                             "in S0, in the real env"}

@@ -1,10 +1,11 @@
 """The trajectory route: the model's nominal closed loop against C grown by the trajectory bound's q.
 
-A trajectory bound (``training.trajectory_bound``) says how far a real closed-loop episode strays from the
-learnt model's nominal closed loop (no disturbance) from the same start: with probability at least
-``1 - alpha`` over a fresh episode from S0, every real state lies within ``q`` of the model's path, in the
-position coordinates where the signed distance ``l_C`` is 1-Lipschitz. So the question becomes one about
-the nominal loop and the grown set ``C_q = {x : l_C(x) <= q}``:
+A trajectory bound (``training.trajectory_bound``) says how much closer to C a real closed-loop episode comes
+than the learnt model's nominal closed loop (no disturbance) from the same start: with probability at
+least ``1 - alpha`` over a fresh episode from S0, ``min_k l_C(x_k) >= min_y l_C(y) - q`` over the model's
+path ``y`` (its clearance score; a bound of the path score, every real state within ``q`` of the model's
+path, gives the same through the 1-Lipschitz ``l_C``). So the question becomes one about the nominal loop
+and the grown set ``C_q = {x : l_C(x) <= q}``:
 
 - the tubes are solved with no disturbance, against ``l_C - q`` (the obstacles inflated by the robot's
   radius plus ``q``: :func:`grown`), each route with its own band and self-checks as in
@@ -44,16 +45,23 @@ def grown(geometry: NavGeometry, bound: Any) -> NavGeometry:
     return replace(geometry, robot_radius=float(geometry.robot_radius) + float(bound.q))
 
 
+SCORE_MEANING = {  # what a trajectory bound's q bounds, by its score
+    "clearance": "how much closer to C a real episode comes than the model's path",
+    "path": "how far a real episode strays from the model's path",
+}
+
+
 def statement(bound: Any) -> dict[str, Any]:
     """What a verdict under ``bound`` rests on: the per-step box (robust) or the trajectory bound
     (probabilistic at level alpha)."""
     if getattr(bound, "is_trajectory", False):
         cov = bound.coverage or {}
+        score = str(getattr(bound, "score", "path"))
         return {"rests_on": "trajectory bound", "kind": "probabilistic", "alpha": float(bound.alpha),
-                "q": float(bound.q),
+                "q": float(bound.q), "score": score,
                 "text": f"for a fresh episode from S0, P(collision) <= {bound.alpha:g}, given the grid's "
                         f"band and exchangeable episodes: the model's nominal paths keep {bound.q:.4g} m "
-                        "(the trajectory bound's q) plus the band from C"
+                        f"(the trajectory bound's q: {SCORE_MEANING[score]}) plus the band from C"
                         + (f"; the bound covers {cov['episode_coverage']:.3f} of {cov['episodes']} held-out "
                            f"episodes, and at least {cov['pac_coverage_95']:.3f} of fresh ones with 95 % "
                            "confidence" if "pac_coverage_95" in cov else "")}

@@ -330,8 +330,11 @@ def _coverage_line(kind: str, bound: Any) -> str:
     nan = float("nan")
     if getattr(bound, "is_trajectory", False):
         return (
-            f"  {kind:<13} q={bound.q:.4f} m (path), q_time={bound.q_time:.4f} m | held-out: episodes "
-            f"{c.get('episode_coverage', nan):.1%} (path), {c.get('time_episode_coverage', nan):.1%} (time), "
+            f"  {kind:<13} q={bound.q:.4f} m ({bound.score}), "
+            f"q_path={nan if bound.q_path is None else bound.q_path:.4f} m, "
+            f"q_time={bound.q_time:.4f} m | held-out: episodes "
+            f"{c.get('episode_coverage', nan):.1%} ({bound.score}), "
+            f"{c.get('time_episode_coverage', nan):.1%} (time), "
             f"max score/q {c.get('max_score_over_q', nan):.2f}; coverage >= "
             f"{c.get('pac_coverage_95', nan):.3f} with 95 % confidence"
         )

@@ -76,13 +76,13 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
 
 def _add_verify_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bound", choices=VERIFY_BOUNDS, default="trajectory",
-                   help="error bound: trajectory (how far the policy's real episodes stray from the learnt "
-                   "model's own path, calibrated first if the run has no error_bound_<policy>.json; the "
-                   "nominal loop is verified against C grown by that much: P(collision) <= alpha for a "
-                   "fresh episode), calibrated (a per-step box, split conformal on the same closed-loop "
-                   "steps: local q * sigma(s, a) for an ensemble, constant conformal for one model: a "
-                   "robust statement for the augmented model), or a kind of the bound files (3sigma: the "
-                   "paper's, on the validation split)")
+                   help="error bound: trajectory (how much closer to C the policy's real episodes come than "
+                   "the learnt model's own path, calibrated first if the run has no "
+                   "error_bound_<policy>.json; the nominal loop is verified against C grown by that "
+                   "much: P(collision) <= alpha for a fresh episode), calibrated (a per-step box, split "
+                   "conformal on the same closed-loop steps: local q * sigma(s, a) for an ensemble, "
+                   "constant conformal for one model: a robust statement for the augmented model), or a "
+                   "kind of the bound files (3sigma: the paper's, on the validation split)")
     p.add_argument("--calibration", choices=("auto", "validation"), default="auto",
                    help="auto: the policy's closed-loop bound file (safe-nav calibrate) when it exists, else "
                    "the model's validation split (error_bound.json)")
@@ -155,7 +155,9 @@ def _coverage_text(report: SafetyReport, cov: dict, where: str) -> str:
     """The bound's held-out coverage in one phrase, with what each number means."""
     if _is_trajectory(report):
         pac = (report.bound.get("coverage") or {}).get("pac_coverage_95")
-        return (f"{cov['episode_coverage']:.3f} of whole episodes stray less than q from the model's path "
+        meaning = "come at most q closer to C than" if cov.get("score") == "clearance" else \
+            "stray less than q from"
+        return (f"{cov['episode_coverage']:.3f} of whole episodes {meaning} the model's path "
                 f"({where})" + (f"; at least {pac:.3f} of fresh episodes, with 95 % confidence"
                                 if pac is not None else ""))
     text = (f"{cov['step_coverage']:.3f} of steps and {cov['episode_coverage']:.3f} of whole episodes within "
@@ -181,8 +183,9 @@ def _caveat(report: SafetyReport, cov: dict) -> str:
 
 def bound_rows(report: SafetyReport) -> list[tuple[str, str]]:
     """The verdict's first line and the bound line beside it: which bound, and the share of held-out
-    closed-loop steps and episodes it covers (for a trajectory bound: of episodes that stray less than q
-    from the model's path). A "safe" whose bound covers fewer than it should says so on its first line."""
+    closed-loop steps and episodes it covers (for a trajectory bound: of episodes that come at most q
+    closer to C than the model's path). A "safe" whose bound covers fewer than it should says so on its
+    first line."""
     where, cov = bound_coverage(report)
     source = report.bound.get("source") or "?"
     verdict = report.verdict + _route(report)
