@@ -64,6 +64,27 @@ def nominal_paths(
     return out
 
 
+def nominal_clearance(
+    model: Any,
+    policy: Callable[[np.ndarray], np.ndarray],
+    geometry: Any,
+    starts: np.ndarray,
+    steps: int,
+    process_actions: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> np.ndarray:
+    """``min_y l_C(y)`` over the model's nominal path from each start (:func:`nominal_paths`, each step's
+    segment sampled as the clearance score samples it), ``(K,)``: the quantity the clearance score
+    compares with the real path's."""
+    s = np.array(starts, dtype=np.float64, ndmin=2)
+    out = np.empty(len(s))
+    for lo in range(0, len(s), NOMINAL_CHUNK):
+        paths = nominal_paths(model, policy, geometry, s[lo:lo + NOMINAL_CHUNK], steps, process_actions)
+        dense = _densified_batch(paths)
+        out[lo:lo + len(paths)] = geometry.sdf_unsafe(dense.reshape(-1, dense.shape[-1])).reshape(
+            dense.shape[:2]).min(axis=1)
+    return out
+
+
 def segment_distances(points: np.ndarray, path: np.ndarray) -> np.ndarray:
     """Per point of ``points (M, p)`` its distance to the polyline through ``path (T, p)`` (T >= 1):
     ``min_j |x - proj_[y_j, y_j+1](x)|``."""
@@ -105,11 +126,17 @@ def episode_scores(real: Sequence[np.ndarray], nominal: np.ndarray, dims: Sequen
 def _densified(points: np.ndarray) -> np.ndarray:
     """The states and ``SEGMENT_POINTS - 1`` points between each two: the real path as the ground truth
     checks it for contact (each step's straight segment)."""
-    if len(points) < 2:
-        return points
-    t = np.arange(SEGMENT_POINTS)[None, :, None] / SEGMENT_POINTS
-    inner = points[:-1, None] + t * (points[1:] - points[:-1])[:, None]
-    return np.concatenate([inner.reshape(-1, points.shape[1]), points[-1:]], axis=0)
+    return _densified_batch(np.asarray(points)[None])[0]
+
+
+def _densified_batch(paths: np.ndarray) -> np.ndarray:
+    """:func:`_densified` of each path of ``paths (K, T + 1, n)``: ``(K, SEGMENT_POINTS * T + 1, n)``."""
+    if paths.shape[1] < 2:
+        return paths
+    t = np.arange(SEGMENT_POINTS)[None, None, :, None] / SEGMENT_POINTS
+    inner = paths[:, :-1, None] + t * (paths[:, 1:] - paths[:, :-1])[:, :, None]
+    k, steps, _, n = inner.shape
+    return np.concatenate([inner.reshape(k, steps * SEGMENT_POINTS, n), paths[:, -1:]], axis=1)
 
 
 def quantiles(bound: Any) -> dict[str, float]:

@@ -24,7 +24,8 @@ def test_run_then_verify_with_other_settings(tmp_path, capsys) -> None:
     fingerprint = report.fingerprints["policy"][:8]
     assert folder.name == f"verify_policy_ep17_{fingerprint}_trajectory_grid41_closedloop_gt60"
     assert report.bound["source"] == "closed-loop" and (run / "error_bound_policy_ep17.json").is_file()
-    assert "bound" in out and "held-out coverage: " in out and " of whole episodes come at most q closer to C than the model" in out
+    assert "bound" in out and "held-out coverage: " in out
+    assert " of whole episodes come at most q closer to C than the model" in out
     assert report.grid_shape == [41, 41] and report.ground_truth["sampled_starts"] == 60
     label = "verdict (learnt model's nominal paths)"
     (row,) = [line for line in out.splitlines() if line.startswith(label)]

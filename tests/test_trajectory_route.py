@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 
 import safe_nav_envs  # noqa: F401  (registers the envs)
+from safe_nav_core import trajectory_scores as ts
 from tests.helpers import (
     KinematicModel,
     Kinematics3D,
@@ -34,12 +35,13 @@ from tests.helpers import (
     real_episode_collides,
     stream,
     switching,
+    towards,
 )
 from training.calibration import CalibrationConfig, calibrate_policy
 from training.trajectory_bound import TrajectoryBound, pac_coverage
 from verifier.closed_loop import ClosedLoop
 from verifier.counterexample import Counterexample, replay
-from verifier.ground_truth import evaluate
+from verifier.ground_truth import evaluate, true_rollouts
 from verifier.report import SafetyReport
 from verifier.verification import verify
 
@@ -182,3 +184,45 @@ def test_the_traps_are_never_safe_under_a_trajectory_bound(env_id, model, policy
         assert cex["kind"] == "real-env" and real_episode_collides(env, policy, cex["start"], q.steps)
         assert report.safe_fraction < 1.0
 
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum() / max((a | b).sum(), 1))
+
+
+def test_a_safe_sliver_two_cells_thick_is_resolved_on_the_s0_lattice(env, tmp_path) -> None:
+    """Straight at the goal at full speed, the robot clips obstacle 2's corner from all of S0 but a cap
+    at its top left, 2 to 3 cells of the 201² grid thick (the reproduce's go-to-goal controller): the
+    grid's BRT, eroded by a cell and its band, keeps almost none of it. The model's exact nominal paths
+    on the finer lattice of S0 resolve it: S_safe is then as close to the ground truth as the set of
+    starts whose exact nominal path keeps q from C (what no grid can beat: the rest is the model's),
+    with no false-safe start, checked against the exact margins of 1000 i.i.d. starts; the report
+    round-trips with it and refuses an edited lattice."""
+    policy, model, g = towards(tuple(GOAL)), ScaledKinematics(), env.unwrapped.geometry
+    result = calibrate_policy(model, policy, env, np.random.default_rng(0), CalibrationConfig())
+    b = result.bounds["trajectory"]
+    report = verify(env, model, policy, b, grid=201)
+    assert report.verdict == "unsafe" and report.counterexample["kind"] == "real-env"
+    lattice = report.s_safe_lattice
+    assert lattice is not None and lattice["refinement"] >= 4 and lattice["rolled_out"] > 0
+    assert lattice["disagree"] == 0 and lattice["colliding_checked"] > 0  # none of them held, or no lattice
+    assert report.safe_fraction == lattice["safe_fraction"] > 5 * lattice["grid_safe_fraction"], lattice
+    assert report.guarantee["s_safe"]["joint"] == pytest.approx(min(1.0, 0.05 + lattice["epsilon_95"]))
+    starts = g.initial_set.sample(np.random.default_rng(3), 2000)
+    truth = true_rollouts(g, env.unwrapped.true_step, policy, starts, 100,
+                          process_actions=env.unwrapped.process_actions)
+    safe = ~truth.unsafe
+    assert 0.0 < safe.mean() < 0.1
+    exact = ts.nominal_clearance(model, policy, g, starts, 100, env.unwrapped.process_actions) > b.q
+    claimed = report.is_safe_start(starts, geometry=g)
+    grid_only = SafetyReport.load(report.save(tmp_path / "report.json"))
+    assert not np.any(claimed & ~safe)  # no false-safe start
+    assert _iou(claimed, safe) >= _iou(exact, safe) - 0.1 and _iou(claimed, safe) >= 0.4
+    np.testing.assert_array_equal(grid_only.is_safe_start(starts, geometry=g), claimed)  # round trip
+    grid_only.s_safe_lattice = None
+    assert _iou(grid_only.s_safe().contains(starts, g), safe) < 0.15  # the grid alone
+    data = dict(np.load(tmp_path / "report.npz"))
+    data["s_safe_lattice"] = data["s_safe_lattice"] + 1.0  # every lattice node made safe
+    np.savez(tmp_path / "report.npz", **data)
+    with pytest.raises(ValueError, match="digest|s_safe_lattice"):
+        SafetyReport.load(tmp_path / "report.json")

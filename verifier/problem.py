@@ -141,7 +141,7 @@ def bound_summary(error_bound: ErrorBound | Sequence[float], kind: str, d: np.nd
     out: dict[str, Any] = {"kind": kind, "state_dependent": local,
                            "d" if not local else "d_envelope": [float(x) for x in d]}
     recorded = {f.name for f in fields(error_bound)} if is_dataclass(error_bound) else set()
-    for name in ("alpha", "source", "n", "n_episodes", "q", "q_time", "coverage"):
+    for name in ("alpha", "source", "n", "n_episodes", "q", "q_time", "score", "q_path", "coverage"):
         value = getattr(error_bound, name) if name in recorded else None
         if value is not None:
             out[name] = value

@@ -25,11 +25,13 @@ from verifier import counterexample as cex_search
 from verifier import exclusions as excl
 from verifier import report_checks
 from verifier.levelset.grid import Grid
+from verifier.s0_lattice import S0Lattice
 
 __all__ = ["ArrayReport", "SafeStarts", "SafetyReport", "in_exclusions", "REPORT_VERSION", "VERDICTS",
            "eroded_values", "read_report_files"]
 
 REPORT_VERSION = 2
+LATTICE_ARRAY = "s_safe_lattice"  # the array of the lattice part of S_safe (its own shape)
 VERDICTS = ("safe", "unsafe", "inconclusive")
 
 
@@ -73,13 +75,15 @@ def in_exclusions(states: np.ndarray, exclusions: list[dict[str, list[float]]], 
 @dataclass
 class SafeStarts:
     """S_safe on a grid: the states of S0 where the union BRT, eroded by some cells (``eroded_brt``), is
-    positive, less the excluded boxes. What a :class:`SafetyReport` answers with, and what the
-    verification asks before its report exists."""
+    positive, or (the trajectory route) that the finer lattice of S0 holds (``lattice``,
+    ``verifier.s0_lattice``), less the excluded boxes. What a :class:`SafetyReport` answers with, and
+    what the verification asks before its report exists."""
 
     grid: Grid
     l_initial: np.ndarray
     eroded_brt: np.ndarray
     exclusions: list[dict[str, list[float]]] = field(default_factory=list)
+    lattice: S0Lattice | None = None
 
     def contains(self, states: np.ndarray, geometry: NavGeometry | None = None) -> np.ndarray:
         """Whether each of ``(M, n)`` finite states lies in S_safe (multilinear interpolation; S0 by
@@ -88,16 +92,30 @@ class SafeStarts:
             in_s0 = geometry.sdf_initial(states) <= 0
         else:
             in_s0 = self.grid.interpolate(self.l_initial, states) <= 0
-        return in_s0 & (self.grid.interpolate(self.eroded_brt, states) > 0) & ~in_exclusions(
-            states, self.exclusions, self.grid)
+        held = self.grid.interpolate(self.eroded_brt, states) > 0
+        if self.lattice is not None:
+            held |= self.lattice.contains(states)
+        return in_s0 & held & ~in_exclusions(states, self.exclusions, self.grid)
 
     def mask(self) -> np.ndarray:
         """The grid nodes of S_safe (bool, ``grid.shape``)."""
         mask = (self.l_initial <= 0) & (self.eroded_brt > 0)
+        if self.lattice is not None:
+            s0 = self.l_initial <= 0
+            mask[s0] |= self.lattice.contains(self.grid.points[s0])
         if self.exclusions and mask.any():
             nodes = self.grid.points[mask]
             mask[mask] = ~in_exclusions(nodes, self.exclusions, self.grid)
         return mask
+
+    def fraction(self) -> float:
+        """The share of S0 in S_safe: of the grid's S0 nodes, or of the lattice's when there is one (S0
+        there by the interpolated ``l_initial``)."""
+        if self.lattice is None:
+            return float(self.mask().sum() / max(int((self.l_initial <= 0).sum()), 1))
+        nodes = self.lattice.grid.points.reshape(-1, self.grid.ndim)
+        s0 = nodes[self.grid.interpolate(self.l_initial, nodes) <= 0]
+        return float(self.contains(s0).mean()) if len(s0) else 0.0
 
 
 class ArrayReport:
@@ -200,6 +218,9 @@ class SafetyReport(ArrayReport):
     guarantee: dict[str, Any] = field(default_factory=dict)
     # what real episodes say of the real system (verifier.real_system): episodes, collisions, epsilon_95
     real_system: dict[str, Any] | None = None
+    # the trajectory route's finer lattice of S0 (verifier.s0_lattice): its grid, refinement and checks;
+    # its lowered margins are the array "s_safe_lattice"
+    s_safe_lattice: dict[str, Any] | None = None
     report_version: int = REPORT_VERSION
     values: dict[str, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
     _eroded: dict[float, np.ndarray] = field(default_factory=dict, init=False, repr=False, compare=False)
@@ -231,9 +252,12 @@ class SafetyReport(ArrayReport):
         return in_exclusions(states, self.s_safe_exclusions, self.grid)
 
     def s_safe(self, margin_cells: float | None = None) -> SafeStarts:
-        """S_safe with the union BRT eroded by ``margin_cells`` (default ``safe_start_margin_cells``)."""
+        """S_safe with the union BRT eroded by ``margin_cells`` (default ``safe_start_margin_cells``), and
+        the lattice part when the report has one."""
+        lattice = None if self.s_safe_lattice is None else \
+            S0Lattice.from_spec(self.s_safe_lattice, self.values[LATTICE_ARRAY])
         return SafeStarts(self.grid, self.values["l_initial"], self.eroded_brt(margin_cells),
-                          self.s_safe_exclusions)
+                          self.s_safe_exclusions, lattice)
 
     def is_safe_start(
         self,
@@ -284,8 +308,9 @@ class SafetyReport(ArrayReport):
         for name in required:
             if name not in values:
                 raise ValueError(f"{npz}: the value function {name!r} is missing")
+        lattice = _lattice_shape(report.s_safe_lattice, values, npz)
         for name, arr in values.items():
-            if arr.shape != shape:
+            if arr.shape != (lattice if name == LATTICE_ARRAY else shape):
                 raise ValueError(f"{npz}: array {name!r} has shape {arr.shape}, the grid is {list(shape)}")
             if arr.dtype.kind != "f":
                 raise ValueError(f"{npz}: array {name!r} has dtype {arr.dtype}, expected floats")
@@ -334,6 +359,24 @@ def _validate_fields(data: dict[str, Any], path: Path) -> None:
             cex_search.Counterexample.from_dict(data["counterexample"])
         except ValueError as err:
             raise ValueError(f"{path}: {err}") from err
+
+
+def _lattice_shape(spec: Any, values: dict[str, np.ndarray], npz: Path) -> tuple[int, ...] | None:
+    """The lattice's shape from its stored spec (``verifier.s0_lattice``), which must come with its array,
+    and the array with it; None when the report has no lattice."""
+    if spec is None:
+        if LATTICE_ARRAY in values:
+            raise ValueError(f"{npz}: array {LATTICE_ARRAY!r} without the report's s_safe_lattice")
+        return None
+    ok = isinstance(spec, dict) and all(isinstance(spec.get(k), list) for k in ("lo", "hi", "shape"))
+    if not ok or LATTICE_ARRAY not in values:
+        raise ValueError(f"{npz}: s_safe_lattice needs lo, hi and shape lists and the array "
+                         f"{LATTICE_ARRAY!r}")
+    try:
+        grid = S0Lattice.from_spec(spec, values[LATTICE_ARRAY]).grid
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{npz}: s_safe_lattice is malformed ({err})") from err
+    return tuple(grid.shape)
 
 
 def _validate_real_system(claim: Any, path: Path) -> None:

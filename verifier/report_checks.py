@@ -12,6 +12,7 @@ the check named, a report whose parts do not hold together:
 - a safety report's verdict "safe" needs its evidence: no counterexample, no failed self-check (of the
   route that proved it, ``report.route``, and of no route), no reason against it, and an empty S_unsafe
   (every S0 node of the arrays in S_safe); ``safe_fraction`` must be the share of S0 nodes in S_safe
+  (of the lattice's S0 nodes when the report has the trajectory route's lattice, ``verifier.s0_lattice``)
   recomputed from the arrays.
 - a safe-set report's ``s_star_fraction``, ``s0_nodes``, ``s_star_s0_nodes`` and ``s0_fraction`` must be
   recomputed from ``v_star`` and ``l_initial``.
@@ -60,11 +61,11 @@ def _manifest(data: dict[str, Any], path: Path) -> dict[str, dict[str, Any]]:
         raise ValueError(f"{path}: consistency check 'array digests' failed: the report records no digests "
                          f"of its arrays (written by an older SafeNav, or by hand): re-run the command that "
                          "wrote it")
-    shape = data["grid_shape"]
     if not isinstance(manifest, dict) or not 0 < len(manifest) <= MAX_ARRAYS:
         raise ValueError(f"{path}: consistency check 'array digests' failed: {DIGEST_KEY} must map up to "
                          f"{MAX_ARRAYS} array names to their shape, dtype and sha256")
     for name, entry in manifest.items():
+        shape = list(_array_shape(name, data, path))
         ok = (isinstance(entry, dict) and entry.get("shape") == shape and isinstance(entry.get("sha256"), str)
               and isinstance(entry.get("dtype"), str))
         if ok:
@@ -78,13 +79,31 @@ def _manifest(data: dict[str, Any], path: Path) -> dict[str, dict[str, Any]]:
     return manifest
 
 
+def _array_shape(name: str, data: dict[str, Any], path: Path) -> tuple[int, ...]:
+    """The shape the array ``name`` must have: the grid's, or for the trajectory route's S0 lattice
+    (``verifier.s0_lattice``) the lattice's, at most ``MAX_NODES`` nodes (read before any decompression)."""
+    from verifier.report import LATTICE_ARRAY
+    from verifier.s0_lattice import MAX_NODES
+
+    if name != LATTICE_ARRAY:
+        return tuple(data["grid_shape"])
+    spec = data.get("s_safe_lattice")
+    shape = spec.get("shape") if isinstance(spec, dict) else None
+    if not (isinstance(shape, list) and len(shape) == len(data["grid_shape"])
+            and all(type(k) is int and k >= 3 for k in shape)
+            and np.prod(shape, dtype=np.float64) <= MAX_NODES):
+        raise ValueError(f"{path}: consistency check 'array digests' failed: the array {name!r} needs an "
+                         f"s_safe_lattice of at most {MAX_NODES} nodes, with one size >= 3 per grid axis")
+    return tuple(shape)
+
+
 def read_report_arrays(data: dict[str, Any], path: Path) -> dict[str, np.ndarray]:
     """The arrays of the report ``path`` (JSON ``data``, already field-checked) from the ``.npz`` beside
     it: only those of the manifest, each bounded by the grid's size before it is decompressed, each
     checked against its digest."""
     npz = path.with_suffix(".npz")
     manifest = _manifest(data, path)
-    expected = {name: (tuple(data["grid_shape"]), _KINDS[np.dtype(e["dtype"]).kind])
+    expected = {name: (_array_shape(name, data, path), _KINDS[np.dtype(e["dtype"]).kind])
                 for name, e in manifest.items()}
     try:
         values = read_npz(npz, expected, what="report array file")
@@ -117,12 +136,12 @@ def check_safety_report(report: Any, path: Path) -> None:
     if n_s0 == 0:
         raise ValueError(f"{path}: consistency check 'safe_fraction' failed: no grid node of l_initial lies "
                          "in S0")
-    safe_nodes = int((report.safe_mask() & in_s0).sum())
-    fraction = safe_nodes / n_s0
+    fraction = report.s_safe().fraction()
     if abs(fraction - float(report.safe_fraction)) > _TOL:
+        where = f"{fraction:.6g} of the lattice's S0 nodes" if getattr(report, "s_safe_lattice", None) else \
+            f"{int((report.safe_mask() & in_s0).sum())} of {n_s0} S0 nodes"
         raise ValueError(f"{path}: consistency check 'safe_fraction' failed: the report states "
-                         f"{report.safe_fraction} but its arrays put {safe_nodes} of {n_s0} S0 nodes in "
-                         f"S_safe ({fraction:.6g})")
+                         f"{report.safe_fraction} but its arrays put {where} in S_safe ({fraction:.6g})")
     if report.verdict != "safe":
         return
     against = []
@@ -138,6 +157,7 @@ def check_safety_report(report: Any, path: Path) -> None:
         against.append(f"self-checks failed: {failed}" + (f" (route {route})" if route else ""))
     if report.reasons:
         against.append(f"it gives reasons against it: {report.reasons[:2]}")
+    safe_nodes = int((report.safe_mask() & in_s0).sum())
     if safe_nodes < n_s0:
         against.append(f"S_unsafe is not empty ({n_s0 - safe_nodes} of {n_s0} S0 nodes)")
     if against:

@@ -51,13 +51,15 @@ SCORE_MEANING = {  # what a trajectory bound's q bounds, by its score
 }
 
 
-def statement(bound: Any) -> dict[str, Any]:
+def statement(bound: Any, lattice: dict[str, Any] | None = None) -> dict[str, Any]:
     """What a verdict under ``bound`` rests on: the per-step box (robust) or the trajectory bound
-    (probabilistic at level alpha)."""
+    (probabilistic at level alpha); with the route's S0 lattice (``verifier.s0_lattice``), what a start
+    in S_safe gets (``s_safe``)."""
     if getattr(bound, "is_trajectory", False):
         cov = bound.coverage or {}
         score = str(getattr(bound, "score", "path"))
-        return {"rests_on": "trajectory bound", "kind": "probabilistic", "alpha": float(bound.alpha),
+        extra = {} if lattice is None else {"s_safe": s_safe_statement(float(bound.alpha), lattice)}
+        return extra | {"rests_on": "trajectory bound", "kind": "probabilistic", "alpha": float(bound.alpha),
                 "q": float(bound.q), "score": score,
                 "text": f"for a fresh episode from S0, P(collision) <= {bound.alpha:g}, given the grid's "
                         f"band and exchangeable episodes: the model's nominal paths keep {bound.q:.4g} m "
@@ -68,6 +70,20 @@ def statement(bound: Any) -> dict[str, Any]:
     return {"rests_on": "per-step box", "kind": "robust",
             "text": "for every disturbance sequence within the per-step bound, the augmented learnt model "
                     "does not enter C; it holds for the real robot as far as the bound covers its steps"}
+
+
+def s_safe_statement(alpha: float, lattice: dict[str, Any]) -> dict[str, Any]:
+    """What a start in S_safe gets when S_safe is not all of S0: a fresh episode from S0 collides AND
+    starts in S_safe with probability at most ``alpha + epsilon`` (``epsilon`` the lattice check's
+    bound, ``verifier.s0_lattice``); given that it starts in S_safe, at most that over S_safe's share of
+    S0 (the bound is marginal over S0: a small S_safe gets a weak one)."""
+    joint = min(1.0, alpha + float(lattice["epsilon_95"]))
+    share = float(lattice["safe_fraction"])
+    given = min(1.0, joint / share) if share > 0 else 1.0
+    return {"joint": joint, "given_s_safe": given,
+            "text": f"a fresh episode from S0 collides and starts in S_safe with probability at most "
+                    f"{joint:.3g} (alpha {alpha:g} + {lattice['epsilon_95']:.3g}, the S0 lattice's check); "
+                    f"from a start drawn in S_safe ({100 * share:.1f} % of S0), P(collision) <= {given:.3g}"}
 
 
 def real_replays(loop: ClosedLoop, geometry: NavGeometry, true_step: TrueStep, starts: np.ndarray, steps: int

@@ -49,7 +49,7 @@ from safe_nav_envs.geometry import NavGeometry
 from safe_nav_envs.starts import sample_starts
 from verifier import counterexample as cex_search
 from verifier import exclusions as excl
-from verifier import real_system, report_checks, solve_cost
+from verifier import real_system, report_checks, s0_lattice, solve_cost
 from verifier import trajectory_route as traj_route
 from verifier.arguments import check_verify_arguments
 from verifier.closed_loop import ClosedLoop, TrueStep, disturbance_from_bound, periodic_difference
@@ -70,7 +70,7 @@ from verifier.problem import (
     fingerprints_of,
     is_local,
 )
-from verifier.report import SafeStarts, SafetyReport, eroded_values
+from verifier.report import LATTICE_ARRAY, SafeStarts, SafetyReport, eroded_values
 from verifier.rollouts import corner_signs
 from verifier.self_checks import brt_completeness, brt_value_consistency, frt_containment
 from verifier.value_adversary import ValueAdversary, save_times
@@ -277,6 +277,7 @@ class _Judged:
     consistent: bool
     notes: list[str]
     flagged: np.ndarray | None = None  # the search's colliding starts, then the S0 nodes nearest the BRT
+    colliding: np.ndarray | None = None  # the search's colliding starts
 
 
 def _verify_once(
@@ -328,9 +329,16 @@ def _verify_once(
     with phase("counterexample search and self-checks (learnt model)", enabled=bool(progress)):
         judged = _search_and_judge(tubes, loop, sets, steps, rng, None if trajectory else true_step,
                                    search_starts, safe_start_margin_cells, timings)
+    values, lattice = tubes.values, None
     if trajectory:
         with phase("real-env replays of the flagged starts", enabled=bool(progress)):
             judged = _judge_trajectory(judged, tubes, loop, geometry, error_bound, true_step, steps, timings)
+        if judged.verdict != "safe":
+            with phase("S_safe on a finer lattice of S0 (the model's nominal paths)", enabled=bool(progress)):
+                lattice = _lattice_s_safe(judged, tubes, loop, geometry, error_bound, steps, rng,
+                                          safe_start_margin_cells, timings)
+            if lattice is not None:
+                values = {**values, LATTICE_ARRAY: lattice.pop("values")}
     frt_true = None
     if with_true:
         frt_true = _true_dynamics(tubes, policy, env, geometry, true_step, horizon, steps, rng, solve,
@@ -342,6 +350,7 @@ def _verify_once(
                 "estimated_trace_seconds": round(tracing, 3),
                 "estimated_bytes": memory}
     s0_measure = float(geometry.initial_set.volume())
+    safe_fraction = judged.safe_fraction if lattice is None else lattice["safe_fraction"]
     summary = bound_summary(error_bound, kind, d, local)
     printed = np.array([error_bound.q, error_bound.q_time]) if trajectory else \
         bound_print_values(error_bound, geometry, env, d, local)
@@ -349,8 +358,8 @@ def _verify_once(
         env_id=geometry.name, verdict=judged.verdict, margin=tubes.check.margin,
         hit_obstacles=tubes.check.hit_obstacles, frt_true=frt_true,
         brt_unsafe_fraction={**tubes.fractions, "union": 1.0 - judged.safe_fraction},
-        safe_fraction=judged.safe_fraction, s0_measure=s0_measure,
-        safe_measure=judged.safe_fraction * s0_measure, consistent=judged.consistent, error_bound=d.tolist(),
+        safe_fraction=safe_fraction, s0_measure=s0_measure, safe_measure=safe_fraction * s0_measure,
+        consistent=judged.consistent, error_bound=d.tolist(),
         bound_kind=kind, disturbance=tubes.disturbance, grid_lo=[float(x) for x in grid.lo],
         grid_hi=[float(x) for x in grid.hi], grid_shape=list(grid.shape), scheme=solver.scheme,
         horizon=horizon, dt=geometry.dt, safe_start_margin_cells=safe_start_margin_cells,
@@ -360,8 +369,8 @@ def _verify_once(
         fingerprints=fingerprints_of(env_or_geometry, model, policy, (printed, kind)),
         bound=summary, executed=executed, timings=timings,
         versions=versions(), notes=judged.notes + _notes(tubes, judged, env, geometry), route=judged.route,
-        routes=judged.routes, s_safe_exclusions=judged.exclusions, values=tubes.values,
-        guarantee=traj_route.statement(error_bound),
+        routes=judged.routes, s_safe_exclusions=judged.exclusions, values=values,
+        guarantee=traj_route.statement(error_bound, lattice), s_safe_lattice=lattice,
         real_system=real_system.statement(real_system.from_bound(summary)),
     )
     log.debug("verify %s: %s (route %s) on a %s grid, S_safe %.3f of S0 (%.1f s)", geometry.name,
@@ -516,6 +525,7 @@ def _search_and_judge(tubes: _Tubes, loop: ClosedLoop, geometry: NavGeometry, st
         self_checks=[frt_ok.to_dict(), complete, value_ok.to_dict()], exclusions=s_safe.exclusions,
         safe_fraction=safe_fraction, consistent=tubes.check.safe == (safe_fraction == 1.0),
         notes=notes + judged_notes, flagged=np.concatenate([found.colliding_starts, guided_starts, starts]),
+        colliding=found.colliding_starts,
     )
 
 
@@ -556,6 +566,45 @@ def _judge_trajectory(judged: _Judged, tubes: _Tubes, loop: ClosedLoop, geometry
     if evidence is not None:
         judged.search["evidence"] = evidence
     return judged
+
+
+def _lattice_s_safe(judged: _Judged, tubes: _Tubes, loop: ClosedLoop, geometry: NavGeometry, bound: Any,
+                    steps: int, rng: np.random.Generator, margin_cells: float, timings: dict[str, float]
+                    ) -> dict[str, Any] | None:
+    """The trajectory route's S_safe on a lattice of S0 finer than the grid (``verifier.s0_lattice``),
+    checked against the exact margins of i.i.d. starts and the search's colliding ones: the report's
+    ``s_safe_lattice`` (with ``safe_fraction`` on the lattice, and the lowered margins as ``values``);
+    None, with a note, when the lattice holds a colliding start of the search."""
+    t0 = time.perf_counter()
+    grid = tubes.grid
+    # the nodes within two cells and the band of the BRT's boundary are rolled out
+    cell = float(np.max(np.asarray(grid.spacing)[list(geometry.position_dims)]))
+    width = 2.0 * cell + judged.resolution_band
+    part, info = s0_lattice.build(loop.model, loop.policy, loop.process, geometry, grid, tubes.l_0,
+                                  tubes.values["brt_union"], width, bound.q, steps)
+    colliding = np.empty((0, geometry.dim)) if judged.colliding is None else judged.colliding
+    held = int(part.contains(colliding).sum()) if len(colliding) else 0
+    if held:
+        timings["s_safe_lattice"] = time.perf_counter() - t0
+        judged.notes.append(f"the finer lattice of S0 holds {held} of the search's colliding starts (a "
+                            "sliver thinner than its cells): S_safe is the grid's alone")
+        return None
+    s_safe = SafeStarts(grid, tubes.l_0, eroded_values(tubes.values["brt_union"], margin_cells,
+                                                       grid.periodic_dims), judged.exclusions, part)
+    info |= s0_lattice.check(lambda x: s_safe.contains(x, geometry), loop.model, loop.policy, loop.process,
+                             geometry, bound.q, steps, rng)
+    info["colliding_checked"] = int(len(colliding))
+    info["safe_fraction"] = s_safe.fraction()
+    info["grid_safe_fraction"] = judged.safe_fraction
+    timings["s_safe_lattice"] = time.perf_counter() - t0
+    judged.notes.append(
+        f"S_safe near its boundary from the model's nominal paths on a lattice {info['refinement']}x finer "
+        f"than the grid ({'x'.join(map(str, info['shape']))} nodes over S0): "
+        f"{100 * info['safe_fraction']:.1f} % of S0 (the grid's BRT alone: {100 * judged.safe_fraction:.1f} "
+        f"%); of {info['checked']} i.i.d. "
+        f"starts, {info['held']} in S_safe, {info['disagree']} of them with a path that does not keep q "
+        f"from C (P <= {info['epsilon_95']:.3g} at 95 %)")
+    return info | {"values": part.values}
 
 
 def _safe_fraction(s_safe: SafeStarts, n_s0: int) -> float:
