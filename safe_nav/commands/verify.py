@@ -241,8 +241,15 @@ def format_report(report: SafetyReport) -> str:
         rows.append(("verdict (true dynamics FRT)", report.frt_true["verdict"]))
     for step in report.refinement:
         rows.append(("grid refinement", f"{step['grid']}: {step.get('verdict', step.get('skipped'))}"))
+    rows.append(("safe fraction of S0 (S_safe)", f"{report.safe_fraction:.4f}"))
+    lattice = getattr(report, "s_safe_lattice", None)
+    if lattice:
+        rows.append(("  on the S0 lattice", f"{lattice['refinement']}x finer than the grid near S_safe's "
+                     f"boundary, from the model's nominal paths (the grid's BRT alone: "
+                     f"{lattice['grid_safe_fraction']:.4f})"))
+    if (report.guarantee or {}).get("s_safe"):
+        rows.append(("  a start in S_safe", report.guarantee["s_safe"]["text"]))
     rows += [
-        ("safe fraction of S0 (S_safe)", f"{report.safe_fraction:.4f}"),
         ("FRT and BRT agree", "yes" if report.consistent else "NO: " + "; ".join(report.notes)),
         (f"error bound ({report.bound_kind})", _per_step_text(report)),
         ("bound calibration", ", ".join(f"{k} {report.bound[k]}" for k in CALIBRATION_KEYS
@@ -318,7 +325,8 @@ def summary(report: SafetyReport, path: Path | None = None) -> dict[str, Any]:
     """The report's answers as plain JSON data: what ``--json`` prints.
 
     ``verdict``, ``route`` (the verdict's route where the report has one, else null), ``reasons``,
-    ``safe_fraction``, ``report`` (the path of report.json), the FRT's margin, clearance and band, the
+    ``safe_fraction``, ``s_safe_lattice`` (the trajectory route's finer lattice of S0 and its checks, or
+    null), ``report`` (the path of report.json), the FRT's margin, clearance and band, the
     obstacles it hits, the counterexample (start, obstacle, step, kind, whether the true dynamics collide
     from it), the self-checks, the true-dynamics FRT's verdict, the error bound, ``ground_truth`` (its
     figures, or null when it was not computed), ``adversarial``, ``guarantee`` (what the verdict rests on:
@@ -334,6 +342,7 @@ def summary(report: SafetyReport, path: Path | None = None) -> dict[str, Any]:
         "routes": getattr(report, "routes", None) or None,
         "reasons": list(report.reasons),
         "safe_fraction": report.safe_fraction,
+        "s_safe_lattice": getattr(report, "s_safe_lattice", None),
         "report": None if path is None else str(path),
         "env_id": report.env_id,
         "margin": report.margin,
