@@ -44,6 +44,7 @@ from verifier.counterexample import Counterexample, replay
 from verifier.ground_truth import evaluate, true_rollouts
 from verifier.report import SafetyReport
 from verifier.verification import verify
+from verifier.wrapper import UnprovenReportWarning, VerifiedPolicy
 
 GOAL = np.array([6.0, 4.5])
 
@@ -221,6 +222,12 @@ def test_a_safe_sliver_two_cells_thick_is_resolved_on_the_s0_lattice(env, tmp_pa
     np.testing.assert_array_equal(grid_only.is_safe_start(starts, geometry=g), claimed)  # round trip
     grid_only.s_safe_lattice = None
     assert _iou(grid_only.s_safe().contains(starts, g), safe) < 0.15  # the grid alone
+    # the wrapper starts only there, and says what such a start gets
+    with pytest.warns(UnprovenReportWarning, match=r"S0 lattice's check .*P\(collision\) <="):
+        wrapped = VerifiedPolicy(gym.make("SafeLandNav-v0"), policy, report=report, allow_unproven=True)
+    for seed in range(5):
+        wrapped.reset(seed=seed)
+        assert report.is_safe_start(np.asarray(wrapped.unwrapped.state)[None], geometry=g)[0]
     data = dict(np.load(tmp_path / "report.npz"))
     data["s_safe_lattice"] = data["s_safe_lattice"] + 1.0  # every lattice node made safe
     np.savez(tmp_path / "report.npz", **data)

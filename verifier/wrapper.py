@@ -190,8 +190,10 @@ def _check_verdict(report: SafetyReport, allow_unproven: bool) -> None:
             f"{what}: the verification proved nothing about this controller, so its S_safe is only the part "
             "of S0 the BRT leaves; pass allow_unproven=True to start episodes from that S_safe anyway")
     rests = (report.guarantee or {}).get("rests_on", "the per-step box")
-    warnings.warn(f"{what}: episodes start from its S_safe, which rests on {rests} and the grid's band only",
-                  UnprovenReportWarning, stacklevel=3)
+    start = (report.guarantee or {}).get("s_safe")
+    rests += " and the grid's band" + (" and the S0 lattice's check" if start else "")
+    warnings.warn(f"{what}: episodes start from its S_safe, which rests on {rests} only"
+                  + (f" ({start['text']})" if start else ""), UnprovenReportWarning, stacklevel=3)
 
 
 def _check_model_and_bound(report: SafetyReport, env: gym.Env, model: DynamicsModel | None,
