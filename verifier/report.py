@@ -219,7 +219,7 @@ class SafetyReport(ArrayReport):
     # what real episodes say of the real system (verifier.real_system): episodes, collisions, epsilon_95
     real_system: dict[str, Any] | None = None
     # the trajectory route's finer lattice of S0 (verifier.s0_lattice): its grid, refinement and checks;
-    # its lowered margins are the array "s_safe_lattice"
+    # the margins at its nodes are the array "s_safe_lattice"
     s_safe_lattice: dict[str, Any] | None = None
     report_version: int = REPORT_VERSION
     values: dict[str, np.ndarray] = field(default_factory=dict, repr=False, compare=False)

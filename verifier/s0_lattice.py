@@ -12,11 +12,9 @@ path out. So near S_safe's boundary the report also holds:
   ``MAX_NODES`` nodes); at each node near the BRT's boundary (its value within a few cells and the band
   of 0) the margin ``m(s) = min_y l_C(y) - q`` of the model's path from it
   (``safe_nav_core.trajectory_scores.nominal_clearance``, each step's segment sampled as the clearance
-  score samples it), elsewhere the BRT's value (the grid decides there); all lowered to their minimum
-  over the 3^n lattice nodes around each (``verifier.report.eroded_values``);
-- a start lies in this part of S_safe iff it lies in the lattice's box and the multilinear interpolation
-  of the lowered margins is positive there. Then some corner of its lattice cell has a positive lowered
-  margin, so every corner of the cell keeps ``q`` from C;
+  score samples it), elsewhere the BRT's value (the grid decides there);
+- a start lies in this part of S_safe iff it lies in the lattice's box and every one of the 2^n corners
+  of its lattice cell has a positive margin: every corner's path keeps ``q`` from C;
 - between lattice nodes nothing is proved: the margin may dip below 0 in a sliver thinner than a
   lattice cell. So S_safe is checked against the exact margins at ``CHECK_STARTS`` i.i.d. starts from
   S0 (and the lattice against the search's colliding starts: a lattice that holds one is not used):
@@ -51,20 +49,31 @@ CHECK_STARTS = 1000  # i.i.d. starts from S0 whose exact margin checks the latti
 
 @dataclass(frozen=True)
 class S0Lattice:
-    """The lattice part of S_safe: ``grid`` (the lattice) and ``values`` (the lowered margins,
+    """The lattice part of S_safe: ``grid`` (the lattice) and ``values`` (the margins at its nodes,
     ``grid.shape``)."""
 
     grid: Grid
     values: np.ndarray
 
     def contains(self, states: np.ndarray) -> np.ndarray:
-        """Whether each of ``(M, n)`` states lies in the lattice's box with a positive interpolated
-        lowered margin."""
+        """Whether each of ``(M, n)`` states lies in the lattice's box, in a cell whose 2^n corners all
+        have a positive margin."""
         states = np.atleast_2d(np.asarray(states, dtype=np.float64))
-        inside = self.grid.contains(states)
+        grid = self.grid
+        inside = grid.contains(states)
         out = np.zeros(len(states), dtype=bool)
-        if inside.any():
-            out[inside] = self.grid.interpolate(self.values, states[inside]) > 0
+        if not inside.any():
+            return out
+        shape, per = np.asarray(grid.shape), grid.periodic
+        pos = (states[inside] - np.asarray(grid.lo)) / grid.spacing
+        cell = np.floor(pos)
+        i0 = np.where(per, np.mod(cell, shape), np.clip(cell, 0, shape - 2)).astype(np.int64)
+        low = np.full(len(i0), np.inf)
+        for corner in range(2 ** grid.ndim):
+            bits = np.array([(corner >> k) & 1 for k in range(grid.ndim)])
+            idx = np.where(per, np.mod(i0 + bits, shape), i0 + bits)
+            low = np.minimum(low, self.values[tuple(idx.T)])
+        out[inside] = low > 0
         return out
 
     def spec(self) -> dict[str, Any]:
@@ -104,23 +113,23 @@ def lattice_grid(grid: Grid, l_initial: np.ndarray, max_nodes: int = MAX_NODES) 
 
 def build(model: Any, policy: Any, process: Any, geometry: NavGeometry, grid: Grid, l_initial: np.ndarray,
           v_union: np.ndarray, width: float, q: float, steps: int) -> tuple[S0Lattice, dict[str, Any]]:
-    """The lattice part of S_safe (module docstring) and what the report says of it: its grid and
-    refinement, q, the nodes rolled out and the seconds it took.
+    """The lattice part of S_safe (module docstring): the margins at its nodes; and what the report says
+    of it: its grid and refinement, q, the nodes rolled out and the seconds it took.
 
-    Only the lattice nodes where the grid's union BRT ``v_union`` (of C grown by q: about the margin
-    itself) lies within ``width`` of 0 are rolled out; elsewhere the grid decides, and the node takes the
+    Only the lattice nodes within a cell's diagonal of S0 where the grid's union BRT ``v_union`` (of C
+    grown by q: about the margin itself) lies within ``width`` of 0 are rolled out; elsewhere the grid
+    decides, and the node takes the
     interpolated ``v_union``: below ``-width`` the start is far inside the BRT, above ``width`` the grid's
     own S_safe already holds it."""
-    from verifier.report import eroded_values
-
     t0 = time.perf_counter()
     lattice, factor = lattice_grid(grid, l_initial)
     nodes = lattice.points.reshape(-1, lattice.ndim)
     margin = grid.interpolate(v_union, nodes)
-    near = np.abs(margin) < width
+    # the corners of the lattice cells that meet S0: within a cell's diagonal of it
+    diagonal = float(np.linalg.norm(lattice.spacing))
+    near = (np.abs(margin) < width) & (geometry.sdf_initial(nodes) <= diagonal)
     margin[near] = ts.nominal_clearance(model, policy, geometry, nodes[near], steps, process) - float(q)
-    values = eroded_values(margin.reshape(lattice.shape), 1, lattice.periodic_dims)
-    part = S0Lattice(lattice, values)
+    part = S0Lattice(lattice, margin.reshape(lattice.shape))
     return part, part.spec() | {"refinement": int(factor), "q": float(q), "rolled_out": int(near.sum()),
                                 "width": float(width), "seconds": round(time.perf_counter() - t0, 3)}
 

@@ -573,7 +573,7 @@ def _lattice_s_safe(judged: _Judged, tubes: _Tubes, loop: ClosedLoop, geometry: 
                     ) -> dict[str, Any] | None:
     """The trajectory route's S_safe on a lattice of S0 finer than the grid (``verifier.s0_lattice``),
     checked against the exact margins of i.i.d. starts and the search's colliding ones: the report's
-    ``s_safe_lattice`` (with ``safe_fraction`` on the lattice, and the lowered margins as ``values``);
+    ``s_safe_lattice`` (with ``safe_fraction`` on the lattice, and the nodes' margins as ``values``);
     None, with a note, when the lattice holds a colliding start of the search."""
     t0 = time.perf_counter()
     grid = tubes.grid
