@@ -91,8 +91,13 @@ class SafetyShield(gym.Wrapper, gym.utils.RecordConstructorArgs):
         threshold: the least V_ at the predicted next state that lets an action pass; default
             :func:`default_threshold`.
         fail_closed: refuse (``ValueError``) starts outside S*; draw starts from ``S0 n S*``.
-        error_bound, actions, grid, horizon, solver, progress: only to compute the safe set here
-            (:func:`verifier.maximal_safe_set.safe_set`'s).
+        error_bound: only to compute the safe set here (:func:`verifier.maximal_safe_set.safe_set`'s,
+            as are the five below).
+        actions: the candidate action lattice.
+        grid: the grid of the safe set.
+        horizon: its horizon.
+        solver: its solver settings.
+        progress: whether its solve shows progress.
         fallback: the replacement of a blocked action: ``"max"`` (default, design.md sec. 7) the lattice
             action of largest V_ at its predicted next state; ``"nearest"`` the lattice action closest to
             the proposed one (``intervention``) among those whose V_ exceeds the threshold, else ``"max"``'s

@@ -150,10 +150,10 @@ def verify(
         rng: the generator of the counterexample search (default seeded 0: the same inputs give the
             same report).
         search_starts: S0 samples for the counterexample search and the self-checks.
-        max_seconds, max_memory: refuse (``GridTooLargeError``, with the estimate) a verification
-            estimated to take longer or to need more bytes (default ``safe_nav_core.system.memory_cap``:
-            90 % of the available memory).
-            ``None`` for no time cap.
+        max_seconds: refuse (``GridTooLargeError``, with the estimate) a verification estimated to take
+            longer; ``None`` for no time cap.
+        max_memory: refuse (``GridTooLargeError``, with the estimate) a verification estimated to need
+            more bytes (default ``safe_nav_core.system.memory_cap``: 90 % of the available memory).
     """
     solver = SolverSettings() if solver is None else solver
     check_verify_arguments(model=model, policy=policy, error_bound=error_bound, solver=solver,

@@ -46,11 +46,15 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
         policy: the controller that was (or is to be) verified, batched over states.
         report: an existing :class:`~verifier.report.SafetyReport` for this env and controller; None:
             verified here, from ``model`` and ``error_bound``.
-        model, error_bound: the learnt dynamics model and its per-step error bound; needed only when
-            ``report`` is None. Given with a report, each must be the one the report verified (its
-            recorded fingerprint), else ``ValueError``.
-        grid, horizon, solver, with_true_dynamics, progress: :func:`verifier.verification.verify`'s, when
-            the report is computed here.
+        model: the learnt dynamics model; needed only when ``report`` is None. Given with a report, it
+            must be the one the report verified (its recorded fingerprint), else ``ValueError``.
+        error_bound: its per-step error bound; needed, and checked, as ``model`` is.
+        grid: :func:`verifier.verification.verify`'s, when the report is computed here (as are the four
+            below).
+        horizon: the horizon of that verification.
+        solver: its solver settings.
+        with_true_dynamics: whether it also solves the FRT of the true dynamics.
+        progress: whether it shows progress.
         allow_unproven: start from the S_safe of a report whose verdict is not "safe" ("unsafe" or
             "inconclusive"). Without it such a report is refused (``UnprovenReportError``): its S_safe is
             what the BRT leaves of S0, but the verification as a whole proved nothing. With it, a warning
