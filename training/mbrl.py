@@ -47,6 +47,26 @@ from training.threads import set_torch_threads
 
 @dataclass(frozen=True)
 class MBRLConfig:
+    """The settings of :func:`run_mbrl` (the module docstring describes the loop).
+
+    Attributes:
+        env_id: the env's id.
+        env_config: its configuration (``gym.make`` keywords); None: the defaults.
+        samples: random-action transitions of iteration 0.
+        iterations: rounds of the loop (1: the paper's experiments).
+        policy_samples: transitions collected with the current policy in each later iteration.
+        exploration_noise: the std of their Gaussian action noise, scaled by the half-width of the
+            action box.
+        alpha: the miscoverage level of the conformal bounds and of the closed-loop calibration.
+        eval_starts: S0 starts on which each checkpoint is evaluated.
+        seed: the seed of iteration 0; iteration k uses ``seed + 1000 k``.
+        closed_loop_from: the first iteration whose checkpoints get a closed-loop bound file (None:
+            none).
+        calibration_episodes: real-env episodes of each closed-loop calibration.
+        model: the :class:`~training.model.ModelConfig` of every model.
+        policy: the :class:`~training.agent.PolicyConfig` of every SAC run.
+    """
+
     env_id: str = "SafeLandNav-v0"
     env_config: dict[str, Any] | None = None
     samples: int = 1000
