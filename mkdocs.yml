@@ -41,7 +41,6 @@ extra_css:
   - stylesheets/extra.css
 markdown_extensions:
   - admonition
-  - attr_list
   - tables
   - toc:
       permalink: true
