@@ -121,7 +121,7 @@ def _ground_truth_verdict(report: SafetyReport, gt: dict) -> str:
     return gt["verdict"] + _agreement(report, gt)
 
 
-CALIBRATION_KEYS = ("source", "alpha", "n", "n_episodes", "q")
+CALIBRATION_KEYS = ("source", "alpha", "n", "n_episodes", "score", "q", "q_path")
 
 
 def _route(report: SafetyReport) -> str:
