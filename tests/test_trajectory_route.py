@@ -90,11 +90,12 @@ def test_a_funnel_clear_by_more_than_q_is_safe_with_the_probabilistic_statement(
     assert not any(real_episode_collides(env, funnel, s, 50) for s in starts)
 
 
-def test_the_estimate_up_front_covers_the_tracing_of_the_self_checks(env, capsys) -> None:
+def test_the_estimate_up_front_covers_the_tracing_of_the_self_checks_and_the_lattice(env, capsys) -> None:
     report = verify(env, KinematicModel(), funnel, bound(0.05), grid=41, horizon=5.0, progress=True)
     err = capsys.readouterr().err
     assert "verify on grid 41x41: about " in err and "more if colliding starts must be traced" in err
-    assert report.executed["estimated_trace_seconds"] > 0
+    assert "for S_safe's lattice of S0 if the verdict is not safe" in err
+    assert report.executed["estimated_trace_seconds"] > 0 and report.executed["estimated_lattice_seconds"] > 0
 
 
 def test_a_nominal_path_within_q_of_c_is_evidence_not_a_counterexample(env) -> None:

@@ -68,6 +68,15 @@ def trace_seconds(s: Speeds, dim: int, steps: int) -> float:
     return MAX_PROBES * sequences * steps * s.seconds_per_state
 
 
+def lattice_seconds(s: Speeds, steps: int) -> float:
+    """The most the trajectory route's S0 lattice may take (``verifier.s0_lattice``: at most
+    ``MAX_NODES`` nominal rollouts and ``CHECK_STARTS`` more, each for the whole horizon): an upper
+    estimate, spent only when the verdict is not "safe"."""
+    from verifier.s0_lattice import CHECK_STARTS, MAX_NODES
+
+    return (MAX_NODES + CHECK_STARTS) * steps * s.seconds_per_state
+
+
 def cfl_steps(speed: np.ndarray, spacing: Any, horizon: float, cfl: float) -> int:
     """Time steps of one solve over ``horizon`` with per-axis speeds ``speed`` (at least 1)."""
     rate = float(np.sum(np.asarray(speed, dtype=np.float64) / np.asarray(spacing, dtype=np.float64)))

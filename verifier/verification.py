@@ -319,10 +319,13 @@ def _verify_once(
     steps = int(round(horizon / geometry.dt))
 
     with_true = with_true_dynamics and true_step is not None
-    memory, seconds, tracing = _checked_cost(grid, geometry, loop, horizon, solver, with_true, true_step,
-                                             steps, search_starts, max_memory, max_seconds)
+    memory, seconds, tracing, lattice_s = _checked_cost(grid, geometry, loop, horizon, solver, with_true,
+                                                        true_step, steps, search_starts, max_memory,
+                                                        max_seconds)
     note(f"verify on grid {'x'.join(map(str, grid.shape))}: about {seconds:.3g} s for the solves, up to "
-         f"{tracing:.3g} s more if colliding starts must be traced out of S_safe", enabled=bool(progress))
+         f"{tracing:.3g} s more if colliding starts must be traced out of S_safe"
+         + (f", and up to {lattice_s:.3g} s for S_safe's lattice of S0 if the verdict is not safe"
+            if trajectory else ""), enabled=bool(progress))
     timings: dict[str, float] = {}
     solve = dict(solver=solver, progress=progress)
     tubes = _solve_tubes(sets, loop, grid, horizon, d, local, solve, safe_start_margin_cells, timings)
@@ -348,6 +351,7 @@ def _verify_once(
                 "state_clamp": [list(map(float, geometry.hard_lo)), list(map(float, geometry.hard_hi))]
                 if hard else None, "steps": steps, "estimated_seconds": round(seconds, 3),
                 "estimated_trace_seconds": round(tracing, 3),
+                **({"estimated_lattice_seconds": round(lattice_s, 3)} if trajectory else {}),
                 "estimated_bytes": memory}
     s0_measure = float(geometry.initial_set.volume())
     safe_fraction = judged.safe_fraction if lattice is None else lattice["safe_fraction"]
@@ -385,11 +389,12 @@ def _verify_once(
 
 def _checked_cost(grid: Grid, geometry: NavGeometry, loop: ClosedLoop, horizon: float, solver: SolverSettings,
                   with_true: bool, true_step: TrueStep | None, steps: int, search_starts: int,
-                  max_memory: int | None, max_seconds: float | None) -> tuple[int, float, float]:
+                  max_memory: int | None, max_seconds: float | None) -> tuple[int, float, float, float]:
     """The cost, before anything grid-sized is allocated: the bytes and seconds of the whole verification
-    (``verifier.problem.estimate_cost``), refused with the estimate when over the caps, and the most the
+    (``verifier.problem.estimate_cost``), refused with the estimate when over the caps, the most the
     self-checks' tracing of slivers may add (``verifier.solve_cost.trace_seconds``, spent only when a
-    colliding start lies in the BRT's S_safe)."""
+    colliding start lies in the BRT's S_safe) and the most the trajectory route's S0 lattice may take
+    (``verifier.solve_cost.lattice_seconds``, spent only when its verdict is not "safe")."""
     check_obstacle_count(geometry)
     speed = solve_cost.speeds(grid, geometry, loop, true_step if with_true else None)  # probed once
     memory, seconds = estimate_cost(grid, geometry, loop, horizon, solver, with_true, true_step, speed)
@@ -407,7 +412,8 @@ def _checked_cost(grid: Grid, geometry: NavGeometry, loop: ClosedLoop, horizon: 
         raise GridTooLargeError(f"verifying on grid {grid.shape} would take about {seconds:.3g} s "
                                 f"(> max_seconds={max_seconds:g}): "
                                 f"{solve_cost.slow_advice(speed, grid.spacing, geometry.dt, horizon)}")
-    return memory, seconds, solve_cost.trace_seconds(speed, geometry.dim, steps)
+    return (memory, seconds, solve_cost.trace_seconds(speed, geometry.dim, steps),
+            solve_cost.lattice_seconds(speed, steps))
 
 
 def _bound_setup(geometry: NavGeometry, error_bound: Any) -> tuple[bool, NavGeometry, np.ndarray, str]:
