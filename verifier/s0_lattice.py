@@ -24,7 +24,9 @@ path out. So near S_safe's boundary the report also holds:
   ``alpha + epsilon`` (``verifier.trajectory_route.s_safe_statement``).
 
 S_safe is the union of the grid's part and the lattice's (less the excluded regions); ``safe_fraction``
-is then measured on the lattice's S0 nodes (``verifier.report.SafeStarts.fraction``).
+is then measured on the lattice's S0 nodes (``verifier.report.SafeStarts.fraction``). The verification
+builds the lattice only when the verdict is not "safe" and the grid's S_safe is not all of S0: there is
+a boundary in S0 to resolve.
 """
 
 from __future__ import annotations

@@ -336,7 +336,7 @@ def _verify_once(
     if trajectory:
         with phase("real-env replays of the flagged starts", enabled=bool(progress)):
             judged = _judge_trajectory(judged, tubes, loop, geometry, error_bound, true_step, steps, timings)
-        if judged.verdict != "safe":
+        if judged.verdict != "safe" and judged.safe_fraction < 1.0:  # a boundary in S0 to resolve
             with phase("S_safe on a finer lattice of S0 (the model's nominal paths)", enabled=bool(progress)):
                 lattice = _lattice_s_safe(judged, tubes, loop, geometry, error_bound, steps, rng,
                                           safe_start_margin_cells, timings)
