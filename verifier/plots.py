@@ -26,7 +26,8 @@ from matplotlib.lines import Line2D
 from safe_nav_core.io import atomic_write
 from safe_nav_envs.geometry import NavGeometry
 from safe_nav_envs.rendering import draw_geometry, draw_geometry_3d
-from verifier.report import SafetyReport
+from verifier.report import LATTICE_ARRAY, SafetyReport
+from verifier.s0_lattice import S0Lattice
 
 FRT_COLORS = {"frt_learnt": "navy", "frt_true": "tab:orange"}
 BRT_COLORS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive")
@@ -189,12 +190,17 @@ def plot_brt(
         _zero_contour(ax, report, "l_unsafe", "crimson", linewidths=0.9, linestyles=":")
         handles.append(Line2D([], [], color="crimson", linestyle=":", label="C grown by the trajectory "
                               f"bound's q = {report.bound.get('q', 0.0):.3g} m"))
-    safe = report.safe_mask()  # the one S_safe: S0 outside the eroded union BRT
+    lattice = getattr(report, "s_safe_lattice", None)
+    if lattice:  # S_safe near its boundary on the finer lattice of S0: drawn on that lattice's nodes
+        axes = S0Lattice.from_spec(lattice, report.values[LATTICE_ARRAY]).grid.axes
+        nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 2)
+        safe = report.is_safe_start(nodes, geometry=geometry).reshape(len(axes[0]), len(axes[1]))
+    else:
+        axes, safe = grid.axes, report.safe_mask()  # the one S_safe: S0 outside the eroded union BRT
     if safe.any():
-        ax.contourf(grid.axes[0], grid.axes[1], safe.T.astype(float), levels=[0.5, 1.5],
-                    colors=[S_SAFE_COLOR], alpha=0.6)
-    handles.append(Line2D([], [], color=S_SAFE_COLOR, linewidth=6, alpha=0.6,
-                          label="S_safe = S0 ∩ {V_C > 0}"))
+        ax.contourf(axes[0], axes[1], safe.T.astype(float), levels=[0.5, 1.5], colors=[S_SAFE_COLOR],
+                    alpha=0.6)
+    handles.append(Line2D([], [], color=S_SAFE_COLOR, linewidth=6, alpha=0.6, label=_s_safe_label(report)))
     handles += _draw_exclusions(ax, report)
     handles += draw_trajectories(ax, trajectories)
     if starts is not None and unsafe is not None:
@@ -347,8 +353,7 @@ def plot_heading_slice(ax: Any, report: SafetyReport, geometry: NavGeometry, hea
     safe = report.is_safe_start(pts, geometry=geometry).reshape(len(xs), len(ys))
     if safe.any():
         ax.contourf(xs, ys, safe.T.astype(float), levels=[0.5, 1.5], colors=[S_SAFE_COLOR], alpha=0.6)
-    handles.append(Line2D([], [], color=S_SAFE_COLOR, linewidth=6, alpha=0.6,
-                          label="S_safe = S0 ∩ {V_C > 0}"))
+    handles.append(Line2D([], [], color=S_SAFE_COLOR, linewidth=6, alpha=0.6, label=_s_safe_label(report)))
     handles += draw_trajectories(ax, trajectories)
     _legend_below(ax, handles)
     ax.set_title(f"heading {np.degrees(heading):.0f} deg: (x, y) slice; S_safe = S0 ∩ {{V_C > 0}}",
@@ -391,6 +396,13 @@ def figure_state_isosurface(report: SafetyReport, names: Sequence[str], title: s
     if handles:
         fig.legend(handles=handles, loc="center left", bbox_to_anchor=(0.9, 0.5), fontsize=7, frameon=False)
     return fig
+
+
+def _s_safe_label(report: SafetyReport) -> str:
+    """The legend entry of S_safe: the BRT's part, and the S0 lattice's where the report has one."""
+    if getattr(report, "s_safe_lattice", None):
+        return "S_safe = S0 ∩ {V_C > 0}, near its boundary from the model's paths on the S0 lattice"
+    return "S_safe = S0 ∩ {V_C > 0}"
 
 
 def write_report_figures(
