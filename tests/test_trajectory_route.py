@@ -43,6 +43,7 @@ from verifier.closed_loop import ClosedLoop
 from verifier.counterexample import Counterexample, replay
 from verifier.ground_truth import evaluate, true_rollouts
 from verifier.report import SafetyReport
+from verifier.plots import write_report_figures
 from verifier.verification import verify
 from verifier.wrapper import UnprovenReportWarning, VerifiedPolicy
 
@@ -223,6 +224,8 @@ def test_a_safe_sliver_two_cells_thick_is_resolved_on_the_s0_lattice(env, tmp_pa
     np.testing.assert_array_equal(grid_only.is_safe_start(starts, geometry=g), claimed)  # round trip
     grid_only.s_safe_lattice = None
     assert _iou(grid_only.s_safe().contains(starts, g), safe) < 0.15  # the grid alone
+    figures = write_report_figures(report, g, tmp_path / "figures")  # S_safe drawn on the lattice's nodes
+    assert {f.name for f in figures} >= {"s_safe.png", "verification.png"}
     # the wrapper starts only there, and says what such a start gets
     with pytest.warns(UnprovenReportWarning, match=r"S0 lattice's check .*P\(collision\) <="):
         wrapped = VerifiedPolicy(gym.make("SafeLandNav-v0"), policy, report=report, allow_unproven=True)
