@@ -42,8 +42,8 @@ from training.trajectory_bound import TrajectoryBound, pac_coverage
 from verifier.closed_loop import ClosedLoop
 from verifier.counterexample import Counterexample, replay
 from verifier.ground_truth import evaluate, true_rollouts
-from verifier.report import SafetyReport
 from verifier.plots import write_report_figures
+from verifier.report import SafetyReport
 from verifier.verification import verify
 from verifier.wrapper import UnprovenReportWarning, VerifiedPolicy
 
