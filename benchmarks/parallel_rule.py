@@ -6,8 +6,8 @@ alternating, ``--repeat`` times each; the medians of the wall times give the rat
 parallel is faster). Both runs must give bitwise the same values (checked). ``--load K`` starts K busy
 processes (pure Python loops) for the whole measurement: the "under load" case of the issue. Prints one
 JSON line per case and, last, per (scheme, dimension) the smallest grid size from which parallel is at
-least ``--margin`` faster at that size and every larger one: the table behind ``PARALLEL_MIN_NODES`` in
-``verifier/levelset/solver.py``.
+least ``--margin`` faster at that size and every larger one: the tables behind ``PARALLEL_MIN_NODES`` in
+the scheme modules ``verifier/levelset/schemes/*.py``.
 
     python benchmarks/parallel_rule.py                 # as the machine is (note the load average)
     python benchmarks/parallel_rule.py --load 2        # with two busy processes

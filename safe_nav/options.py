@@ -11,13 +11,18 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from training import error_bound
+from verifier.levelset import schemes as scheme_registry
+
 if TYPE_CHECKING:
     from verifier import SolverSettings
 
 DEFAULT_ENV = "SafeLandNav-v0"
-SCHEMES = ("first", "eno2", "weno3", "weno5")
-BOUND_KINDS = ("3sigma", "conformal", "local", "local_episode")  # per-step boxes
-TRAJECTORY_BOUND = "trajectory"  # whole closed-loop episodes against the model's path (closed-loop only)
+# The lists of names come from their registries (a new scheme or bound kind is added there only):
+SCHEMES = scheme_registry.NAMES  # verifier.levelset.schemes: the upwind schemes (numba is not imported)
+BOUND_KINDS = error_bound.KINDS  # training.error_bound.BOUND_KINDS: the per-step boxes
+DEFAULT_BOUND_KIND = error_bound.DEFAULT_KIND
+TRAJECTORY_BOUND = error_bound.TRAJECTORY_KIND  # whole closed-loop episodes against the model's path
 # verify / run: "trajectory" (the default) and "calibrated" (a per-step box) come from the policy's
 # closed-loop episodes (safe_nav.runs.resolve_bound)
 VERIFY_BOUNDS = ("calibrated", *BOUND_KINDS, TRAJECTORY_BOUND)
@@ -136,7 +141,8 @@ def add_episodes(p: argparse.ArgumentParser, default: tuple[int, ...] = (100, 30
 
 def add_solver(p: argparse.ArgumentParser) -> None:
     """How the level-set solver runs: upwind scheme, device and dtype (the CUDA path needs torch+CUDA)."""
-    p.add_argument("--scheme", default="weno5", choices=SCHEMES, help="upwind scheme of the solver")
+    p.add_argument("--scheme", default=scheme_registry.DEFAULT, choices=SCHEMES,
+                   help="upwind scheme of the solver")
     p.add_argument("--device", type=device_option, default="cpu",
                    help="cpu (numba kernels) or cuda[:N] (torch kernels on a GPU)")
     p.add_argument("--dtype", choices=DTYPES, default="float32", help="floating point type of the solve")

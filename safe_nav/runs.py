@@ -268,9 +268,13 @@ def report_folder_name(policy_path: Path, report: SafetyReport, bound_kind: str,
     option that changes the report's content gives its own folder, so that no verify replaces the report
     of another (``options``: the ``REPORT_OPTIONS`` that differ from their defaults are named, e.g.
     ``_float64_gt0_seed3_noplots``)."""
-    suffix = ("" if bound_kind == "3sigma" else f"_{bound_kind}") + ("" if grid is None else f"_grid{grid}")
+    from training.error_bound import DEFAULT_KIND
+    from verifier.levelset.schemes import DEFAULT as DEFAULT_SCHEME
+
+    suffix = "" if bound_kind == DEFAULT_KIND else f"_{bound_kind}"
+    suffix += "" if grid is None else f"_grid{grid}"
     suffix += "" if bound_file.name == BOUND_FILE else "_closedloop"
-    suffix += "" if scheme == "weno5" else f"_{scheme}"
+    suffix += "" if scheme == DEFAULT_SCHEME else f"_{scheme}"
     for key, (default, tag) in REPORT_OPTIONS.items():
         value = (options or {}).get(key, default)
         if value != default:
@@ -294,11 +298,13 @@ def resolve_bound(run: Run, policy_path: Path, bound_kind: str = CALIBRATED, cal
     :meth:`Run.bound_file` (``calibration`` auto or validation), e.g. ``3sigma`` of the validation split
     for the paper's reproduction. ``trajectory``: the trajectory bound of the policy's closed-loop bound
     file (made now if missing), which only closed-loop episodes give."""
+    from training.error_bound import KINDS
+
     if bound_kind in (TRAJECTORY, CALIBRATED):  # both only from the policy's own closed-loop episodes
         if calibration != "auto":
             raise ValueError(f"the {bound_kind} bound is calibrated on closed-loop data, not on the "
                              "validation split: use calibration='auto' (--calibration auto), or name a "
-                             "per-step kind (3sigma, conformal, local, local_episode)")
+                             f"per-step kind ({', '.join(KINDS)})")
         path = run.closed_loop_bound_file(policy_path, seed=seed, trusted=trusted, loaded=policy)
         kind = TRAJECTORY if bound_kind == TRAJECTORY else run.calibrated_kind()
         return run.bound(kind, policy_path, file=path), kind, path

@@ -35,6 +35,30 @@ def test_version(capsys) -> None:
     assert exc.value.code == 0 and capsys.readouterr().out.strip() == f"safe-nav {__version__}"
 
 
+def _choices(parser: argparse.ArgumentParser, option: str) -> tuple[str, ...] | None:
+    action = next((a for a in parser._actions if option in a.option_strings), None)
+    return None if action is None or action.choices is None else tuple(action.choices)
+
+
+def test_the_cli_lists_the_registries_names() -> None:
+    """Every --scheme and --bound choice comes from its registry: a new scheme or bound kind is added in
+    the module that defines it (verifier.levelset.schemes, training.error_bound) and nowhere else."""
+    from training import error_bound
+    from verifier.levelset import schemes
+
+    subs = _subparsers(build_parser())
+    with_scheme = {name for name, sub in subs.items() if _choices(sub, "--scheme") is not None}
+    assert {"verify", "run", "safe-set"} <= with_scheme
+    for name in with_scheme:
+        assert _choices(subs[name], "--scheme") == schemes.NAMES == tuple(schemes.SCHEMES), name
+    assert _choices(subs["safe-set"], "--bound") == error_bound.KINDS == tuple(error_bound.BOUND_KINDS)
+    for name in ("verify", "run"):
+        assert _choices(subs[name], "--bound") == ("calibrated", *error_bound.KINDS,
+                                                   error_bound.TRAJECTORY_KIND), name
+    assert error_bound.FILE_KINDS == (*error_bound.KINDS, error_bound.TRAJECTORY_KIND)
+    assert {m.NAME for m in schemes.SCHEMES.values()} == set(schemes.NAMES)
+
+
 def test_every_option_has_help_and_shows_its_default() -> None:
     for name, sub in _subparsers(build_parser()).items():
         text = sub.format_help()

@@ -8,12 +8,13 @@ whose parts contradict each other (as ``verifier.report_checks`` does for report
   get the other checks only). An edit that does not rewrite the digest is caught.
 - dimensions: ``d``, ``std``, ``mean``, ``max_abs`` and the coverage's ``mean_d`` have one value per
   state dimension (the file's ``state_names``, the env's state); a 1-value ``d`` is never broadcast.
-- ranges: ``n >= 2``, ``1 <= n_episodes <= n``, ``alpha`` in (0, 1) (required but for 3sigma), the
+- ranges: ``n >= 2``, ``1 <= n_episodes <= n`` (required for a kind calibrated on episodes), ``alpha``
+  in (0, 1) (required for a kind with a conformal level), the
   statistics finite with ``|mean| <= max_abs``, coverages shares in [0, 1], ``steps`` and ``episodes``
   counts >= 1, ``max_ratio >= 0``.
-- what the kinds' formulas imply: 3sigma's ``d = 3 std``; conformal's ``d <= max_abs`` and enough
-  residuals for its level; local's quantile ``q`` and enough steps (local) or episodes (local_episode);
-  a constant kind's coverage ``mean_d`` is its ``d``; a ``max_ratio <= 1`` means every step was covered.
+- what each kind's formula implies (its ``formula`` in ``training.error_bound.BOUND_KINDS``, e.g. 3sigma's
+  ``d = 3 std``); a constant kind's coverage ``mean_d`` is its ``d``; a ``max_ratio <= 1`` means every
+  step was covered.
 
 ``check_policy`` binds a closed-loop bound (one calibrated on a policy's own episodes) to that policy:
 the policy file's SHA-256 the file records must be the file's being verified (or, for a controller in
@@ -28,8 +29,10 @@ import hashlib
 import json
 import math
 import os
+from collections.abc import Collection, Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from safe_nav_core.conformal import conformal_rank
 
@@ -73,7 +76,8 @@ def _vector(entry: dict[str, Any], key: str, dim: int, path: Path, kind: str) ->
     return [float(x) for x in values]
 
 
-def _close(a: float, b: float) -> bool:
+def close(a: float, b: float) -> bool:
+    """Whether two numbers of a file agree to the round-off of their JSON text (a formula check's test)."""
     return abs(a - b) <= _REL * max(abs(a), abs(b)) + 1e-300
 
 
@@ -86,16 +90,44 @@ def _count(entry: dict[str, Any], key: str, low: int, path: Path, kind: str, opt
     return value
 
 
-def _enough(n: int, alpha: float, what: str, path: Path, kind: str) -> None:
-
+def enough_scores(n: int | None, alpha: float | None, what: str) -> None:
+    """ValueError unless ``n`` scores suffice for split conformal at level ``alpha`` (``what``: of what)."""
     try:
-        conformal_rank(n, alpha)
+        conformal_rank(int(n or 0), float(alpha or 0.0))
     except ValueError as err:
-        raise _fail(path, kind, f"{err} ({what})") from None
+        raise ValueError(f"{err} ({what})") from None
 
 
-def check_entry(entry: Any, kind: str, dim: int, path: Path) -> None:
-    """One bound of the file (its ``bounds[kind]`` dict) against the module's checks."""
+@dataclass(frozen=True)
+class Entry:
+    """One bound of a file, its numbers read and range-checked: what a kind's formula check reads."""
+
+    d: list[float]
+    std: list[float]
+    mean: list[float]
+    max_abs: list[float]
+    n: int
+    n_episodes: int | None
+    alpha: float | None
+    q: Any
+
+
+class KindRules(Protocol):
+    """What the checks need to know of a per-step kind (``training.error_bound.BoundKind``)."""
+
+    name: str
+    local: bool  # d(s, a) = q sigma(s, a); a constant box otherwise
+    per_episode: bool  # calibrated on episodes: n_episodes required
+    uses_alpha: bool  # a conformal level: alpha required
+
+    def formula(self, entry: Entry) -> None:
+        """ValueError naming what in ``entry`` contradicts the kind's formula."""
+        ...
+
+
+def check_entry(entry: Any, kind: str, dim: int, path: Path, rules: KindRules | None = None) -> None:
+    """One bound of the file (its ``bounds[kind]`` dict) against the module's checks; ``rules``: the
+    kind's (None for a kind this version does not know: the checks of every kind only)."""
     if not isinstance(entry, dict):
         raise _fail(path, kind, f"the entry must be a JSON object, got {type(entry).__name__}")
     if entry.get("kind") != kind:
@@ -107,31 +139,26 @@ def check_entry(entry: Any, kind: str, dim: int, path: Path) -> None:
     if any(abs(m) > a * (1 + _REL) for m, a in zip(mean, max_abs, strict=True)):
         raise _fail(path, kind, f"|mean| {mean} exceeds max_abs {max_abs}")
     n = _count(entry, "n", 2, path, kind, optional=False)
-    episodes = _count(entry, "n_episodes", 1, path, kind, optional=kind != "local_episode")
+    episodes = _count(entry, "n_episodes", 1, path, kind, optional=not (rules and rules.per_episode))
     if episodes is not None and episodes > n:
         raise _fail(path, kind, f"n_episodes {episodes} exceeds the n = {n} transitions")
     alpha = entry.get("alpha")
-    if alpha is not None or kind != "3sigma":
+    if alpha is not None or (rules is not None and rules.uses_alpha):
         if isinstance(alpha, bool) or not isinstance(alpha, (int, float)) or not 0.0 < alpha < 1.0:
             raise _fail(path, kind, f"alpha must be a level in (0, 1), got {alpha!r}")
-    _check_formula(kind, d, std, max_abs, n, episodes, alpha, entry.get("q"), path)
-    _check_coverage(entry.get("coverage"), kind, d, dim, path)
+    if rules is not None:
+        assert n is not None
+        try:
+            rules.formula(Entry(d, std, mean, max_abs, n, episodes, alpha, entry.get("q")))
+        except ValueError as err:
+            raise _fail(path, kind, str(err)) from None
+    _check_coverage(entry.get("coverage"), kind, d, dim, path, constant=rules is not None and not rules.local)
 
 
-def _check_formula(kind: str, d: list[float], std: list[float], max_abs: list[float], n: int,
-                   episodes: int | None, alpha: float | None, q: Any, path: Path) -> None:
-    """What each kind's formula implies about its own numbers."""
-    if kind == "3sigma" and not all(_close(x, 3.0 * s) for x, s in zip(d, std, strict=True)):
-        raise _fail(path, kind, f"d {d} is not 3 std {[3 * s for s in std]}")
-    if kind == "conformal":
-        if any(x > a * (1 + _REL) for x, a in zip(d, max_abs, strict=True)):
-            raise _fail(path, kind, f"d {d} exceeds the largest residual max_abs {max_abs}")
-        _enough(n, alpha / len(d), "transitions", path, kind)
-    if kind in ("local", "local_episode"):
-        if isinstance(q, bool) or not isinstance(q, (int, float)) or not (math.isfinite(q) and q >= 0):
-            raise _fail(path, kind, f"q must be a finite quantile >= 0, got {q!r}")
-        _enough(n if kind == "local" else episodes, alpha, "transitions" if kind == "local" else "episodes",
-                path, kind)
+def check_quantile(q: Any) -> None:
+    """ValueError unless ``q`` (a local kind's quantile) is a finite number >= 0."""
+    if isinstance(q, bool) or not isinstance(q, (int, float)) or not (math.isfinite(q) and q >= 0):
+        raise ValueError(f"q must be a finite quantile >= 0, got {q!r}")
 
 
 def _share(cov: dict[str, Any], key: str, path: Path, kind: str) -> float | None:
@@ -143,7 +170,7 @@ def _share(cov: dict[str, Any], key: str, path: Path, kind: str) -> float | None
     return float(value)
 
 
-def _check_coverage(cov: Any, kind: str, d: list[float], dim: int, path: Path) -> None:
+def _check_coverage(cov: Any, kind: str, d: list[float], dim: int, path: Path, constant: bool) -> None:
     if cov is None:
         return
     if not isinstance(cov, dict):
@@ -164,7 +191,7 @@ def _check_coverage(cov: Any, kind: str, d: list[float], dim: int, path: Path) -
         raise _fail(path, kind, f"max_ratio {ratio} > 1 means a held-out step was not covered, but "
                     "step_coverage is 1")
     mean_d = _vector(cov, "mean_d", dim, path, kind) if "mean_d" in cov else None
-    if mean_d is not None and kind in ("3sigma", "conformal") and not all(
+    if mean_d is not None and constant and not all(
             abs(m - x) <= 1e-6 * max(abs(x), 1e-300) for m, x in zip(mean_d, d, strict=True)):
         raise _fail(path, kind, f"a constant bound's coverage mean_d {mean_d} must be its d {d}")
 
@@ -183,16 +210,19 @@ def file_dim(payload: dict[str, Any], path: Path, dim: int | None) -> int:
     return len(first.get("d", [])) if isinstance(first, dict) else 0
 
 
-def check_bounds(payload: dict[str, Any], path: Path, dim: int | None = None) -> None:
-    """Every bound of a file read by ``read_file`` (module docstring); ``dim``: the env's state dimension."""
+def check_bounds(payload: dict[str, Any], path: Path, dim: int | None = None,
+                 kinds: Mapping[str, KindRules] | None = None, skip: Collection[str] = ()) -> None:
+    """Every bound of a file read by ``read_file`` (module docstring); ``dim``: the env's state dimension;
+    ``kinds``: the rules of each per-step kind (``training.error_bound.BOUND_KINDS``); ``skip``: the
+    entries that are no per-step box, checked by their own loader (the trajectory bound)."""
     bounds = payload.get("bounds")
     if not isinstance(bounds, dict):
         raise ValueError(f"{path}: the bound file has no 'bounds' object")
     n_dims = file_dim(payload, path, dim)
     for kind, entry in bounds.items():
-        if kind == "trajectory":  # no per-step box: training.trajectory_bound.load checks it when read
+        if kind in skip:
             continue
-        check_entry(entry, str(kind), n_dims, path)
+        check_entry(entry, str(kind), n_dims, path, (kinds or {}).get(str(kind)))
 
 
 def is_closed_loop(payload: dict[str, Any]) -> bool:
@@ -236,4 +266,5 @@ def check_policy(payload: dict[str, Any], path: Path, policy_file: str | os.Path
                      "name the policy (its hash is checked), or use the validation split's error_bound.json")
 
 
-__all__ = ["DIGEST_KEY", "check_bounds", "check_digest", "check_policy", "is_closed_loop", "payload_digest"]
+__all__ = ["DIGEST_KEY", "Entry", "KindRules", "check_bounds", "check_digest", "check_entry", "check_policy",
+           "check_quantile", "close", "enough_scores", "is_closed_loop", "payload_digest"]

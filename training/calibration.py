@@ -11,9 +11,9 @@ module rolls the controller out in the real environment and calibrates the bound
    that ends in a collision, in the goal or outside the arena, or at the time limit. That last transition
    is kept: it is what the free-space model must predict to tell whether C is reached.
 3. ``calibrate``: split the episodes into calibration and held-out ones (whole episodes, seeded); the
-   residuals ``r = Δŝ - Δs`` and σ(s, a) of the calibration episodes give the four bound kinds
-   (``training.error_bound``: 3sigma, conformal, local, local_episode); each bound's coverage is measured
-   on the held-out episodes only (share of steps covered, share of whole episodes covered, largest
+   residuals ``r = Δŝ - Δs`` and σ(s, a) of the calibration episodes give every per-step bound kind
+   (``training.error_bound.BOUND_KINDS``: 3sigma, conformal, local, local_episode); each bound's coverage
+   is measured on the held-out episodes only (share of steps covered, share of whole episodes covered, largest
    ``|r_i| / d_i``) and stored with it;
 4. with the learnt model's nominal closed loop from the same starts (``calibrate_policy`` rolls it out),
    the trajectory bound too (``training.trajectory_bound``: how far each real episode strays from the
@@ -230,21 +230,16 @@ def calibrate(
     the held-out episodes' collisions (``coverage["holdout"]``, with ``starts_from``: "S0" when the starts
     were i.i.d. from all of S0), the first source of the real-system statement (``verifier.real_system``).
     Raises
-    ValueError when there are too few calibration transitions or episodes for alpha (3sigma needs 2,
-    conformal ``ceil(n_dims / alpha) - 1``, local ``ceil(1 / alpha) - 1`` steps, local_episode as many
-    episodes).
+    ValueError when there are too few calibration transitions or episodes for alpha for one of the kinds of
+    ``training.error_bound.BOUND_KINDS`` (3sigma needs 2, conformal ``ceil(n_dims / alpha) - 1``, local
+    ``ceil(1 / alpha) - 1`` steps, local_episode as many episodes).
     """
     cal_ids, hold_ids = split_episodes(rollouts.n_episodes, holdout_fraction, rng)
     cal, hold = rollouts.select(cal_ids), rollouts.select(hold_ids)
     pred, sigma = _predict_sigma(model, cal.states, cal.actions)
     residuals = pred - cal.deltas
     h = model.weights_hash() if hasattr(model, "weights_hash") else None
-    bounds = {
-        "3sigma": replace(eb.three_sigma(residuals, "closed-loop"), model_hash=h),
-        "conformal": replace(eb.conformal(residuals, alpha, "closed-loop"), model_hash=h),
-        "local": eb.local(residuals, sigma, alpha, None, "closed-loop", h),
-        "local_episode": eb.local(residuals, sigma, alpha, cal.episode, "closed-loop", h),
-    }
+    bounds = eb.compute_bounds(residuals, alpha, sigma, cal.episode, "closed-loop", h, every_kind=True)
     bounds = {k: replace(b, n_episodes=cal.n_episodes) for k, b in bounds.items()}
     holdout = None
     paths = None if geometry is None else rollouts.paths()  # each episode's real states, built once

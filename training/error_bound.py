@@ -44,22 +44,20 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 
-from safe_nav_core.conformal import conformal_rank
+from safe_nav_core.conformal import TooFewScores, conformal_rank
 from safe_nav_core.io import atomic_write_json
 from safe_nav_core.limits import MAX_JSON_BYTES, regular_file
 from training import bound_checks
 
-CONSTANT_KINDS = ("3sigma", "conformal")
-LOCAL_KINDS = ("local", "local_episode")
-KINDS = CONSTANT_KINDS + LOCAL_KINDS  # the per-step kinds: a box D(s, a) on every step's error
+DEFAULT_KIND = "3sigma"  # the paper's
 TRAJECTORY_KIND = "trajectory"  # a bound on whole episodes (``training.trajectory_bound``)
-FILE_KINDS = KINDS + (TRAJECTORY_KIND,)
 BOUND_FORMAT = "safe-nav-error-bound"
 BOUND_VERSION = 3  # 3: bounds_sha256; 2: local kinds, model_file / model_hash, coverage; 1 (no "version")
 READ_VERSIONS = (1, 2, BOUND_VERSION)
@@ -78,7 +76,7 @@ class ErrorBound:
     """A bound on the modeling error with the statistics it came from.
 
     Attributes:
-        kind: one of ``KINDS``.
+        kind: one of ``KINDS`` (the names of ``BOUND_KINDS``).
         d: per-dimension constant bound (for the local kinds: the envelope over the calibration points).
         n: calibration transitions (steps); ``n_episodes``: calibration episodes when known.
         alpha: the conformal level (None for 3sigma).
@@ -114,7 +112,7 @@ class ErrorBound:
 
     @property
     def is_local(self) -> bool:
-        return self.kind in LOCAL_KINDS
+        return BOUND_KINDS[self.kind].local
 
     @property
     def array(self) -> np.ndarray:
@@ -288,9 +286,9 @@ def local(
         n_episodes = len(scores)
     try:
         q = conformal_quantile(scores, alpha)
-    except ValueError as err:
+    except TooFewScores as err:
         what = "episodes" if episodes is not None else "transitions"
-        raise ValueError(f"{err} ({what}); collect more calibration {what} or raise alpha") from err
+        raise TooFewScores(f"{err} ({what}); collect more calibration {what} or raise alpha") from err
     envelope = q * s.max(axis=0)
     return ErrorBound(
         kind="local" if episodes is None else "local_episode",
@@ -304,6 +302,102 @@ def local(
     )
 
 
+# -------------------------------------------------------------------- the kinds: one registry
+@dataclass(frozen=True)
+class Calibration:
+    """What a kind is computed from: the residuals ``(n, dims)``, the model's σ at the calibration pairs
+    (None: not known), the conformal level, one episode id per transition (None: not known), where the
+    data came from ("validation", "closed-loop") and the model's ``weights_hash()``."""
+
+    residuals: np.ndarray
+    sigma: np.ndarray | None = None
+    alpha: float = 0.05
+    episodes: np.ndarray | None = None
+    source: str = "validation"
+    model_hash: str | None = None
+
+
+@dataclass(frozen=True)
+class BoundKind:
+    """One kind of per-step bound: everything the package knows of it, in one place.
+
+    Attributes:
+        name: its name in files, on the command line and in ``ErrorBound.kind``.
+        label: its name in tables (``safe-nav reproduce``'s Table 1 has a column per constant kind).
+        local: ``d(s, a) = q · σ(s, a)`` (needs the model's σ); a constant box otherwise.
+        per_episode: calibrated on whole episodes (needs episode ids; its file records ``n_episodes``).
+        uses_alpha: has a conformal level ``alpha`` (its file must record it).
+        compute: the bound of a :class:`Calibration`; ``TooFewScores`` when the data are too few for alpha.
+        formula: what its formula implies about a file's numbers (``training.bound_checks.Entry``);
+            ValueError naming the contradiction.
+    """
+
+    name: str
+    label: str
+    local: bool
+    per_episode: bool
+    uses_alpha: bool
+    compute: Callable[[Calibration], ErrorBound]
+    formula: Callable[[bound_checks.Entry], None]
+
+
+def _three_sigma_formula(e: bound_checks.Entry) -> None:
+    if not all(bound_checks.close(x, 3.0 * s) for x, s in zip(e.d, e.std, strict=True)):
+        raise ValueError(f"d {e.d} is not 3 std {[3 * s for s in e.std]}")
+
+
+def _conformal_formula(e: bound_checks.Entry) -> None:
+    if any(x > a and not bound_checks.close(x, a) for x, a in zip(e.d, e.max_abs, strict=True)):
+        raise ValueError(f"d {e.d} exceeds the largest residual max_abs {e.max_abs}")
+    bound_checks.enough_scores(e.n, (e.alpha or 0.0) / len(e.d), "transitions")
+
+
+def _local_formula(e: bound_checks.Entry) -> None:
+    bound_checks.check_quantile(e.q)
+    bound_checks.enough_scores(e.n, e.alpha, "transitions")
+
+
+def _local_episode_formula(e: bound_checks.Entry) -> None:
+    bound_checks.check_quantile(e.q)
+    bound_checks.enough_scores(e.n_episodes, e.alpha, "episodes")
+
+
+def _sigma_of(c: Calibration, kind: str) -> np.ndarray:
+    if c.sigma is None:
+        raise ValueError(f"the {kind!r} bound needs the model's sigma at the calibration pairs")
+    return c.sigma
+
+
+def _episodes_of(c: Calibration, kind: str) -> np.ndarray:
+    if c.episodes is None:
+        raise ValueError(f"the {kind!r} bound needs the episode of every calibration transition")
+    return c.episodes
+
+
+# The per-step kinds, in the order files, tables and the CLI list them. A new kind is one entry here
+# (with its function and its formula check above); everything else reads this registry.
+BOUND_KINDS: dict[str, BoundKind] = {k.name: k for k in (
+    BoundKind("3sigma", "3 sigma", local=False, per_episode=False, uses_alpha=False,
+              compute=lambda c: replace(three_sigma(c.residuals, c.source), model_hash=c.model_hash),
+              formula=_three_sigma_formula),
+    BoundKind("conformal", "conformal", local=False, per_episode=False, uses_alpha=True,
+              compute=lambda c: replace(conformal(c.residuals, c.alpha, c.source), model_hash=c.model_hash),
+              formula=_conformal_formula),
+    BoundKind("local", "local", local=True, per_episode=False, uses_alpha=True,
+              compute=lambda c: local(c.residuals, _sigma_of(c, "local"), c.alpha, None, c.source,
+                                      c.model_hash),
+              formula=_local_formula),
+    BoundKind("local_episode", "local per episode", local=True, per_episode=True, uses_alpha=True,
+              compute=lambda c: local(c.residuals, _sigma_of(c, "local_episode"), c.alpha,
+                                      _episodes_of(c, "local_episode"), c.source, c.model_hash),
+              formula=_local_episode_formula),
+)}
+KINDS = tuple(BOUND_KINDS)  # the per-step kinds: a box D(s, a) on every step's error
+CONSTANT_KINDS = tuple(k.name for k in BOUND_KINDS.values() if not k.local)
+LOCAL_KINDS = tuple(k.name for k in BOUND_KINDS.values() if k.local)
+FILE_KINDS = KINDS + (TRAJECTORY_KIND,)  # what a bound file may hold
+
+
 def compute_bounds(
     residuals: np.ndarray,
     alpha: float = 0.05,
@@ -311,23 +405,22 @@ def compute_bounds(
     episodes: np.ndarray | None = None,
     source: str = "validation",
     model_hash: str | None = None,
+    *,
+    every_kind: bool = False,
 ) -> dict[str, ErrorBound]:
-    """Every kind the data allow: 3sigma always; conformal and local (with ``sigma``) and local_episode
-    (with ``sigma`` and ``episodes``) are left out, with no error, only where n is too small for alpha."""
-    out = {"3sigma": replace(three_sigma(residuals, source), model_hash=model_hash)}
-    try:
-        out["conformal"] = replace(conformal(residuals, alpha, source), model_hash=model_hash)
-    except ValueError:
-        pass
-    if sigma is not None:
-        for kind, ep in (("local", None), ("local_episode", episodes)):
-            if kind == "local_episode" and episodes is None:
-                continue
-            try:
-                out[kind] = local(residuals, sigma, alpha, ep, source, model_hash)
-            except ValueError as err:
-                if "needs at least" not in str(err):
-                    raise
+    """Every kind of ``BOUND_KINDS`` the data allow: a local kind needs ``sigma``, a per-episode kind
+    ``episodes`` too, and a kind with too few scores for ``alpha`` is left out, with no error.
+    ``every_kind``: every kind or a ValueError (what is missing, or too few scores for which kind)."""
+    data = Calibration(np.asarray(residuals), sigma, alpha, episodes, source, model_hash)
+    out: dict[str, ErrorBound] = {}
+    for kind in BOUND_KINDS.values():
+        if not every_kind and ((kind.local and sigma is None) or (kind.per_episode and episodes is None)):
+            continue
+        try:
+            out[kind.name] = kind.compute(data)
+        except TooFewScores:
+            if every_kind:
+                raise
     return out
 
 
@@ -421,7 +514,7 @@ def save(
         "version": BOUND_VERSION,
         "env_id": env_id,
         "state_names": list(state_names) if state_names else None,
-        "default": "3sigma",
+        "default": DEFAULT_KIND,
         "source": items[0].source if items else None,
         "model_file": model_file,
         "model_hash": model_hash,
@@ -450,7 +543,7 @@ def read_file(
         version = payload.get("version")
         raise ValueError(f"{path}: error-bound file version {version}, expected {BOUND_VERSION}")
     bound_checks.check_digest(payload, path)
-    bound_checks.check_bounds(payload, path, _state_dim(env_config))
+    bound_checks.check_bounds(payload, path, _state_dim(env_config), BOUND_KINDS, skip=(TRAJECTORY_KIND,))
     if env_id is not None and payload.get("env_id") not in (None, env_id):
         raise ValueError(f"{path}: bound of {payload.get('env_id')!r}, not {env_id!r}")
     if env_config is not None:
@@ -484,7 +577,7 @@ def _state_dim(env_config: Any) -> int | None:
 
 def load(
     path: str | os.PathLike[str],
-    kind: str = "3sigma",
+    kind: str = DEFAULT_KIND,
     env_id: str | None = None,
     model: ScaledModel | None = None,
     env_config: Any = None,

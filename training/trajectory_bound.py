@@ -48,7 +48,7 @@ import numpy as np
 from safe_nav_core import trajectory_scores as ts
 from training import error_bound as eb
 
-KIND = "trajectory"
+KIND = eb.TRAJECTORY_KIND
 nominal_paths = ts.nominal_paths  # the model's nominal closed loop, shared with the verifier's ground truth
 episode_scores = ts.episode_scores
 

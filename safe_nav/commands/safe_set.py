@@ -1,6 +1,6 @@
 """The ``safe-nav safe-set`` command: the maximal safe set S* of a run's learnt model.
 
-    safe-nav safe-set --run runs/<env>/<name> [--grid N] [--bound 3sigma|conformal|local|local_episode]
+    safe-nav safe-set --run runs/<env>/<name> [--grid N] [--bound KIND]
                       [--horizon T] [--scheme weno5] [--report verify_.../report.json] [--no-plots]
 
 reads ``model.pt`` and ``error_bound.json`` of the run folder and its env (``safe_nav.runs.load_run``),
@@ -19,6 +19,7 @@ from pathlib import Path
 
 from safe_nav.options import (
     BOUND_KINDS,
+    DEFAULT_BOUND_KIND,
     add_parser,
     add_progress,
     add_solver,
@@ -33,7 +34,7 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--run", required=True, type=Path, help="run folder with model.pt and error_bound.json")
     p.add_argument("--grid", type=grid_nodes, default=None,
                    help="nodes per axis (none: 201 in 2-D, 81 in 3-D)")
-    p.add_argument("--bound", choices=BOUND_KINDS, default="3sigma", help="error bound kind")
+    p.add_argument("--bound", choices=BOUND_KINDS, default=DEFAULT_BOUND_KIND, help="error bound kind")
     p.add_argument("--horizon", type=float, default=None, help="horizon T in s (none: the episode length)")
     add_solver(p)
     p.add_argument("--report", type=Path, default=None,

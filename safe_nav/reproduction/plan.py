@@ -46,6 +46,10 @@ class Variant:
         if self.calibration not in CALIBRATIONS:
             raise ValueError(f"calibration must be one of {', '.join(CALIBRATIONS)}, "
                              f"not {self.calibration!r}")
+        from training.error_bound import FILE_KINDS
+
+        if self.kind not in FILE_KINDS:
+            raise ValueError(f"unknown bound kind {self.kind!r}; choose from {', '.join(FILE_KINDS)}")
         if self.kind == "trajectory" and self.calibration != "closed_loop":
             raise ValueError("the trajectory bound comes from the controller's closed-loop episodes: "
                              "Variant('trajectory', 'closed_loop')")

@@ -29,7 +29,7 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from safe_nav.options import BOUND_KINDS, SCHEMES
+from safe_nav.options import BOUND_KINDS, DEFAULT_BOUND_KIND, SCHEMES
 from safe_nav.reproduction.cache import Stage, write_json
 from safe_nav.reproduction.executors import make_executor
 from safe_nav.reproduction.naming import controller_folder
@@ -139,8 +139,9 @@ class SweepConfig:
             raise ValueError(f"{path}: {err}") from err
 
     def tag(self, bound: str, grid: int | None) -> str:
-        """The folder suffix of one bound/grid variant ("" for 3sigma on the default grid)."""
-        return ("" if bound == "3sigma" else f"_{bound}") + ("" if grid is None else f"_grid{grid}")
+        """The folder suffix of one bound/grid variant ("" for 3sigma, the default kind, on the default
+        grid)."""
+        return ("" if bound == DEFAULT_BOUND_KIND else f"_{bound}") + ("" if grid is None else f"_grid{grid}")
 
     def reproduce_configs(self) -> list[ReproduceConfig]:
         """One reproduce config per seed: every env, with a plan per bound/grid variant."""
@@ -174,7 +175,7 @@ class SweepConfig:
             for policy in checkpoints:
                 for bound in self.bounds:
                     for grid in self.grids:
-                        variant = self.tag(bound, grid) or "_3sigma"
+                        variant = self.tag(bound, grid) or f"_{DEFAULT_BOUND_KIND}"
                         rel = f"runs/{i:02d}-{run.name}/{Path(policy).stem}{variant}"
                         stage = run_verify_stage(run, policy, bound, grid, self.out / rel, rel,
                                                  scheme=self.scheme, gt_starts=self.gt_starts,

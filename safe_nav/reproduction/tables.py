@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from safe_nav_core.io import atomic_write_text, folder_swap
+from training.error_bound import BOUND_KINDS, CONSTANT_KINDS
 
 CONTROLLER_COLUMNS = (
     ("env", "env"),
@@ -252,7 +253,7 @@ def controllers_markdown(rows: Sequence[dict[str, Any]]) -> str:
 
 
 def table1_rows(models: dict[str, dict[int, dict[str, Any]]]) -> tuple[list[tuple[str, str]], list[dict]]:
-    """Validation std per state dimension of every model (and both bounds), paper's Table 1."""
+    """Validation std per state dimension of every model (and its constant bounds), paper's Table 1."""
     rows: list[dict[str, Any]] = []
     names: list[str] = []
     for env_id, by_samples in models.items():
@@ -269,14 +270,14 @@ def table1_rows(models: dict[str, dict[int, dict[str, Any]]]) -> tuple[list[tupl
                 if name not in names:
                     names.append(name)
                 row[f"std_{name}"] = float(info["model_report"]["val_std"][i])
-                for kind in ("3sigma", "conformal"):
+                for kind in CONSTANT_KINDS:
                     b = bounds["bounds"].get(kind)
                     row[f"{kind}_{name}"] = float(b["d"][i]) if b else None
             rows.append(row)
     columns = [("env", "env"), ("samples", "samples"), ("n_val", "validation n")]
     columns += [(f"std_{n}", f"std({n})") for n in names]
-    columns += [(f"3sigma_{n}", f"3 sigma d({n})") for n in names]
-    columns += [(f"conformal_{n}", f"conformal d({n})") for n in names]
+    for kind in CONSTANT_KINDS:  # a column per constant kind of training.error_bound.BOUND_KINDS
+        columns += [(f"{kind}_{n}", f"{BOUND_KINDS[kind].label} d({n})") for n in names]
     columns += [("val_mse", "validation MSE")]
     return columns, rows
 

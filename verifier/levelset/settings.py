@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from verifier.levelset.schemes import DEFAULT, NAMES
+
 __all__ = ["SolverSettings", "ACCURACIES", "BACKENDS"]
 
 BACKENDS = ("numba", "torch")
@@ -40,7 +42,7 @@ class SolverSettings:
             (``verifier.levelset._thread_team``). Serial and parallel runs give bitwise equal values.
     """
 
-    scheme: str = "weno5"
+    scheme: str = DEFAULT
     cfl: float = 0.75
     dtype: str = "float32"
     device: str = "cpu"
@@ -48,10 +50,8 @@ class SolverSettings:
     threads: int | None = None
 
     def __post_init__(self) -> None:
-        from verifier.levelset.schemes import SCHEMES  # numba: imported on first use only
-
-        if self.scheme not in SCHEMES:
-            raise ValueError(f"unknown scheme {self.scheme!r}; valid schemes: {', '.join(SCHEMES)}")
+        if self.scheme not in NAMES:
+            raise ValueError(f"unknown scheme {self.scheme!r}; valid schemes: {', '.join(NAMES)}")
         try:
             cfl = float(self.cfl)
         except (TypeError, ValueError):

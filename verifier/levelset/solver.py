@@ -447,14 +447,9 @@ def _nonfinite_error(grid, count, first, tau, step):
 #   below (0.73-0.99x at 41^2-131^2 first order: a stage there is a few microseconds of work, about
 #   what the barrier costs).
 #
-# PARALLEL_MIN_NODES[(scheme, ndim)]: grid nodes from which the stages run in parallel when a core is spare
-# (1-D uses the 2-D entry, 4-D and up the 3-D one): the measured crossovers above.
-PARALLEL_MIN_NODES: dict[tuple[str, int], int] = {
-    ("first", 2): 40_000, ("first", 3): 29_000,
-    ("eno2", 2): 8_000, ("eno2", 3): 12_000,
-    ("weno3", 2): 40_000, ("weno3", 3): 12_000,
-    ("weno5", 2): 3_700, ("weno5", 3): 4_900,
-}
+# PARALLEL_MIN_NODES of each scheme module (verifier.levelset.schemes), by dimension: grid nodes from which
+# the stages run in parallel when a core is spare (1-D uses the 2-D entry, 4-D and up the 3-D one): the
+# measured crossovers above.
 # Node-stage updates per compiled segment of the time loop (about 0.1 s): the loop returns to Python between
 # segments, where a Ctrl-C is delivered and the progress bar moves. The results do not depend on it.
 SEGMENT_WORK = 1 << 24
@@ -499,15 +494,15 @@ def parallel_rule(shape, scheme: str, n_threads: int, busy: int | None = None) -
     """Automatic mode (``threads=None``): whether the stages run in parallel (see PARALLEL_MIN_NODES).
 
     Parallel iff numba has more than one thread, the grid has at least two rows (lines along the last
-    axis), at least ``PARALLEL_MIN_NODES[(scheme, ndim)]`` nodes, and a core is spare: ``busy`` (other
-    running tasks, :func:`busy_cpus` when None) is at most ``os.cpu_count() - 2``. The choice never changes
-    the result: serial and parallel stages are bitwise equal, so the values (and a verdict) do not depend on
-    the load either. Pass ``threads`` to choose yourself.
+    axis), at least the scheme module's ``PARALLEL_MIN_NODES[ndim]`` nodes, and a core is spare:
+    ``busy`` (other running tasks, :func:`busy_cpus` when None) is at most ``os.cpu_count() - 2``. The
+    choice never changes the result: serial and parallel stages are bitwise equal, so the values (and a
+    verdict) do not depend on the load either. Pass ``threads`` to choose yourself.
     """
     size = int(np.prod(shape))
     rows = size // int(shape[-1])
     ndim = min(max(len(shape), 2), 3)
-    if n_threads < 2 or rows < 2 or size < PARALLEL_MIN_NODES[(scheme, ndim)]:
+    if n_threads < 2 or rows < 2 or size < get_scheme(scheme).PARALLEL_MIN_NODES[ndim]:
         return False
     if busy is None:
         busy = busy_cpus()

@@ -12,22 +12,36 @@ The formulas use only arithmetic, ``abs`` and the helpers of ``verifier._numba_c
 source runs compiled by numba (CPU) and on torch tensors (GPU).
 """
 
+import importlib
 from types import ModuleType
+from typing import Any
 
-from verifier.levelset.schemes import eno2, first, weno3, weno5
+# The registry: one module of this package per scheme, in the order the CLI lists them (SCHEME_IDS, the
+# compiled kernels' scheme numbers, follow it). A new scheme is a module beside these (NAME, WIDTH,
+# RK_ORDER, PARALLEL_MIN_NODES, one_sided) and its name here; nothing else lists the schemes. The names
+# are known without importing the modules (which import numba), so ``safe-nav --help`` lists them cheaply.
+NAMES: tuple[str, ...] = ("first", "eno2", "weno3", "weno5")
+DEFAULT = "weno5"
+SCHEME_IDS: dict[str, int] = {name: i for i, name in enumerate(NAMES)}
 
-SCHEMES: dict[str, ModuleType] = {m.NAME: m for m in (first, eno2, weno3, weno5)}
-SCHEME_IDS: dict[str, int] = {name: i for i, name in enumerate(SCHEMES)}
-
-__all__ = ["SCHEMES", "SCHEME_IDS", "get_scheme", "left_right"]
+__all__ = ["DEFAULT", "NAMES", "SCHEMES", "SCHEME_IDS", "get_scheme", "left_right"]
 
 
 def get_scheme(name: str) -> ModuleType:
     """The scheme module called ``name``; ValueError listing the valid names otherwise."""
-    try:
-        return SCHEMES[name]
-    except (KeyError, TypeError):
-        raise ValueError(f"unknown scheme {name!r}; valid schemes: {', '.join(SCHEMES)}") from None
+    if not isinstance(name, str) or name not in SCHEME_IDS:
+        raise ValueError(f"unknown scheme {name!r}; valid schemes: {', '.join(NAMES)}")
+    module = importlib.import_module(f"{__name__}.{name}")
+    if module.NAME != name:
+        raise ValueError(f"{module.__name__} calls itself {module.NAME!r}, registered as {name!r}")
+    return module
+
+
+def __getattr__(attr: str) -> Any:
+    """``SCHEMES``: name -> module of every scheme, imported on first use (numba with them)."""
+    if attr == "SCHEMES":
+        return {name: get_scheme(name) for name in NAMES}
+    raise AttributeError(f"module {__name__!r} has no attribute {attr!r}")
 
 
 def left_right(scheme: ModuleType, diffs):

@@ -15,6 +15,9 @@ from verifier.levelset._numba_compat import const_like, select
 NAME = "eno2"
 WIDTH = 2
 RK_ORDER = 2
+# grid nodes from which the time loop's stages run in parallel when a core is spare, by dimension
+# (1-D uses 2-D's, 4-D and up 3-D's): the measured crossovers, verifier.levelset.solver.parallel_rule
+PARALLEL_MIN_NODES = {2: 8_000, 3: 12_000}
 
 
 def one_sided(v1, v2, v3):

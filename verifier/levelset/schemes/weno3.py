@@ -19,6 +19,9 @@ from verifier.levelset._numba_compat import const_like
 NAME = "weno3"
 WIDTH = 2
 RK_ORDER = 3
+# grid nodes from which the time loop's stages run in parallel when a core is spare, by dimension
+# (1-D uses 2-D's, 4-D and up 3-D's): the measured crossovers, verifier.levelset.solver.parallel_rule
+PARALLEL_MIN_NODES = {2: 40_000, 3: 12_000}
 EPS = 1e-6
 
 

@@ -23,6 +23,9 @@ from verifier.levelset._numba_compat import const_like
 NAME = "weno5"
 WIDTH = 3
 RK_ORDER = 3
+# grid nodes from which the time loop's stages run in parallel when a core is spare, by dimension
+# (1-D uses 2-D's, 4-D and up 3-D's): the measured crossovers, verifier.levelset.solver.parallel_rule
+PARALLEL_MIN_NODES = {2: 3_700, 3: 4_900}
 EPS = 1e-6
 
 
