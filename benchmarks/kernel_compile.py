@@ -27,14 +27,14 @@ _CHILD = r"""
 import json, sys, time
 import numpy as np
 from benchmarks.solver import DELTA, problem
-from verifier import Box, SolverSettings, brt
+from verifier import DisturbanceBox, SolverSettings, brt
 
 scheme, ndim = sys.argv[1], int(sys.argv[2])
 grid, _, field, target, _ = problem(ndim, 41 if ndim == 2 else 13)
 out = {}
 for name, threads in (("serial", 1), ("parallel_after", 2)):
     t0, c0 = time.perf_counter(), time.process_time()
-    brt(grid, field, target, 0.1, disturbance=Box(DELTA),
+    brt(grid, field, target, 0.1, disturbance=DisturbanceBox(DELTA),
         solver=SolverSettings(scheme=scheme, dtype="float32", threads=threads))
     out[name] = (time.perf_counter() - t0, time.process_time() - c0)
 print(json.dumps(out))

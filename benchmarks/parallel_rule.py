@@ -38,7 +38,7 @@ def _busy(stop) -> None:
 
 def measure(ndim: int, n: int, scheme: str, repeat: int, horizon: float) -> dict:
     from benchmarks.solver import DELTA, problem
-    from verifier import Box, SolverSettings, brt
+    from verifier import DisturbanceBox, SolverSettings, brt
 
     grid, _a, field, target, _exact = problem(ndim, n)
     settings = SolverSettings(scheme=scheme, cfl=0.75, dtype="float32")
@@ -47,7 +47,8 @@ def measure(ndim: int, n: int, scheme: str, repeat: int, horizon: float) -> dict
     for rep in range(repeat + 1):  # round 0 warms up (compilation, page faults)
         for threads in (1, 2):
             t = time.perf_counter()
-            res = brt(grid, field, target, horizon, Box(DELTA), solver=settings.replace(threads=threads))
+            res = brt(grid, field, target, horizon, DisturbanceBox(DELTA),
+                      solver=settings.replace(threads=threads))
             if rep > 0:
                 walls[threads].append(time.perf_counter() - t)
             values[threads] = res.values

@@ -38,8 +38,9 @@ before and after each case is printed with it.
     python benchmarks/solver.py --per-node --case 201^2 --case 61^3   # per-node box vs constant box
 
 --per-node times, in one process and interleaved (best of --repeat after a warm-up, threads=1 and the
-automatic mode), the box |e_i| <= 0.1 given as a constant Box and as a per-node array (*grid.shape, n) of
-the same values (the results are bitwise equal), and a per-node box that varies, 0.05 + 0.05 |s_0| / 4.
+automatic mode), the box |e_i| <= 0.1 given as a constant DisturbanceBox and as a per-node array
+(*grid.shape, n) of the same values (the results are bitwise equal), and a per-node box that varies,
+0.05 + 0.05 |s_0| / 4.
 Measured (same machine, load average 7-11, float32, --repeat 3; per-node / constant wall time):
 
     201^2 weno5 (547 steps):  0.82 / 0.81 s (1.02x same values, 1.01x varying)
@@ -103,26 +104,26 @@ def _maxrss_mb() -> float:
 
 # --------------------------------------------------------------------------------------------- ours
 def run_ours(ndim, n, scheme, dtype, repeat):
-    from verifier import Ball, Box, SolverSettings, brt
+    from verifier import DisturbanceBall, DisturbanceBox, SolverSettings, brt
     from verifier.levelset.schemes import get_scheme
     from verifier.levelset.solver import estimate_memory
 
     grid, _a, field, target, exact = problem(ndim, n)
     # Warm-up (numba compilation, page faults of the first arrays) on a tiny grid, then the baseline RSS.
     g0, _, f0, t0, _ = problem(ndim, 9)
-    brt(g0, f0, t0, T, disturbance=Box(DELTA), solver=SolverSettings(scheme=scheme, dtype=dtype))
-    brt(g0, f0, t0, T, disturbance=Ball(DELTA), solver=SolverSettings(scheme=scheme, dtype=dtype))
+    brt(g0, f0, t0, T, disturbance=DisturbanceBox(DELTA), solver=SolverSettings(scheme=scheme, dtype=dtype))
+    brt(g0, f0, t0, T, disturbance=DisturbanceBall(DELTA), solver=SolverSettings(scheme=scheme, dtype=dtype))
     base = _maxrss_mb()
     walls = []
     res = None
     for _ in range(repeat + 1):  # first run: warm-up at full size
         t = time.perf_counter()
-        res = brt(grid, field, target, T, disturbance=Box(DELTA), solver=SolverSettings(scheme=scheme,
-                  cfl=0.75, dtype=dtype))
+        res = brt(grid, field, target, T, disturbance=DisturbanceBox(DELTA),
+                  solver=SolverSettings(scheme=scheme, cfl=0.75, dtype=dtype))
         walls.append(time.perf_counter() - t)
     peak = _maxrss_mb()
-    ball = brt(grid, field, target, T, disturbance=Ball(DELTA), solver=SolverSettings(scheme=scheme,
-               cfl=0.75, dtype=dtype))
+    ball = brt(grid, field, target, T, disturbance=DisturbanceBall(DELTA),
+               solver=SolverSettings(scheme=scheme, cfl=0.75, dtype=dtype))
     wall = min(walls[1:]) if repeat > 0 else walls[0]
     stages = get_scheme(scheme).RK_ORDER
     return {
@@ -145,11 +146,11 @@ def run_ours(ndim, n, scheme, dtype, repeat):
 # --------------------------------------------------------------------------------------------- per-node
 def run_per_node(ndim, n, scheme, dtype, repeat):
     """Constant box vs the same box per node vs a varying per-node box (see the module docstring)."""
-    from verifier import Box, SolverSettings, brt
+    from verifier import DisturbanceBox, SolverSettings, brt
 
     grid, _a, field, target, _exact = problem(ndim, n)
     boxes = {
-        "constant": Box(DELTA),
+        "constant": DisturbanceBox(DELTA),
         "per_node_same": np.full((*grid.shape, ndim), DELTA),
         "per_node_varying": np.broadcast_to(
             (0.05 + 0.05 * np.abs(grid.points[..., :1]) / 4.0), (*grid.shape, ndim)
@@ -282,15 +283,15 @@ def server(kind, ndim, n, scheme, dtype):
     tube sizes). Compiled and warmed up at full size before it returns."""
     grid, a, field, target, exact = problem(ndim, n)
     if kind == "ours":
-        from verifier import Ball, Box, SolverSettings, brt
+        from verifier import DisturbanceBall, DisturbanceBox, SolverSettings, brt
 
         def solve(ball=False):
-            dist = Ball(DELTA) if ball else Box(DELTA)
+            dist = DisturbanceBall(DELTA) if ball else DisturbanceBox(DELTA)
             return brt(grid, field, target, T, disturbance=dist, solver=SolverSettings(scheme=scheme,
                        cfl=0.75, dtype=dtype)).values
 
-        steps = brt(grid, field, target, T, disturbance=Box(DELTA), solver=SolverSettings(scheme=scheme,
-                    cfl=0.75, dtype=dtype)).steps
+        steps = brt(grid, field, target, T, disturbance=DisturbanceBox(DELTA),
+                    solver=SolverSettings(scheme=scheme, cfl=0.75, dtype=dtype)).steps
     else:
         solve = _hj_solver(ndim, n, scheme, dtype, a, target)
         steps = None

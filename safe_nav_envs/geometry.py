@@ -31,7 +31,8 @@ def _as_points(points: np.ndarray, dim: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Ball:
-    """Euclidean ball (a disc in 2-D): ``|s - center| <= radius``."""
+    """Euclidean ball (a disc in 2-D): ``|s - center| <= radius``, a region of the state space (an
+    obstacle, S0, the goal). A bound on the model's error is ``verifier.DisturbanceBall`` instead."""
 
     center: tuple[float, ...]
     radius: float
@@ -68,7 +69,9 @@ class Ball:
 
 @dataclass(frozen=True)
 class Box:
-    """Axis-aligned box (rectangle in 2-D, cuboid in 3-D): ``|s_i - center_i| <= half_extents_i``."""
+    """Axis-aligned box (rectangle in 2-D, cuboid in 3-D): ``|s_i - center_i| <= half_extents_i``, a region
+    of the state space (an obstacle, S0, the goal). A bound on the model's error is
+    ``verifier.DisturbanceBox`` instead."""
 
     center: tuple[float, ...]
     half_extents: tuple[float, ...]

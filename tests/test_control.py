@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from verifier import Ball, Box, Grid, SolverSettings, brt, frt
+from verifier import DisturbanceBall, DisturbanceBox, Grid, SolverSettings, brt, frt
 from verifier.levelset.disturbance import NodeBox
 
 
@@ -24,7 +24,7 @@ def test_constant_per_node_box_is_bitwise_the_constant_box(scheme, dtype, backen
     delta = np.array([0.1, 0.05])
     node = np.broadcast_to(delta, (*GRID.shape, 2)).copy()
     kw = dict(solver=SolverSettings(scheme=scheme, dtype=dtype, backend=backend), save_times=[0.2])
-    a = brt(GRID, swirl, TARGET, 0.5, disturbance=Box(delta), **kw)
+    a = brt(GRID, swirl, TARGET, 0.5, disturbance=DisturbanceBox(delta), **kw)
     b = brt(GRID, swirl, TARGET, 0.5, disturbance=node, **kw)
     assert a.dt == b.dt and a.steps == b.steps
     assert np.array_equal(a.values, b.values) and np.array_equal(a.saved[0.2], b.saved[0.2])
@@ -203,7 +203,8 @@ def test_avoid_game_control_escapes(backend):
 
 @pytest.mark.parametrize("backend", ["numba", "torch"])
 @pytest.mark.parametrize(
-    "control, delta", [("max", 1.5), ("min", 0.5), ("max", Ball(1.5)), ("min", Ball(0.5))]
+    "control, delta",
+    [("max", 1.5), ("min", 0.5), ("max", DisturbanceBall(1.5)), ("min", DisturbanceBall(0.5))],
 )
 def test_games_where_the_target_wins(control, delta, backend):
     """Both give the net speed 0.5 towards the target, so the tube over T = 1 is |s| <= 1.5.
@@ -231,7 +232,7 @@ def test_control_numba_matches_torch_2d_and_frt_reverses_every_field():
                        np.broadcast_to(rng.normal(size=2), (*GRID.shape, 2))])
     delta = np.stack([0.05 * np.abs(pts[..., 0]), np.full(GRID.shape, 0.05)], axis=-1)
     for control in ("max", "min"):
-        for dist in (delta, Box(0.1), Ball(0.1)):
+        for dist in (delta, DisturbanceBox(0.1), DisturbanceBall(0.1)):
             a = brt(GRID, fields, TARGET, 0.5, disturbance=dist, control=control,
                     solver=SolverSettings(dtype="float64"))
             b = brt(GRID, fields, TARGET, 0.5, disturbance=dist, control=control,

@@ -67,3 +67,29 @@ def test_every_exported_name_is_the_documented_object(package: str) -> None:
         if isinstance(got, (type, types.FunctionType)):
             assert got.__name__ == name or name in (getattr(pkg, "_ALIASES", {}) or {}), f"{package}.{name}"
             assert got.__doc__ or name in (pkg.__doc__ or ""), f"{package}.{name} is documented nowhere"
+
+
+def test_one_name_per_concept_disturbance_sets_and_obstacle_shapes() -> None:
+    """The verifier's disturbance sets (error vectors about 0, a support function) and the envs' shapes
+    (regions of the state space, a signed distance) are distinct classes with distinct names; the sets'
+    old names ``verifier.Box`` / ``verifier.Ball`` still work, with a DeprecationWarning naming the new."""
+    import numpy as np
+
+    import safe_nav_envs
+    import verifier
+    from verifier.levelset import disturbance
+
+    assert {"DisturbanceBox", "DisturbanceBall"} <= set(verifier.__all__)
+    assert not {"Box", "Ball"} & set(verifier.__all__)
+    assert {"Box", "Ball"} <= set(safe_nav_envs.__all__)
+    assert verifier.DisturbanceBox is not safe_nav_envs.Box
+    for module, where in ((verifier, "verifier"), (disturbance, "verifier.levelset.disturbance")):
+        for old, new in (("Box", verifier.DisturbanceBox), ("Ball", verifier.DisturbanceBall)):
+            match = rf"{where}\.{old} is deprecated: use .*{new.__name__}"
+            with pytest.warns(DeprecationWarning, match=match):
+                assert getattr(module, old) is new
+    with pytest.warns(DeprecationWarning):
+        from verifier import Box
+    assert Box(0.1).support(np.array([[1.0, -2.0]]))[0] == pytest.approx(-0.3)
+    with pytest.raises(AttributeError):
+        verifier.Cuboid  # noqa: B018

@@ -5,7 +5,7 @@ import os
 import numpy as np
 import pytest
 
-from verifier import Ball, Box, Grid, ReachResult, SolverSettings, brt, frt
+from verifier import DisturbanceBall, DisturbanceBox, Grid, ReachResult, SolverSettings, brt, frt
 from verifier.levelset.solver import GridTooLargeError, NonFiniteValueError
 
 GRID = Grid.from_bounds((-3.0, -3.0), (3.0, 3.0), (61, 61))
@@ -40,7 +40,8 @@ def test_array_and_callable_inputs_agree():
     f = swirl(GRID.points.reshape(-1, 2)).reshape(61, 61, 2)
     l0 = disc((1, 0), 0.5)(GRID.points.reshape(-1, 2)).reshape(61, 61)
     a = brt(GRID, f, l0, 0.3, disturbance=0.1, solver=SolverSettings(dtype="float64"))
-    b = brt(GRID, swirl, disc((1, 0), 0.5), 0.3, disturbance=Box(0.1), solver=SolverSettings(dtype="float64"))
+    b = brt(GRID, swirl, disc((1, 0), 0.5), 0.3, disturbance=DisturbanceBox(0.1),
+            solver=SolverSettings(dtype="float64"))
     np.testing.assert_array_equal(a.values, b.values)
 
 
@@ -75,9 +76,9 @@ def test_larger_disturbance_never_shrinks_the_tube():
     ]
     for small, big in zip(tubes[:-1], tubes[1:], strict=True):
         assert not np.any(small & ~big) and big.sum() > small.sum()
-    ball = brt(GRID, swirl, disc((0.5, 0.5), 0.4), 0.8, disturbance=Ball(0.1),
+    ball = brt(GRID, swirl, disc((0.5, 0.5), 0.4), 0.8, disturbance=DisturbanceBall(0.1),
                solver=SolverSettings(dtype="float64")).tube
-    boxed = brt(GRID, swirl, disc((0.5, 0.5), 0.4), 0.8, disturbance=Box(0.1),
+    boxed = brt(GRID, swirl, disc((0.5, 0.5), 0.4), 0.8, disturbance=DisturbanceBox(0.1),
                 solver=SolverSettings(dtype="float64")).tube
     # the ball lies inside the box of the same radius
     assert not np.any(tubes[0] & ~ball) and not np.any(ball & ~boxed)
@@ -140,8 +141,8 @@ def test_sampled_disturbed_trajectories_stay_in_frt():
 def test_torch_backend_matches_numba(scheme):
     cpu = SolverSettings(scheme=scheme, dtype="float64")
     torch = cpu.replace(backend="torch")
-    a = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.4, Ball(0.1), solver=cpu)
-    b = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.4, Ball(0.1), solver=torch)
+    a = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.4, DisturbanceBall(0.1), solver=cpu)
+    b = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.4, DisturbanceBall(0.1), solver=torch)
     assert b.backend == "torch" and a.steps == b.steps
     np.testing.assert_allclose(a.values, b.values, atol=1e-12)
     g3 = Grid.from_bounds((-2, -2, -2), (2, 2, 2), (13, 11, 9))
@@ -170,8 +171,8 @@ def test_parallel_stages_bitwise_equal_serial(scheme, dtype):
     two = brt(GRID, swirl, disc((0.5, 0.0), 0.6), 0.5, solver=parallel, **kw)
     assert np.array_equal(one.values, two.values)
     assert np.array_equal(one.saved[0.2], two.saved[0.2])
-    a = brt(G3, f3, disc((0.5, 0, 0), 0.8), 0.5, Ball(0.1), solver=serial)
-    b = brt(G3, f3, disc((0.5, 0, 0), 0.8), 0.5, Ball(0.1), solver=parallel)
+    a = brt(G3, f3, disc((0.5, 0, 0), 0.8), 0.5, DisturbanceBall(0.1), solver=serial)
+    b = brt(G3, f3, disc((0.5, 0, 0), 0.8), 0.5, DisturbanceBall(0.1), solver=parallel)
     assert np.array_equal(a.values, b.values)
 
 
@@ -201,8 +202,8 @@ def test_thread_counts_give_identical_values_per_node_and_periodic(threads):
 
 @pytest.mark.parametrize(("grid", "field", "target", "dist", "scheme"), [
     (GRID, swirl, disc((0.5, 0.0), 0.6), (0.1, 0.05), "weno5"),
-    (GRID, swirl, disc((0.5, 0.0), 0.6), Ball(0.1), "eno2"),
-    (G3P, f3, disc((0.5, 0, 0), 0.8), Ball(0.1), "first"),
+    (GRID, swirl, disc((0.5, 0.0), 0.6), DisturbanceBall(0.1), "eno2"),
+    (G3P, f3, disc((0.5, 0, 0), 0.8), DisturbanceBall(0.1), "first"),
     (G3, f3, disc((0.5, 0, 0), 0.8), (0.1, 0.0, 0.05), "weno3"),
 ], ids=["2d-box-weno5", "2d-ball-eno2", "3d-periodic-ball-first", "3d-box-weno3"])
 def test_fused_kernels_equal_the_per_axis_kernels(monkeypatch, grid, field, target, dist, scheme):
@@ -357,7 +358,7 @@ TARGET = np.ones(GRID.shape)
         (dict(disturbance=(0.1, -0.1)), "must be >= 0"),
         (dict(disturbance=-0.2), "must be >= 0"),
         (dict(disturbance=(0.1, 0.1, 0.1)), "3 half-widths but the grid has 2"),
-        (dict(disturbance=Ball(0.1).__class__.__new__(Ball)), None),
+        (dict(disturbance=DisturbanceBall(0.1).__class__.__new__(DisturbanceBall)), None),
         (dict(scheme="weno7"), "unknown scheme 'weno7'; valid schemes: first, eno2, weno3, weno5"),
         (dict(cfl=0.0), "cfl"),
         (dict(cfl=1.5), "cfl"),
@@ -375,7 +376,7 @@ def test_bad_inputs_raise_value_error(kwargs, match):
         with pytest.raises(ValueError, match=match):
             brt(**args, solver=SolverSettings(**settings))
         return
-    if match is None:  # an un-initialised Ball (no radius) also fails cleanly
+    if match is None:  # an un-initialised DisturbanceBall (no radius) also fails cleanly
         with pytest.raises((ValueError, AttributeError)):
             brt(**args)
         return
@@ -385,7 +386,7 @@ def test_bad_inputs_raise_value_error(kwargs, match):
 
 def test_negative_ball_radius():
     with pytest.raises(ValueError, match=">= 0"):
-        Ball(-0.1)
+        DisturbanceBall(-0.1)
 
 
 def test_non_finite_field_and_target_say_how_many_and_where():

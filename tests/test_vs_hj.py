@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from verifier import Ball, Box, Grid, SolverSettings, brt
+from verifier import DisturbanceBall, DisturbanceBox, Grid, SolverSettings, brt
 
 hj = pytest.importorskip("hj_reachability")
 jax = pytest.importorskip("jax")
@@ -19,7 +19,7 @@ def _hj_values(n, preset, disturbance, x64):
 
     class Linear(hj.ControlAndDisturbanceAffineDynamics):
         def __init__(self, dist_space):
-            super().__init__("max", "min", hj.sets.Box(jnp.zeros(1), jnp.zeros(1)), dist_space)
+            super().__init__("max", "min", hj.sets.DisturbanceBox(jnp.zeros(1), jnp.zeros(1)), dist_space)
 
         def open_loop_dynamics(self, state, time):
             return jnp.asarray(a, dtype=dt) @ state
@@ -31,12 +31,12 @@ def _hj_values(n, preset, disturbance, x64):
             return jnp.eye(2, dtype=dt)
 
     space = (
-        hj.sets.Ball(jnp.zeros(2, dtype=dt), DELTA)
+        hj.sets.DisturbanceBall(jnp.zeros(2, dtype=dt), DELTA)
         if disturbance == "ball"
-        else hj.sets.Box(jnp.full(2, -DELTA, dtype=dt), jnp.full(2, DELTA, dtype=dt))
+        else hj.sets.DisturbanceBox(jnp.full(2, -DELTA, dtype=dt), jnp.full(2, DELTA, dtype=dt))
     )
     grid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
-        hj.sets.Box(jnp.full(2, -4.0, dtype=dt), jnp.full(2, 4.0, dtype=dt)), (n, n)
+        hj.sets.DisturbanceBox(jnp.full(2, -4.0, dtype=dt), jnp.full(2, 4.0, dtype=dt)), (n, n)
     )
     settings = hj.SolverSettings.with_accuracy(
         preset, hamiltonian_postprocessor=hj.solver.backwards_reachable_tube
@@ -59,7 +59,7 @@ def test_same_tube_as_hj_reachability(preset, scheme, disturbance, x64):
     n = 41
     grid = Grid.from_bounds((-4, -4), (4, 4), (n, n))
     a = np.array([[-1.0, -W], [W, -1.0]])
-    dist = Ball(DELTA) if disturbance == "ball" else Box(DELTA)
+    dist = DisturbanceBall(DELTA) if disturbance == "ball" else DisturbanceBox(DELTA)
     ours = brt(grid, grid.points @ a.T, np.linalg.norm(grid.points, axis=-1) - R, T, disturbance=dist,
                solver=SolverSettings(scheme=scheme, dtype="float64" if x64 else "float32")).values
     theirs = _hj_values(n, preset, disturbance, x64)

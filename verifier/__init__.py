@@ -11,14 +11,15 @@ The public names below are imported on first use (PEP 562), so that importing a 
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+import warnings
+from typing import TYPE_CHECKING, Any
 
 from safe_nav_core.lazy import lazy_exports
 
 # public name -> the module that defines it
 _EXPORTS = {
-    "Ball": "verifier.levelset.disturbance",
-    "Box": "verifier.levelset.disturbance",
+    "DisturbanceBall": "verifier.levelset.disturbance",
+    "DisturbanceBox": "verifier.levelset.disturbance",
     "NodeBox": "verifier.levelset.disturbance",
     "Grid": "verifier.levelset.grid",
     "ReachResult": "verifier.levelset.solver",
@@ -37,14 +38,14 @@ _EXPORTS = {
 }
 
 __all__ = [
-    "Grid", "brt", "frt", "SolverSettings", "Box", "Ball", "NodeBox", "ReachResult",
+    "Grid", "brt", "frt", "SolverSettings", "DisturbanceBox", "DisturbanceBall", "NodeBox", "ReachResult",
     "verify", "SafetyReport", "VerifiedPolicy", "EmptySafeSetError", "UnprovenReportError",
     "UnprovenReportWarning",
     "safe_set", "SafeSetReport", "SafetyShield",
 ]
 
 if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
-    from verifier.levelset.disturbance import Ball, Box, NodeBox
+    from verifier.levelset.disturbance import DisturbanceBall, DisturbanceBox, NodeBox
     from verifier.levelset.grid import Grid
     from verifier.levelset.settings import SolverSettings
     from verifier.levelset.solver import ReachResult, brt, frt
@@ -55,4 +56,16 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
     from verifier.wrapper import EmptySafeSetError, UnprovenReportError, UnprovenReportWarning, VerifiedPolicy
 
 
-__getattr__, __dir__ = lazy_exports("verifier", _EXPORTS, globals())
+_lazy_getattr, __dir__ = lazy_exports("verifier", _EXPORTS, globals())
+# Renamed public names -> their new names (a DeprecationWarning on use): the disturbance sets were
+# ``Box`` / ``Ball``, the names of safe_nav_envs' obstacle shapes.
+_RENAMED = {"Box": "DisturbanceBox", "Ball": "DisturbanceBall"}
+
+
+def __getattr__(name: str) -> Any:
+    new = _RENAMED.get(name)
+    if new is not None:
+        warnings.warn(f"verifier.{name} is deprecated: use verifier.{new} (the disturbance set; "
+                      f"safe_nav_envs.{name} is the obstacle shape)", DeprecationWarning, stacklevel=2)
+        return _lazy_getattr(new)
+    return _lazy_getattr(name)

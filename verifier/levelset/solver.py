@@ -4,7 +4,8 @@ Equations (design.md sec. 4; the details of the numerical Hamiltonian are in ``v
 
     BRT of the target {l <= 0} over the horizon T, the disturbance helping to reach it:
         dV/dt + min{0, H(s, grad V)} = 0,   V(s, 0) = l(s),   t from 0 to -T,
-        H(s, p) = p . F(s) - sum_i delta_i |p_i|   (Box)      or   p . F(s) - delta |p|   (Ball);
+        H(s, p) = p . F(s) - sum_i delta_i |p_i|   (DisturbanceBox)
+             or   p . F(s) - delta |p|               (DisturbanceBall);
         BRT(T) = {s : V(s, -T) <= 0}.
     In the backward time tau = -t the solver integrates dV/dtau = min{0, H} from tau = 0 to T with
         - upwind derivatives (p-, p+) of the chosen scheme, extrapolate-away-from-zero ghost cells;
@@ -49,7 +50,7 @@ from dataclasses import field as dc_field
 import numpy as np
 
 from safe_nav_core.system import MEMORY_FRACTION, available_memory, format_bytes, memory_cap
-from verifier.levelset.disturbance import Ball, Box, NodeBox, as_disturbance
+from verifier.levelset.disturbance import DisturbanceBall, DisturbanceBox, NodeBox, as_disturbance
 from verifier.levelset.grid import Grid, central_gradient
 from verifier.levelset.hamiltonian import best_control
 from verifier.levelset.schemes import get_scheme
@@ -91,7 +92,7 @@ class ReachResult:
     scheme: str = "weno5"
     kind: str = "brt"
     grid: Grid | None = None
-    disturbance: Box | Ball | NodeBox | None = None
+    disturbance: DisturbanceBox | DisturbanceBall | NodeBox | None = None
     backend: str = "numba"
     wall_time: float = 0.0
     control: str | None = None
@@ -215,8 +216,9 @@ def brt(
             ``control``, a stack of K candidate fields (K, *grid.shape, n) (or a callable -> (K, M, n)).
         target: level-set function of the target set (negative inside), array grid.shape or callable.
         horizon: T > 0.
-        disturbance: per-axis box half-widths (a sequence, a scalar, or ``Box``), ``Ball(delta)``, or
-            per-node box half-widths, an array (*grid.shape, n) (or ``NodeBox``), finite and >= 0.
+        disturbance: per-axis box half-widths (a sequence, a scalar, or ``DisturbanceBox``),
+            ``DisturbanceBall(delta)``, or per-node box half-widths, an array (*grid.shape, n) (or
+            ``NodeBox``), finite and >= 0.
         solver: the :class:`SolverSettings` (scheme, CFL, dtype, device, backend, threads); default
             ``SolverSettings()``: WENO5 + TVD-RK3, CFL 0.75, float32, numba on the CPU, automatic threads.
         save_times: backward times tau in [0, horizon] at which to keep V(., -tau) in ``res.saved``.
@@ -380,7 +382,7 @@ def _solve(grid, F, l0, horizon, dist, sch, cfl, dtype, device, saves, progress,
            control=None):
     n = grid.ndim
     alpha_extra = dist.half_widths(n)
-    if isinstance(dist, Ball):
+    if isinstance(dist, DisturbanceBall):
         dbox, dball = np.zeros(n), dist.delta
     else:
         dbox, dball = alpha_extra.copy(), 0.0
