@@ -89,9 +89,13 @@ class Run:
 
     def policy(self, policy: str | os.PathLike[str], trusted: bool = False, **options: Any) -> Any:
         """The policy as a batched ``StatePolicy`` (``training.load_policy``: refuses files whose loading
-        would run code unless ``trusted``; ``options``: its ``vecnormalize`` and ``action_rescale``)."""
+        would run code unless ``trusted``; ``options``: its ``vecnormalize`` and ``action_rescale``; a
+        ``vecnormalize`` file, like the policy, is the folder's when it holds it)."""
         from training.policy import load_policy
 
+        stats = options.get("vecnormalize")
+        if isinstance(stats, (str, os.PathLike)):  # a file: the folder's first, as the policy's
+            options = {**options, "vecnormalize": run_input(self.path, stats, "vecnormalize")}
         return load_policy(self.policy_path(policy), env_id=self.env_id, trusted=trusted, env_config=self.env,
                            **options)
 
@@ -179,11 +183,25 @@ class Run:
 
 def resolve_in_run(run: str | os.PathLike[str], name: str | os.PathLike[str]) -> Path:
     """A file named on the command line: a relative name that the run folder holds is the run's (not a
-    file of that name in the working directory); anything else is the path as given."""
+    file of that name in the working directory); anything else is the path as given. The one rule of every
+    input file a command reads beside ``--run``: ``--policy``, ``--report``, ``--model``,
+    ``--vecnormalize``."""
     path = Path(name)
     if not path.is_absolute() and (Path(run) / path).exists():
         return Path(run) / path
     return path
+
+
+def run_input(run: str | os.PathLike[str], name: str | os.PathLike[str], what: str) -> Path:
+    """:func:`resolve_in_run`, and FileNotFoundError naming every place looked in when the file is in
+    neither (``what``: e.g. "--report")."""
+    path = resolve_in_run(run, name)
+    if path.is_file():
+        return path
+    if Path(name).is_absolute():
+        raise FileNotFoundError(f"{what} {name}: no such file")
+    raise FileNotFoundError(f"{what} {name}: no such file in the run folder ({Path(run) / name}) nor in the "
+                            f"working directory ({Path.cwd() / name})")
 
 
 def make_run_folder(out: Path, env_id: str, env_config: dict[str, Any] | None = None,
@@ -400,12 +418,15 @@ def safe_set_run(run: str | os.PathLike[str], grid=None, bound_kind: str = "3sig
     safe_set.json, coverage)``.
 
     ``grid``: nodes per axis, a ``Grid`` or None (the report's grid with ``report_path``, else the default).
+    ``report_path``: a controller's ``report.json``, relative to ``run`` (as a policy is) or a path.
     """
     from training.threads import set_torch_threads
     from verifier.maximal_safe_set import coverage, safe_set
     from verifier.report import SafetyReport
 
     set_torch_threads(1)
+    if report_path is not None:
+        report_path = run_input(run, report_path, "--report")
     safety = SafetyReport.load(report_path) if report_path is not None else None
     if safety is not None and grid is None:
         grid = safety.grid  # coverage needs S* on the controller's grid
@@ -435,7 +456,9 @@ def calibrate_run(run: str | os.PathLike[str], policy_file: str | os.PathLike[st
     ``training.calibration``) and write ``error_bound_<policy>.json`` into the run folder (or ``out``).
 
     The env is the run folder's (``env_config_file``, when given, must be the folder's configuration); with
-    ``report`` the episodes start in that report's S_safe instead of all of S0. Returns ``(result, bound
+    ``report`` the episodes start in that report's S_safe instead of all of S0. ``policy_file``,
+    ``model_file`` and ``report`` are relative to ``run`` when it holds them, else paths as given
+    (:func:`resolve_in_run`). Returns ``(result, bound
     file, policy path, where the starts came from, env id)``."""
     from safe_nav_envs.config import check_env_config, load_env_config
     from training.calibration import CalibrationConfig, calibrate_policy, closed_loop_path, save_result
@@ -446,9 +469,11 @@ def calibrate_run(run: str | os.PathLike[str], policy_file: str | os.PathLike[st
 
     set_torch_threads(threads)
     run = Path(run)
-    model_path = Path(model_file) if model_file else run / MODEL_FILE
+    model_path = run_input(run, model_file, "--model") if model_file else run / MODEL_FILE
     if not model_path.is_file():
         raise FileNotFoundError(f"model file not found: {model_path} (train one: safe-nav train-model)")
+    if report:
+        report = run_input(run, report, "--report")
     model = LearnedModel.load(model_path)
     if env_config_file:  # must be the run folder's configuration (when it records one)
         env_id, config = load_env_config(env_config_file, model.env_id)

@@ -55,3 +55,30 @@ def test_run_then_verify_with_other_settings(tmp_path, capsys) -> None:
 
 def test_verify_without_a_model_says_what_to_do(tmp_path, cli_error) -> None:
     cli_error(["verify", "--run", str(tmp_path), "--policy", "policy_ep600.zip"], "train a model first")
+
+
+def test_input_files_are_the_run_folders_first(tmp_path, monkeypatch) -> None:
+    """--report, --model and --vecnormalize are resolved as --policy is: a relative name the run folder
+    holds is the run's file, else the path as given (from the working directory); a missing file names
+    both places looked in."""
+    from pathlib import Path
+
+    import pytest
+
+    from safe_nav.runs import resolve_in_run, run_input
+
+    run, cwd = tmp_path / "run", tmp_path / "cwd"
+    (run / "verify_x").mkdir(parents=True)
+    cwd.mkdir()
+    (run / "verify_x" / "report.json").write_text("{}")
+    (cwd / "mine.json").write_text("{}")
+    monkeypatch.chdir(cwd)
+    assert run_input(run, "verify_x/report.json", "--report") == run / "verify_x" / "report.json"
+    assert run_input(run, "mine.json", "--report") == Path("mine.json")
+    assert run_input(run, cwd / "mine.json", "--report") == cwd / "mine.json"  # an absolute path as is
+    assert resolve_in_run(run, "policy_ep600.zip") == Path("policy_ep600.zip")
+    with pytest.raises(FileNotFoundError, match=r"--report gone\.json: no such file in the run folder "
+                       r"\(.*run/gone\.json\) nor in the working directory \(.*cwd/gone\.json\)"):
+        run_input(run, "gone.json", "--report")
+    with pytest.raises(FileNotFoundError, match=r"--model /nowhere/m\.pt: no such file$"):
+        run_input(run, "/nowhere/m.pt", "--model")

@@ -84,9 +84,13 @@ def test_two_iterations_append_policy_data_and_retrain(tmp_path, capsys, monkeyp
             return states[:, 0] > 0
 
     monkeypatch.setattr(SafetyReport, "load", classmethod(lambda cls, path: HalfSafe()))
+    (tmp_path / "iter1" / "r.json").write_text("{}")  # --report, like --policy, is the run folder's file
     assert main([*args, "--episodes", "40", "--report", "r.json", "--out", str(tmp_path / "d.json")]) == 0
-    assert "starts from S_safe of r.json" in capsys.readouterr().out
-    assert json.loads((tmp_path / "d.json").read_text())["calibration"]["starts"] == "S_safe of r.json"
+    report = tmp_path / "iter1" / "r.json"
+    assert f"starts from S_safe of {report}" in capsys.readouterr().out
+    assert json.loads((tmp_path / "d.json").read_text())["calibration"]["starts"] == f"S_safe of {report}"
+    cli_error([*args, "--report", "none.json"], r"--report none\.json: no such file in the run folder .*iter1"
+              r"/none\.json\) nor in the working directory")
 
 
 def test_cli_collect_train_model_train_policy(tmp_path, capsys, monkeypatch):

@@ -38,7 +38,8 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--horizon", type=float, default=None, help="horizon T in s (none: the episode length)")
     add_solver(p)
     p.add_argument("--report", type=Path, default=None,
-                   help="a controller's report.json (same grid): draw its S_safe and print its coverage")
+                   help="a controller's report.json (same grid), relative to --run or a path: draw its "
+                   "S_safe and print its coverage")
     add_progress(p)
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.set_defaults(func=cmd_safe_set)

@@ -452,8 +452,10 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     add_seed(p, "seed of starts and split")
     p.add_argument("--alpha", type=probability, default=0.05, help="conformal level")
     p.add_argument("--holdout", type=probability, default=0.3, help="share of episodes held out")
-    p.add_argument("--report", type=Path, default=None, help="verifier report.json: start only in its S_safe")
-    p.add_argument("--model", type=Path, default=None, help="model file (none: <run>/model.pt)")
+    p.add_argument("--report", type=Path, default=None,
+                   help="verifier report.json, relative to --run or a path: start only in its S_safe")
+    p.add_argument("--model", type=Path, default=None,
+                   help="model file, relative to --run or a path (none: <run>/model.pt)")
     p.add_argument("--out", type=Path, default=None,
                    help="bound file (none: <run>/error_bound_<policy stem>.json)")
     add_threads(p)

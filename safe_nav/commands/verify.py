@@ -54,7 +54,8 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
                    help="policy file (an SB3 zip or an ONNX graph, .onnx), relative to --run or a path")
     p.add_argument("--vecnormalize", type=Path, default=None, metavar="PATH",
                    help="the VecNormalize statistics the policy was trained with (VecNormalize.save's .pkl, "
-                   "read without running code, or an .npz of mean, var, clip_obs, epsilon)")
+                   "read without running code, or an .npz of mean, var, clip_obs, epsilon), relative to "
+                   "--run or a path")
     p.add_argument("--action-rescale", type=action_range, default=None, metavar="LOW,HIGH",
                    help="the policy was trained under gymnasium's RescaleAction(env, LOW, HIGH): its actions "
                    "in [LOW, HIGH] are mapped onto the env's action box")
