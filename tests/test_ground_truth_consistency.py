@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 
 import safe_nav_envs  # noqa: F401
-from safe_nav.commands.verify import _ground_truth_verdict
+from safe_nav.report_text import ground_truth_verdict
 from verifier.ground_truth import evaluate
 
 P = np.array([0.55, 0.3])  # the one start from which the controller drives into obstacle 2
@@ -92,7 +92,7 @@ def test_the_summary_never_says_safe_beside_a_colliding_replay() -> None:
     "unsafe" for it."""
     gt = {"verdict": "safe", "verdict_agrees": False}
     old = SimpleNamespace(counterexample={"true_dynamics_collides": True}, conclusive=True, verdict="unsafe")
-    assert _ground_truth_verdict(old, gt).startswith("unsafe")
+    assert ground_truth_verdict(old, gt).startswith("unsafe")
     fine = SimpleNamespace(counterexample={"true_dynamics_collides": False}, conclusive=True,
                            verdict="unsafe")
-    assert _ground_truth_verdict(fine, gt).startswith("safe")
+    assert ground_truth_verdict(fine, gt).startswith("safe")

@@ -6,7 +6,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from safe_nav.commands.verify import bound_rows
+from safe_nav.report_text import bound_rows
 from safe_nav.runs import load_run, resolve_bound
 from tests.helpers import tiny_mbrl_run
 

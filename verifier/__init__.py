@@ -35,21 +35,25 @@ _EXPORTS = {
     "SafeSetReport": "verifier.maximal_safe_set",
     "safe_set": "verifier.maximal_safe_set",
     "SafetyShield": "verifier.shield",
+    "counterexample_trajectories": "verifier.ground_truth",
+    "write_report_figures": "verifier.plots",
 }
 
 __all__ = [
     "Grid", "brt", "frt", "SolverSettings", "DisturbanceBox", "DisturbanceBall", "NodeBox", "ReachResult",
     "verify", "SafetyReport", "VerifiedPolicy", "EmptySafeSetError", "UnprovenReportError",
     "UnprovenReportWarning",
-    "safe_set", "SafeSetReport", "SafetyShield",
+    "safe_set", "SafeSetReport", "SafetyShield", "counterexample_trajectories", "write_report_figures",
 ]
 
 if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
+    from verifier.ground_truth import counterexample_trajectories
     from verifier.levelset.disturbance import DisturbanceBall, DisturbanceBox, NodeBox
     from verifier.levelset.grid import Grid
     from verifier.levelset.settings import SolverSettings
     from verifier.levelset.solver import ReachResult, brt, frt
     from verifier.maximal_safe_set import SafeSetReport, safe_set
+    from verifier.plots import write_report_figures
     from verifier.report import SafetyReport
     from verifier.shield import SafetyShield
     from verifier.verification import verify

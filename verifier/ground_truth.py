@@ -247,10 +247,23 @@ def _adversarial(
 def counterexample_trajectories(report, geometry: NavGeometry, policy: StatePolicy, model: DynamicsModel,
                                 true_step: TrueStep | None = None, process_actions: ActionMap | None = None,
                                 ) -> dict[str, np.ndarray]:
-    """The report's counterexample as states to draw: ``"model"``, its disturbed rollout in the augmented
-    learnt model (``clamp(s + f(s, a) + e_k)``, its recorded disturbances, up to the collision), and
-    ``"true"``, the policy's episode from the same start in the true dynamics (until it touches C,
-    reaches the goal or leaves the arena, or the horizon). Empty without a counterexample."""
+    """The report's counterexample as states to draw (``verifier.write_report_figures``' ``trajectories``).
+
+    Args:
+        report: a ``SafetyReport`` (its ``counterexample``, when it has one, and its horizon).
+        geometry: the env's ``NavGeometry`` (``env.unwrapped.geometry``): state clamping and wrapping, C.
+        policy: the controller the report verified, ``(M, n) -> (M, m)``.
+        model: the learnt model the report verified (``predict(states, actions)``).
+        true_step: the true dynamics, ``(states, actions) -> next states`` (``env.unwrapped.true_step``);
+            None: no ``"true"`` path.
+        process_actions: the env's action processing (``env.unwrapped.process_actions``), as verified.
+
+    Returns:
+        ``{"model": (k + 1, n), "true": (j + 1, n)}``: ``"model"``, the counterexample's disturbed rollout
+        in the augmented learnt model (``clamp(s + f(s, a) + e_k)``, its recorded disturbances, up to the
+        collision), and ``"true"``, the policy's episode from the same start in the true dynamics (until it
+        touches C, reaches the goal or leaves the arena, or the horizon). Empty without a counterexample.
+    """
     cex = report.counterexample
     if not cex:
         return {}

@@ -401,8 +401,22 @@ def write_report_figures(
     unsafe: np.ndarray | None = None,
     trajectories: dict[str, np.ndarray] | None = None,
 ) -> list[Path]:
-    """All figures of one verification as PNGs in ``out_dir``; returns their paths. ``trajectories``:
-    the counterexample's rollouts (``verifier.ground_truth.counterexample_trajectories``)."""
+    """All figures of one verification as PNGs in ``out_dir`` (what ``safe-nav verify`` writes beside
+    ``report.json``): in 2-D ``verification.png`` (the environment, the FRT, each obstacle's BRT, the BRT
+    of C with S_safe) and ``s_safe.png``; in 3-D the environment and isosurfaces of the tubes; with a
+    heading, slices at a few headings and isosurfaces in (x, y, theta).
+
+    Args:
+        report: the ``SafetyReport`` (its value functions).
+        geometry: the env's ``NavGeometry`` (``env.unwrapped.geometry``).
+        out_dir: an existing folder; figures of the same names there are replaced.
+        starts, unsafe: ground-truth starts ``(K, n)`` and whether each collided in the true dynamics
+            ``(K,)`` (``safe_nav.check_ground_truth``'s ``starts`` and ``unsafe``), drawn green / red.
+        trajectories: the counterexample's rollouts (``verifier.counterexample_trajectories``).
+
+    Returns:
+        The paths of the PNG files written.
+    """
     out = Path(out_dir)
     paths = []
     brts = brt_names(report)
