@@ -256,3 +256,104 @@ def test_an_onnx_graph_the_twin_cannot_read_has_no_torch_actions(tmp_path: Path)
     policy = load_policy(_graph(tmp_path / "softsign.onnx", op="Softsign"), "SafeLandNav-v0")
     assert not callable(getattr(policy, "torch_actions", None))
     assert policy(np.array([[1.0, 1.0]])).shape == (1, 2)
+
+
+def _squashing_graph(path: Path, batch: int | str, last: str = "Tanh", reshape: bool = False) -> Path:
+    """obs (batch, 4) -> [Reshape to (batch, 4), a constant shape] -> Gemm (4 -> 2) -> Tanh or Clip(-1, 1):
+    a 2-action controller of SafeDubinsNav-v0 whose actions lie in [-1, 1]."""
+    from onnx import TensorProto, helper, numpy_helper
+
+    weights = np.arange(8, dtype=np.float32).reshape(4, 2) / 8 - 0.4
+    inits = [numpy_helper.from_array(weights, "w"), numpy_helper.from_array(np.float32([-1.0]), "lo"),
+             numpy_helper.from_array(np.float32([1.0]), "hi")]
+    nodes, first = [], "obs"
+    if reshape:  # what breaks when the batch axis is freed: a shape constant with the export's batch
+        inits.append(numpy_helper.from_array(np.array([batch, 4], dtype=np.int64), "shape"))
+        nodes.append(helper.make_node("Reshape", ["obs", "shape"], ["flat"]))
+        first = "flat"
+    nodes.append(helper.make_node("MatMul", [first, "w"], ["pre"]))
+    nodes.append(helper.make_node("Tanh", ["pre"], ["action"]) if last == "Tanh"
+                 else helper.make_node("Clip", ["pre", "lo", "hi"], ["action"]))
+    x = helper.make_tensor_value_info("obs", TensorProto.FLOAT, [batch, 4])
+    y = helper.make_tensor_value_info("action", TensorProto.FLOAT, [batch, 2])
+    model = helper.make_model(helper.make_graph(nodes, "g", [x], [y], inits),
+                              opset_imports=[helper.make_opsetid("", 17)])
+    path.write_bytes(model.SerializeToString())
+    return path
+
+
+def _squashed(states: np.ndarray, last: str = "Tanh") -> np.ndarray:
+    """What ``_squashing_graph`` computes, in [-1, 1]."""
+    env = gym.make("SafeDubinsNav-v0")
+    obs = np.asarray(env.unwrapped.observation_from_state(states), dtype=np.float32)
+    pre = obs @ (np.arange(8, dtype=np.float32).reshape(4, 2) / 8 - 0.4)
+    return np.tanh(pre) if last == "Tanh" else np.clip(pre, -1, 1)
+
+
+@needs_onnx
+@pytest.mark.parametrize("last", ["Tanh", "Clip"])
+def test_an_onnx_controller_with_normalised_actions_needs_action_rescale(tmp_path: Path, last: str) -> None:
+    """Its output squashed into [-1, 1] but the env's action box [0, 1] x [-1, 1]: without action_rescale
+    the actions would be clipped, not mapped (off by up to 0.5): a warning says what to pass."""
+    import warnings
+
+    from training.onnx_policy import ActionRangeWarning
+
+    path = _squashing_graph(tmp_path / "squashed.onnx", "batch", last)
+    match = (rf"squashed\.onnx: the graph's output ends in {last}.*\[-1, 1\].*needs action_rescale=\(-1, 1\) "
+             r"\(safe-nav verify --action-rescale -1,1\).*off by up to 0\.5")
+    with pytest.warns(ActionRangeWarning, match=match):
+        clipped = load_policy(path, "SafeDubinsNav-v0")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ActionRangeWarning)  # told, or the env's own box: no warning
+        policy = load_policy(path, "SafeDubinsNav-v0", action_rescale=(-1, 1))
+        load_policy(path, "SafeDubinsNav-v0", action_rescale=([0.0, -1.0], [1.0, 1.0]))
+        load_policy(_graph(tmp_path / "relu.onnx"), "SafeLandNav-v0")  # a Relu says nothing of its range
+    states = _states("SafeDubinsNav-v0", 200)
+    raw = _squashed(states, last)
+    mapped = np.column_stack([(raw[:, 0] + 1) / 2, raw[:, 1]])
+    assert np.max(np.abs(policy(states) - mapped)) <= 1e-6
+    assert np.max(np.abs(clipped(states) - mapped)) > 0.1
+
+
+@needs_onnx
+@pytest.mark.parametrize("batch, reshape", [(1, False), (1, True), (3, True)])
+def test_an_onnx_graph_with_a_fixed_batch_size_runs_on_any_batch(tmp_path: Path, batch: int,
+                                                                reshape: bool) -> None:
+    """SB3's documented export fixes the batch size at 1: the graph runs on any batch, with the batch axis
+    freed when that gives the same actions, else in batches of its size (the last one padded)."""
+    path = _squashing_graph(tmp_path / "fixed.onnx", batch, reshape=reshape)
+    policy = load_policy(path, "SafeDubinsNav-v0", action_rescale=(-1, 1))
+    assert policy.fixed_batch == (batch if reshape else None)
+    for count in (1, 2, 7, 64):
+        states = _states("SafeDubinsNav-v0", count, seed=count)
+        raw = _squashed(states)
+        assert np.max(np.abs(policy(states) - np.column_stack([(raw[:, 0] + 1) / 2, raw[:, 1]]))) <= 1e-6
+    assert policy(np.zeros((0, 3))).shape == (0, 2)
+
+
+@needs_onnx
+def test_sb3s_documented_onnx_export_loads(tmp_path: Path) -> None:
+    """SB3's documentation exports with one dummy observation and no dynamic axes: a batch fixed at 1."""
+    import warnings
+
+    from stable_baselines3 import SAC
+
+    from training.onnx_policy import ActionRangeWarning, OnnxTorchStatePolicy
+
+    env = gym.make("SafeDubinsNav-v0")
+    model = SAC("MlpPolicy", env, learning_starts=20, seed=0, verbose=0, device="cpu")
+    model.learn(40)
+    model.save(tmp_path / "sac.zip")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # torch's notice of its legacy exporter
+        torch.onnx.export(_Actor(model.policy.actor), torch.randn(1, 4), str(tmp_path / "sac.onnx"),
+                          opset_version=17, input_names=["input"], dynamo=False)
+    with pytest.warns(ActionRangeWarning, match="action_rescale=\\(-1, 1\\)"):
+        load_policy(tmp_path / "sac.onnx", "SafeDubinsNav-v0")
+    policy = load_policy(tmp_path / "sac.onnx", "SafeDubinsNav-v0", action_rescale=(-1, 1))
+    assert isinstance(policy, OnnxTorchStatePolicy) and policy.fixed_batch is None
+    states = _states("SafeDubinsNav-v0", 2000)
+    sb3 = load_policy(tmp_path / "sac.zip", "SafeDubinsNav-v0")
+    assert np.max(np.abs(policy(states) - sb3(states))) <= 1e-6
+

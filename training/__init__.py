@@ -60,6 +60,7 @@ _EXPORTS = {
     "ObsNormalization": "training.vecnormalize",
     "load_vecnormalize": "training.vecnormalize",
     "OnnxStatePolicy": "training.onnx_policy",
+    "ActionRangeWarning": "training.onnx_policy",
     "PolicyConfig": "training.agent",
     "train_policy": "training.agent",
     "MBRLConfig": "training.mbrl",
@@ -70,6 +71,7 @@ _EXPORTS = {
 _ALIASES = {"load_bound": "load", "load_trajectory_bound": "load"}  # exported name -> its module's name
 
 __all__ = [
+    "ActionRangeWarning",
     "ActionRescale",
     "CalibrationConfig",
     "ErrorBound",
@@ -112,7 +114,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
     from training.mbrl import MBRLConfig, run_mbrl
     from training.model import LearnedModel, ModelConfig, train_model
     from training.model_env import LearnedModelEnv, LearnedModelVecEnv
-    from training.onnx_policy import OnnxStatePolicy
+    from training.onnx_policy import ActionRangeWarning, OnnxStatePolicy
     from training.policy import ActionRescale, PolicyLoadRefused, SB3StatePolicy, load_policy
     from training.trajectory_bound import TrajectoryBound
     from training.trajectory_bound import load as load_trajectory_bound

@@ -25,7 +25,15 @@ it, is no state policy). Actions that are not finite name the file and the first
 
 A Stable-Baselines3 policy exports as in SB3's documentation, its deterministic actor's output in
 [-1, 1] (SAC, TD3: ``policy.actor(obs, deterministic=True)``); load it with ``action_rescale=(-1, 1)``,
-which maps that output onto the env's action box as SB3's ``predict`` unscales it.
+which maps that output onto the env's action box as SB3's ``predict`` unscales it. A graph whose output
+ends in a ``Tanh`` (or a ``Clip`` to constant bounds) loaded without ``action_rescale`` for an env whose
+action box is another range gives an :class:`ActionRangeWarning` that says what to pass: its actions
+would be clipped to the box, not mapped onto it (off by up to half the box's width).
+
+A graph exported with a fixed batch size (SB3's documented export: ``torch.onnx.export`` of one dummy
+observation without ``dynamic_axes``) is run with the batch size freed when that graph gives, row for row,
+the fixed one's actions on the probe observations (an MLP does), else in batches of its fixed size (row by
+row for 1: correct, slower).
 
 onnx and onnxruntime are the optional extra ``pip install -e ".[onnx]"``.
 """
@@ -34,6 +42,7 @@ from __future__ import annotations
 
 import logging
 import os
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -264,6 +273,72 @@ class TorchTwin(torch.nn.Module):
         return values[self.output]
 
 
+# --------------------------------------------------------------------------------------- output range
+class ActionRangeWarning(UserWarning):
+    """An ONNX controller's output is squashed into a range (a final Tanh or Clip) other than the env's
+    action box and no ``action_rescale`` was given: its actions are probably normalised (SB3's SAC / TD3
+    export) and would be clipped to the box instead of mapped onto it."""
+
+
+_PASS_THROUGH = ("Identity", "Reshape", "Flatten", "Squeeze", "Unsqueeze", "Cast")
+
+
+def output_range(model: Any) -> tuple[str, float, float] | None:
+    """The range the graph's last operator squashes its output into: ``("Tanh", -1, 1)``, or ``("Clip",
+    lo, hi)`` for a Clip to constant, finite bounds (through Identity, Reshape, Flatten, Squeeze,
+    Unsqueeze and Cast after it); None when the graph does not say."""
+    graph = model.graph
+    producers = {out: node for node in graph.node for out in node.output}
+    consts = _constants(graph)
+    name = graph.output[0].name
+    for _ in range(len(graph.node)):
+        node = producers.get(name)
+        if node is None:
+            return None
+        if node.op_type in _PASS_THROUGH and node.input:
+            name = node.input[0]
+            continue
+        if node.op_type == "Tanh":
+            return "Tanh", -1.0, 1.0
+        if node.op_type == "Clip":
+            attrs = _attrs(node)  # opset < 11: min and max attributes; later: inputs 1 and 2
+            bounds = [attrs.get("min"), attrs.get("max")]
+            for i in (1, 2):
+                if len(node.input) > i and node.input[i]:
+                    value = consts.get(node.input[i])
+                    bounds[i - 1] = None if value is None or value.size != 1 else float(value.reshape(-1)[0])
+            lo, hi = bounds
+            if lo is not None and hi is not None and np.isfinite(lo) and np.isfinite(hi) and lo < hi:
+                return "Clip", float(lo), float(hi)
+        return None
+    return None
+
+
+def check_action_range(model: Any, path: Path, env_id: str, box: spaces.Box) -> None:
+    """:class:`ActionRangeWarning` when the graph's output range (:func:`output_range`) is not the env's
+    action box ``box`` and clipping an output in that range to the box differs from mapping it onto the
+    box (what ``action_rescale`` does)."""
+    found = output_range(model)
+    if found is None or not (np.all(np.isfinite(box.low)) and np.all(np.isfinite(box.high))):
+        return
+    op, lo, hi = found
+    a = np.linspace(lo, hi, 201)[:, None]
+    low, high = box.low.astype(np.float64), box.high.astype(np.float64)
+    mapped = low + (a - lo) / (hi - lo) * (high - low)
+    gap = float(np.max(np.abs(np.clip(a, low, high) - mapped)))
+    if gap <= 1e-6 * (1.0 + float(np.max(np.abs(high - low)))):
+        return
+    text = f"{lo:g}, {hi:g}"
+    warnings.warn(
+        f"{path}: the graph's output ends in {op}, so its actions lie in [{text}], but {env_id}'s action box "
+        f"is low={low.tolist()}, high={high.tolist()}: a controller with normalised actions (an SB3 SAC or "
+        f"TD3 actor exported as SB3's documentation does) needs action_rescale=({text}) (safe-nav verify "
+        f"--action-rescale {text.replace(' ', '')}), else its actions are clipped to the box instead of "
+        f"mapped onto it (off by up to {gap:.3g}). If its outputs already are the env's actions, pass "
+        f"action_rescale=({low.tolist()}, {high.tolist()}) (the identity map) to say so",
+        ActionRangeWarning, stacklevel=4)
+
+
 # --------------------------------------------------------------------------------------- the policy
 class OnnxStatePolicy:
     """A ``StatePolicy`` of an ONNX graph run by onnxruntime (see the module docstring).
@@ -277,7 +352,7 @@ class OnnxStatePolicy:
                  geometry: Any = None, env_id: str | None = None,
                  obs_normalization: ObsNormalization | None = None,
                  action_rescale: ActionRescale | None = None, action_space: spaces.Box | None = None,
-                 chunk: int = 65536) -> None:
+                 chunk: int = 65536, fixed_batch: int | None = None) -> None:
         self.session = session
         self.path = path
         self.input_name = session.get_inputs()[0].name
@@ -294,6 +369,7 @@ class OnnxStatePolicy:
         self.action_rescale = action_rescale
         self.action_space = action_space
         self.chunk = int(chunk)
+        self.fixed_batch = fixed_batch  # the graph takes batches of exactly this size (None: any size)
         self.algorithm = "ONNX"
 
     def _observations(self, states: np.ndarray) -> np.ndarray:
@@ -301,12 +377,24 @@ class OnnxStatePolicy:
         return obs if self.obs_normalization is None else self.obs_normalization(obs)
 
     def raw_actions(self, obs: np.ndarray) -> np.ndarray:
-        """The graph's output for ``(M, *obs_shape)`` float32 observations, ``(M, m)``."""
-        run = self.session.run
-        outs = [np.asarray(run([self.output_name], {self.input_name: obs[lo : lo + self.chunk]})[0])
-                for lo in range(0, len(obs), self.chunk)]
-        out = outs[0] if len(outs) == 1 else np.concatenate(outs)
-        return out.reshape(len(obs), self.action_dim)
+        """The graph's output for ``(M, *obs_shape)`` float32 observations, ``(M, m)`` (in batches of the
+        graph's fixed size, the last one padded, when it has one)."""
+        if len(obs) == 0:
+            return np.empty((0, self.action_dim), dtype=np.float32)
+        size = self.fixed_batch or self.chunk
+        outs = []
+        for lo in range(0, len(obs), size):
+            part = obs[lo : lo + size]
+            rows = len(part)
+            if self.fixed_batch is not None and rows < size:  # pad with the last row
+                part = np.concatenate([part, np.repeat(part[-1:], size - rows, axis=0)])
+            try:
+                out = np.asarray(self.session.run([self.output_name], {self.input_name: part})[0])
+            except Exception as err:  # onnxruntime's own exceptions
+                raise ValueError(f"{self.path}: onnxruntime fails to evaluate the graph on {len(part)} "
+                                 f"observations ({type(err).__name__}: {str(err)[:300]})") from None
+            outs.append(out.reshape(len(part), self.action_dim)[:rows])
+        return outs[0] if len(outs) == 1 else np.concatenate(outs)
 
     def _finish(self, actions: np.ndarray) -> np.ndarray:
         if self.action_rescale is not None:
@@ -459,7 +547,7 @@ def load_onnx_policy(path: str | os.PathLike[str], env_id: str | None = None, *,
     """Load ``path`` (an ONNX graph: observations -> actions) as a ``StatePolicy``; see the module
     docstring. ``env_id`` (with ``env_config``) gives the observation map and the action box, whose
     shapes the graph's input and output must have."""
-    onnx, ort = _require_onnx()
+    onnx, _ = _require_onnx()
     path = Path(path)
     model = read_onnx(path)
     check_sizes(model, path)
@@ -496,19 +584,18 @@ def load_onnx_policy(path: str | os.PathLike[str], env_id: str | None = None, *,
         else None)
     if action_dim is None:
         raise ValueError(f"{path}: the output's action size is not fixed ({out_dims}): pass env_id")
-    options = ort.SessionOptions()
-    options.log_severity_level = 4  # its errors come back as exceptions, with the file named
-    options.intra_op_num_threads = 1
-    options.inter_op_num_threads = 1
-    try:
-        session = ort.InferenceSession(model.SerializeToString(), sess_options=options,
-                                       providers=["CPUExecutionProvider"])
-    except Exception as err:  # onnxruntime's own exceptions
-        raise ValueError(f"{path}: onnxruntime cannot run the graph ({type(err).__name__}: {err})") from err
+    if env_id is not None and action_rescale is None:
+        check_action_range(model, path, env_id, act_space)
+    session = _session(model, path)
     common = dict(path=path, geometry=geometry, env_id=env_id, obs_normalization=vecnormalize,
                   action_rescale=rescaled, action_space=act_space)
-    plain = OnnxStatePolicy(session, obs_shape, action_dim, **common)
-    probe_graph(plain, obs_shape, in_dims[0])
+    batch = in_dims[0]
+    plain = OnnxStatePolicy(session, obs_shape, action_dim, fixed_batch=batch, **common)
+    probe_graph(plain, obs_shape, batch)
+    if batch is not None:  # e.g. SB3's documented export: batch 1; run it on any batch if that agrees
+        free = _free_batch_policy(model, plain, obs_shape, action_dim, common)
+        if free is not None:
+            plain, session = free, free.session
     try:
         twin = TorchTwin(model)
         twin.eval()
@@ -521,7 +608,60 @@ def load_onnx_policy(path: str | os.PathLike[str], env_id: str | None = None, *,
     except (TwinUnsupported, RuntimeError, KeyError, ValueError) as err:
         log.info(f"{path}: no torch twin of the graph ({err}); the gradient attack uses finite differences")
         return plain
-    return OnnxTorchStatePolicy(session, obs_shape, action_dim, twin, **common)
+    return OnnxTorchStatePolicy(session, obs_shape, action_dim, twin, fixed_batch=plain.fixed_batch, **common)
 
 
-__all__ = ["OnnxStatePolicy", "OnnxTorchStatePolicy", "TorchTwin", "load_onnx_policy", "read_onnx"]
+def _session(model: Any, path: Path) -> Any:
+    """An onnxruntime session of ``model`` on the CPU, one thread, no custom-op library."""
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.log_severity_level = 4  # its errors come back as exceptions, with the file named
+    options.intra_op_num_threads = 1
+    options.inter_op_num_threads = 1
+    try:
+        return ort.InferenceSession(model.SerializeToString(), sess_options=options,
+                                    providers=["CPUExecutionProvider"])
+    except Exception as err:  # onnxruntime's own exceptions
+        raise ValueError(f"{path}: onnxruntime cannot run the graph ({type(err).__name__}: {err})") from err
+
+
+def _free_batch_policy(model: Any, fixed: OnnxStatePolicy, obs_shape: tuple[int, ...], action_dim: int,
+                       common: dict[str, Any]) -> OnnxStatePolicy | None:
+    """The graph with the batch axis of its input and outputs freed, when that graph gives the fixed one's
+    actions row for row on probe observations (and passes :func:`probe_graph`); None otherwise (the fixed
+    graph is then run in batches of its size)."""
+    import onnx
+
+    batch = fixed.fixed_batch
+    free = onnx.ModelProto()
+    free.CopyFrom(model)
+    for vi in [*free.graph.input, *free.graph.output]:
+        dims = vi.type.tensor_type.shape.dim
+        if vi.name in (fixed.input_name, *[o.name for o in free.graph.output]) and len(dims) and \
+                dims[0].HasField("dim_value") and dims[0].dim_value == batch:
+            dims[0].Clear()
+            dims[0].dim_param = "batch"
+    del free.graph.value_info[:]  # intermediate shapes recorded for the fixed batch
+    try:
+        policy = OnnxStatePolicy(_session(free, fixed.path), obs_shape, action_dim, **common)
+        probe_graph(policy, obs_shape, None)
+        obs = np.random.default_rng(2).normal(size=(PROBE_STATES, *obs_shape)).astype(np.float32)
+        want, got = fixed.raw_actions(obs), policy.raw_actions(obs)
+    except ValueError as err:
+        log.info(f"{fixed.path}: the graph's batch size is fixed at {batch} and it does not run on other "
+                 f"batch sizes ({err}); it is evaluated in batches of {batch} (slower: export it with a "
+                 "dynamic batch axis, torch.onnx.export(..., dynamic_axes={input: {0: 'batch'}}))")
+        return None
+    gap = float(np.max(np.abs(got - want)))
+    if not gap <= 1e-5 * (1.0 + float(np.max(np.abs(want)))):
+        log.info(f"{fixed.path}: the graph's batch size is fixed at {batch}, and with a free batch size it "
+                 f"gives other actions (by {gap:.3g}); it is evaluated in batches of {batch}")
+        return None
+    log.debug(f"{fixed.path}: the graph's batch size is fixed at {batch}; it runs with a free batch size "
+              "(the same actions on the probe observations)")
+    return policy
+
+
+__all__ = ["ActionRangeWarning", "OnnxStatePolicy", "OnnxTorchStatePolicy", "TorchTwin", "load_onnx_policy",
+           "output_range", "read_onnx"]
