@@ -37,6 +37,7 @@ def ours():
     return air3d.solve_ours("float32")
 
 
+@pytest.mark.expensive
 def test_air3d_brt_without_hj_reachability(ours):
     """Our solve alone: the tube holds the target and never shrinks (V <= l), it is neither empty nor
     everything, and the evader's best turn per node is one of the two candidates, both used somewhere."""
@@ -46,6 +47,7 @@ def test_air3d_brt_without_hj_reachability(ours):
     assert set(np.unique(ours.control_index)) == {0, 1}
 
 
+@pytest.mark.expensive
 def test_air3d_brt_agrees_with_hj_reachability(ours):
     pytest.importorskip("hj_reachability")
     jax = pytest.importorskip("jax")

@@ -55,10 +55,36 @@ def _edit(path: Path) -> None:
     path.write_text(path.read_text() + "\n# an edit\n")
 
 
+def test_every_stage_key_names_the_code_it_runs(tmp_path: Path) -> None:
+    """In process (the fast lane's check): the training stages hash the training packages, the stages that
+    verify the verifier's too, each with its own functions and the library versions (the figures stage:
+    the hash of its plotting code)."""
+    from safe_nav.reproduction import LAND, ReproduceConfig
+    from safe_nav.reproduction.cache import source_hash
+    from safe_nav.reproduction.stages import build_stages
+
+    stages = build_stages(ReproduceConfig.create([LAND], quick=True, out=tmp_path / "results"))
+    kinds = {s.name.rsplit("/", 1)[-1].split("_ep")[0].split("_goal")[0] for s in stages}
+    assert {"data", "model", "policy", "verify", "ground_truth", "calibrate"} <= kinds
+    for stage in stages:
+        code = stage.config["code"]
+        kind = stage.name.rsplit("/", 1)[-1]
+        if kind == "figures":
+            assert isinstance(code, str) and len(code) == 16
+            continue
+        verifies = kind.startswith(("verify", "ground_truth", "safe_set"))
+        assert ("verifier" in code["packages"]) == verifies, stage.name
+        assert {"safe_nav_core", "safe_nav_envs", "training"} <= set(code["packages"]), stage.name
+        assert code["functions"] and code["libraries"]["numpy"] != "absent", stage.name
+        assert all(code["packages"][p] == source_hash(p)[:16] for p in code["packages"])
+
+
+@pytest.mark.expensive
 def test_nothing_edited_nothing_changes(copy: Path) -> None:
     assert _changed(_keys(copy), _keys(copy)) == set()
 
 
+@pytest.mark.expensive
 def test_a_verifier_edit_redoes_verification_and_ground_truth_only(copy: Path) -> None:
     before = _keys(copy)
     _edit(copy / "verifier" / "levelset" / "hamiltonian.py")
@@ -68,6 +94,7 @@ def test_a_verifier_edit_redoes_verification_and_ground_truth_only(copy: Path) -
     assert changed and not any("calibrate_" in n for n in changed)
 
 
+@pytest.mark.expensive
 def test_a_training_edit_redoes_the_training_stages_and_all_after_them(copy: Path) -> None:
     before = _keys(copy)
     _edit(copy / "training" / "model.py")
@@ -76,6 +103,7 @@ def test_a_training_edit_redoes_the_training_stages_and_all_after_them(copy: Pat
     assert {n for n in before if "verify_ep" in n} <= changed  # the verifier runs the model's code
 
 
+@pytest.mark.expensive
 def test_a_plotting_edit_redoes_the_figures_never_the_training(copy: Path) -> None:
     before = _keys(copy)
     _edit(copy / "verifier" / "plots.py")

@@ -31,6 +31,7 @@ def test_fail_on_is_a_choice(cli_error, capsys) -> None:
     assert exit_.value.code == 2 and "invalid choice" in capsys.readouterr().err
 
 
+@pytest.mark.expensive
 def test_json_on_stdout_table_on_stderr_and_the_exit_code(small_run, capsys) -> None:
     run, run_out, _ = small_run
     assert "verdict (learnt model's nominal paths)" in run_out  # without --json the table is on stdout
@@ -65,6 +66,7 @@ def test_json_on_stdout_table_on_stderr_and_the_exit_code(small_run, capsys) -> 
     assert json.loads(capsys.readouterr().out)["ground_truth"] is None
 
 
+@pytest.mark.expensive
 def test_progress_lines_without_a_terminal(small_run) -> None:
     _, _, err = small_run  # the fixture's stderr is not a terminal
     for phase in ("SAC in the learnt model: done", "FRT learnt model (weno5): done",

@@ -10,7 +10,7 @@ N = 101 and 3.60e-5 at N = 201 in 2-D; this solver reproduces those values to 1e
 import numpy as np
 import pytest
 
-from verifier import Ball, Grid, SolverSettings, brt
+from verifier import DisturbanceBall, Grid, SolverSettings, brt
 
 W, DELTA, R, T = 0.5, 0.1, 0.25, 2.0
 
@@ -34,18 +34,25 @@ def _errors(ndim, sizes, scheme, dtype="float64"):
     out = []
     for n in sizes:
         grid, field, target, exact = closed_form_problem(ndim, n)
-        res = brt(grid, field, target, T, disturbance=Ball(DELTA), solver=SolverSettings(scheme=scheme,
-                  dtype=dtype, threads=1))
+        res = brt(grid, field, target, T, disturbance=DisturbanceBall(DELTA),
+                  solver=SolverSettings(scheme=scheme, dtype=dtype, threads=1))
         out.append(band_error(res.values, exact))
     return out
 
 
+def test_weno5_is_close_on_a_coarse_grid():
+    """The fast lane's check of the closed form: 41 x 41 nodes, band error 8.0e-3 (measured)."""
+    assert _errors(2, (41,), "weno5")[0] < 0.01
+
+
+@pytest.mark.expensive
 def test_first_order_converges_at_order_one():
     errs = _errors(2, (41, 81, 161), "first")
     orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
     assert np.all(orders > 0.8) and np.all(orders < 1.3), (errs, orders)
 
 
+@pytest.mark.expensive
 def test_weno5_converges_at_order_at_least_three():
     errs = _errors(2, (101, 201), "weno5")
     order = np.log2(errs[0] / errs[1])
@@ -54,20 +61,23 @@ def test_weno5_converges_at_order_at_least_three():
     assert errs[0] == pytest.approx(7.00e-4, rel=0.02) and errs[1] == pytest.approx(3.60e-5, rel=0.02)
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("scheme, bound", [("eno2", 0.02), ("weno3", 0.02)])
 def test_intermediate_schemes_accurate(scheme, bound):
     errs = _errors(2, (41, 81), scheme)
     assert errs[1] < errs[0] / 2.5 and errs[1] < bound, errs
 
 
+@pytest.mark.expensive
 def test_float32_close_to_float64():
     grid, field, target, exact = closed_form_problem(2, 101)
-    r32 = brt(grid, field, target, T, disturbance=Ball(DELTA), solver=SolverSettings(scheme="weno5",
-              dtype="float32", threads=1))
+    r32 = brt(grid, field, target, T, disturbance=DisturbanceBall(DELTA),
+              solver=SolverSettings(scheme="weno5", dtype="float32", threads=1))
     assert r32.values.dtype == np.float32
     assert band_error(r32.values, exact) < 1.2 * 7.0e-4
 
 
+@pytest.mark.expensive
 def test_three_dimensional_and_one_dimensional():
     e3 = _errors(3, (21,), "weno5")[0]
     assert e3 < 0.05

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from safe_nav.cli import main
 from verifier.report import SafetyReport
 
 
+@pytest.mark.expensive
 def test_run_then_verify_with_other_settings(tmp_path, capsys) -> None:
     run = tmp_path / "run"
     small = ["--grid", "41", "--gt-starts", "60"]
@@ -62,8 +65,6 @@ def test_input_files_are_the_run_folders_first(tmp_path, monkeypatch) -> None:
     holds is the run's file, else the path as given (from the working directory); a missing file names
     both places looked in."""
     from pathlib import Path
-
-    import pytest
 
     from safe_nav.runs import resolve_in_run, run_input
 

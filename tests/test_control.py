@@ -17,6 +17,7 @@ TARGET = np.linalg.norm(GRID.points - [0.5, 0.0], axis=-1) - 0.6
 
 
 # ------------------------------------------------------------------------------------ per-node box
+@pytest.mark.expensive
 @pytest.mark.parametrize("scheme", ["first", "weno5"])
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 @pytest.mark.parametrize("backend", ["numba", "torch"])
@@ -62,6 +63,7 @@ def _growing_disturbance_problem(n=81):
     return grid, field, y, horizon, delta, exact, check
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("backend", ["numba", "torch"])
 def test_disturbance_growing_with_x_matches_hand_derived_tube(backend):
     grid, field, target, horizon, delta, exact, check = _growing_disturbance_problem()
@@ -160,6 +162,7 @@ def test_rotation_on_periodic_axis_sweeps_the_interval_with_wrap(backend, axis):
     assert res.tube[wrapped & far].all() and res.tube[wrapped].any()
 
 
+@pytest.mark.expensive
 def test_periodic_numba_equals_torch_and_grid_wrap():
     grid = Grid.from_bounds((0.0, -2.0), (2 * np.pi, 2.0), (40, 31), periodic_dims=(0,))
     th, x = grid.points[..., 0], grid.points[..., 1]
@@ -188,6 +191,7 @@ def _game(delta, control, backend="numba", n=201, horizon=1.0):
     return grid, s, res
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("backend", ["numba", "torch"])
 def test_avoid_game_control_escapes(backend):
     """control="max", |e| <= 0.5: the control runs away, u = sign(s), and the disturbance, helping to
@@ -201,6 +205,7 @@ def test_avoid_game_control_escapes(backend):
     assert np.all(res.control_index[s > 0.05] == 0) and np.all(res.control_index[s < -0.05] == 1)
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("backend", ["numba", "torch"])
 @pytest.mark.parametrize(
     "control, delta",
@@ -224,6 +229,7 @@ def test_games_where_the_target_wins(control, delta, backend):
     assert np.array_equal(best, 1 - towards if control == "max" else towards)
 
 
+@pytest.mark.expensive
 def test_control_numba_matches_torch_2d_and_frt_reverses_every_field():
     rng = np.random.default_rng(3)
     pts = GRID.points

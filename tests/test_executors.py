@@ -42,6 +42,7 @@ def local_and_ray(tmp_path_factory: pytest.TempPathFactory, local_ray) -> tuple[
     return Path(local.out), Path(on_ray.out)
 
 
+@pytest.mark.expensive
 def test_ray_gives_the_same_tables_as_local(local_and_ray: tuple[Path, Path]) -> None:
     local, on_ray = local_and_ray
     for name in ("controllers", "table1_validation_std"):
@@ -59,6 +60,7 @@ def test_ray_gives_the_same_tables_as_local(local_and_ray: tuple[Path, Path]) ->
                 == {k: v for k, v in theirs["ground_truth"].items() if k not in drop}), path
 
 
+@pytest.mark.expensive
 def test_ray_never_recomputes_a_cached_stage(local_and_ray: tuple[Path, Path]) -> None:
     _, on_ray = local_and_ray
     config = replace(ReproduceConfig.create([LAND], quick=True, progress=False, figures=False), out=on_ray,
@@ -68,6 +70,7 @@ def test_ray_never_recomputes_a_cached_stage(local_and_ray: tuple[Path, Path]) -
     assert again.all_cached, [s.name for s in again.stages if not s.cached]
 
 
+@pytest.mark.expensive
 def test_sweep_of_existing_checkpoints_on_ray_matches_local(local_and_ray: tuple[Path, Path],
                                                             tmp_path: Path) -> None:
     local, _ = local_and_ray

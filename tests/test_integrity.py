@@ -29,6 +29,7 @@ def land_run(tmp_path_factory) -> Path:
 
 
 # ------------------------------------------------------------------------------------------ data loss
+@pytest.mark.expensive
 def test_train_model_never_replaces_a_smaller_data_file(tmp_path, capsys) -> None:
     run = tmp_path / "D"
     assert main(["collect", "--env", "SafeLandNav-v0", "--samples", "120", "--out", str(run),
@@ -44,6 +45,7 @@ def test_train_model_never_replaces_a_smaller_data_file(tmp_path, capsys) -> Non
     assert {k: after[k] for k in before} == before  # data.npz and env_config.json are unchanged
 
 
+@pytest.mark.expensive
 def test_a_failing_safe_set_leaves_the_old_folder_as_it_was(land_run, tmp_path, capsys) -> None:
     from training.error_bound import load as load_bound
     from training.model import LearnedModel
@@ -182,6 +184,7 @@ def _failing(stages: list, suffix: str, error: BaseException) -> list:
     return stages
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("stage, error", [
     ("/data", KeyboardInterrupt()),  # the model folder, which other stages fill beside it
     ("/model", RuntimeError("crash")),
@@ -207,6 +210,7 @@ def test_a_failing_reproduce_stage_leaves_every_folder_as_it_was(tiny_reproduce,
     assert reproduce(config).all_cached  # the old folders are still whole: nothing to redo
 
 
+@pytest.mark.expensive
 def test_a_failing_tables_write_leaves_the_old_tables(tiny_reproduce, monkeypatch) -> None:
     from safe_nav.reproduction import reproduce, tables
 
@@ -227,6 +231,7 @@ def test_a_failing_tables_write_leaves_the_old_tables(tiny_reproduce, monkeypatc
     assert digests(out / "tables") == before and _leftovers(out) == []
 
 
+@pytest.mark.expensive
 def test_a_rerun_stage_replaces_only_what_it_owns(tiny_reproduce) -> None:
     from safe_nav.reproduction import LAND, reproduce
 
@@ -243,6 +248,7 @@ def test_a_rerun_stage_replaces_only_what_it_owns(tiny_reproduce) -> None:
     assert _leftovers(out) == []
 
 
+@pytest.mark.expensive
 def test_a_failing_sweep_point_leaves_its_folder_and_the_summary(tiny_reproduce, tmp_path, monkeypatch
                                                                  ) -> None:
     from dataclasses import replace
@@ -371,6 +377,7 @@ def test_edited_arrays_are_refused(unsafe_report, tmp_path) -> None:
         SafetyReport.load(path)
 
 
+@pytest.mark.expensive
 def test_an_edited_safe_set_report_is_refused(tmp_path) -> None:
     from training.analytic import NominalModel
     from verifier.maximal_safe_set import SafeSetReport, safe_set
@@ -507,6 +514,7 @@ def _members(src: Path, replace: dict[str, tuple[bytes, int]]) -> list[tuple[str
         return [(n, *replace.get(n, (z.read(n), 0))) for n in z.namelist()]
 
 
+@pytest.mark.expensive
 @pytest.mark.filterwarnings("ignore")
 def test_a_policy_zip_bomb_is_refused_before_it_inflates(sac_zip, tmp_path) -> None:
     bomb = _write_zip(tmp_path / "bomb.zip", _members(sac_zip, {"policy.pth": (b"", 1536)}))
@@ -517,6 +525,7 @@ def test_a_policy_zip_bomb_is_refused_before_it_inflates(sac_zip, tmp_path) -> N
     assert str(bomb) in got["error"] and got["seconds"] < 10
 
 
+@pytest.mark.expensive
 @pytest.mark.filterwarnings("ignore")
 def test_a_policy_zip_bomb_is_refused_on_the_trusted_path_too(sac_zip, tmp_path) -> None:
     # 2000 MiB of zeros: more than the 1.55 GiB that the largest accepted net, its optimiser and data need
@@ -549,6 +558,7 @@ def test_policy_weights_larger_than_the_net_are_refused_unread(sac_zip, tmp_path
         load_policy(path, "SafeLandNav-v0")
 
 
+@pytest.mark.expensive
 def test_a_report_npz_bomb_is_never_read(unsafe_report, tmp_path) -> None:
     import numpy as np
 
@@ -590,6 +600,7 @@ def _npy(arr) -> bytes:
     return buf.getvalue()
 
 
+@pytest.mark.expensive
 def test_a_huge_ground_truth_is_refused_before_the_verification(land_run, tmp_path, cli_error) -> None:
     got = _capped(f"    safe_nav.runs.verify_run({str(land_run)!r}, 'policy_ep600.zip', gt_starts=10**9)")
     assert "the ground truth from gt_starts=1000000000 starts would need about" in got["error"], got
@@ -740,6 +751,7 @@ def test_nan_weights_and_nan_states_are_named(sac_zip, tmp_path) -> None:
         load_policy(path, "SafeLandNav-v0")
 
 
+@pytest.mark.expensive
 def test_edited_model_metadata_is_refused(land_run, tmp_path) -> None:
     import torch
 
@@ -757,6 +769,7 @@ def test_edited_model_metadata_is_refused(land_run, tmp_path) -> None:
     assert LearnedModel.load(land_run / "model.pt").env_id == "SafeLandNav-v0"
 
 
+@pytest.mark.expensive
 def test_a_full_disk_while_saving_a_model_names_the_file_and_keeps_the_old_one(land_run, tmp_path) -> None:
     import shutil
     import subprocess

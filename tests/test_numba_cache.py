@@ -14,6 +14,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 import verifier
 
 _SCRIPT = """
@@ -51,6 +53,7 @@ def _solve(tmp: Path) -> list:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.expensive
 def test_editing_a_scheme_file_recompiles_the_kernels(tmp_path):
     pkg = _copy_package(tmp_path) / "levelset"
     before = _solve(tmp_path)
@@ -123,6 +126,7 @@ def _kernels(names):
     return sorted(n for n in names if "_make_" in n or n == "_run")
 
 
+@pytest.mark.expensive
 def test_a_solve_compiles_only_the_kernel_it_uses(tmp_path):
     """A serial float32 first-order 2-D solve compiles the time loop and the rows kernel of its scheme,
     for float32 only (no other scheme, variant, dimension or dtype, no helper compiled on its own). A
@@ -161,6 +165,7 @@ print(json.dumps([float(x) for x in res.values]))
 """
 
 
+@pytest.mark.expensive
 def test_an_edit_while_a_process_runs_never_leaves_stale_machine_code(tmp_path):
     """A process compiles the kernels it loaded, after their file was edited: its cache entry must carry
     the stamp of the code it compiled, so the next process (the edited code) recompiles instead of loading
@@ -195,6 +200,7 @@ print(res.values.tobytes().hex())
 """
 
 
+@pytest.mark.expensive
 def test_a_cached_kernel_gives_bitwise_the_values_of_a_freshly_compiled_one(tmp_path):
     """Issue 20: a freshly compiled kernel and the same kernel loaded from the on-disk cache give the same
     values to the bit (the previous kernels differed by about 1e-7 for a float32 per-node box), for the

@@ -332,6 +332,7 @@ def test_an_onnx_graph_with_a_fixed_batch_size_runs_on_any_batch(tmp_path: Path,
     assert policy(np.zeros((0, 3))).shape == (0, 2)
 
 
+@pytest.mark.expensive
 @needs_onnx
 def test_sb3s_documented_onnx_export_loads(tmp_path: Path) -> None:
     """SB3's documentation exports with one dummy observation and no dynamic axes: a batch fixed at 1."""

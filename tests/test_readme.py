@@ -216,6 +216,9 @@ def _lines(text: str) -> list[str]:
     return [line.rstrip() for line in text.strip("\n").splitlines()]
 
 
+# every block is a user's command or script, a subprocess of its own (most train, verify or reproduce):
+# the fast lane (-m "not expensive") runs the harness's own tests only
+@pytest.mark.expensive
 @pytest.mark.parametrize("block", RUNNABLE, ids=[f"line{b.line}-{b.kind}" for b in RUNNABLE])
 def test_readme_block(block: Block, request: pytest.FixtureRequest, tmp_path: Path) -> None:
     cwd = _workdir(block, request, tmp_path)

@@ -33,6 +33,7 @@ def quick_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[ReproduceResult
     return result, time.perf_counter() - t0
 
 
+@pytest.mark.expensive
 def test_every_artefact_is_written(quick_run: tuple[ReproduceResult, float]) -> None:
     result, _ = quick_run
     out = Path(result.config.out)
@@ -68,6 +69,7 @@ def test_every_artefact_is_written(quick_run: tuple[ReproduceResult, float]) -> 
     assert {s["name"] for s in summary["stages"]} == {s.name for s in result.stages}
 
 
+@pytest.mark.expensive
 def test_reports_are_complete(quick_run: tuple[ReproduceResult, float]) -> None:
     result, _ = quick_run
     plan = default_plan(LAND, quick=True)
@@ -105,6 +107,7 @@ def _same(csv_value: str, value: object) -> bool:
     return csv_value == str(value)
 
 
+@pytest.mark.expensive
 def test_tables_agree_with_reports(quick_run: tuple[ReproduceResult, float]) -> None:
     result, _ = quick_run
     out = Path(result.config.out)
@@ -172,6 +175,7 @@ def test_tables_agree_with_reports(quick_run: tuple[ReproduceResult, float]) -> 
         assert float(row["3sigma_x"]) == bound["bounds"]["3sigma"]["d"][0]
 
 
+@pytest.mark.expensive
 def test_second_run_is_fully_cached(quick_run: tuple[ReproduceResult, float]) -> None:
     result, first_seconds = quick_run
     t0 = time.perf_counter()
@@ -183,6 +187,7 @@ def test_second_run_is_fully_cached(quick_run: tuple[ReproduceResult, float]) ->
     assert tables.read_csv(Path(again.config.out) / "tables" / "controllers.csv") == old
 
 
+@pytest.mark.expensive
 def test_a_change_redoes_only_the_stages_downstream(quick_run: tuple[ReproduceResult, float]) -> None:
     result, _ = quick_run
     out = Path(result.config.out)
@@ -209,6 +214,7 @@ def test_cli_arguments() -> None:
         parser.parse_args(["reproduce", "--env", "Nope-v0"])
 
 
+@pytest.mark.expensive
 def test_a_configured_env_reproduces_into_its_own_folder(tmp_path) -> None:
     from training.envs import config_fingerprint
 
@@ -226,6 +232,7 @@ def test_a_configured_env_reproduces_into_its_own_folder(tmp_path) -> None:
     assert [r["env"] for r in rows] == [folder]
 
 
+@pytest.mark.expensive
 def test_the_cache_does_not_depend_on_how_the_folder_is_spelled(quick_run, monkeypatch) -> None:
     """A relative ``--out`` from another working directory is the same folder: everything is cached."""
     result, _ = quick_run

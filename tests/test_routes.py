@@ -125,6 +125,7 @@ def assert_real_episodes_safe(env: gym.Env, policy, count: int, seed: int) -> No
 
 
 # ------------------------------------------------------------------------------ converging, safe
+@pytest.mark.expensive
 def test_a_land_funnel_past_an_obstacle_corner_is_safe_by_the_brt_route(tmp_path) -> None:
     env = gym.make("SafeLandNav-v0")
     report = verify(env, KinematicModel(), land_funnel, (0.0005, 0.0005))
@@ -135,6 +136,7 @@ def test_a_land_funnel_past_an_obstacle_corner_is_safe_by_the_brt_route(tmp_path
     assert_real_episodes_safe(env, land_funnel, 20, seed=3)
 
 
+@pytest.mark.expensive
 def test_a_dubins_funnel_is_safe_by_the_brt_route() -> None:
     env = gym.make("SafeDubinsNav-v0")
     report = verify(env, Unicycle(), dubins_funnel, (0.001,) * 3, grid=61, with_true_dynamics=False)
@@ -142,6 +144,7 @@ def test_a_dubins_funnel_is_safe_by_the_brt_route() -> None:
     assert_real_episodes_safe(env, dubins_funnel, 10, seed=4)
 
 
+@pytest.mark.expensive
 def test_an_aerial_funnel_between_the_cylinders_is_safe_by_the_brt_route() -> None:
     env = gym.make("SafeAerialNav-v0")
     report = verify(env, Kinematics3D(), aerial_funnel, (0.001,) * 3, grid=51, with_true_dynamics=False)
@@ -164,6 +167,7 @@ def sliver():
     return env, policy, verify(env, KinematicModel(), policy, (0.001, 0.001))
 
 
+@pytest.mark.expensive
 def test_a_sliver_thinner_than_a_cell_is_never_safe(sliver) -> None:
     env, policy, report = sliver
     assert report.verdict in ("unsafe", "inconclusive") and report.route is None
@@ -174,6 +178,7 @@ def test_a_sliver_thinner_than_a_cell_is_never_safe(sliver) -> None:
     assert not report.routes["brt"]["proves"] and not report.routes["frt"]["proves"]
 
 
+@pytest.mark.expensive
 def test_s_safe_holds_no_start_of_the_known_sliver(sliver, tmp_path) -> None:
     env, policy, report = sliver
     report = SafetyReport.load(report.save(tmp_path / "report.json"))  # exclusions survive the round trip
@@ -201,6 +206,7 @@ def test_s_safe_holds_no_start_of_the_known_sliver(sliver, tmp_path) -> None:
 
 
 # ------------------------------------------------------------------------------ saddles
+@pytest.mark.expensive
 def test_a_saddle_between_the_obstacles_is_safe_by_the_frt_route() -> None:
     # contracting onto x = 2.65 (0.25 m left of obstacle 2, 0.3 m right of obstacle 1), expanding in y
     env = gym.make("SafeLandNav-v0")
@@ -211,6 +217,7 @@ def test_a_saddle_between_the_obstacles_is_safe_by_the_frt_route() -> None:
     assert_real_episodes_safe(env, policy, 20, seed=6)
 
 
+@pytest.mark.expensive
 def test_a_saddle_under_obstacle_one_is_unsafe() -> None:
     # contracting onto x = 1.5, expanding away from y = 0: every start above y = 0 rises into obstacle 1
     env = gym.make("SafeLandNav-v0")

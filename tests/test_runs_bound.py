@@ -18,6 +18,7 @@ def _quiet():
         yield
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("ensemble, kind", [(2, "local"), (1, "conformal")])
 def test_calibrated_bound_is_made_from_closed_loop_episodes(tmp_path, ensemble: int, kind: str) -> None:
     folder = tiny_mbrl_run(tmp_path / "run", ensemble)

@@ -47,6 +47,7 @@ def run(env: gym.Env, policy, s0: np.ndarray) -> dict:
     return info
 
 
+@pytest.mark.expensive
 def test_go_to_goal_collides_unshielded_never_shielded(star) -> None:
     policy = towards(GOAL)  # heads straight at the goal, clipping obstacle 2
     shield = shielded(star, policy)

@@ -68,6 +68,7 @@ def test_tube_contains_target_and_grows_with_horizon():
     assert not np.any(short.tube & ~res.tube)
 
 
+@pytest.mark.expensive
 def test_larger_disturbance_never_shrinks_the_tube():
     tubes = [
         brt(GRID, swirl, disc((0.5, 0.5), 0.4), 0.8, disturbance=d,
@@ -137,6 +138,7 @@ def test_sampled_disturbed_trajectories_stay_in_frt():
     assert np.all(block <= 0), int(np.sum(block > 0))
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("scheme", ["first", "eno2", "weno3", "weno5"])
 def test_torch_backend_matches_numba(scheme):
     cpu = SolverSettings(scheme=scheme, dtype="float64")
@@ -158,6 +160,7 @@ def f3(s):
     return np.stack([1 - 0.5 * s[:, 1], 0.3 * s[:, 0], -0.4 * s[:, 2]], axis=1)
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("scheme", ["first", "eno2", "weno3", "weno5"])
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_parallel_stages_bitwise_equal_serial(scheme, dtype):
@@ -179,6 +182,7 @@ def test_parallel_stages_bitwise_equal_serial(scheme, dtype):
 G3P = Grid.from_bounds((-2, -2, -np.pi), (2, 2, np.pi), (17, 15, 24), periodic_dims=(2,))
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("threads", [2, 3])
 def test_thread_counts_give_identical_values_per_node_and_periodic(threads):
     """Issue 21: the values do not depend on the thread count (1, 2, 3: other row chunks) for a per-node box
@@ -200,6 +204,7 @@ def test_thread_counts_give_identical_values_per_node_and_periodic(threads):
         assert np.array_equal(c.values, d.values), scheme
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize(("grid", "field", "target", "dist", "scheme"), [
     (GRID, swirl, disc((0.5, 0.0), 0.6), (0.1, 0.05), "weno5"),
     (GRID, swirl, disc((0.5, 0.0), 0.6), DisturbanceBall(0.1), "eno2"),
@@ -319,6 +324,7 @@ except KeyboardInterrupt as err:
 """
 
 
+@pytest.mark.expensive
 def test_sigint_during_compiled_loop_subprocess():
     import subprocess
     import sys

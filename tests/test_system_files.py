@@ -169,6 +169,7 @@ def test_the_examples_give_their_known_answers(file, grid, verdict, fraction) ->
         assert again.violated and again.rho == pytest.approx(rep.counterexample["rho"], abs=1e-6)
 
 
+@pytest.mark.expensive
 def test_the_pendulum_s_safe_part_is_sound_against_simulation() -> None:
     """Every start the grid certifies (lower bound > 0) is safe in a dense simulation of the loop."""
     from verifier.system.verify_system import lower_bound

@@ -258,6 +258,7 @@ def test_nominal_unicycle_and_calibration_rollouts_wrap_the_heading():
 
 
 # -------------------------------------------------------------------- run folders and the CLI
+@pytest.mark.expensive
 def test_run_folder_records_its_env_and_refuses_another(tmp_path, monkeypatch, cli_error):
     import training.agent as ag
     from safe_nav.cli import main
@@ -303,6 +304,7 @@ def test_run_folder_records_its_env_and_refuses_another(tmp_path, monkeypatch, c
     record_run_env(tmp_path / "fresh", gym.make(DUBINS))
 
 
+@pytest.mark.expensive
 def test_cli_dubins_train_policy_and_calibrate(tmp_path, monkeypatch, capsys):
     import training.agent as ag
     from safe_nav.cli import main

@@ -26,6 +26,7 @@ def _quiet():
         yield
 
 
+@pytest.mark.expensive
 def test_two_iterations_append_policy_data_and_retrain(tmp_path, capsys, monkeypatch, cli_error):
     config = MBRLConfig(
         env_id=ENV,
@@ -93,6 +94,7 @@ def test_two_iterations_append_policy_data_and_retrain(tmp_path, capsys, monkeyp
               r"/none\.json\) nor in the working directory")
 
 
+@pytest.mark.expensive
 def test_cli_collect_train_model_train_policy(tmp_path, capsys, monkeypatch):
     import training.agent as ag
     from safe_nav.cli import build_parser, main

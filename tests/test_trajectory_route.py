@@ -139,6 +139,7 @@ def test_a_bound_of_other_coordinates_is_refused(env) -> None:
         verify(env, KinematicModel(), funnel, other, grid=41, horizon=5.0)
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize(("policy", "horizon", "verdict"),
                          [(heading(0.0), 10.0, "unsafe"), (funnel, 5.0, "safe")])
 def test_calibrated_on_real_episodes_s_safe_matches_the_ground_truth(env, policy, horizon, verdict) -> None:
@@ -163,6 +164,7 @@ def test_calibrated_on_real_episodes_s_safe_matches_the_ground_truth(env, policy
     assert iou["trajectory"] >= 0.7 and iou["trajectory"] >= iou["conformal"], iou
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize(("env_id", "model", "policy", "grid", "horizon", "verdict"), [
     ("SafeLandNav-v0", KinematicModel(), stream, 101, 10.0, "unsafe"),
     ("SafeLandNav-v0", KinematicModel(), switching, 161, 6.0, "unsafe"),

@@ -236,6 +236,7 @@ def _tree_bytes(folder):
             if p.is_file()}
 
 
+@pytest.mark.expensive
 def test_report_options_give_distinct_report_folders(tiny, capsys) -> None:
     assert main(["verify", "--run", str(tiny), *VERIFY, "--gt-starts", "20", "--json"]) == 0
     first = json.loads(capsys.readouterr().out)["report"]
@@ -249,6 +250,7 @@ def test_report_options_give_distinct_report_folders(tiny, capsys) -> None:
     assert _tree_bytes(tiny / first.rsplit("/", 2)[-2]) == kept  # the first report and its figures
 
 
+@pytest.mark.expensive
 def test_sigterm_while_writing_the_report_leaves_nothing_behind(tiny, capsys, monkeypatch) -> None:
     import os
     import signal
@@ -290,6 +292,7 @@ def test_a_read_only_run_folder_is_refused_before_the_verification(tiny, monkeyp
     cli_error(["verify", "--run", str(tiny), *VERIFY, "--gt-starts", "0"], "not writable")
 
 
+@pytest.mark.expensive
 def test_verify_says_which_policy_file_it_verified(tiny, tmp_path, monkeypatch, capsys) -> None:
     cwd = tmp_path / "cwd"
     cwd.mkdir()
@@ -483,6 +486,7 @@ def test_vecnormalize_with_zero_variance_and_epsilon_is_refused_naming_the_file(
         load_vecnormalize(path)
 
 
+@pytest.mark.expensive
 def test_json_to_a_closed_stdout_exits_non_zero(tiny, monkeypatch, capsys) -> None:
     import sys
 

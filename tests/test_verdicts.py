@@ -45,6 +45,7 @@ def stream_report() -> SafetyReport:
     return verify(land_env(), KinematicModel(), stream, BOUND)
 
 
+@pytest.mark.expensive
 def test_a_thin_stream_that_collides_late_is_unsafe(stream_report: SafetyReport) -> None:
     # the FRT collapses onto the corridor, thinner than a cell, and misses C numerically...
     assert stream_report.margin > 0 and stream_report.hit_obstacles == []
@@ -59,12 +60,14 @@ def test_a_thin_stream_that_collides_late_is_unsafe(stream_report: SafetyReport)
     assert stream_report.counterexample["true_dynamics_collides"] is True
 
 
+@pytest.mark.expensive
 def test_the_stream_refuses_every_start(stream_report: SafetyReport) -> None:
     env = VerifiedPolicy(land_env(), stream, report=stream_report, allow_unproven=True)
     with pytest.raises(Exception, match="S_safe is empty"):
         env.reset(seed=0)
 
 
+@pytest.mark.expensive
 def test_a_switching_controller_that_is_partly_safe() -> None:
     env = land_env()
     report = verify(env, KinematicModel(), switching, (0.001, 0.001), grid=161, horizon=6.0)
@@ -80,6 +83,7 @@ def test_a_switching_controller_that_is_partly_safe() -> None:
     assert not any(real_episode_collides(env, switching, s, 60) for s in starts)
 
 
+@pytest.mark.expensive
 def test_a_safe_detour_is_safe() -> None:
     env = land_env()
     report = verify(env, KinematicModel(), detour, BOUND)
@@ -103,6 +107,7 @@ def test_a_grid_too_coarse_to_resolve_the_margin_is_inconclusive() -> None:
     assert 0 < report.clearance <= report.resolution_band
 
 
+@pytest.mark.expensive
 def test_grid_auto_refines_until_conclusive(monkeypatch) -> None:
     monkeypatch.setitem(verify_module.AUTO_RESOLUTIONS, 2, (41, 201))
     report = verify(land_env(), KinematicModel(), grazing, (0.0, 0.0), grid="auto")
@@ -166,6 +171,7 @@ def test_work_is_estimated_before_it_starts() -> None:
                (0.001,) * 3, grid=1000)
 
 
+@pytest.mark.expensive
 def test_report_load_validates(tmp_path, stream_report: SafetyReport) -> None:
     path = stream_report.save(tmp_path / "report.json")
     assert SafetyReport.load(path).verdict == "unsafe"
@@ -193,6 +199,7 @@ def test_report_load_validates(tmp_path, stream_report: SafetyReport) -> None:
 
 
 # ------------------------------------------------------------------------------------ aerial
+@pytest.mark.expensive
 def test_a_uav_that_dives_to_the_ground_and_slides_into_a_cylinder_is_unsafe() -> None:
     env = gym.make("SafeAerialNav-v0")
     policy = dive_then_slide()

@@ -32,6 +32,7 @@ def fixed_heading(psi: float, phi: float):
     return policy
 
 
+@pytest.mark.expensive
 def test_flying_into_cylinder_one_is_unsafe(tmp_path) -> None:
     # a parallel flow whose line through S0's centre passes 0.6 m (the inflated radius) beside cylinder
     # 1's axis: about half of S0 hits it, the rest passes beside it
@@ -45,6 +46,7 @@ def test_flying_into_cylinder_one_is_unsafe(tmp_path) -> None:
     assert all(p.stat().st_size > 10_000 for p in paths)
 
 
+@pytest.mark.expensive
 def test_a_disagreement_between_frt_and_brt_is_reported() -> None:
     # every trajectory converges on a point inside cylinder 1: the BRT finds all of S0 unsafe, while the
     # FRT, a set thinner than a cell of this coarse grid before it arrives, vanishes numerically. The
@@ -62,6 +64,7 @@ def test_a_disagreement_between_frt_and_brt_is_reported() -> None:
     assert any("FRT and BRT disagree" in note for note in report.notes)
 
 
+@pytest.mark.expensive
 def test_converging_on_a_point_far_from_obstacles_is_safe_by_the_brt_route_on_a_coarse_grid() -> None:
     # a sink at (-1.4, -1.4, 0): truly safe. The FRT collapses below a cell there and loses the rollouts,
     # so it proves nothing; the BRT, grown backwards from the cylinders, stays wide and keeps away from S0
@@ -88,6 +91,7 @@ def test_flying_away_is_safe() -> None:
     assert report.s0_measure == pytest.approx(0.5)
 
 
+@pytest.mark.expensive
 def test_aerial_counterexamples_replay_and_s_safe_starts_do_not_collide_in_the_real_env() -> None:
     import gymnasium as gym
 

@@ -32,6 +32,7 @@ def test_the_default_grid_is_periodic_in_the_heading(env) -> None:
     assert grid.axes[2][-1] == pytest.approx(np.pi - 2 * np.pi / GRID[2])  # hi excluded
 
 
+@pytest.mark.expensive
 def test_circling_inside_the_arena_is_safe(env) -> None:
     # v = 0.5, omega = 1: circles of radius 0.5 around points within 1.2 m of S0's centre
     report = verify(env, Unicycle(), constant(0.5, 1.0), BOUND, grid=GRID, horizon=HORIZON)
@@ -39,6 +40,7 @@ def test_circling_inside_the_arena_is_safe(env) -> None:
     assert report.safe_fraction == 1.0 and report.grid_periodic == [2]
 
 
+@pytest.mark.expensive
 def test_driving_straight_is_unsafe_with_a_heading_dependent_s_safe(env) -> None:
     report = verify(env, Unicycle(), constant(1.0, 0.0), BOUND, grid=GRID, horizon=HORIZON)
     assert report.verdict == "unsafe" and report.counterexample["obstacle"] == 2

@@ -19,7 +19,7 @@ def _hj_values(n, preset, disturbance, x64):
 
     class Linear(hj.ControlAndDisturbanceAffineDynamics):
         def __init__(self, dist_space):
-            super().__init__("max", "min", hj.sets.DisturbanceBox(jnp.zeros(1), jnp.zeros(1)), dist_space)
+            super().__init__("max", "min", hj.sets.Box(jnp.zeros(1), jnp.zeros(1)), dist_space)
 
         def open_loop_dynamics(self, state, time):
             return jnp.asarray(a, dtype=dt) @ state
@@ -31,12 +31,12 @@ def _hj_values(n, preset, disturbance, x64):
             return jnp.eye(2, dtype=dt)
 
     space = (
-        hj.sets.DisturbanceBall(jnp.zeros(2, dtype=dt), DELTA)
+        hj.sets.Ball(jnp.zeros(2, dtype=dt), DELTA)
         if disturbance == "ball"
-        else hj.sets.DisturbanceBox(jnp.full(2, -DELTA, dtype=dt), jnp.full(2, DELTA, dtype=dt))
+        else hj.sets.Box(jnp.full(2, -DELTA, dtype=dt), jnp.full(2, DELTA, dtype=dt))
     )
     grid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
-        hj.sets.DisturbanceBox(jnp.full(2, -4.0, dtype=dt), jnp.full(2, 4.0, dtype=dt)), (n, n)
+        hj.sets.Box(jnp.full(2, -4.0, dtype=dt), jnp.full(2, 4.0, dtype=dt)), (n, n)
     )
     settings = hj.SolverSettings.with_accuracy(
         preset, hamiltonian_postprocessor=hj.solver.backwards_reachable_tube
@@ -47,6 +47,7 @@ def _hj_values(n, preset, disturbance, x64):
     return out
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize(
     "preset, scheme, disturbance, x64",
     [
