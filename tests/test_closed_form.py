@@ -41,8 +41,9 @@ def _errors(ndim, sizes, scheme, dtype="float64"):
 
 
 def test_weno5_is_close_on_a_coarse_grid():
-    """The fast lane's check of the closed form: 41 x 41 nodes, band error 8.0e-3 (measured)."""
-    assert _errors(2, (41,), "weno5")[0] < 0.01
+    """The fast lane's check of the closed form: 41 x 41 nodes in float32 (the kernels most tests use),
+    band error 8.0e-3 (measured)."""
+    assert _errors(2, (41,), "weno5", "float32")[0] < 0.01
 
 
 @pytest.mark.expensive

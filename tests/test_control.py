@@ -81,6 +81,7 @@ def test_disturbance_growing_with_x_matches_hand_derived_tube(backend):
     assert np.all(big.values[check] <= res.values[check] + 1e-12)
 
 
+@pytest.mark.expensive
 def test_per_node_torch_matches_numba():
     delta = np.stack([0.05 + 0.05 * np.abs(GRID.points[..., 1]), 0.1 * np.abs(GRID.points[..., 0])], axis=-1)
     for scheme in ("first", "weno5"):
@@ -95,6 +96,7 @@ def test_per_node_torch_matches_numba():
     assert np.array_equal(f.values, g.values)
 
 
+@pytest.mark.expensive
 def test_per_node_dt_uses_the_largest_local_rate():
     delta = np.zeros((*GRID.shape, 2))
     delta[10, 20] = (3.0, 0.5)
@@ -257,6 +259,7 @@ def test_control_numba_matches_torch_2d_and_frt_reverses_every_field():
         assert not np.any(g.tube & ~own)
 
 
+@pytest.mark.expensive
 def test_control_single_field_equals_plain_brt_and_stack_callables():
     a = brt(GRID, swirl, TARGET, 0.5, disturbance=(0.1, 0.05), solver=SolverSettings(dtype="float64"))
     b = brt(GRID, swirl, TARGET, 0.5, disturbance=(0.1, 0.05), control="max",

@@ -505,6 +505,7 @@ if __name__ == "__main__":
 """
 
 
+@pytest.mark.expensive
 def test_a_forked_child_solves_in_threads_after_its_parent_did(tmp_path):
     """The thread team's pool is forgotten in a forked child (its threads are not there): a child forked
     after the parent solved in two threads solves in two threads too, with the parent's values, instead
