@@ -9,9 +9,9 @@ whose parts contradict each other (as ``verifier.report_checks`` does for report
 - dimensions: ``d``, ``std``, ``mean``, ``max_abs`` and the coverage's ``mean_d`` have one value per
   state dimension (the file's ``state_names``, the env's state); a 1-value ``d`` is never broadcast.
 - ranges: ``n >= 2``, ``1 <= n_episodes <= n`` (required for a kind calibrated on episodes), ``alpha``
-  in (0, 1) (required for a kind with a conformal level), the
-  statistics finite with ``|mean| <= max_abs``, coverages shares in [0, 1], ``steps`` and ``episodes``
-  counts >= 1, ``max_ratio >= 0``.
+  in (0, 1) (required for a kind with a conformal level), the statistics finite with
+  ``|mean| <= max_abs``, coverages shares in [0, 1], ``steps`` and ``episodes`` counts >= 1,
+  ``max_ratio >= 0``.
 - what each kind's formula implies (its ``formula`` in ``training.error_bound.BOUND_KINDS``, e.g. 3sigma's
   ``d = 3 std``); a constant kind's coverage ``mean_d`` is its ``d``; a ``max_ratio <= 1`` means every
   step was covered.
