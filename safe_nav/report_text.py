@@ -36,7 +36,7 @@ def ground_truth_verdict(report: SafetyReport, gt: dict) -> str:
     return gt["verdict"] + _agreement(report, gt)
 
 
-CALIBRATION_KEYS = ("source", "alpha", "n", "n_episodes", "q")
+CALIBRATION_KEYS = ("source", "alpha", "n", "n_episodes", "score", "q", "q_path")
 
 
 def _route(report: SafetyReport) -> str:
@@ -70,7 +70,9 @@ def _coverage_text(report: SafetyReport, cov: dict, where: str) -> str:
     """The bound's held-out coverage in one phrase, with what each number means."""
     if _is_trajectory(report):
         pac = (report.bound.get("coverage") or {}).get("pac_coverage_95")
-        return (f"{cov['episode_coverage']:.3f} of whole episodes stray less than q from the model's path "
+        meaning = "come at most q closer to C than" if cov.get("score") == "clearance" else \
+            "stray less than q from"
+        return (f"{cov['episode_coverage']:.3f} of whole episodes {meaning} the model's path "
                 f"({where})" + (f"; at least {pac:.3f} of fresh episodes, with 95 % confidence"
                                 if pac is not None else ""))
     text = (f"{cov['step_coverage']:.3f} of steps and {cov['episode_coverage']:.3f} of whole episodes within "
@@ -96,8 +98,9 @@ def _caveat(report: SafetyReport, cov: dict) -> str:
 
 def bound_rows(report: SafetyReport) -> list[tuple[str, str]]:
     """The verdict's first line and the bound line beside it: which bound, and the share of held-out
-    closed-loop steps and episodes it covers (for a trajectory bound: of episodes that stray less than q
-    from the model's path). A "safe" whose bound covers fewer than it should says so on its first line."""
+    closed-loop steps and episodes it covers (for a trajectory bound: of episodes that come at most q
+    closer to C than the model's path). A "safe" whose bound covers fewer than it should says so on its
+    first line."""
     where, cov = bound_coverage(report)
     source = report.bound.get("source") or "?"
     verdict = report.verdict + _route(report)
@@ -164,8 +167,15 @@ def format_report(report: SafetyReport) -> str:
         rows.append(("verdict (true dynamics FRT)", report.frt_true["verdict"]))
     for step in report.refinement:
         rows.append(("grid refinement", f"{step['grid']}: {step.get('verdict', step.get('skipped'))}"))
+    rows.append(("safe fraction of S0 (S_safe)", f"{report.safe_fraction:.4f}"))
+    lattice = getattr(report, "s_safe_lattice", None)
+    if lattice:
+        rows.append(("  on the S0 lattice", f"{lattice['refinement']}x finer than the grid near S_safe's "
+                     f"boundary, from the model's nominal paths (the grid's BRT alone: "
+                     f"{lattice['grid_safe_fraction']:.4f})"))
+    if (report.guarantee or {}).get("s_safe"):
+        rows.append(("  a start in S_safe", report.guarantee["s_safe"]["text"]))
     rows += [
-        ("safe fraction of S0 (S_safe)", f"{report.safe_fraction:.4f}"),
         ("FRT and BRT agree", "yes" if report.consistent else "NO: " + "; ".join(report.notes)),
         (f"error bound ({report.bound_kind})", _per_step_text(report)),
         ("bound calibration", ", ".join(f"{k} {report.bound[k]}" for k in CALIBRATION_KEYS
@@ -214,7 +224,8 @@ def report_summary(report: SafetyReport, path: Path | None = None) -> dict[str, 
     ``report.json`` was written, recorded as ``report``; NaN and infinities become null).
 
     ``verdict``, ``route`` (the verdict's route where the report has one, else null), ``reasons``,
-    ``safe_fraction``, ``report`` (the path of report.json), the FRT's margin, clearance and band, the
+    ``safe_fraction``, ``s_safe_lattice`` (the trajectory route's finer lattice of S0 and its checks, or
+    null), ``report`` (the path of report.json), the FRT's margin, clearance and band, the
     obstacles it hits, the counterexample (start, obstacle, step, kind, whether the true dynamics collide
     from it), the self-checks, the true-dynamics FRT's verdict, the error bound, ``ground_truth`` (its
     figures, or null when it was not computed), ``adversarial``, ``guarantee`` (what the verdict rests on:
@@ -230,6 +241,7 @@ def report_summary(report: SafetyReport, path: Path | None = None) -> dict[str, 
         "routes": getattr(report, "routes", None) or None,
         "reasons": list(report.reasons),
         "safe_fraction": report.safe_fraction,
+        "s_safe_lattice": getattr(report, "s_safe_lattice", None),
         "report": None if path is None else str(path),
         "env_id": report.env_id,
         "margin": report.margin,

@@ -1,10 +1,11 @@
 """The trajectory route: the model's nominal closed loop against C grown by the trajectory bound's q.
 
-A trajectory bound (``training.trajectory_bound``) says how far a real closed-loop episode strays from the
-learnt model's nominal closed loop (no disturbance) from the same start: with probability at least
-``1 - alpha`` over a fresh episode from S0, every real state lies within ``q`` of the model's path, in the
-position coordinates where the signed distance ``l_C`` is 1-Lipschitz. So the question becomes one about
-the nominal loop and the grown set ``C_q = {x : l_C(x) <= q}``:
+A trajectory bound (``training.trajectory_bound``) says how much closer to C a real closed-loop episode comes
+than the learnt model's nominal closed loop (no disturbance) from the same start: with probability at
+least ``1 - alpha`` over a fresh episode from S0, ``min_k l_C(x_k) >= min_y l_C(y) - q`` over the model's
+path ``y`` (its clearance score; a bound of the path score, every real state within ``q`` of the model's
+path, gives the same through the 1-Lipschitz ``l_C``). So the question becomes one about the nominal loop
+and the grown set ``C_q = {x : l_C(x) <= q}``:
 
 - the tubes are solved with no disturbance, against ``l_C - q`` (the obstacles inflated by the robot's
   radius plus ``q``: :func:`grown`), each route with its own band and self-checks as in
@@ -44,22 +45,45 @@ def grown(geometry: NavGeometry, bound: Any) -> NavGeometry:
     return replace(geometry, robot_radius=float(geometry.robot_radius) + float(bound.q))
 
 
-def statement(bound: Any) -> dict[str, Any]:
+SCORE_MEANING = {  # what a trajectory bound's q bounds, by its score
+    "clearance": "how much closer to C a real episode comes than the model's path",
+    "path": "how far a real episode strays from the model's path",
+}
+
+
+def statement(bound: Any, lattice: dict[str, Any] | None = None) -> dict[str, Any]:
     """What a verdict under ``bound`` rests on: the per-step box (robust) or the trajectory bound
-    (probabilistic at level alpha)."""
+    (probabilistic at level alpha); with the route's S0 lattice (``verifier.s0_lattice``), what a start
+    in S_safe gets (``s_safe``)."""
     if getattr(bound, "is_trajectory", False):
         cov = bound.coverage or {}
-        return {"rests_on": "trajectory bound", "kind": "probabilistic", "alpha": float(bound.alpha),
-                "q": float(bound.q),
+        score = str(getattr(bound, "score", "path"))
+        extra = {} if lattice is None else {"s_safe": s_safe_statement(float(bound.alpha), lattice)}
+        return extra | {"rests_on": "trajectory bound", "kind": "probabilistic", "alpha": float(bound.alpha),
+                "q": float(bound.q), "score": score,
                 "text": f"for a fresh episode from S0, P(collision) <= {bound.alpha:g}, given the grid's "
                         f"band and exchangeable episodes: the model's nominal paths keep {bound.q:.4g} m "
-                        "(the trajectory bound's q) plus the band from C"
+                        f"(the trajectory bound's q: {SCORE_MEANING[score]}) plus the band from C"
                         + (f"; the bound covers {cov['episode_coverage']:.3f} of {cov['episodes']} held-out "
                            f"episodes, and at least {cov['pac_coverage_95']:.3f} of fresh ones with 95 % "
                            "confidence" if "pac_coverage_95" in cov else "")}
     return {"rests_on": "per-step box", "kind": "robust",
             "text": "for every disturbance sequence within the per-step bound, the augmented learnt model "
                     "does not enter C; it holds for the real robot as far as the bound covers its steps"}
+
+
+def s_safe_statement(alpha: float, lattice: dict[str, Any]) -> dict[str, Any]:
+    """What a start in S_safe gets when S_safe is not all of S0: a fresh episode from S0 collides AND
+    starts in S_safe with probability at most ``alpha + epsilon`` (``epsilon`` the lattice check's
+    bound, ``verifier.s0_lattice``); given that it starts in S_safe, at most that over S_safe's share of
+    S0 (the bound is marginal over S0: a small S_safe gets a weak one)."""
+    joint = min(1.0, alpha + float(lattice["epsilon_95"]))
+    share = float(lattice["safe_fraction"])
+    given = min(1.0, joint / share) if share > 0 else 1.0
+    return {"joint": joint, "given_s_safe": given,
+            "text": f"a fresh episode from S0 collides and starts in S_safe with probability at most "
+                    f"{joint:.3g} (alpha {alpha:g} + {lattice['epsilon_95']:.3g}, the S0 lattice's check); "
+                    f"from a start drawn in S_safe ({100 * share:.1f} % of S0), P(collision) <= {given:.3g}"}
 
 
 def real_replays(loop: ClosedLoop, geometry: NavGeometry, true_step: TrueStep, starts: np.ndarray, steps: int

@@ -46,11 +46,15 @@ class VerifiedPolicy(gym.Wrapper, gym.utils.RecordConstructorArgs):
         policy: the controller that was (or is to be) verified, batched over states.
         report: an existing :class:`~verifier.report.SafetyReport` for this env and controller; None:
             verified here, from ``model`` and ``error_bound``.
-        model, error_bound: the learnt dynamics model and its per-step error bound; needed only when
-            ``report`` is None. Given with a report, each must be the one the report verified (its
-            recorded fingerprint), else ``ValueError``.
-        grid, horizon, solver, with_true_dynamics, progress: :func:`verifier.verification.verify`'s, when
-            the report is computed here.
+        model: the learnt dynamics model; needed only when ``report`` is None. Given with a report, it
+            must be the one the report verified (its recorded fingerprint), else ``ValueError``.
+        error_bound: its per-step error bound; needed, and checked, as ``model`` is.
+        grid: :func:`verifier.verification.verify`'s, when the report is computed here (as are the four
+            below).
+        horizon: the horizon of that verification.
+        solver: its solver settings.
+        with_true_dynamics: whether it also solves the FRT of the true dynamics.
+        progress: whether it shows progress.
         allow_unproven: start from the S_safe of a report whose verdict is not "safe" ("unsafe" or
             "inconclusive"). Without it such a report is refused (``UnprovenReportError``): its S_safe is
             what the BRT leaves of S0, but the verification as a whole proved nothing. With it, a warning
@@ -190,8 +194,10 @@ def _check_verdict(report: SafetyReport, allow_unproven: bool) -> None:
             f"{what}: the verification proved nothing about this controller, so its S_safe is only the part "
             "of S0 the BRT leaves; pass allow_unproven=True to start episodes from that S_safe anyway")
     rests = (report.guarantee or {}).get("rests_on", "the per-step box")
-    warnings.warn(f"{what}: episodes start from its S_safe, which rests on {rests} and the grid's band only",
-                  UnprovenReportWarning, stacklevel=3)
+    start = (report.guarantee or {}).get("s_safe")
+    rests += " and the grid's band" + (" and the S0 lattice's check" if start else "")
+    warnings.warn(f"{what}: episodes start from its S_safe, which rests on {rests} only"
+                  + (f" ({start['text']})" if start else ""), UnprovenReportWarning, stacklevel=3)
 
 
 def _check_model_and_bound(report: SafetyReport, env: gym.Env, model: DynamicsModel | None,
