@@ -410,8 +410,9 @@ def write_report_figures(
         report: the ``SafetyReport`` (its value functions).
         geometry: the env's ``NavGeometry`` (``env.unwrapped.geometry``).
         out_dir: an existing folder; figures of the same names there are replaced.
-        starts, unsafe: ground-truth starts ``(K, n)`` and whether each collided in the true dynamics
-            ``(K,)`` (``safe_nav.check_ground_truth``'s ``starts`` and ``unsafe``), drawn green / red.
+        starts: ground-truth starts ``(K, n)`` (``safe_nav.check_ground_truth``'s ``starts``), drawn green
+            (safe) or red (unsafe).
+        unsafe: ``(K,)``, whether each start collided in the true dynamics (its ``unsafe``).
         trajectories: the counterexample's rollouts (``verifier.counterexample_trajectories``).
 
     Returns:
