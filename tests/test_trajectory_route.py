@@ -194,6 +194,7 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
     return float((a & b).sum() / max((a | b).sum(), 1))
 
 
+@pytest.mark.expensive
 def test_a_safe_sliver_two_cells_thick_is_resolved_on_the_s0_lattice(env, tmp_path) -> None:
     """Straight at the goal at full speed, the robot clips obstacle 2's corner from all of S0 but a cap
     at its top left, 2 to 3 cells of the 201² grid thick (the reproduce's go-to-goal controller): the
