@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from verifier import Ball, Box, Grid, SolverSettings, brt, frt
+from verifier import DisturbanceBall, DisturbanceBox, Grid, SolverSettings, brt, frt
 from verifier.levelset.disturbance import NodeBox
 
 
@@ -17,6 +17,7 @@ TARGET = np.linalg.norm(GRID.points - [0.5, 0.0], axis=-1) - 0.6
 
 
 # ------------------------------------------------------------------------------------ per-node box
+@pytest.mark.expensive
 @pytest.mark.parametrize("scheme", ["first", "weno5"])
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 @pytest.mark.parametrize("backend", ["numba", "torch"])
@@ -24,7 +25,7 @@ def test_constant_per_node_box_is_bitwise_the_constant_box(scheme, dtype, backen
     delta = np.array([0.1, 0.05])
     node = np.broadcast_to(delta, (*GRID.shape, 2)).copy()
     kw = dict(solver=SolverSettings(scheme=scheme, dtype=dtype, backend=backend), save_times=[0.2])
-    a = brt(GRID, swirl, TARGET, 0.5, disturbance=Box(delta), **kw)
+    a = brt(GRID, swirl, TARGET, 0.5, disturbance=DisturbanceBox(delta), **kw)
     b = brt(GRID, swirl, TARGET, 0.5, disturbance=node, **kw)
     assert a.dt == b.dt and a.steps == b.steps
     assert np.array_equal(a.values, b.values) and np.array_equal(a.saved[0.2], b.saved[0.2])
@@ -62,6 +63,7 @@ def _growing_disturbance_problem(n=81):
     return grid, field, y, horizon, delta, exact, check
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("backend", ["numba", "torch"])
 def test_disturbance_growing_with_x_matches_hand_derived_tube(backend):
     grid, field, target, horizon, delta, exact, check = _growing_disturbance_problem()
@@ -79,6 +81,7 @@ def test_disturbance_growing_with_x_matches_hand_derived_tube(backend):
     assert np.all(big.values[check] <= res.values[check] + 1e-12)
 
 
+@pytest.mark.expensive
 def test_per_node_torch_matches_numba():
     delta = np.stack([0.05 + 0.05 * np.abs(GRID.points[..., 1]), 0.1 * np.abs(GRID.points[..., 0])], axis=-1)
     for scheme in ("first", "weno5"):
@@ -93,6 +96,7 @@ def test_per_node_torch_matches_numba():
     assert np.array_equal(f.values, g.values)
 
 
+@pytest.mark.expensive
 def test_per_node_dt_uses_the_largest_local_rate():
     delta = np.zeros((*GRID.shape, 2))
     delta[10, 20] = (3.0, 0.5)
@@ -160,6 +164,7 @@ def test_rotation_on_periodic_axis_sweeps_the_interval_with_wrap(backend, axis):
     assert res.tube[wrapped & far].all() and res.tube[wrapped].any()
 
 
+@pytest.mark.expensive
 def test_periodic_numba_equals_torch_and_grid_wrap():
     grid = Grid.from_bounds((0.0, -2.0), (2 * np.pi, 2.0), (40, 31), periodic_dims=(0,))
     th, x = grid.points[..., 0], grid.points[..., 1]
@@ -188,6 +193,7 @@ def _game(delta, control, backend="numba", n=201, horizon=1.0):
     return grid, s, res
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("backend", ["numba", "torch"])
 def test_avoid_game_control_escapes(backend):
     """control="max", |e| <= 0.5: the control runs away, u = sign(s), and the disturbance, helping to
@@ -201,9 +207,11 @@ def test_avoid_game_control_escapes(backend):
     assert np.all(res.control_index[s > 0.05] == 0) and np.all(res.control_index[s < -0.05] == 1)
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("backend", ["numba", "torch"])
 @pytest.mark.parametrize(
-    "control, delta", [("max", 1.5), ("min", 0.5), ("max", Ball(1.5)), ("min", Ball(0.5))]
+    "control, delta",
+    [("max", 1.5), ("min", 0.5), ("max", DisturbanceBall(1.5)), ("min", DisturbanceBall(0.5))],
 )
 def test_games_where_the_target_wins(control, delta, backend):
     """Both give the net speed 0.5 towards the target, so the tube over T = 1 is |s| <= 1.5.
@@ -223,6 +231,7 @@ def test_games_where_the_target_wins(control, delta, backend):
     assert np.array_equal(best, 1 - towards if control == "max" else towards)
 
 
+@pytest.mark.expensive
 def test_control_numba_matches_torch_2d_and_frt_reverses_every_field():
     rng = np.random.default_rng(3)
     pts = GRID.points
@@ -231,7 +240,7 @@ def test_control_numba_matches_torch_2d_and_frt_reverses_every_field():
                        np.broadcast_to(rng.normal(size=2), (*GRID.shape, 2))])
     delta = np.stack([0.05 * np.abs(pts[..., 0]), np.full(GRID.shape, 0.05)], axis=-1)
     for control in ("max", "min"):
-        for dist in (delta, Box(0.1), Ball(0.1)):
+        for dist in (delta, DisturbanceBox(0.1), DisturbanceBall(0.1)):
             a = brt(GRID, fields, TARGET, 0.5, disturbance=dist, control=control,
                     solver=SolverSettings(dtype="float64"))
             b = brt(GRID, fields, TARGET, 0.5, disturbance=dist, control=control,
@@ -250,6 +259,7 @@ def test_control_numba_matches_torch_2d_and_frt_reverses_every_field():
         assert not np.any(g.tube & ~own)
 
 
+@pytest.mark.expensive
 def test_control_single_field_equals_plain_brt_and_stack_callables():
     a = brt(GRID, swirl, TARGET, 0.5, disturbance=(0.1, 0.05), solver=SolverSettings(dtype="float64"))
     b = brt(GRID, swirl, TARGET, 0.5, disturbance=(0.1, 0.05), control="max",

@@ -144,6 +144,7 @@ def test_a_bound_of_other_coordinates_is_refused(env) -> None:
         verify(env, KinematicModel(), funnel, other, grid=41, horizon=5.0)
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize(("policy", "horizon", "verdict"),
                          [(heading(0.0), 10.0, "unsafe"), (funnel, 5.0, "safe")])
 def test_calibrated_on_real_episodes_s_safe_matches_the_ground_truth(env, policy, horizon, verdict) -> None:
@@ -168,6 +169,7 @@ def test_calibrated_on_real_episodes_s_safe_matches_the_ground_truth(env, policy
     assert iou["trajectory"] >= 0.7 and iou["trajectory"] >= iou["conformal"], iou
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize(("env_id", "model", "policy", "grid", "horizon", "verdict"), [
     ("SafeLandNav-v0", KinematicModel(), stream, 101, 10.0, "unsafe"),
     ("SafeLandNav-v0", KinematicModel(), switching, 161, 6.0, "unsafe"),
@@ -193,6 +195,7 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
     return float((a & b).sum() / max((a | b).sum(), 1))
 
 
+@pytest.mark.expensive
 def test_a_safe_sliver_two_cells_thick_is_resolved_on_the_s0_lattice(env, tmp_path) -> None:
     """Straight at the goal at full speed, the robot clips obstacle 2's corner from all of S0 but a cap
     at its top left, 2 to 3 cells of the 201² grid thick (the reproduce's go-to-goal controller): the

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from verifier import Ball, Box, Grid, SolverSettings, brt
+from verifier import DisturbanceBall, DisturbanceBox, Grid, SolverSettings, brt
 
 hj = pytest.importorskip("hj_reachability")
 jax = pytest.importorskip("jax")
@@ -47,6 +47,7 @@ def _hj_values(n, preset, disturbance, x64):
     return out
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize(
     "preset, scheme, disturbance, x64",
     [
@@ -59,7 +60,7 @@ def test_same_tube_as_hj_reachability(preset, scheme, disturbance, x64):
     n = 41
     grid = Grid.from_bounds((-4, -4), (4, 4), (n, n))
     a = np.array([[-1.0, -W], [W, -1.0]])
-    dist = Ball(DELTA) if disturbance == "ball" else Box(DELTA)
+    dist = DisturbanceBall(DELTA) if disturbance == "ball" else DisturbanceBox(DELTA)
     ours = brt(grid, grid.points @ a.T, np.linalg.norm(grid.points, axis=-1) - R, T, disturbance=dist,
                solver=SolverSettings(scheme=scheme, dtype="float64" if x64 else "float32")).values
     theirs = _hj_values(n, preset, disturbance, x64)

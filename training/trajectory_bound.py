@@ -56,7 +56,7 @@ import numpy as np
 from safe_nav_core import trajectory_scores as ts
 from training import error_bound as eb
 
-KIND = "trajectory"
+KIND = eb.TRAJECTORY_KIND
 SCORES = ("clearance", "path")  # what q may be the quantile of (the verdict's score)
 nominal_paths = ts.nominal_paths  # the model's nominal closed loop, shared with the verifier's ground truth
 episode_scores = ts.episode_scores

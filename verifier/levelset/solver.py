@@ -4,7 +4,8 @@ Equations (design.md sec. 4; the details of the numerical Hamiltonian are in ``v
 
     BRT of the target {l <= 0} over the horizon T, the disturbance helping to reach it:
         dV/dt + min{0, H(s, grad V)} = 0,   V(s, 0) = l(s),   t from 0 to -T,
-        H(s, p) = p . F(s) - sum_i delta_i |p_i|   (Box)      or   p . F(s) - delta |p|   (Ball);
+        H(s, p) = p . F(s) - sum_i delta_i |p_i|   (DisturbanceBox)
+             or   p . F(s) - delta |p|               (DisturbanceBall);
         BRT(T) = {s : V(s, -T) <= 0}.
     In the backward time tau = -t the solver integrates dV/dtau = min{0, H} from tau = 0 to T with
         - upwind derivatives (p-, p+) of the chosen scheme, extrapolate-away-from-zero ghost cells;
@@ -49,7 +50,7 @@ from dataclasses import field as dc_field
 import numpy as np
 
 from safe_nav_core.system import MEMORY_FRACTION, available_memory, format_bytes, memory_cap
-from verifier.levelset.disturbance import Ball, Box, NodeBox, as_disturbance
+from verifier.levelset.disturbance import DisturbanceBall, DisturbanceBox, NodeBox, as_disturbance
 from verifier.levelset.grid import Grid, central_gradient
 from verifier.levelset.hamiltonian import best_control
 from verifier.levelset.schemes import get_scheme
@@ -91,7 +92,7 @@ class ReachResult:
     scheme: str = "weno5"
     kind: str = "brt"
     grid: Grid | None = None
-    disturbance: Box | Ball | NodeBox | None = None
+    disturbance: DisturbanceBox | DisturbanceBall | NodeBox | None = None
     backend: str = "numba"
     wall_time: float = 0.0
     control: str | None = None
@@ -215,8 +216,9 @@ def brt(
             ``control``, a stack of K candidate fields (K, *grid.shape, n) (or a callable -> (K, M, n)).
         target: level-set function of the target set (negative inside), array grid.shape or callable.
         horizon: T > 0.
-        disturbance: per-axis box half-widths (a sequence, a scalar, or ``Box``), ``Ball(delta)``, or
-            per-node box half-widths, an array (*grid.shape, n) (or ``NodeBox``), finite and >= 0.
+        disturbance: per-axis box half-widths (a sequence, a scalar, or ``DisturbanceBox``),
+            ``DisturbanceBall(delta)``, or per-node box half-widths, an array (*grid.shape, n) (or
+            ``NodeBox``), finite and >= 0.
         solver: the :class:`SolverSettings` (scheme, CFL, dtype, device, backend, threads); default
             ``SolverSettings()``: WENO5 + TVD-RK3, CFL 0.75, float32, numba on the CPU, automatic threads.
         save_times: backward times tau in [0, horizon] at which to keep V(., -tau) in ``res.saved``.
@@ -380,7 +382,7 @@ def _solve(grid, F, l0, horizon, dist, sch, cfl, dtype, device, saves, progress,
            control=None):
     n = grid.ndim
     alpha_extra = dist.half_widths(n)
-    if isinstance(dist, Ball):
+    if isinstance(dist, DisturbanceBall):
         dbox, dball = np.zeros(n), dist.delta
     else:
         dbox, dball = alpha_extra.copy(), 0.0
@@ -447,14 +449,9 @@ def _nonfinite_error(grid, count, first, tau, step):
 #   below (0.73-0.99x at 41^2-131^2 first order: a stage there is a few microseconds of work, about
 #   what the barrier costs).
 #
-# PARALLEL_MIN_NODES[(scheme, ndim)]: grid nodes from which the stages run in parallel when a core is spare
-# (1-D uses the 2-D entry, 4-D and up the 3-D one): the measured crossovers above.
-PARALLEL_MIN_NODES: dict[tuple[str, int], int] = {
-    ("first", 2): 40_000, ("first", 3): 29_000,
-    ("eno2", 2): 8_000, ("eno2", 3): 12_000,
-    ("weno3", 2): 40_000, ("weno3", 3): 12_000,
-    ("weno5", 2): 3_700, ("weno5", 3): 4_900,
-}
+# PARALLEL_MIN_NODES of each scheme module (verifier.levelset.schemes), by dimension: grid nodes from which
+# the stages run in parallel when a core is spare (1-D uses the 2-D entry, 4-D and up the 3-D one): the
+# measured crossovers above.
 # Node-stage updates per compiled segment of the time loop (about 0.1 s): the loop returns to Python between
 # segments, where a Ctrl-C is delivered and the progress bar moves. The results do not depend on it.
 SEGMENT_WORK = 1 << 24
@@ -499,15 +496,15 @@ def parallel_rule(shape, scheme: str, n_threads: int, busy: int | None = None) -
     """Automatic mode (``threads=None``): whether the stages run in parallel (see PARALLEL_MIN_NODES).
 
     Parallel iff numba has more than one thread, the grid has at least two rows (lines along the last
-    axis), at least ``PARALLEL_MIN_NODES[(scheme, ndim)]`` nodes, and a core is spare: ``busy`` (other
-    running tasks, :func:`busy_cpus` when None) is at most ``os.cpu_count() - 2``. The choice never changes
-    the result: serial and parallel stages are bitwise equal, so the values (and a verdict) do not depend on
-    the load either. Pass ``threads`` to choose yourself.
+    axis), at least the scheme module's ``PARALLEL_MIN_NODES[ndim]`` nodes, and a core is spare:
+    ``busy`` (other running tasks, :func:`busy_cpus` when None) is at most ``os.cpu_count() - 2``. The
+    choice never changes the result: serial and parallel stages are bitwise equal, so the values (and a
+    verdict) do not depend on the load either. Pass ``threads`` to choose yourself.
     """
     size = int(np.prod(shape))
     rows = size // int(shape[-1])
     ndim = min(max(len(shape), 2), 3)
-    if n_threads < 2 or rows < 2 or size < PARALLEL_MIN_NODES[(scheme, ndim)]:
+    if n_threads < 2 or rows < 2 or size < get_scheme(scheme).PARALLEL_MIN_NODES[ndim]:
         return False
     if busy is None:
         busy = busy_cpus()
