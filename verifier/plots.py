@@ -26,8 +26,8 @@ from matplotlib.lines import Line2D
 from safe_nav_core.io import atomic_write
 from safe_nav_envs.geometry import NavGeometry
 from safe_nav_envs.rendering import draw_geometry, draw_geometry_3d
-from verifier.report import LATTICE_ARRAY, SafetyReport
-from verifier.s0_lattice import S0Lattice
+from verifier.report import SafetyReport
+from verifier.s0_lattice import LATTICE_ARRAY, S0Lattice
 
 FRT_COLORS = {"frt_learnt": "navy", "frt_true": "tab:orange"}
 BRT_COLORS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive")

@@ -25,13 +25,12 @@ from verifier import counterexample as cex_search
 from verifier import exclusions as excl
 from verifier import report_checks
 from verifier.levelset.grid import Grid
-from verifier.s0_lattice import S0Lattice
+from verifier.s0_lattice import LATTICE_ARRAY, S0Lattice
 
 __all__ = ["ArrayReport", "SafeStarts", "SafetyReport", "in_exclusions", "REPORT_VERSION", "VERDICTS",
            "eroded_values", "read_report_files"]
 
 REPORT_VERSION = 2
-LATTICE_ARRAY = "s_safe_lattice"  # the array of the lattice part of S_safe (its own shape)
 VERDICTS = ("safe", "unsafe", "inconclusive")
 
 

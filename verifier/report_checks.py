@@ -82,8 +82,7 @@ def _manifest(data: dict[str, Any], path: Path) -> dict[str, dict[str, Any]]:
 def _array_shape(name: str, data: dict[str, Any], path: Path) -> tuple[int, ...]:
     """The shape the array ``name`` must have: the grid's, or for the trajectory route's S0 lattice
     (``verifier.s0_lattice``) the lattice's, at most ``MAX_NODES`` nodes (read before any decompression)."""
-    from verifier.report import LATTICE_ARRAY
-    from verifier.s0_lattice import MAX_NODES
+    from verifier.s0_lattice import LATTICE_ARRAY, MAX_NODES
 
     if name != LATTICE_ARRAY:
         return tuple(data["grid_shape"])

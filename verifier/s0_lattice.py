@@ -44,6 +44,7 @@ from safe_nav_envs.starts import sample_starts
 from verifier.levelset.grid import Grid
 from verifier.real_system import clopper_pearson_upper
 
+LATTICE_ARRAY = "s_safe_lattice"  # the report's array of the lattice's margins (its own shape)
 MAX_NODES = 60_000  # lattice nodes at most (each one nominal rollout of the horizon)
 MAX_REFINEMENT = 8  # lattice nodes per grid cell and axis, at most
 CHECK_STARTS = 1000  # i.i.d. starts from S0 whose exact margin checks the lattice

@@ -70,8 +70,9 @@ from verifier.problem import (
     fingerprints_of,
     is_local,
 )
-from verifier.report import LATTICE_ARRAY, SafeStarts, SafetyReport, eroded_values
+from verifier.report import SafeStarts, SafetyReport, eroded_values
 from verifier.rollouts import corner_signs
+from verifier.s0_lattice import LATTICE_ARRAY
 from verifier.self_checks import brt_completeness, brt_value_consistency, frt_containment
 from verifier.value_adversary import ValueAdversary, save_times
 from verifier.verdict import (
@@ -332,16 +333,10 @@ def _verify_once(
     with phase("counterexample search and self-checks (learnt model)", enabled=bool(progress)):
         judged = _search_and_judge(tubes, loop, sets, steps, rng, None if trajectory else true_step,
                                    search_starts, safe_start_margin_cells, timings)
-    values, lattice = tubes.values, None
+    lattice = None
     if trajectory:
-        with phase("real-env replays of the flagged starts", enabled=bool(progress)):
-            judged = _judge_trajectory(judged, tubes, loop, geometry, error_bound, true_step, steps, timings)
-        if judged.verdict != "safe" and judged.safe_fraction < 1.0:  # a boundary in S0 to resolve
-            with phase("S_safe on a finer lattice of S0 (the model's nominal paths)", enabled=bool(progress)):
-                lattice = _lattice_s_safe(judged, tubes, loop, geometry, error_bound, steps, rng,
-                                          safe_start_margin_cells, timings)
-            if lattice is not None:
-                values = {**values, LATTICE_ARRAY: lattice.pop("values")}
+        judged, lattice = _trajectory_phases(judged, tubes, loop, geometry, error_bound, true_step, steps,
+                                             rng, safe_start_margin_cells, timings, progress)
     frt_true = None
     if with_true:
         frt_true = _true_dynamics(tubes, policy, env, geometry, true_step, horizon, steps, rng, solve,
@@ -373,7 +368,8 @@ def _verify_once(
         fingerprints=fingerprints_of(env_or_geometry, model, policy, (printed, kind)),
         bound=summary, executed=executed, timings=timings,
         versions=versions(), notes=judged.notes + _notes(tubes, judged, env, geometry), route=judged.route,
-        routes=judged.routes, s_safe_exclusions=judged.exclusions, values=values,
+        routes=judged.routes, s_safe_exclusions=judged.exclusions,
+        values=tubes.values if lattice is None else {**tubes.values, LATTICE_ARRAY: lattice.pop("values")},
         guarantee=traj_route.statement(error_bound, lattice), s_safe_lattice=lattice,
         real_system=real_system.statement(real_system.from_bound(summary)),
     )
@@ -533,6 +529,21 @@ def _search_and_judge(tubes: _Tubes, loop: ClosedLoop, geometry: NavGeometry, st
         notes=notes + judged_notes, flagged=np.concatenate([found.colliding_starts, guided_starts, starts]),
         colliding=found.colliding_starts,
     )
+
+
+def _trajectory_phases(judged: _Judged, tubes: _Tubes, loop: ClosedLoop, geometry: NavGeometry, bound: Any,
+                       true_step: TrueStep | None, steps: int, rng: np.random.Generator, margin_cells: float,
+                       timings: dict[str, float], progress: bool) -> tuple[_Judged, dict[str, Any] | None]:
+    """The trajectory route's own phases: the real-env replays that judge it (:func:`_judge_trajectory`),
+    then, where the grid's S_safe has a boundary in S0 and the verdict is not "safe", S_safe on the finer
+    lattice of S0 (:func:`_lattice_s_safe`; None otherwise)."""
+    with phase("real-env replays of the flagged starts", enabled=bool(progress)):
+        judged = _judge_trajectory(judged, tubes, loop, geometry, bound, true_step, steps, timings)
+    if judged.verdict == "safe" or judged.safe_fraction >= 1.0:  # no boundary in S0 to resolve
+        return judged, None
+    with phase("S_safe on a finer lattice of S0 (the model's nominal paths)", enabled=bool(progress)):
+        lattice = _lattice_s_safe(judged, tubes, loop, geometry, bound, steps, rng, margin_cells, timings)
+    return judged, lattice
 
 
 def _judge_trajectory(judged: _Judged, tubes: _Tubes, loop: ClosedLoop, geometry: NavGeometry, bound: Any,
