@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from training.agent import PolicyConfig, evaluate_real, initial_states, train_policy
+from training.agent import PolicyConfig, evaluate_real, initial_states, net_arch_for, train_policy
 from training.data import collect_random
 from training.envs import env_spec
 from training.model import LearnedModel, ModelConfig, train_model
@@ -91,7 +91,8 @@ def main() -> None:
     print(f"model: {model.ensemble_size} member(s), seed {args.seed}; one torch thread; load average "
           f"{load0:.1f} before, {load1:.1f} after, on {os.cpu_count()} cores")
     print(f"ours  : SAC {config.n_envs} envs, {config.gradient_steps} updates per vector step, "
-          f"{config.net_arch} networks, batch {config.batch_size}, gamma {config.gamma}, shaping "
+          f"{net_arch_for(config, spec.geometry)} networks, batch {config.batch_size}, gamma {config.gamma}, "
+          f"shaping "
           f"{config.shaping}: {ours.episodes} episodes, {n} steps in {ours.seconds:.1f} s "
           f"({ours.seconds / n * 1e3:.2f} ms per step)")
     print(f"SB3   : SAC defaults on one LearnedModelEnv, {ran} steps run ({ran / n:.1%} of N): "

@@ -236,3 +236,56 @@ def _plan_overrides(plan) -> dict:
     if plan.policy_learning_starts is not None:
         out["learning_starts"] = plan.policy_learning_starts
     return out
+
+
+DUBINS = "SafeDubinsNav-v0"
+
+
+def test_dubins_potential_counts_the_turn_still_to_make():
+    """The Dubins fix (README, Training, "The Dubins controller"): the potential of a pose adds
+    TURN_COST metres per radian of heading error from the geodesic's direction, 0 in the goal."""
+    from training.shaping import TURN_COST
+
+    g = env_spec(DUBINS).geometry
+    pot = geodesic_potential(g)
+    assert pot.heading_dim == 2 and pot.turn_cost == TURN_COST == 1.0
+    facing, away = np.array([[4.5, 4.5, 0.0]]), np.array([[4.5, 4.5, math.pi]])  # the goal is at (6, 4.5)
+    assert pot.distance(facing)[0] == pytest.approx(1.0, abs=0.02)
+    assert pot.distance(away)[0] - pot.distance(facing)[0] == pytest.approx(math.pi, abs=0.02)
+    in_goal = np.array([[6.0, 4.5, 2.0], [5.7, 4.6, -3.0]])
+    np.testing.assert_allclose(pot(in_goal), 0.0, atol=1e-9)
+    # the land potential (no heading) is the geodesic alone
+    land = env_spec(ENV).geometry
+    assert geodesic_potential(land).heading_dim is None
+
+
+def test_dubins_shaped_reward_pays_for_turning_towards_the_goal():
+    """What SAC lacked on SafeDubinsNav-v0: with the position's geodesic alone a step's shaped reward did not
+    depend on the turn rate; with the heading's term turning towards the geodesic pays about as much as a
+    full-speed step along it (10 x 0.1 m), turning away costs as much."""
+    from safe_nav_envs.dubins_nav import true_step
+    from safe_nav_envs.task import step_outcome
+
+    g = env_spec(DUBINS).geometry
+    pot = geodesic_potential(g)
+    plain = geodesic_potential(g, turn_cost=0.0)
+    s = np.array([[3.7, 4.8, 1.1]] * 2)  # where main's controller drove on, heading past the goal
+    a = np.array([[1.0, -1.0], [1.0, 1.0]])  # full speed, turning right (towards the goal) / left
+    s2 = true_step(s, a)
+    r = step_outcome(g, s, s2).reward
+    shaped, shaped_plain = pot.shaped_rewards(g, 1.0, s, s2, r), plain.shaped_rewards(g, 1.0, s, s2, r)
+    assert abs(shaped_plain[0] - shaped_plain[1]) < 0.1  # the 2-D potential: the turn hardly shows
+    assert shaped[0] - shaped[1] == pytest.approx(2 * PROGRESS_SCALE * 0.1 * 1.0, abs=0.2)
+
+
+def test_the_networks_are_wider_for_a_robot_with_a_heading():
+    from training.agent import DEFAULT_NET_ARCH, HEADING_NET_ARCH, net_arch_for
+
+    assert PolicyConfig().net_arch is None
+    assert net_arch_for(PolicyConfig(), env_spec(DUBINS).geometry) == HEADING_NET_ARCH == (256, 256)
+    assert net_arch_for(PolicyConfig(), env_spec(ENV).geometry) == DEFAULT_NET_ARCH == (64, 64)
+    assert net_arch_for(PolicyConfig(), env_spec("SafeAerialNav-v0").geometry) == (64, 64)
+    assert net_arch_for(TINY, env_spec(DUBINS).geometry) == (16, 16)
+    vec = LearnedModelVecEnv(NominalModel(DUBINS), 2, env_spec(DUBINS), seed=0)
+    agent = make_sb3_sac(vec, PolicyConfig(), 0)
+    assert [m.out_features for m in agent.actor.latent_pi if isinstance(m, torch.nn.Linear)] == [256, 256]

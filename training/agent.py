@@ -116,7 +116,8 @@ class PolicyConfig:
     progress term measured along the geodesic, ``training.shaping``, in the transitions SAC learns
     from; None: the env's reward), ``target_entropy`` (None: SB3's ``-dim(A)``), ``initial_alpha`` (the
     entropy coefficient's start; SB3's is 1.0) and ``explore_starts`` (the share of learnt-model
-    episodes that start anywhere in the free arena instead of in S0; ``training.sac.exploring_starts``)."""
+    episodes that start anywhere in the free arena instead of in S0; ``training.sac.exploring_starts``).
+    ``net_arch`` None: :func:`net_arch_for` the env (64 x 64, or 256 x 256 for a robot with a heading)."""
 
     episodes: tuple[int, ...] = (100, 300, 600)
     n_envs: int = 16
@@ -128,7 +129,7 @@ class PolicyConfig:
     tau: float = 0.02
     train_freq: int = 1
     gradient_steps: int = 1
-    net_arch: tuple[int, ...] = (64, 64)
+    net_arch: tuple[int, ...] | None = None
     threads: int | None = 1
     trainer: str = "torch"
     shaping: str | None = "geodesic"
@@ -156,6 +157,21 @@ class PolicyConfig:
 
 
 TRAINERS = ("torch", "sb3")
+DEFAULT_NET_ARCH = (64, 64)
+# SafeDubinsNav-v0's critics must tell the worth of a turn apart over a 3-D pose: with 64 x 64 networks SAC
+# reached its goal for one seed of two, with 256 x 256 for both (README, Training, "The Dubins controller")
+HEADING_NET_ARCH = (256, 256)
+
+
+def net_arch_for(config: PolicyConfig, geometry: Any) -> tuple[int, ...]:
+    """The hidden layers of the actor and the critics: ``config.net_arch``, or when None
+    ``HEADING_NET_ARCH`` for a robot with a heading (``training.shaping.heading_dim``), else
+    ``DEFAULT_NET_ARCH``."""
+    if config.net_arch is not None:
+        return tuple(int(n) for n in config.net_arch)
+    from training.shaping import heading_dim
+
+    return HEADING_NET_ARCH if heading_dim(geometry) is not None else DEFAULT_NET_ARCH
 # the paper's (the reproduction's) SAC settings: PolicyConfig's defaults before the torch trainer
 PAPER_POLICY: dict[str, Any] = {
     "n_envs": 4, "learning_rate": 1e-3, "buffer_size": 100_000, "learning_starts": 1000, "batch_size": 256,
@@ -189,7 +205,7 @@ def make_agent(vec_env: LearnedModelVecEnv, config: PolicyConfig, seed: int) -> 
         tau=config.tau,
         train_freq=config.train_freq,
         gradient_steps=config.gradient_steps,
-        policy_kwargs={"net_arch": list(config.net_arch)},
+        policy_kwargs={"net_arch": list(net_arch_for(config, vec_env.geometry))},
         seed=seed,
         device="cpu",
         verbose=0,

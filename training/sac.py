@@ -238,11 +238,14 @@ def exploring_starts(geometry: Any, share: float, base: StartSampler | None = No
 def make_sb3_sac(env: Any, config: Any, seed: int) -> SAC:
     """The SB3 ``SAC`` object whose networks :func:`train_sac` trains and saves (its own replay buffer
     is not used: one slot)."""
+    from training.agent import net_arch_for
+
     return SAC("MlpPolicy", env, learning_rate=config.learning_rate, buffer_size=1,
                learning_starts=config.learning_starts, batch_size=config.batch_size, gamma=config.gamma,
                tau=config.tau, train_freq=1, gradient_steps=config.gradient_steps,
                ent_coef=f"auto_{float(config.initial_alpha)!r}",
-               policy_kwargs={"net_arch": list(config.net_arch)}, seed=seed, device="cpu", verbose=0)
+               policy_kwargs={"net_arch": list(net_arch_for(config, env.geometry))}, seed=seed, device="cpu",
+               verbose=0)
 
 
 def train_sac(

@@ -20,6 +20,18 @@ route, and following the geodesic downhill at full speed is that route (the low-
 form ``gamma * Phi(s') - Phi(s)`` (``shaped_rewards(..., gamma)``) would leave the discounted task's
 optimal policies exactly unchanged, and with them its weak incentive to hurry (README, Training).
 
+For a robot with a heading (SafeDubinsNav-v0: the state ``(x, y, theta)``, one periodic dimension and two
+position dimensions) the potential also counts the turn still to make::
+
+    d(s) = d_geo(x, y) + turn_cost * |wrap(theta - theta*(x, y))|   (0 in the goal)
+
+with ``theta*`` the direction of steepest descent of ``d_geo`` and ``turn_cost`` ``TURN_COST`` = 1 m/rad
+(SafeDubinsNav-v0's top speed over its top turn rate, 1 m/s over 1 rad/s: turning on the spot, then
+driving, takes ``d`` seconds at full speed). Without it a step's shaped reward does not depend on the
+turn rate (it changes the heading by at most 0.1 rad a step, and with it only later progress), the
+critics' estimate of the turn's worth is lost in their error, and SAC learnt to drive at a fixed
+heading past the goal (README, Training, "The Dubins controller").
+
 ``d_geo`` is computed once per geometry on a grid of the arena (:func:`geodesic_potential`: Dijkstra
 over a 16-neighbour stencil in 2-D, 26 in 3-D, from the goal's cells outwards) and interpolated
 multilinearly. The grid's cost per metre is 1 in free space, rises linearly to ``1 + margin_cost`` over
@@ -38,26 +50,53 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from safe_nav_envs.geometry import NavGeometry
+from safe_nav_envs.geometry import NavGeometry, wrap_angle
 from safe_nav_envs.task import PROGRESS_SCALE
 
 INSIDE_COST = 50.0  # cost per metre inside the inflated obstacles (relative to 1 in free space)
 MAX_NODES = 200_000  # the grid is coarsened until it has at most this many nodes
+GOAL_TOLERANCE = 1e-6  # d_geo (m) at most this is in the goal (the grid's source edges add 1e-12)
+TURN_COST = 1.0  # metres per radian of heading error (SafeDubinsNav-v0: top speed 1 m/s / top turn 1 rad/s)
 
 
 @dataclass(frozen=True)
 class GeodesicPotential:
     """``Phi(s) = -scale * d_geo(s)`` with ``d_geo`` the geodesic distance to the goal on a grid over the
     state dimensions ``dims`` (the positions), from ``lo`` in steps ``step`` (``values``: metres at the
-    grid's nodes, axis ``k`` along ``dims[k]``)."""
+    grid's nodes, axis ``k`` along ``dims[k]``). ``heading_dim``: the state dimension of the robot's
+    heading (None: none), whose error from the geodesic's direction adds ``turn_cost`` metres per
+    radian (the module docstring)."""
 
     dims: tuple[int, ...]
     lo: np.ndarray
     step: np.ndarray
     values: np.ndarray
     scale: float = PROGRESS_SCALE
+    heading_dim: int | None = None
+    turn_cost: float = 0.0
 
     def distance(self, states: np.ndarray) -> np.ndarray:
+        """``d(s)`` at ``states`` ``(M, n)``: ``d_geo``, multilinear between the nodes (clamped to the
+        grid), plus the heading's term where the geodesic has a heading term (the module docstring)."""
+        s = np.asarray(states, dtype=np.float64)
+        d = self.geodesic_distance(s)
+        if self.heading_dim is None or self.turn_cost == 0.0:
+            return d
+        error = np.abs(wrap_angle(s[..., self.heading_dim] - self.descent_heading(s)))
+        return d + self.turn_cost * error * (d > GOAL_TOLERANCE)
+
+    def descent_heading(self, states: np.ndarray) -> np.ndarray:
+        """``theta*``: the direction (rad) of steepest descent of ``d_geo`` in the first two position
+        dimensions, by central differences half a cell wide."""
+        s = np.asarray(states, dtype=np.float64)
+        grad = []
+        for k in self.dims[:2]:
+            e = np.zeros(s.shape[-1])
+            e[k] = 0.5 * float(self.step[0])
+            grad.append(self.geodesic_distance(s + e) - self.geodesic_distance(s - e))
+        return np.arctan2(-grad[1], -grad[0])
+
+    def geodesic_distance(self, states: np.ndarray) -> np.ndarray:
         """``d_geo`` at ``states`` ``(M, n)``, multilinear between the nodes (clamped to the grid)."""
         p = np.asarray(states, dtype=np.float64)[..., list(self.dims)]
         shape = np.asarray(self.values.shape)
@@ -94,10 +133,20 @@ def _stencil(ndim: int) -> list[tuple[int, ...]]:
     return offsets
 
 
+def heading_dim(geometry: NavGeometry) -> int | None:
+    """The state dimension of a planar robot's heading: the one periodic dimension of a geometry with two
+    position dimensions (SafeDubinsNav-v0's theta), else None."""
+    if len(geometry.periodic_dims) == 1 and len(geometry.position_dims) == 2:
+        return int(geometry.periodic_dims[0])
+    return None
+
+
 def geodesic_potential(geometry: NavGeometry, resolution: float = 0.05, margin: float = 0.15,
-                       margin_cost: float = 2.0, scale: float = PROGRESS_SCALE) -> GeodesicPotential:
+                       margin_cost: float = 2.0, scale: float = PROGRESS_SCALE,
+                       turn_cost: float = TURN_COST) -> GeodesicPotential:
     """The geodesic potential of ``geometry`` (see the module docstring) on a grid of cell size
-    ``resolution`` (coarsened to at most ``MAX_NODES`` nodes) over the arena's position dimensions."""
+    ``resolution`` (coarsened to at most ``MAX_NODES`` nodes) over the arena's position dimensions;
+    ``turn_cost`` (m/rad) weighs the heading's error where the robot has a heading (:func:`heading_dim`)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
 
@@ -137,7 +186,8 @@ def geodesic_potential(geometry: NavGeometry, resolution: float = 0.05, margin: 
                        shape=(n, n)).tocsr()
     dist = dijkstra(graph, directed=True, indices=source)[:source]
     return GeodesicPotential(dims=dims, lo=lo, step=np.full(len(shape), res),
-                             values=dist.reshape(shape), scale=float(scale))
+                             values=dist.reshape(shape), scale=float(scale),
+                             heading_dim=heading_dim(geometry), turn_cost=float(turn_cost))
 
 
-__all__ = ["GeodesicPotential", "geodesic_potential"]
+__all__ = ["TURN_COST", "GeodesicPotential", "geodesic_potential", "heading_dim"]
