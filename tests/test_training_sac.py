@@ -242,7 +242,7 @@ DUBINS = "SafeDubinsNav-v0"
 
 
 def test_dubins_potential_counts_the_turn_still_to_make():
-    """The Dubins fix (README, Training, "The Dubins controller"): the potential of a pose adds
+    """The Dubins fix (docs/training.md, "The Dubins controller"): the potential of a pose adds
     TURN_COST metres per radian of heading error from the geodesic's direction, 0 in the goal."""
     from training.shaping import TURN_COST
 

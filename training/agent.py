@@ -158,8 +158,9 @@ class PolicyConfig:
 
 TRAINERS = ("torch", "sb3")
 DEFAULT_NET_ARCH = (64, 64)
-# SafeDubinsNav-v0's critics must tell the worth of a turn apart over a 3-D pose: with 64 x 64 networks SAC
-# reached its goal for one seed of two, with 256 x 256 for both (README, Training, "The Dubins controller")
+# SafeDubinsNav-v0's critics must tell the worth of a turn apart over a 3-D pose: with the heading's shaping
+# and 64 x 64 networks SAC reached its goal for one seed of two, with 256 x 256 for both (docs/training.md,
+# "The Dubins controller")
 HEADING_NET_ARCH = (256, 256)
 
 

@@ -30,7 +30,7 @@ with ``theta*`` the direction of steepest descent of ``d_geo`` and ``turn_cost``
 driving, takes ``d`` seconds at full speed). Without it a step's shaped reward does not depend on the
 turn rate (it changes the heading by at most 0.1 rad a step, and with it only later progress), the
 critics' estimate of the turn's worth is lost in their error, and SAC learnt to drive at a fixed
-heading past the goal (README, Training, "The Dubins controller").
+heading past the goal (docs/training.md, "The Dubins controller").
 
 ``d_geo`` is computed once per geometry on a grid of the arena (:func:`geodesic_potential`: Dijkstra
 over a 16-neighbour stencil in 2-D, 26 in 3-D, from the goal's cells outwards) and interpolated
