@@ -50,6 +50,7 @@ from safe_nav_core.interfaces import DynamicsModel, StatePolicy
 from training.checkpoints import checkpoint_name, save_sb3_atomic
 from training.envs import EnvSpec, config_of, make_env
 from training.model_env import LearnedModelVecEnv, StartSampler, resolve_spec
+from training.networks import DEFAULT_NET_ARCH, HEADING_NET_ARCH, net_arch_for  # noqa: F401
 from training.policy import SB3StatePolicy
 
 log = logging.getLogger(__name__)
@@ -157,22 +158,6 @@ class PolicyConfig:
 
 
 TRAINERS = ("torch", "sb3")
-DEFAULT_NET_ARCH = (64, 64)
-# SafeDubinsNav-v0's critics must tell the worth of a turn apart over a 3-D pose: with the heading's shaping
-# and 64 x 64 networks SAC reached its goal for one seed of two, with 256 x 256 for both (docs/training.md,
-# "The Dubins controller")
-HEADING_NET_ARCH = (256, 256)
-
-
-def net_arch_for(config: PolicyConfig, geometry: Any) -> tuple[int, ...]:
-    """The hidden layers of the actor and the critics: ``config.net_arch``, or when None
-    ``HEADING_NET_ARCH`` for a robot with a heading (``training.shaping.heading_dim``), else
-    ``DEFAULT_NET_ARCH``."""
-    if config.net_arch is not None:
-        return tuple(int(n) for n in config.net_arch)
-    from training.shaping import heading_dim
-
-    return HEADING_NET_ARCH if heading_dim(geometry) is not None else DEFAULT_NET_ARCH
 # the paper's (the reproduction's) SAC settings: PolicyConfig's defaults before the torch trainer
 PAPER_POLICY: dict[str, Any] = {
     "n_envs": 4, "learning_rate": 1e-3, "buffer_size": 100_000, "learning_starts": 1000, "batch_size": 256,

@@ -35,6 +35,7 @@ from safe_nav_core.interfaces import DynamicsModel
 from training.checkpoints import checkpoint_name, save_sb3_atomic
 from training.envs import EnvSpec
 from training.model_env import LearnedModelVecEnv, StartSampler, resolve_spec
+from training.networks import net_arch_for
 
 log = logging.getLogger(__name__)
 
@@ -238,8 +239,6 @@ def exploring_starts(geometry: Any, share: float, base: StartSampler | None = No
 def make_sb3_sac(env: Any, config: Any, seed: int) -> SAC:
     """The SB3 ``SAC`` object whose networks :func:`train_sac` trains and saves (its own replay buffer
     is not used: one slot)."""
-    from training.agent import net_arch_for
-
     return SAC("MlpPolicy", env, learning_rate=config.learning_rate, buffer_size=1,
                learning_starts=config.learning_starts, batch_size=config.batch_size, gamma=config.gamma,
                tau=config.tau, train_freq=1, gradient_steps=config.gradient_steps,
