@@ -79,10 +79,15 @@ def nominal_clearance(
     out = np.empty(len(s))
     for lo in range(0, len(s), NOMINAL_CHUNK):
         paths = nominal_paths(model, policy, geometry, s[lo:lo + NOMINAL_CHUNK], steps, process_actions)
-        dense = _densified_batch(paths)
-        out[lo:lo + len(paths)] = geometry.sdf_unsafe(dense.reshape(-1, dense.shape[-1])).reshape(
-            dense.shape[:2]).min(axis=1)
+        out[lo:lo + len(paths)] = path_clearance(paths, geometry.sdf_unsafe)
     return out
+
+
+def path_clearance(paths: np.ndarray, sdf: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """``min l_C`` along each path of ``paths (K, T + 1, n)``, each step's segment sampled as the ground
+    truth samples it for contact (``sdf``: ``l_C`` of full states ``(M, n) -> (M,)``), ``(K,)``."""
+    dense = _densified_batch(np.asarray(paths, dtype=np.float64))
+    return np.asarray(sdf(dense.reshape(-1, dense.shape[-1]))).reshape(dense.shape[:2]).min(axis=1)
 
 
 def segment_distances(points: np.ndarray, path: np.ndarray) -> np.ndarray:
@@ -119,7 +124,7 @@ def episode_scores(real: Sequence[np.ndarray], nominal: np.ndarray, dims: Sequen
         out["time"][e] = np.linalg.norm(px - py[:len(px)], axis=-1).max()
         if sdf is not None:
             # R_clear = min over the model's path of l_C - min over the real path of l_C
-            out["clearance"][e] = float(np.min(sdf(_densified(y)))) - float(np.min(sdf(_densified(x))))
+            out["clearance"][e] = float(path_clearance(y[None], sdf)[0] - path_clearance(x[None], sdf)[0])
     return out
 
 
